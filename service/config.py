@@ -1,0 +1,99 @@
+"""Settings: every knob is a `WINNOW_*` environment variable, validated once at start.
+
+Nothing reads the environment at import time; `Settings.from_env()` is called by the CLI (or a
+test builds `Settings(...)` directly) and the object is passed down explicitly.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+
+ENV_PREFIX = "WINNOW_"
+
+
+class Settings(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    data_dir: Path = Field(Path("data"), description="Local state: SQLite file, blobs, temp files.")
+    database_url: str = Field(
+        "", description="SQLAlchemy URL; default `sqlite:///<data_dir>/winnow.db`."
+    )
+    blob_url: str = Field("", description="Blob store; default `file://<data_dir>/blobs`.")
+    host: str = Field("127.0.0.1", description="Address the API binds to.")
+    port: int = Field(8000, ge=0, le=65535, description="Port the API binds to.")
+    workers: int = Field(
+        default_factory=lambda: os.cpu_count() or 1,
+        ge=0,
+        description="Quality-worker processes `winnow serve` starts (default: CPU count).",
+    )
+    max_upload_bytes: int = Field(
+        8 * 2**30, gt=0, description="Largest accepted episode upload (bytes); larger gets 413."
+    )
+    max_chunk_bytes: int = Field(
+        256 * 2**20,
+        gt=0,
+        description="Most bytes one MCAP chunk may decompress to, whatever it declares.",
+    )
+    max_record_bytes: int = Field(
+        512 * 2**20, gt=0, description="Largest single MCAP record the decoder will load."
+    )
+    max_metadata_bytes: int = Field(
+        1 * 2**20, gt=0, description="Largest MCAP Metadata record accepted at upload."
+    )
+    lease_seconds: float = Field(
+        30.0, gt=0, description="Job lease; a worker renews it every third of this."
+    )
+    max_attempts: int = Field(3, ge=1, description="Scoring attempts before a job is failed.")
+    poll_seconds: float = Field(0.5, gt=0, description="Idle worker poll interval.")
+    bootstrap_admin_key: str | None = Field(
+        None, description="When set at start, this admin key is registered (idempotent)."
+    )
+    log_level: str = Field("info", description="Python log level name.")
+
+    @field_validator("bootstrap_admin_key")
+    @classmethod
+    def _key_shape(cls, v: str | None) -> str | None:
+        if v is not None and len(v) < 16:
+            raise ValueError("must be at least 16 characters")
+        return v or None
+
+    @property
+    def resolved_database_url(self) -> str:
+        return self.database_url or f"sqlite:///{(self.data_dir / 'winnow.db').resolve()}"
+
+    @property
+    def resolved_blob_url(self) -> str:
+        return self.blob_url or f"file://{(self.data_dir / 'blobs').resolve()}"
+
+    @classmethod
+    def from_env(cls, environ: dict[str, str] | None = None, **overrides: Any) -> Settings:
+        env = os.environ if environ is None else environ
+        values: dict[str, Any] = {}
+        for name in cls.model_fields:
+            key = ENV_PREFIX + name.upper()
+            if key in env and env[key] != "":
+                values[name] = env[key]
+        values.update({k: v for k, v in overrides.items() if v is not None})
+        try:
+            return cls(**values)
+        except ValidationError as exc:
+            problems = "; ".join(
+                f"{ENV_PREFIX}{'.'.join(str(p) for p in e['loc']).upper()}: {e['msg']}"
+                for e in exc.errors()
+            )
+            raise SystemExit(f"invalid configuration: {problems}") from None
+
+
+def settings_table() -> str:
+    """The README's settings table, generated so docs and code cannot drift."""
+    rows = ["| variable | default | meaning |", "| --- | --- | --- |"]
+    for name, field in Settings.model_fields.items():
+        default = "CPU count" if name == "workers" else field.default
+        if default in ("", None):
+            default = "—"
+        rows.append(f"| `{ENV_PREFIX}{name.upper()}` | `{default}` | {field.description} |")
+    return "\n".join(rows)

@@ -1,0 +1,1 @@
+"""Persistence: ORM tables (one place), engine construction, migrations."""

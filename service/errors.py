@@ -1,0 +1,122 @@
+"""The error tree. Every error a request can meet carries its HTTP status and a stable code.
+
+One handler (`install_handlers`) turns them into `{"error": {"code", "message", "detail"}}`;
+the client library mirrors the same codes.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse
+from starlette.exceptions import HTTPException as StarletteHTTPException
+
+
+class WinnowError(Exception):
+    status_code = 500
+    code = "internal_error"
+
+    def __init__(self, message: str, *, detail: Any = None, headers: dict[str, str] | None = None):
+        super().__init__(message)
+        self.message = message
+        self.detail = detail
+        self.headers = headers
+
+
+class BadRequest(WinnowError):
+    status_code = 400
+    code = "bad_request"
+
+
+class InvalidMcap(BadRequest):
+    code = "invalid_mcap"
+
+
+class ChecksumMismatch(BadRequest):
+    code = "checksum_mismatch"
+
+
+class Unauthorized(WinnowError):
+    status_code = 401
+    code = "unauthorized"
+
+
+class Forbidden(WinnowError):
+    status_code = 403
+    code = "forbidden"
+
+
+class NotFound(WinnowError):
+    status_code = 404
+    code = "not_found"
+
+
+class Conflict(WinnowError):
+    status_code = 409
+    code = "conflict"
+
+
+class IdempotencyKeyReused(Conflict):
+    code = "idempotency_key_reused"
+
+
+class PayloadTooLarge(WinnowError):
+    status_code = 413
+    code = "payload_too_large"
+
+
+class UnsupportedMediaType(WinnowError):
+    status_code = 415
+    code = "unsupported_media_type"
+
+
+class Unprocessable(WinnowError):
+    status_code = 422
+    code = "unprocessable"
+
+
+class RangeNotSatisfiable(WinnowError):
+    status_code = 416
+    code = "range_not_satisfiable"
+
+
+class InsufficientStorage(WinnowError):
+    status_code = 507
+    code = "insufficient_storage"
+
+
+class StorageUnavailable(WinnowError):
+    status_code = 503
+    code = "storage_unavailable"
+
+
+def _body(code: str, message: str, detail: Any = None) -> dict[str, Any]:
+    err: dict[str, Any] = {"code": code, "message": message}
+    if detail is not None:
+        err["detail"] = detail
+    return {"error": err}
+
+
+def install_handlers(app: FastAPI) -> None:
+    @app.exception_handler(WinnowError)
+    async def _winnow(_: Request, exc: WinnowError) -> JSONResponse:
+        return JSONResponse(
+            _body(exc.code, exc.message, exc.detail), exc.status_code, headers=exc.headers
+        )
+
+    @app.exception_handler(RequestValidationError)
+    async def _validation(_: Request, exc: RequestValidationError) -> JSONResponse:
+        problems = [
+            {"loc": list(e.get("loc", ())), "msg": e.get("msg", "")} for e in exc.errors()
+        ]
+        summary = "; ".join(f"{'.'.join(map(str, p['loc']))}: {p['msg']}" for p in problems)
+        return JSONResponse(_body("validation_error", summary, problems), 422)
+
+    @app.exception_handler(StarletteHTTPException)
+    async def _http(_: Request, exc: StarletteHTTPException) -> JSONResponse:
+        code = {404: "not_found", 405: "method_not_allowed"}.get(exc.status_code, "http_error")
+        return JSONResponse(
+            _body(code, str(exc.detail)), exc.status_code, headers=getattr(exc, "headers", None)
+        )
