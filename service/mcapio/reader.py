@@ -1,0 +1,292 @@
+"""Read the messages of selected topics from an MCAP file, with limits and CRC checks.
+
+Two paths, one result:
+- **indexed**: when the summary holds every channel and schema the chunk indexes mention, only
+  the chunks that contain a wanted channel are read and decompressed (camera chunks are
+  skipped, which is most of a real episode);
+- **stream**: otherwise (no summary, no chunk indexes, or a summary without channel/schema
+  copies, which the spec allows) the file is read front to back and the data-section CRC is
+  checked on the way.
+"""
+
+from __future__ import annotations
+
+import struct
+import zlib
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from typing import BinaryIO
+
+from service.mcapio.chunks import decompress
+from service.mcapio.format import (
+    FOOTER_LEN,
+    MAGIC,
+    OP_CHANNEL,
+    OP_CHUNK,
+    OP_CHUNK_INDEX,
+    OP_DATA_END,
+    OP_FOOTER,
+    OP_HEADER,
+    OP_MESSAGE,
+    OP_SCHEMA,
+    RECORD_PREFIX,
+    FormatError,
+    read_string,
+    read_string_map,
+)
+
+_MESSAGE_HEAD = struct.Struct("<HIQQ")  # channel_id, sequence, log_time, publish_time
+_CHUNK_HEAD = struct.Struct("<QQQI")  # start, end, uncompressed_size, uncompressed_crc
+_PIECE = 1 << 20
+
+
+@dataclass(frozen=True)
+class Limits:
+    max_chunk_bytes: int
+    max_record_bytes: int
+
+
+@dataclass(frozen=True)
+class SchemaInfo:
+    id: int
+    name: str
+    encoding: str
+    data: bytes
+
+
+@dataclass(frozen=True)
+class ChannelInfo:
+    id: int
+    schema_id: int
+    topic: str
+    message_encoding: str
+
+
+# Called for each message on a wanted channel: (channel, its schema, log_time_ns, payload).
+OnMessage = Callable[[ChannelInfo, "SchemaInfo | None", int, memoryview], None]
+Wanted = Callable[[ChannelInfo], bool]
+
+
+def _parse_schema(buf: memoryview) -> SchemaInfo:
+    (sid,) = struct.unpack_from("<H", buf, 0)
+    name, pos = read_string(buf, 2)
+    encoding, pos = read_string(buf, pos)
+    (n,) = struct.unpack_from("<I", buf, pos)
+    pos += 4
+    if pos + n > len(buf):
+        raise FormatError(f"Schema {sid} data runs past its record")
+    return SchemaInfo(sid, name, encoding, bytes(buf[pos : pos + n]))
+
+
+def _parse_channel(buf: memoryview) -> ChannelInfo:
+    cid, schema_id = struct.unpack_from("<HH", buf, 0)
+    topic, pos = read_string(buf, 4)
+    encoding, pos = read_string(buf, pos)
+    read_string_map(buf, pos)
+    return ChannelInfo(cid, schema_id, topic, encoding)
+
+
+def _iter_records(buf: memoryview) -> Iterator[tuple[int, memoryview]]:
+    pos, end = 0, len(buf)
+    while pos < end:
+        if pos + RECORD_PREFIX.size > end:
+            raise FormatError("record header runs past the end of its chunk")
+        op, length = RECORD_PREFIX.unpack_from(buf, pos)
+        pos += RECORD_PREFIX.size
+        if pos + length > end:
+            raise FormatError(f"record {op:#04x} runs past the end of its chunk")
+        yield op, buf[pos : pos + length]
+        pos += length
+
+
+class _Session:
+    """State shared by both paths: known schemas/channels and the callback."""
+
+    def __init__(self, limits: Limits, wanted: Wanted, on_message: OnMessage) -> None:
+        self.limits = limits
+        self.wanted = wanted
+        self.on_message = on_message
+        self.schemas: dict[int, SchemaInfo] = {}
+        self.channels: dict[int, ChannelInfo] = {}
+        self._want: dict[int, bool] = {}
+
+    def record(self, op: int, body: memoryview) -> None:
+        if op == OP_MESSAGE:
+            if len(body) < _MESSAGE_HEAD.size:
+                raise FormatError("Message record is shorter than its fixed fields")
+            cid, _seq, log_time, _pub = _MESSAGE_HEAD.unpack_from(body, 0)
+            want = self._want.get(cid)
+            if want is None:
+                channel = self.channels.get(cid)
+                if channel is None:
+                    raise FormatError(f"Message on channel {cid} before that Channel record")
+                want = self._want[cid] = self.wanted(channel)
+            if want:
+                channel = self.channels[cid]
+                schema = self.schemas.get(channel.schema_id)
+                self.on_message(channel, schema, log_time, body[_MESSAGE_HEAD.size :])
+        elif op == OP_SCHEMA:
+            schema = _parse_schema(body)
+            self.schemas[schema.id] = schema
+        elif op == OP_CHANNEL:
+            channel = _parse_channel(body)
+            self.channels[channel.id] = channel
+            self._want.pop(channel.id, None)
+        elif op == OP_CHUNK:
+            self.chunk(body)
+
+    def chunk(self, body: memoryview) -> None:
+        if len(body) < _CHUNK_HEAD.size:
+            raise FormatError("Chunk record is shorter than its fixed fields")
+        _start, _end, size, crc = _CHUNK_HEAD.unpack_from(body, 0)
+        compression, pos = read_string(body, _CHUNK_HEAD.size)
+        (n,) = struct.unpack_from("<Q", body, pos)
+        pos += 8
+        if pos + n > len(body):
+            raise FormatError("Chunk records run past the Chunk")
+        data = decompress(
+            compression,
+            bytes(body[pos : pos + n]),
+            declared_size=size,
+            declared_crc=crc,
+            limit=self.limits.max_chunk_bytes,
+        )
+        for op, rec in _iter_records(memoryview(data)):
+            self.record(op, rec)
+
+
+def _read_exact(f: BinaryIO, n: int, what: str) -> bytes:
+    data = f.read(n)
+    if len(data) != n:
+        raise FormatError(f"file ends inside {what}")
+    return data
+
+
+def _check_record_size(op: int, length: int, limits: Limits) -> None:
+    if length > limits.max_record_bytes:
+        raise FormatError(
+            f"record {op:#04x} is {length} bytes; the limit is {limits.max_record_bytes} "
+            "(WINNOW_MAX_RECORD_BYTES)"
+        )
+
+
+def read_stream(f: BinaryIO, session: _Session) -> None:
+    f.seek(0)
+    if _read_exact(f, len(MAGIC), "the magic") != MAGIC:
+        raise FormatError("not an MCAP file: bad magic")
+    crc = zlib.crc32(MAGIC)
+    first = True
+    while True:
+        prefix = _read_exact(f, RECORD_PREFIX.size, "a record header")
+        op, length = RECORD_PREFIX.unpack(prefix)
+        if first and op != OP_HEADER:
+            raise FormatError("the first record is not a Header")
+        first = False
+        if op == OP_DATA_END:
+            body = _read_exact(f, length, "the DataEnd record")
+            (declared,) = struct.unpack_from("<I", body, 0) if length >= 4 else (0,)
+            if declared != 0 and declared != crc:
+                raise FormatError("data section CRC mismatch: the file is corrupt")
+            return
+        if op == OP_FOOTER:  # a file without DataEnd: nothing left to read
+            return
+        crc = zlib.crc32(prefix, crc)
+        if op in (OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK):
+            _check_record_size(op, length, session.limits)
+            body = _read_exact(f, length, f"record {op:#04x}")
+            crc = zlib.crc32(body, crc)
+            session.record(op, memoryview(body))
+        else:  # attachments, indexes, metadata: hashed for the CRC, never held whole
+            left = length
+            while left:
+                piece = _read_exact(f, min(_PIECE, left), f"record {op:#04x}")
+                crc = zlib.crc32(piece, crc)
+                left -= len(piece)
+
+
+@dataclass(frozen=True)
+class _ChunkRef:
+    offset: int
+    length: int
+    channel_ids: frozenset[int]
+
+
+def _read_summary(f: BinaryIO, session: _Session) -> list[_ChunkRef] | None:
+    """Chunk references from the summary, or None when the indexed path cannot be trusted."""
+    f.seek(0, 2)
+    size = f.tell()
+    tail = RECORD_PREFIX.size + FOOTER_LEN + len(MAGIC)
+    if size < len(MAGIC) + tail:
+        raise FormatError("file is too short to be MCAP")
+    f.seek(size - tail)
+    raw = f.read(tail)
+    op, length = RECORD_PREFIX.unpack_from(raw, 0)
+    if op != OP_FOOTER or length != FOOTER_LEN or raw[-len(MAGIC) :] != MAGIC:
+        raise FormatError("truncated MCAP: no Footer and closing magic at the end")
+    summary_start, _offsets_start, _crc = struct.unpack_from("<QQI", raw, RECORD_PREFIX.size)
+    summary_end = size - tail
+    if summary_start == 0:
+        return None
+    if not len(MAGIC) <= summary_start <= summary_end:
+        raise FormatError("Footer points outside the file")
+    _check_record_size(OP_CHUNK_INDEX, summary_end - summary_start, session.limits)
+    f.seek(summary_start)
+    summary = memoryview(_read_exact(f, summary_end - summary_start, "the summary"))
+    refs: list[_ChunkRef] = []
+    for op, body in _iter_records(summary):
+        if op == OP_SCHEMA:
+            schema = _parse_schema(body)
+            session.schemas[schema.id] = schema
+        elif op == OP_CHANNEL:
+            channel = _parse_channel(body)
+            session.channels[channel.id] = channel
+        elif op == OP_CHUNK_INDEX:
+            refs.append(_parse_chunk_index(body))
+    if not refs:
+        return None
+    for ref in refs:
+        for cid in ref.channel_ids:
+            channel = session.channels.get(cid)
+            if channel is None or (channel.schema_id and channel.schema_id not in session.schemas):
+                return None  # summary without channel/schema copies: stream instead
+        if not ref.channel_ids:
+            return None  # written without message indexes: cannot tell what a chunk holds
+    return refs
+
+
+def _parse_chunk_index(body: memoryview) -> _ChunkRef:
+    # start u64, end u64, chunk_start_offset u64, chunk_length u64, then a map<u16,u64>.
+    _s, _e, offset, length, map_len = struct.unpack_from("<QQQQI", body, 0)
+    pos = 36
+    ids = set()
+    for i in range(map_len // 10):
+        (cid,) = struct.unpack_from("<H", body, pos + i * 10)
+        ids.add(cid)
+    return _ChunkRef(offset, length, frozenset(ids))
+
+
+def read_indexed(f: BinaryIO, session: _Session, refs: list[_ChunkRef]) -> None:
+    wanted_ids = {cid for cid, ch in session.channels.items() if session.wanted(ch)}
+    for ref in sorted(refs, key=lambda r: r.offset):
+        if not (ref.channel_ids & wanted_ids):
+            continue
+        _check_record_size(OP_CHUNK, ref.length, session.limits)
+        f.seek(ref.offset)
+        raw = _read_exact(f, ref.length, "a chunk")
+        op, length = RECORD_PREFIX.unpack_from(raw, 0)
+        if op != OP_CHUNK or length != ref.length - RECORD_PREFIX.size:
+            raise FormatError(f"chunk index points at offset {ref.offset}, which is no Chunk")
+        session.chunk(memoryview(raw)[RECORD_PREFIX.size :])
+
+
+def read_messages(
+    f: BinaryIO, limits: Limits, wanted: Wanted, on_message: OnMessage, *, prefer_index: bool = True
+) -> str:
+    """Feed every message of a wanted channel to `on_message`; returns the path taken."""
+    session = _Session(limits, wanted, on_message)
+    refs = _read_summary(f, session) if prefer_index else None
+    if refs is not None:
+        read_indexed(f, session, refs)
+        return "indexed"
+    read_stream(f, _Session(limits, wanted, on_message))
+    return "stream"

@@ -1,0 +1,1 @@
+"""Content-addressed blob storage behind one small interface (local directory today, S3 later)."""

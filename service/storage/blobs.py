@@ -1,0 +1,61 @@
+"""The blob-store interface and the factory that picks an implementation from a URL.
+
+Blobs are content-addressed: the name is the sha256 of the bytes, so a blob that exists under a
+name is complete by construction. Writers stage bytes somewhere private and `commit` publishes
+them atomically under the final name; `abort` leaves nothing behind.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from contextlib import AbstractContextManager
+from pathlib import Path
+from typing import Protocol
+from urllib.parse import urlparse
+
+SHA256_HEX_LEN = 64
+
+
+def is_sha256(value: str) -> bool:
+    return len(value) == SHA256_HEX_LEN and all(c in "0123456789abcdef" for c in value)
+
+
+class StagedBlob(Protocol):
+    def write(self, data: bytes) -> None: ...
+
+    def commit(self, sha256: str) -> None:
+        """Publish the staged bytes under `sha256`; idempotent if that blob already exists."""
+
+    def abort(self) -> None:
+        """Drop the staged bytes; safe to call after commit or twice."""
+
+
+class BlobStore(Protocol):
+    def stage(self) -> StagedBlob: ...
+
+    def exists(self, sha256: str) -> bool: ...
+
+    def size(self, sha256: str) -> int: ...
+
+    def read_range(self, sha256: str, start: int, end: int) -> Iterator[bytes]:
+        """Yield bytes [start, end) in pieces."""
+
+    def local_file(self, sha256: str) -> AbstractContextManager[Path]:
+        """A local path to read the blob from (a download for remote stores)."""
+
+    def delete(self, sha256: str) -> None: ...
+
+    def check(self) -> None:
+        """Raise if the store cannot be written and read (used by /health)."""
+
+    def sweep_stale(self, older_than_s: float) -> int:
+        """Drop staged uploads a crash left behind; returns how many."""
+
+
+def open_blob_store(url: str, *, tmp_dir: Path) -> BlobStore:
+    parsed = urlparse(url)
+    if parsed.scheme == "file":
+        from service.storage.local import LocalBlobStore
+
+        return LocalBlobStore(Path(parsed.path), tmp_dir=tmp_dir)
+    raise ValueError(f"unsupported blob URL scheme {parsed.scheme!r} (use file://)")

@@ -1,0 +1,116 @@
+"""Blobs in a local directory: `<root>/ab/cd/<sha256>`, written via temp file, fsync, rename."""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import BinaryIO
+
+from service.storage.blobs import is_sha256
+
+READ_PIECE = 1 << 20
+
+
+def _fsync_dir(path: Path) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+class LocalStagedBlob:
+    def __init__(self, store: LocalBlobStore) -> None:
+        self._store = store
+        fd, name = tempfile.mkstemp(prefix="upload-", suffix=".part", dir=store.tmp_dir)
+        self._path = Path(name)
+        self._file: BinaryIO | None = os.fdopen(fd, "wb")
+
+    def write(self, data: bytes) -> None:
+        assert self._file is not None, "write after commit/abort"
+        self._file.write(data)
+
+    def commit(self, sha256: str) -> None:
+        assert self._file is not None, "commit after commit/abort"
+        self._file.flush()
+        os.fsync(self._file.fileno())
+        self._file.close()
+        self._file = None
+        final = self._store.path_for(sha256)
+        final.parent.mkdir(parents=True, exist_ok=True)
+        # rename is atomic within one filesystem: readers see no file or the whole file.
+        os.replace(self._path, final)
+        _fsync_dir(final.parent)
+
+    def abort(self) -> None:
+        if self._file is not None:
+            self._file.close()
+            self._file = None
+        self._path.unlink(missing_ok=True)
+
+
+class LocalBlobStore:
+    def __init__(self, root: Path, *, tmp_dir: Path) -> None:
+        self.root = root
+        self.tmp_dir = tmp_dir
+        root.mkdir(parents=True, exist_ok=True)
+        tmp_dir.mkdir(parents=True, exist_ok=True)
+        if os.stat(root).st_dev != os.stat(tmp_dir).st_dev:
+            raise ValueError(f"{tmp_dir} and {root} must be on one filesystem for atomic renames")
+
+    def path_for(self, sha256: str) -> Path:
+        if not is_sha256(sha256):
+            raise ValueError(f"not a sha256 hex digest: {sha256!r}")
+        return self.root / sha256[:2] / sha256[2:4] / sha256
+
+    def stage(self) -> LocalStagedBlob:
+        return LocalStagedBlob(self)
+
+    def exists(self, sha256: str) -> bool:
+        return self.path_for(sha256).is_file()
+
+    def size(self, sha256: str) -> int:
+        return self.path_for(sha256).stat().st_size
+
+    def read_range(self, sha256: str, start: int, end: int) -> Iterator[bytes]:
+        with open(self.path_for(sha256), "rb") as f:
+            f.seek(start)
+            left = end - start
+            while left > 0:
+                piece = f.read(min(READ_PIECE, left))
+                if not piece:
+                    break
+                left -= len(piece)
+                yield piece
+
+    @contextmanager
+    def local_file(self, sha256: str) -> Iterator[Path]:
+        yield self.path_for(sha256)
+
+    def delete(self, sha256: str) -> None:
+        self.path_for(sha256).unlink(missing_ok=True)
+
+    def check(self) -> None:
+        probe = self.stage()
+        try:
+            probe.write(b"ok")
+        finally:
+            probe.abort()
+
+    def sweep_stale(self, older_than_s: float) -> int:
+        """Remove staged files left by a crash mid-upload; returns how many were removed."""
+        import time
+
+        cutoff = time.time() - older_than_s
+        removed = 0
+        for part in self.tmp_dir.glob("upload-*.part"):
+            try:
+                if part.stat().st_mtime < cutoff:
+                    part.unlink()
+                    removed += 1
+            except FileNotFoundError:
+                pass
+        return removed
