@@ -53,9 +53,10 @@ class BlobStore(Protocol):
 
 
 def open_blob_store(url: str, *, tmp_dir: Path) -> BlobStore:
+    """`tmp_dir` is local scratch space for stores that cannot stage in place (S3)."""
     parsed = urlparse(url)
     if parsed.scheme == "file":
         from service.storage.local import LocalBlobStore
 
-        return LocalBlobStore(Path(parsed.path), tmp_dir=tmp_dir)
+        return LocalBlobStore(Path(parsed.path))
     raise ValueError(f"unsupported blob URL scheme {parsed.scheme!r} (use file://)")

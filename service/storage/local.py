@@ -53,13 +53,11 @@ class LocalStagedBlob:
 
 
 class LocalBlobStore:
-    def __init__(self, root: Path, *, tmp_dir: Path) -> None:
+    def __init__(self, root: Path) -> None:
         self.root = root
-        self.tmp_dir = tmp_dir
-        root.mkdir(parents=True, exist_ok=True)
-        tmp_dir.mkdir(parents=True, exist_ok=True)
-        if os.stat(root).st_dev != os.stat(tmp_dir).st_dev:
-            raise ValueError(f"{tmp_dir} and {root} must be on one filesystem for atomic renames")
+        # Staging inside the root keeps temp files on the same filesystem, so rename is atomic.
+        self.tmp_dir = root / ".staging"
+        self.tmp_dir.mkdir(parents=True, exist_ok=True)
 
     def path_for(self, sha256: str) -> Path:
         if not is_sha256(sha256):

@@ -1,0 +1,1 @@
+"""Alembic migrations: the only way Winnow's schema is created or changed."""

@@ -1,0 +1,59 @@
+"""FastAPI dependencies: the runtime, and API-key authentication with role checks."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Annotated
+
+from fastapi import Depends, Request
+from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
+
+from service.auth import keys, repository
+from service.db.engine import transaction
+from service.db.models import ApiKey
+from service.errors import Forbidden, Unauthorized
+from service.observability.metrics import ApiMetrics
+from service.runtime import Runtime
+
+_bearer = HTTPBearer(auto_error=False, description="An API key: `Authorization: Bearer wn_...`")
+
+
+def runtime(request: Request) -> Runtime:
+    rt: Runtime = request.app.state.runtime
+    return rt
+
+
+def metrics(request: Request) -> ApiMetrics:
+    m: ApiMetrics = request.app.state.metrics
+    return m
+
+
+RuntimeDep = Annotated[Runtime, Depends(runtime)]
+MetricsDep = Annotated[ApiMetrics, Depends(metrics)]
+
+
+def require(permission: str) -> Callable[..., ApiKey]:
+    def check(
+        rt: RuntimeDep,
+        creds: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)],
+    ) -> ApiKey:
+        challenge = {"WWW-Authenticate": "Bearer"}
+        if creds is None or not creds.credentials:
+            raise Unauthorized("missing API key: send 'Authorization: Bearer <key>'", headers=challenge)
+        with transaction(rt.factory) as s:
+            key = repository.authenticate(s, creds.credentials)
+        if key is None:
+            raise Unauthorized("invalid or revoked API key", headers=challenge)
+        if not keys.allows(key.role, permission):
+            raise Forbidden(
+                f"a {key.role} key cannot {permission}; roles that can: "
+                f"{', '.join(keys.roles_with(permission))}"
+            )
+        return key
+
+    return check
+
+
+Uploader = Annotated[ApiKey, Depends(require("upload"))]
+Reader = Annotated[ApiKey, Depends(require("read"))]
+Admin = Annotated[ApiKey, Depends(require("admin"))]

@@ -1,0 +1,71 @@
+"""The FastAPI application factory. Building the app does no I/O; the lifespan opens resources."""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+
+from fastapi import FastAPI
+
+from service import __version__
+from service.config import Settings
+from service.errors import install_handlers
+from service.runtime import Runtime
+
+log = logging.getLogger("winnow.app")
+
+DESCRIPTION = """
+Winnow ingests robot episodes as MCAP files, scores their quality in background workers and
+serves curated, reproducible training mixes.
+
+Authenticate with `Authorization: Bearer <API key>`. Errors are JSON:
+`{"error": {"code": "...", "message": "...", "detail": ...}}`.
+"""
+
+
+def prepare(rt: Runtime) -> None:
+    """Migrate, register the bootstrap key, sweep uploads a crash left half-written."""
+    from service.auth import repository
+    from service.db import migrate
+    from service.db.engine import transaction
+
+    migrate.upgrade(rt.engine)
+    if rt.settings.bootstrap_admin_key:
+        with transaction(rt.factory) as s:
+            repository.ensure_bootstrap(s, rt.settings.bootstrap_admin_key)
+    removed = rt.blobs.sweep_stale(older_than_s=24 * 3600)
+    if removed:
+        log.info("removed %d stale staged uploads", removed)
+
+
+def create_app(settings: Settings, *, runtime: Runtime | None = None) -> FastAPI:
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        from service.observability.metrics import ApiMetrics
+
+        rt = runtime or Runtime.open(settings)
+        prepare(rt)
+        app.state.runtime = rt
+        app.state.metrics = ApiMetrics(rt.factory)
+        try:
+            yield
+        finally:
+            if runtime is None:
+                rt.close()
+
+    app = FastAPI(
+        title="Winnow",
+        version=__version__,
+        description=DESCRIPTION,
+        lifespan=lifespan,
+    )
+    install_handlers(app)
+    from service.api.system import router as system
+    from service.auth.routes import router as keys
+    from service.datasets.routes import router as datasets
+    from service.episodes.routes import router as episodes
+
+    for router in (system, episodes, datasets, keys):
+        app.include_router(router)
+    return app

@@ -1,0 +1,232 @@
+"""The `winnow` command: serve, worker, migrate, keys, demo."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import signal
+import sys
+import threading
+from collections.abc import Sequence
+from pathlib import Path
+
+from service.config import ENV_PREFIX, Settings
+
+ADMIN_KEY_FILE = "admin.key"
+
+
+def _settings(args: argparse.Namespace) -> Settings:
+    overrides = {
+        name: getattr(args, name, None)
+        for name in ("data_dir", "host", "port", "workers", "database_url")
+    }
+    return Settings.from_env(**overrides)
+
+
+def _logging(settings: Settings) -> None:
+    logging.basicConfig(
+        level=settings.log_level.upper(),
+        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
+    )
+    if settings.log_level.lower() != "debug":
+        logging.getLogger("alembic").setLevel(logging.WARNING)
+
+
+def _ensure_admin_key(settings: Settings) -> Path | None:
+    """On a fresh install with no admin key, make one and keep it in a 0600 file."""
+    from service.auth import repository
+    from service.db.engine import transaction
+    from service.runtime import Runtime
+
+    rt = Runtime.open(settings)
+    try:
+        from service.app import prepare
+
+        prepare(rt)
+        with transaction(rt.factory) as s:
+            if repository.has_admin(s):
+                return None
+            _row, token = repository.create(s, "admin", "first admin (winnow serve)")
+        path = settings.data_dir / ADMIN_KEY_FILE
+        fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+        with os.fdopen(fd, "w") as f:
+            f.write(token + "\n")
+        return path
+    finally:
+        rt.close()
+
+
+def cmd_serve(args: argparse.Namespace) -> int:
+    import uvicorn
+
+    from service.app import create_app
+    from service.jobs.supervisor import Supervisor, worker_env
+
+    settings = _settings(args)
+    _logging(settings)
+    settings.data_dir.mkdir(parents=True, exist_ok=True)
+    key_file = _ensure_admin_key(settings)
+    if key_file is not None:
+        print(f"winnow: created an admin API key in {key_file} (keep it secret)", flush=True)
+    env = worker_env({f"{ENV_PREFIX}DATA_DIR": str(settings.data_dir.resolve())})
+    if settings.database_url:
+        env[f"{ENV_PREFIX}DATABASE_URL"] = settings.database_url
+    supervisor = Supervisor(settings.workers, env)
+    supervisor.start()
+    try:
+        print(
+            f"winnow: API on http://{settings.host}:{settings.port} (docs at /docs), "
+            f"{settings.workers} quality workers",
+            flush=True,
+        )
+        uvicorn.run(
+            create_app(settings),
+            host=settings.host,
+            port=settings.port,
+            log_level=settings.log_level,
+            timeout_graceful_shutdown=10,
+        )
+    finally:
+        supervisor.stop()
+    return 0
+
+
+def cmd_worker(args: argparse.Namespace) -> int:
+    from service.jobs.worker import Worker
+    from service.runtime import Runtime
+    from service.scoring.registry import load_scorers
+
+    settings = _settings(args)
+    _logging(settings)
+    rt = Runtime.open(settings)
+    stop = threading.Event()
+    # SIGTERM lets the current job finish; its lease keeps it ours until then.
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    try:
+        worker = Worker(settings, rt.factory, rt.blobs, load_scorers())
+        if args.once:
+            outcome = worker.run_once()
+            print("no job" if outcome is None else f"job {outcome.job_id}: ok={outcome.ok}")
+        else:
+            n = worker.run(until_empty=args.until_empty, stop=stop)
+            if args.until_empty:
+                print(f"ran {n} jobs; queue empty")
+    finally:
+        rt.close()
+    return 0
+
+
+def cmd_migrate(args: argparse.Namespace) -> int:
+    from service.db import migrate
+    from service.db.engine import make_engine
+
+    settings = _settings(args)
+    engine = make_engine(settings.resolved_database_url)
+    try:
+        if args.downgrade:
+            migrate.downgrade(engine, args.downgrade)
+        else:
+            migrate.upgrade(engine, args.revision)
+        print(f"database at revision {migrate.current(engine)} (head {migrate.head()})")
+    finally:
+        engine.dispose()
+    return 0
+
+
+def cmd_keys(args: argparse.Namespace) -> int:
+    from service.app import prepare
+    from service.auth import repository
+    from service.db.engine import transaction
+    from service.runtime import Runtime
+
+    rt = Runtime.open(_settings(args))
+    try:
+        prepare(rt)
+        with transaction(rt.factory) as s:
+            if args.keys_cmd == "create":
+                row, token = repository.create(s, args.role, args.name)
+                print(token)
+                print(f"created {row.role} key {row.id}; it is shown only once", file=sys.stderr)
+            elif args.keys_cmd == "list":
+                for k in repository.list_keys(s):
+                    state = f"revoked {k.revoked_at:%Y-%m-%d}" if k.revoked_at else "active"
+                    print(f"{k.id}  {k.role:8}  {state:18}  {k.name}")
+            else:
+                row = repository.revoke(s, args.key_id)
+                if row is None:
+                    print(f"no key {args.key_id}", file=sys.stderr)
+                    return 1
+                print(f"revoked {row.id}")
+    finally:
+        rt.close()
+    return 0
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    from service.demo import run_demo
+
+    settings = _settings(args)
+    key = args.key or os.environ.get(f"{ENV_PREFIX}API_KEY")
+    if not key:
+        path = settings.data_dir / ADMIN_KEY_FILE
+        if not path.exists():
+            print(
+                f"no API key: pass --key, set {ENV_PREFIX}API_KEY, or run `winnow serve` first "
+                f"(it writes {path})",
+                file=sys.stderr,
+            )
+            return 2
+        key = path.read_text().strip()
+    return run_demo(args.url, key, wait_s=args.wait)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="winnow", description="Streaming data curation for robot learning.")
+    p.add_argument("--data-dir", type=Path, help=f"overrides {ENV_PREFIX}DATA_DIR")
+    p.add_argument("--database-url", help=f"overrides {ENV_PREFIX}DATABASE_URL")
+    sub = p.add_subparsers(dest="cmd", required=True)
+
+    s = sub.add_parser("serve", help="run the API and its quality workers")
+    s.add_argument("--host")
+    s.add_argument("--port", type=int)
+    s.add_argument("--workers", type=int, help="quality-worker processes (0: none)")
+    s.set_defaults(fn=cmd_serve)
+
+    w = sub.add_parser("worker", help="run one quality worker")
+    w.add_argument("--until-empty", action="store_true", help="exit when no job is claimable")
+    w.add_argument("--once", action="store_true", help="run at most one job")
+    w.set_defaults(fn=cmd_worker)
+
+    m = sub.add_parser("migrate", help="apply database migrations")
+    m.add_argument("--revision", default="head")
+    m.add_argument("--downgrade", metavar="REV", help="downgrade to REV instead")
+    m.set_defaults(fn=cmd_migrate)
+
+    k = sub.add_parser("keys", help="manage API keys")
+    ksub = k.add_subparsers(dest="keys_cmd", required=True)
+    kc = ksub.add_parser("create", help="create a key and print it")
+    kc.add_argument("--role", required=True, choices=["robot", "trainer", "curator", "admin"])
+    kc.add_argument("--name", default="")
+    ksub.add_parser("list", help="list keys (never their secrets)")
+    kr = ksub.add_parser("revoke", help="revoke a key by id")
+    kr.add_argument("key_id")
+    k.set_defaults(fn=cmd_keys)
+
+    d = sub.add_parser("demo", help="upload synthetic episodes (some bad) to a running server")
+    d.add_argument("--url", default="http://127.0.0.1:8000")
+    d.add_argument("--key", help=f"API key (default: {ENV_PREFIX}API_KEY or <data dir>/admin.key)")
+    d.add_argument("--wait", type=float, default=60.0, help="seconds to wait for scoring")
+    d.set_defaults(fn=cmd_demo)
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    code: int = args.fn(args)
+    return code
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,1 @@
+"""Per-dataset settings: which topics and fields hold actions and observations."""

@@ -1,0 +1,55 @@
+"""Dataset topic mappings: stored rows, with the convention's defaults when none is stored."""
+
+from __future__ import annotations
+
+from sqlalchemy.orm import Session
+
+from service.db.models import DatasetConfig
+from service.db.types import utcnow
+from service.mcapio.decode import TopicMapping
+
+DEFAULT_ACTION_TOPIC = "/action"
+DEFAULT_OBSERVATION_TOPIC = "/observation/state"
+
+
+def get_config(session: Session, name: str) -> DatasetConfig:
+    row = session.get(DatasetConfig, name)
+    if row is None:
+        row = DatasetConfig(
+            name=name,
+            action_topic=DEFAULT_ACTION_TOPIC,
+            action_field=None,
+            observation_topic=DEFAULT_OBSERVATION_TOPIC,
+            observation_field=None,
+        )
+    return row
+
+
+def put_config(
+    session: Session,
+    name: str,
+    *,
+    action_topic: str,
+    action_field: str | None,
+    observation_topic: str,
+    observation_field: str | None,
+) -> DatasetConfig:
+    row = session.get(DatasetConfig, name)
+    if row is None:
+        row = DatasetConfig(name=name)
+        session.add(row)
+    row.action_topic = action_topic
+    row.action_field = action_field
+    row.observation_topic = observation_topic
+    row.observation_field = observation_field
+    row.updated_at = utcnow()
+    session.flush()
+    return row
+
+
+def mapping_for(session: Session, dataset: str) -> dict[str, TopicMapping]:
+    cfg = get_config(session, dataset)
+    return {
+        "action": TopicMapping(cfg.action_topic, cfg.action_field),
+        "observation": TopicMapping(cfg.observation_topic, cfg.observation_field),
+    }

@@ -1,0 +1,67 @@
+"""`winnow demo`: synthetic episodes, a few deliberately bad, uploaded to a running server."""
+
+from __future__ import annotations
+
+import io
+import time
+
+import numpy as np
+
+from service.mcapio.write import ExtraTopic, write_episode
+
+
+def _episode(rng: np.random.Generator, n: int, **kw: object) -> bytes:
+    t = np.linspace(0, 2 * np.pi, n)
+    actions = np.stack([np.sin(t + k) for k in range(7)], axis=1) + rng.normal(0, 0.01, (n, 7))
+    obs = np.cumsum(actions, axis=0) / n
+    buf = io.BytesIO()
+    write_episode(buf, actions=actions, observations=obs, **kw)  # type: ignore[arg-type]
+    return buf.getvalue()
+
+
+def demo_files(seed: int = 0) -> list[tuple[str, bytes, str]]:
+    """(label, bytes, what should happen) for the demo's uploads."""
+    rng = np.random.default_rng(seed)
+    camera = ExtraTopic(
+        "/camera/rgb", "sensor_msgs/msg/Image", "ros2msg", b"not a parseable schema {", "cdr",
+        bytes(2048), every=5,
+    )
+    files = []
+    for i, encoding in enumerate(("json", "ros2", "protobuf", "ros1")):
+        meta = {"dataset": "demo_pick", "task": "pick up the red block", "embodiment": "franka",
+                "success": "true" if i % 2 == 0 else "false", "robot_id": f"arm-{i}"}
+        data = _episode(rng, 120 + 20 * i, encoding=encoding, metadata=meta,
+                        extra_topics=[camera])
+        files.append((f"{encoding} episode with a camera topic", data, "accepted, then scored"))
+    short = _episode(rng, 3, metadata={"dataset": "demo_pick", "task": "pick"})
+    files.append(("3-step episode, unknown success", short, "accepted, scored (length 3)"))
+    files.append(("the first file again", files[0][1], "duplicate: same episode returned"))
+    files.append(("truncated file", files[1][1][: len(files[1][1]) // 2], "refused: 400 invalid_mcap"))
+    files.append(("a PNG, not an MCAP", b"\x89PNG\r\n\x1a\n" + bytes(64), "refused: 400 invalid_mcap"))
+    nodataset = _episode(rng, 50, metadata={"task": "wave"})
+    files.append(("no dataset in metadata", nodataset, "refused: 422 unprocessable"))
+    return files
+
+
+def run_demo(url: str, key: str, *, wait_s: float = 60.0) -> int:
+    from winnow_client import WinnowAPIError, WinnowClient
+
+    accepted: list[str] = []
+    with WinnowClient(url, key) as client:
+        for label, data, expect in demo_files():
+            try:
+                ep = client.upload(data)
+                note = "duplicate of " if ep["duplicate"] else "accepted as "
+                print(f"  {label:38} -> {note}{ep['id']}   (expected: {expect})")
+                if not ep["duplicate"]:
+                    accepted.append(ep["id"])
+            except WinnowAPIError as exc:
+                print(f"  {label:38} -> {exc.status} {exc.code}: {exc.message[:70]}")
+        deadline = time.monotonic() + wait_s
+        print("\nwaiting for the quality workers ...")
+        for episode_id in accepted:
+            ep = client.wait_until_scored(episode_id, max(0.0, deadline - time.monotonic()))
+            metrics = ", ".join(f"{k}={v['value']:g}" for k, v in ep["metrics"].items())
+            print(f"  {episode_id}  {ep['status']:8} {metrics or ep.get('error') or ''}")
+    print(f"\nlook at: {url}/episodes   {url}/docs   {url}/metrics")
+    return 0

@@ -1,0 +1,1 @@
+"""Episodes: upload, metadata, metrics, listing and download."""

@@ -1,0 +1,105 @@
+"""Episode queries. Services call these inside a transaction; nothing here commits."""
+
+from __future__ import annotations
+
+import datetime as dt
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+from sqlalchemy import delete, func, select, update
+from sqlalchemy.orm import Session
+
+from service.db.models import Episode, EpisodeMetric, IdempotencyRecord
+from service.db.types import utcnow
+
+
+def by_sha(session: Session, sha256: str) -> Episode | None:
+    return session.scalar(select(Episode).where(Episode.sha256 == sha256))
+
+
+def idempotency_record(session: Session, api_key_id: str, key: str) -> IdempotencyRecord | None:
+    return session.get(IdempotencyRecord, (api_key_id, key))
+
+
+def metrics_of(session: Session, episode_ids: Sequence[str]) -> dict[str, list[EpisodeMetric]]:
+    out: dict[str, list[EpisodeMetric]] = {i: [] for i in episode_ids}
+    if not episode_ids:
+        return out
+    rows = session.scalars(
+        select(EpisodeMetric)
+        .where(EpisodeMetric.episode_id.in_(episode_ids))
+        .order_by(EpisodeMetric.episode_id, EpisodeMetric.name)
+    )
+    for m in rows:
+        out[m.episode_id].append(m)
+    return out
+
+
+def store_metrics(
+    session: Session, episode_id: str, scorer: str, version: str, metrics: Mapping[str, float | None]
+) -> None:
+    """Replace this scorer's metrics for the episode and mark it scored."""
+    session.execute(
+        delete(EpisodeMetric).where(
+            EpisodeMetric.episode_id == episode_id, EpisodeMetric.scorer == scorer
+        )
+    )
+    session.add_all(
+        EpisodeMetric(
+            episode_id=episode_id, name=name, value=value, scorer=scorer, scorer_version=version
+        )
+        for name, value in metrics.items()
+    )
+    session.execute(
+        update(Episode)
+        .where(Episode.id == episode_id)
+        .values(status="scored", error=None, scored_at=utcnow())
+    )
+
+
+@dataclass(frozen=True)
+class EpisodeFilter:
+    dataset: Sequence[str] = ()
+    status: Sequence[str] = ()
+    embodiment: Sequence[str] = ()
+    robot_id: Sequence[str] = ()
+    task: str | None = None
+    success: bool | None = None
+    success_unknown: bool = False
+    created_after: dt.datetime | None = None
+    created_before: dt.datetime | None = None
+
+
+def list_page(
+    session: Session, f: EpisodeFilter, *, after: str | None, limit: int
+) -> list[Episode]:
+    """Keyset pagination on the time-ordered id: stable while new episodes arrive."""
+    q = select(Episode)
+    if f.dataset:
+        q = q.where(Episode.dataset.in_(f.dataset))
+    if f.status:
+        q = q.where(Episode.status.in_(f.status))
+    if f.embodiment:
+        q = q.where(Episode.embodiment.in_(f.embodiment))
+    if f.robot_id:
+        q = q.where(Episode.robot_id.in_(f.robot_id))
+    if f.task is not None:
+        q = q.where(Episode.task == f.task)
+    if f.success is not None:
+        q = q.where(Episode.success.is_(f.success))
+    if f.success_unknown:
+        q = q.where(Episode.success.is_(None))
+    if f.created_after is not None:
+        q = q.where(Episode.created_at >= f.created_after)
+    if f.created_before is not None:
+        q = q.where(Episode.created_at < f.created_before)
+    if after is not None:
+        q = q.where(Episode.id > after)
+    return list(session.scalars(q.order_by(Episode.id).limit(limit)))
+
+
+def totals(session: Session) -> tuple[int, int]:
+    n, size = session.execute(
+        select(func.count(Episode.id), func.coalesce(func.sum(Episode.size_bytes), 0))
+    ).one()
+    return int(n), int(size)

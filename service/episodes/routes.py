@@ -1,0 +1,184 @@
+"""Episode endpoints: thin — parse, authorise, call the service, shape the response."""
+
+from __future__ import annotations
+
+import datetime as dt
+from typing import Annotated
+
+from fastapi import APIRouter, Header, Query, Request
+from fastapi.responses import JSONResponse, StreamingResponse
+
+from service.api.deps import MetricsDep, Reader, RuntimeDep, Uploader
+from service.db.engine import transaction
+from service.db.models import Episode
+from service.episodes import repository
+from service.episodes.ranges import parse_range
+from service.episodes.schemas import EpisodeOut, EpisodePage, UploadOut
+from service.errors import BadRequest, NotFound, UnsupportedMediaType, WinnowError
+from service.ingest.metadata import parse_success
+from service.ingest.upload import SHA256_HEADER, UploadRequest, receive
+from service.storage.blobs import is_sha256
+
+router = APIRouter(tags=["episodes"])
+
+_FORM_TYPES = ("multipart/form-data", "application/x-www-form-urlencoded", "application/json")
+
+
+def _csv(value: str | None) -> list[str]:
+    return [v.strip() for v in value.split(",") if v.strip()] if value else []
+
+
+@router.post(
+    "/episodes",
+    status_code=202,
+    response_model=UploadOut,
+    summary="Upload one episode as a raw MCAP body",
+    responses={200: {"model": UploadOut, "description": "these bytes were uploaded before"}},
+    openapi_extra={
+        "requestBody": {
+            "required": True,
+            "content": {"application/octet-stream": {"schema": {"type": "string", "format": "binary"}}},
+        }
+    },
+)
+async def upload(
+    request: Request,
+    rt: RuntimeDep,
+    m: MetricsDep,
+    key: Uploader,
+    dataset: str | None = None,
+    task: str | None = None,
+    embodiment: str | None = None,
+    success: str | None = None,
+    robot_id: str | None = None,
+    operator: str | None = None,
+    idempotency_key: Annotated[str | None, Header(max_length=200)] = None,
+    x_content_sha256: Annotated[
+        str | None, Header(description="hex sha256 of the body; a mismatch stores nothing")
+    ] = None,
+) -> JSONResponse:
+    content_type = (request.headers.get("content-type") or "").split(";")[0].strip().lower()
+    try:
+        if content_type in _FORM_TYPES:
+            raise UnsupportedMediaType(
+                f"send the MCAP file as the raw body (application/octet-stream), not {content_type}"
+            )
+        sha = x_content_sha256.strip().lower() if x_content_sha256 else None
+        if sha is not None and not is_sha256(sha):
+            raise BadRequest(f"{SHA256_HEADER} must be 64 hex characters")
+        parse_success(success)
+        length = request.headers.get("content-length")
+        req = UploadRequest(
+            api_key_id=key.id,
+            content_length=int(length) if length and length.isdigit() else None,
+            client_sha256=sha,
+            idempotency_key=idempotency_key or None,
+            overrides={
+                "dataset": dataset,
+                "task": task,
+                "embodiment": embodiment,
+                "success": success,
+                "robot_id": robot_id,
+                "operator": operator,
+            },
+        )
+        result = await receive(rt, request.stream(), req)
+    except WinnowError:
+        m.uploads.labels("rejected").inc()
+        raise
+    m.uploads.labels("accepted" if result.created else "duplicate").inc()
+    if result.created:
+        m.upload_bytes.inc(result.episode.size_bytes)
+    body = UploadOut(**EpisodeOut.of(result.episode).model_dump(), duplicate=not result.created)
+    return JSONResponse(
+        body.model_dump(mode="json"),
+        status_code=202 if result.created else 200,
+        headers={"Location": f"/episodes/{result.episode.id}"},
+    )
+
+
+@router.get("/episodes", response_model=EpisodePage, summary="List episodes, newest last")
+def list_episodes(
+    rt: RuntimeDep,
+    _: Reader,
+    dataset: Annotated[str | None, Query(description="comma-separated")] = None,
+    status: Annotated[str | None, Query(description="comma-separated")] = None,
+    embodiment: Annotated[str | None, Query(description="comma-separated")] = None,
+    robot_id: Annotated[str | None, Query(description="comma-separated")] = None,
+    task: str | None = None,
+    success: Annotated[str | None, Query(description="true, false or unknown")] = None,
+    created_after: dt.datetime | None = None,
+    created_before: dt.datetime | None = None,
+    cursor: str | None = None,
+    limit: Annotated[int, Query(ge=1, le=1000)] = 100,
+) -> EpisodePage:
+    f = repository.EpisodeFilter(
+        dataset=_csv(dataset),
+        status=_csv(status),
+        embodiment=_csv(embodiment),
+        robot_id=_csv(robot_id),
+        task=task,
+        success=None if success in (None, "unknown") else parse_success(success),
+        success_unknown=success == "unknown",
+        created_after=_aware(created_after),
+        created_before=_aware(created_before),
+    )
+    with transaction(rt.factory) as s:
+        rows = repository.list_page(s, f, after=cursor, limit=limit + 1)
+        page = rows[:limit]
+        metrics = repository.metrics_of(s, [e.id for e in page])
+    return EpisodePage(
+        items=[EpisodeOut.of(e, metrics[e.id]) for e in page],
+        next_cursor=page[-1].id if len(rows) > limit else None,
+    )
+
+
+def _aware(t: dt.datetime | None) -> dt.datetime | None:
+    if t is not None and t.tzinfo is None:
+        return t.replace(tzinfo=dt.UTC)
+    return t
+
+
+def _get(rt: RuntimeDep, episode_id: str) -> Episode:
+    with transaction(rt.factory) as s:
+        episode = s.get(Episode, episode_id)
+    if episode is None:
+        raise NotFound(f"no episode {episode_id!r}")
+    return episode
+
+
+@router.get("/episodes/{episode_id}", response_model=EpisodeOut, summary="One episode")
+def get_episode(rt: RuntimeDep, _: Reader, episode_id: str) -> EpisodeOut:
+    episode = _get(rt, episode_id)
+    with transaction(rt.factory) as s:
+        metrics = repository.metrics_of(s, [episode.id])[episode.id]
+    return EpisodeOut.of(episode, metrics)
+
+
+@router.get(
+    "/episodes/{episode_id}/mcap",
+    summary="Download the stored MCAP (supports HTTP Range)",
+    response_class=StreamingResponse,
+    responses={206: {"description": "partial content"}},
+)
+def download(
+    rt: RuntimeDep, _: Reader, episode_id: str, range: Annotated[str | None, Header()] = None
+) -> StreamingResponse:
+    episode = _get(rt, episode_id)
+    size = episode.size_bytes
+    span = parse_range(range, size)
+    start, end = span if span is not None else (0, size)
+    headers = {
+        "Accept-Ranges": "bytes",
+        "Content-Length": str(end - start),
+        "ETag": f'"{episode.sha256}"',
+        "Content-Disposition": f'attachment; filename="{episode.id}.mcap"',
+    }
+    if span is not None:
+        headers["Content-Range"] = f"bytes {start}-{end - 1}/{size}"
+    return StreamingResponse(
+        rt.blobs.read_range(episode.sha256, start, end),
+        status_code=206 if span is not None else 200,
+        media_type="application/octet-stream",
+        headers=headers,
+    )

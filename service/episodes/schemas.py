@@ -1,0 +1,68 @@
+"""Response shapes of the episode API."""
+
+from __future__ import annotations
+
+import datetime as dt
+from typing import Any
+
+from pydantic import BaseModel, Field
+
+from service.db.models import Episode, EpisodeMetric
+
+
+class MetricOut(BaseModel):
+    value: float | None
+    scorer: str
+    scorer_version: str
+
+
+class EpisodeOut(BaseModel):
+    id: str
+    status: str = Field(description="queued, scoring, scored or failed")
+    sha256: str
+    size_bytes: int
+    dataset: str
+    task: str
+    embodiment: str
+    success: bool | None = Field(description="null when the outcome is unknown")
+    robot_id: str
+    operator: str | None
+    extra: dict[str, Any]
+    error: str | None = Field(description="why scoring failed, when status is failed")
+    created_at: dt.datetime
+    scored_at: dt.datetime | None
+    metrics: dict[str, MetricOut]
+    links: dict[str, str]
+
+    @classmethod
+    def of(cls, e: Episode, metrics: list[EpisodeMetric] | None = None) -> EpisodeOut:
+        return cls(
+            id=e.id,
+            status=e.status,
+            sha256=e.sha256,
+            size_bytes=e.size_bytes,
+            dataset=e.dataset,
+            task=e.task,
+            embodiment=e.embodiment,
+            success=e.success,
+            robot_id=e.robot_id,
+            operator=e.operator,
+            extra=e.extra or {},
+            error=e.error,
+            created_at=e.created_at,
+            scored_at=e.scored_at,
+            metrics={
+                m.name: MetricOut(value=m.value, scorer=m.scorer, scorer_version=m.scorer_version)
+                for m in metrics or []
+            },
+            links={"self": f"/episodes/{e.id}", "mcap": f"/episodes/{e.id}/mcap"},
+        )
+
+
+class UploadOut(EpisodeOut):
+    duplicate: bool = Field(description="true when these bytes were uploaded before")
+
+
+class EpisodePage(BaseModel):
+    items: list[EpisodeOut]
+    next_cursor: str | None = Field(description="pass as ?cursor= for the next page")

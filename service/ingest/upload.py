@@ -1,0 +1,207 @@
+"""The upload pipeline: body stream -> (hash, framing check, staged blob) -> rows.
+
+Nothing is kept from a refused upload: the staged file is removed on every error path, and the
+blob is published before the rows that point at it are committed, so a 2xx never names a blob
+that is not there. The body is handled in pieces of at most `_BATCH` bytes, off the event loop.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import secrets
+import time
+from collections.abc import AsyncIterator
+from dataclasses import dataclass
+
+import anyio.to_thread
+from sqlalchemy.exc import IntegrityError
+from sqlalchemy.orm import Session
+
+from service.db.engine import transaction
+from service.db.models import Episode, IdempotencyRecord
+from service.episodes import repository
+from service.errors import (
+    ChecksumMismatch,
+    IdempotencyKeyReused,
+    InvalidMcap,
+    PayloadTooLarge,
+)
+from service.ingest.metadata import EpisodeMeta, merge
+from service.ingest.scanner import McapScanner, ScanResult
+from service.jobs import queue
+from service.mcapio.format import FormatError
+from service.runtime import Runtime
+from service.storage.blobs import StagedBlob
+
+_BATCH = 4 << 20
+SHA256_HEADER = "X-Content-SHA256"
+
+
+def new_episode_id() -> str:
+    """32 hex chars: 12 of milliseconds then 20 random, so ids sort by upload time."""
+    return f"{int(time.time() * 1000):012x}{secrets.token_hex(10)}"
+
+
+@dataclass(frozen=True)
+class UploadRequest:
+    api_key_id: str
+    content_length: int | None
+    client_sha256: str | None
+    idempotency_key: str | None
+    overrides: dict[str, str | None]
+
+
+@dataclass(frozen=True)
+class UploadResult:
+    episode: Episode
+    created: bool
+
+
+class _Sink:
+    """Hash, check and stage one upload; runs in a worker thread."""
+
+    def __init__(self, rt: Runtime) -> None:
+        self.hasher = hashlib.sha256()
+        self.scanner = McapScanner(max_metadata_bytes=rt.settings.max_metadata_bytes)
+        self.staged: StagedBlob = rt.blobs.stage()
+        self.size = 0
+
+    def absorb(self, data: bytes) -> None:
+        try:
+            self.scanner.feed(data)
+        except FormatError as exc:
+            raise InvalidMcap(str(exc)) from None
+        self.hasher.update(data)
+        self.staged.write(data)
+
+    def finish(self) -> ScanResult:
+        try:
+            return self.scanner.finish()
+        except FormatError as exc:
+            raise InvalidMcap(str(exc)) from None
+
+
+async def receive(rt: Runtime, body: AsyncIterator[bytes], req: UploadRequest) -> UploadResult:
+    limit = rt.settings.max_upload_bytes
+    if req.content_length is not None and req.content_length > limit:
+        raise PayloadTooLarge(
+            f"the body is {req.content_length} bytes; the limit is {limit} (WINNOW_MAX_UPLOAD_BYTES)"
+        )
+    if req.idempotency_key and req.client_sha256:
+        # A retry that names its bytes can be answered without reading them again.
+        earlier = await anyio.to_thread.run_sync(_replay, rt, req, req.client_sha256)
+        if earlier is not None:
+            return UploadResult(earlier, created=False)
+    sink = await anyio.to_thread.run_sync(_Sink, rt)
+    try:
+        batch = bytearray()
+        async for piece in body:
+            sink.size += len(piece)
+            if sink.size > limit:
+                raise PayloadTooLarge(
+                    f"the body exceeds the limit of {limit} bytes (WINNOW_MAX_UPLOAD_BYTES)"
+                )
+            batch += piece
+            if len(batch) >= _BATCH:
+                await anyio.to_thread.run_sync(sink.absorb, bytes(batch))
+                batch.clear()
+        if batch:
+            await anyio.to_thread.run_sync(sink.absorb, bytes(batch))
+        scan = sink.finish()
+        sha = sink.hasher.hexdigest()
+        if req.client_sha256 is not None and req.client_sha256 != sha:
+            raise ChecksumMismatch(
+                f"{SHA256_HEADER} is {req.client_sha256} but the body hashes to {sha}; "
+                "nothing was stored",
+                detail={"expected": req.client_sha256, "actual": sha},
+            )
+        meta = merge(scan.episode, req.overrides)
+        return await anyio.to_thread.run_sync(_store, rt, sink, scan, meta, sha, req)
+    finally:
+        sink.staged.abort()  # a no-op once committed
+
+
+def _replay(rt: Runtime, req: UploadRequest, sha: str) -> Episode | None:
+    assert req.idempotency_key is not None
+    with transaction(rt.factory) as s:
+        record = repository.idempotency_record(s, req.api_key_id, req.idempotency_key)
+        if record is None:
+            return None
+        if record.sha256 != sha:
+            raise _reused(req.idempotency_key, record.sha256, sha)
+        return s.get(Episode, record.episode_id)
+
+
+def _reused(key: str, earlier: str, now: str) -> IdempotencyKeyReused:
+    return IdempotencyKeyReused(
+        f"Idempotency-Key {key!r} was used for different bytes",
+        detail={"earlier_sha256": earlier, "this_sha256": now},
+    )
+
+
+def _store(
+    rt: Runtime, sink: _Sink, scan: ScanResult, meta: EpisodeMeta, sha: str, req: UploadRequest
+) -> UploadResult:
+    with transaction(rt.factory) as s:
+        if req.idempotency_key:
+            record = repository.idempotency_record(s, req.api_key_id, req.idempotency_key)
+            if record is not None:
+                if record.sha256 != sha:
+                    raise _reused(req.idempotency_key, record.sha256, sha)
+                existing = s.get(Episode, record.episode_id)
+                if existing is not None:
+                    return UploadResult(existing, created=False)
+        existing = repository.by_sha(s, sha)
+        if existing is not None:
+            _remember_key(s, req, sha, existing.id)
+            return UploadResult(existing, created=False)
+    if not rt.blobs.exists(sha):
+        sink.staged.commit(sha)
+    try:
+        with transaction(rt.factory) as s:
+            extra = dict(meta.extra)
+            if scan.profile:
+                extra["mcap_profile"] = scan.profile
+            if scan.library:
+                extra["mcap_library"] = scan.library
+            episode = Episode(
+                id=new_episode_id(),
+                sha256=sha,
+                size_bytes=sink.size,
+                dataset=meta.dataset,
+                task=meta.task,
+                embodiment=meta.embodiment,
+                success=meta.success,
+                robot_id=meta.robot_id,
+                operator=meta.operator,
+                extra=extra,
+                status="queued",
+                uploaded_by=req.api_key_id,
+            )
+            s.add(episode)
+            s.flush()
+            queue.enqueue(s, episode.id, max_attempts=rt.settings.max_attempts)
+            _remember_key(s, req, sha, episode.id)
+        return UploadResult(episode, created=True)
+    except IntegrityError:
+        # Two uploads of the same bytes raced; the other one won. Answer with its episode.
+        with transaction(rt.factory) as s:
+            existing = repository.by_sha(s, sha)
+            if existing is None:
+                raise
+            if req.idempotency_key:
+                record = repository.idempotency_record(s, req.api_key_id, req.idempotency_key)
+                if record is not None and record.sha256 != sha:
+                    raise _reused(req.idempotency_key, record.sha256, sha) from None
+            return UploadResult(existing, created=False)
+
+
+def _remember_key(s: Session, req: UploadRequest, sha: str, episode_id: str) -> None:
+    if req.idempotency_key and repository.idempotency_record(
+        s, req.api_key_id, req.idempotency_key
+    ) is None:
+        s.add(
+            IdempotencyRecord(
+                api_key_id=req.api_key_id, key=req.idempotency_key, sha256=sha, episode_id=episode_id
+            )
+        )

@@ -1,0 +1,157 @@
+"""Queue operations. Every state change is one guarded UPDATE, so two workers cannot both win.
+
+A job is `queued` -> `running` (leased by one worker) -> `done` | `failed`, or back to `queued`
+with a backoff after a transient error. A worker that dies stops renewing its lease; once the
+lease expires the job can be claimed again, until `max_attempts` claims have been spent, after
+which the reaper fails it and the episode shows why.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+from dataclasses import dataclass
+
+from sqlalchemy import and_, func, or_, select, update
+from sqlalchemy.orm import Session
+
+from service.db.models import Episode, Job
+from service.db.types import utcnow
+
+
+@dataclass(frozen=True)
+class Claimed:
+    id: int
+    episode_id: str
+    attempts: int
+    max_attempts: int
+
+
+def enqueue(session: Session, episode_id: str, *, max_attempts: int, kind: str = "score") -> Job:
+    job = Job(episode_id=episode_id, kind=kind, state="queued", max_attempts=max_attempts)
+    session.add(job)
+    return job
+
+
+def claim(session: Session, worker: str, lease_s: float) -> Claimed | None:
+    now = utcnow()
+    claimable = or_(
+        and_(Job.state == "queued", Job.run_after <= now),
+        and_(Job.state == "running", Job.lease_expires_at < now, Job.attempts < Job.max_attempts),
+    )
+    pick = select(Job.id).where(claimable).order_by(Job.id).limit(1)
+    if session.get_bind().dialect.name == "postgresql":
+        pick = pick.with_for_update(skip_locked=True)
+    row = session.execute(
+        update(Job)
+        .where(Job.id == pick.scalar_subquery())
+        .values(
+            state="running",
+            worker=worker,
+            attempts=Job.attempts + 1,
+            lease_expires_at=now + dt.timedelta(seconds=lease_s),
+            started_at=now,
+        )
+        .returning(Job.id, Job.episode_id, Job.attempts, Job.max_attempts)
+    ).one_or_none()
+    if row is None:
+        return None
+    session.execute(update(Episode).where(Episode.id == row.episode_id).values(status="scoring"))
+    return Claimed(row.id, row.episode_id, row.attempts, row.max_attempts)
+
+
+def renew(session: Session, job_id: int, worker: str, lease_s: float) -> bool:
+    """Extend our lease; False means it was lost (expired and taken, or finished elsewhere)."""
+    result = session.execute(
+        update(Job)
+        .where(Job.id == job_id, Job.state == "running", Job.worker == worker)
+        .values(lease_expires_at=utcnow() + dt.timedelta(seconds=lease_s))
+    )
+    return bool(result.rowcount)  # type: ignore[attr-defined]
+
+
+def _finish(session: Session, job_id: int, worker: str, **values: object) -> bool:
+    now = utcnow()
+    # Duration in Python rather than SQL: date arithmetic differs between SQLite and PostgreSQL.
+    job = session.get(Job, job_id)
+    duration = (now - job.started_at).total_seconds() if job and job.started_at else None
+    result = session.execute(
+        update(Job)
+        .where(Job.id == job_id, Job.state == "running", Job.worker == worker)
+        .values(finished_at=now, duration_s=duration, lease_expires_at=None, **values)
+    )
+    return bool(result.rowcount)  # type: ignore[attr-defined]
+
+
+def complete(session: Session, job_id: int, worker: str) -> bool:
+    return _finish(session, job_id, worker, state="done", last_error=None)
+
+
+def fail(
+    session: Session, claimed: Claimed, worker: str, error: str, *, permanent: bool
+) -> bool:
+    """Retry with backoff while attempts remain (unless permanent); else fail the episode."""
+    if not permanent and claimed.attempts < claimed.max_attempts:
+        backoff = dt.timedelta(seconds=min(300.0, 2.0 ** claimed.attempts))
+        result = session.execute(
+            update(Job)
+            .where(Job.id == claimed.id, Job.state == "running", Job.worker == worker)
+            .values(
+                state="queued",
+                last_error=error,
+                run_after=utcnow() + backoff,
+                lease_expires_at=None,
+                worker=None,
+            )
+        )
+        if result.rowcount:  # type: ignore[attr-defined]
+            session.execute(
+                update(Episode).where(Episode.id == claimed.episode_id).values(status="queued")
+            )
+        return bool(result.rowcount)  # type: ignore[attr-defined]
+    if not _finish(session, claimed.id, worker, state="failed", last_error=error):
+        return False
+    session.execute(
+        update(Episode)
+        .where(Episode.id == claimed.episode_id)
+        .values(status="failed", error=error)
+    )
+    return True
+
+
+def reap(session: Session) -> int:
+    """Fail jobs whose lease expired with no attempts left; returns how many."""
+    now = utcnow()
+    dead = session.execute(
+        select(Job.id, Job.episode_id, Job.attempts).where(
+            Job.state == "running", Job.lease_expires_at < now, Job.attempts >= Job.max_attempts
+        )
+    ).all()
+    for job_id, episode_id, attempts in dead:
+        error = (
+            f"scoring did not finish in {attempts} attempts: the worker's lease expired each "
+            "time (the worker was killed or hung)"
+        )
+        result = session.execute(
+            update(Job)
+            .where(Job.id == job_id, Job.state == "running", Job.lease_expires_at < now)
+            .values(state="failed", last_error=error, finished_at=now, lease_expires_at=None)
+        )
+        if result.rowcount:  # type: ignore[attr-defined]
+            session.execute(
+                update(Episode).where(Episode.id == episode_id).values(status="failed", error=error)
+            )
+    return len(dead)
+
+
+def counts_by_state(session: Session) -> dict[str, int]:
+    rows = session.execute(select(Job.state, func.count()).group_by(Job.state)).all()
+    return {state: int(n) for state, n in rows}
+
+
+def pending(session: Session) -> int:
+    return int(
+        session.scalar(
+            select(func.count()).where(Job.state.in_(("queued", "running"))).select_from(Job)
+        )
+        or 0
+    )

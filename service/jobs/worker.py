@@ -1,0 +1,139 @@
+"""A quality worker: claim a job, decode the episode, run the scorers, store the metrics.
+
+Workers are separate processes (`winnow worker`); `winnow serve` supervises N of them. While a
+job runs, a heartbeat thread renews the lease every third of its length, so only a worker that
+died or hung lets its lease expire.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import socket
+import threading
+import traceback
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+from sqlalchemy.orm import Session, sessionmaker
+
+from service.config import Settings
+from service.datasets.repository import mapping_for
+from service.db.engine import transaction
+from service.db.models import Episode
+from service.episodes.repository import store_metrics
+from service.jobs import queue
+from service.mcapio.decode import DecodeError, decode_episode
+from service.mcapio.reader import Limits
+from service.scoring.registry import Scorer
+from service.storage.blobs import BlobStore
+
+log = logging.getLogger("winnow.worker")
+
+
+@dataclass
+class Outcome:
+    job_id: int
+    episode_id: str
+    ok: bool
+    error: str | None = None
+
+
+class _Heartbeat:
+    def __init__(self, factory: sessionmaker[Session], job_id: int, worker: str, lease_s: float):
+        self._stop = threading.Event()
+        self.lost = False
+        self._args = (factory, job_id, worker, lease_s)
+        self._thread = threading.Thread(target=self._run, name=f"lease-{job_id}", daemon=True)
+
+    def __enter__(self) -> _Heartbeat:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *_: object) -> None:
+        self._stop.set()
+        self._thread.join()
+
+    def _run(self) -> None:
+        factory, job_id, worker, lease_s = self._args
+        while not self._stop.wait(lease_s / 3):
+            try:
+                with transaction(factory) as s:
+                    if not queue.renew(s, job_id, worker, lease_s):
+                        self.lost = True
+                        log.warning("job %s: lease lost; its result will be discarded", job_id)
+                        return
+            except Exception:  # a transient DB error: try again next beat
+                log.exception("job %s: lease renewal failed", job_id)
+
+
+class Worker:
+    def __init__(
+        self,
+        settings: Settings,
+        factory: sessionmaker[Session],
+        blobs: BlobStore,
+        scorers: Sequence[Scorer],
+        name: str | None = None,
+    ) -> None:
+        self.settings = settings
+        self.factory = factory
+        self.blobs = blobs
+        self.scorers = list(scorers)
+        self.name = name or f"{socket.gethostname()}:{os.getpid()}"
+        self.limits = Limits(settings.max_chunk_bytes, settings.max_record_bytes)
+
+    def run_once(self) -> Outcome | None:
+        """Claim and process one job; None when nothing is claimable."""
+        with transaction(self.factory) as s:
+            queue.reap(s)
+            claimed = queue.claim(s, self.name, self.settings.lease_seconds)
+        if claimed is None:
+            return None
+        with _Heartbeat(self.factory, claimed.id, self.name, self.settings.lease_seconds):
+            return self._process(claimed)
+
+    def run(self, *, until_empty: bool = False, stop: threading.Event | None = None) -> int:
+        """Loop over jobs; with `until_empty`, return once none is claimable. Returns jobs run."""
+        stop = stop or threading.Event()
+        done = 0
+        while not stop.is_set():
+            if self.run_once() is not None:
+                done += 1
+                continue
+            if until_empty:
+                break
+            stop.wait(self.settings.poll_seconds)
+        return done
+
+    def _process(self, claimed: queue.Claimed) -> Outcome:
+        try:
+            with transaction(self.factory) as s:
+                episode = s.get(Episode, claimed.episode_id)
+                if episode is None:
+                    raise LookupError(f"episode {claimed.episode_id} vanished")
+                sha, mapping = episode.sha256, mapping_for(s, episode.dataset)
+            with self.blobs.local_file(sha) as path:
+                decoded = decode_episode(path, mapping, self.limits)
+            results = [(scorer, scorer.score(decoded)) for scorer in self.scorers]
+        except DecodeError as exc:
+            # The file itself is bad: retrying cannot help.
+            return self._failed(claimed, str(exc), permanent=True)
+        except Exception as exc:
+            log.error("job %s failed:\n%s", claimed.id, traceback.format_exc())
+            return self._failed(claimed, f"{type(exc).__name__}: {exc}", permanent=False)
+        with transaction(self.factory) as s:
+            won = queue.complete(s, claimed.id, self.name)
+            if won:
+                for scorer, metrics in results:
+                    store_metrics(s, claimed.episode_id, scorer.name, scorer.version, metrics)
+        if not won:
+            # Our lease expired and another worker took the job: its result stands, not ours.
+            log.warning("job %s: finished after losing the lease; result dropped", claimed.id)
+            return Outcome(claimed.id, claimed.episode_id, ok=False, error="lease lost")
+        return Outcome(claimed.id, claimed.episode_id, ok=True)
+
+    def _failed(self, claimed: queue.Claimed, error: str, *, permanent: bool) -> Outcome:
+        with transaction(self.factory) as s:
+            queue.fail(s, claimed, self.name, error, permanent=permanent)
+        return Outcome(claimed.id, claimed.episode_id, ok=False, error=error)

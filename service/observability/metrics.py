@@ -1,0 +1,81 @@
+"""Prometheus metrics, one registry per app (no global state, so tests can build many apps).
+
+Upload counters live in the API process. Job and scoring figures are read from the database at
+scrape time: workers are other processes, possibly on other machines, and the database is the
+one place that sees all of them.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+
+from prometheus_client import CollectorRegistry, Counter, generate_latest
+from prometheus_client.core import GaugeMetricFamily, HistogramMetricFamily, Metric
+from prometheus_client.registry import Collector
+from sqlalchemy import case, func, select
+from sqlalchemy.orm import Session, sessionmaker
+
+from service.db.models import Episode, Job
+
+SCORING_BUCKETS = (0.05, 0.1, 0.25, 0.5, 1.0, 2.5, 5.0, 10.0, 30.0, 60.0, 300.0)
+JOB_STATES = ("queued", "running", "done", "failed")
+EPISODE_STATUSES = ("queued", "scoring", "scored", "failed")
+
+
+class _DatabaseCollector(Collector):
+    def __init__(self, factory: sessionmaker[Session]) -> None:
+        self._factory = factory
+
+    def collect(self) -> Iterator[Metric]:
+        with self._factory() as s:
+            jobs = dict(s.execute(select(Job.state, func.count()).group_by(Job.state)).tuples())
+            episodes = dict(
+                s.execute(select(Episode.status, func.count()).group_by(Episode.status)).tuples()
+            )
+            stored = s.scalar(select(func.coalesce(func.sum(Episode.size_bytes), 0)))
+            done = Job.state == "done"
+            cols = [func.sum(case((done & (Job.duration_s <= b), 1), else_=0)) for b in SCORING_BUCKETS]
+            row = s.execute(
+                select(
+                    func.sum(case((done, 1), else_=0)),
+                    func.coalesce(func.sum(case((done, Job.duration_s), else_=0.0)), 0.0),
+                    *cols,
+                )
+            ).one()
+        g = GaugeMetricFamily("winnow_jobs", "Jobs in the queue by state.", labels=["state"])
+        for state in sorted(set(JOB_STATES) | set(jobs)):
+            g.add_metric([state], float(jobs.get(state, 0)))
+        yield g
+        e = GaugeMetricFamily("winnow_episodes", "Episodes by status.", labels=["status"])
+        for status in sorted(set(EPISODE_STATUSES) | set(episodes)):
+            e.add_metric([status], float(episodes.get(status, 0)))
+        yield e
+        yield GaugeMetricFamily(
+            "winnow_stored_bytes", "Bytes of episode MCAP stored.", value=float(stored or 0)
+        )
+        count, total = int(row[0] or 0), float(row[1] or 0.0)
+        buckets = [(str(b), float(row[2 + i] or 0)) for i, b in enumerate(SCORING_BUCKETS)]
+        buckets.append(("+Inf", float(count)))
+        h = HistogramMetricFamily(
+            "winnow_scoring_duration_seconds", "Time from claim to finish of completed jobs."
+        )
+        h.add_metric([], buckets, total)
+        yield h
+
+
+class ApiMetrics:
+    def __init__(self, factory: sessionmaker[Session]) -> None:
+        self.registry = CollectorRegistry()
+        self.uploads = Counter(
+            "winnow_uploads",
+            "Upload requests by result (accepted, duplicate, rejected).",
+            ["result"],
+            registry=self.registry,
+        )
+        self.upload_bytes = Counter(
+            "winnow_upload_bytes", "Bytes received in upload bodies.", registry=self.registry
+        )
+        self.registry.register(_DatabaseCollector(factory))
+
+    def render(self) -> bytes:
+        return generate_latest(self.registry)

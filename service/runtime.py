@@ -1,0 +1,29 @@
+"""The process-wide resources a running service holds, built once from Settings and passed on."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from sqlalchemy import Engine
+from sqlalchemy.orm import Session, sessionmaker
+
+from service.config import Settings
+from service.db.engine import make_engine, make_sessionmaker
+from service.storage.blobs import BlobStore, open_blob_store
+
+
+@dataclass
+class Runtime:
+    settings: Settings
+    engine: Engine
+    factory: sessionmaker[Session]
+    blobs: BlobStore
+
+    @classmethod
+    def open(cls, settings: Settings) -> Runtime:
+        engine = make_engine(settings.resolved_database_url)
+        blobs = open_blob_store(settings.resolved_blob_url, tmp_dir=settings.data_dir / "tmp")
+        return cls(settings, engine, make_sessionmaker(engine), blobs)
+
+    def close(self) -> None:
+        self.engine.dispose()
