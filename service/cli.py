@@ -154,11 +154,11 @@ def cmd_keys(args: argparse.Namespace) -> int:
                     state = f"revoked {k.revoked_at:%Y-%m-%d}" if k.revoked_at else "active"
                     print(f"{k.id}  {k.role:8}  {state:18}  {k.name}")
             else:
-                row = repository.revoke(s, args.key_id)
-                if row is None:
+                revoked = repository.revoke(s, args.key_id)
+                if revoked is None:
                     print(f"no key {args.key_id}", file=sys.stderr)
                     return 1
-                print(f"revoked {row.id}")
+                print(f"revoked {revoked.id}")
     finally:
         rt.close()
     return 0
@@ -183,7 +183,9 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="winnow", description="Streaming data curation for robot learning.")
+    p = argparse.ArgumentParser(
+        prog="winnow", description="Streaming data curation for robot learning."
+    )
     p.add_argument("--data-dir", type=Path, help=f"overrides {ENV_PREFIX}DATA_DIR")
     p.add_argument("--database-url", help=f"overrides {ENV_PREFIX}DATABASE_URL")
     sub = p.add_subparsers(dest="cmd", required=True)

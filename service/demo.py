@@ -23,21 +23,34 @@ def demo_files(seed: int = 0) -> list[tuple[str, bytes, str]]:
     """(label, bytes, what should happen) for the demo's uploads."""
     rng = np.random.default_rng(seed)
     camera = ExtraTopic(
-        "/camera/rgb", "sensor_msgs/msg/Image", "ros2msg", b"not a parseable schema {", "cdr",
-        bytes(2048), every=5,
+        "/camera/rgb",
+        "sensor_msgs/msg/Image",
+        "ros2msg",
+        b"not a parseable schema {",
+        "cdr",
+        bytes(2048),
+        every=5,
     )
     files = []
     for i, encoding in enumerate(("json", "ros2", "protobuf", "ros1")):
-        meta = {"dataset": "demo_pick", "task": "pick up the red block", "embodiment": "franka",
-                "success": "true" if i % 2 == 0 else "false", "robot_id": f"arm-{i}"}
-        data = _episode(rng, 120 + 20 * i, encoding=encoding, metadata=meta,
-                        extra_topics=[camera])
+        meta = {
+            "dataset": "demo_pick",
+            "task": "pick up the red block",
+            "embodiment": "franka",
+            "success": "true" if i % 2 == 0 else "false",
+            "robot_id": f"arm-{i}",
+        }
+        data = _episode(rng, 120 + 20 * i, encoding=encoding, metadata=meta, extra_topics=[camera])
         files.append((f"{encoding} episode with a camera topic", data, "accepted, then scored"))
     short = _episode(rng, 3, metadata={"dataset": "demo_pick", "task": "pick"})
     files.append(("3-step episode, unknown success", short, "accepted, scored (length 3)"))
     files.append(("the first file again", files[0][1], "duplicate: same episode returned"))
-    files.append(("truncated file", files[1][1][: len(files[1][1]) // 2], "refused: 400 invalid_mcap"))
-    files.append(("a PNG, not an MCAP", b"\x89PNG\r\n\x1a\n" + bytes(64), "refused: 400 invalid_mcap"))
+    files.append(
+        ("truncated file", files[1][1][: len(files[1][1]) // 2], "refused: 400 invalid_mcap")
+    )
+    files.append(
+        ("a PNG, not an MCAP", b"\x89PNG\r\n\x1a\n" + bytes(64), "refused: 400 invalid_mcap")
+    )
     nodataset = _episode(rng, 50, metadata={"task": "wave"})
     files.append(("no dataset in metadata", nodataset, "refused: 422 unprocessable"))
     return files

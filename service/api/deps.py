@@ -39,7 +39,9 @@ def require(permission: str) -> Callable[..., ApiKey]:
     ) -> ApiKey:
         challenge = {"WWW-Authenticate": "Bearer"}
         if creds is None or not creds.credentials:
-            raise Unauthorized("missing API key: send 'Authorization: Bearer <key>'", headers=challenge)
+            raise Unauthorized(
+                "missing API key: send 'Authorization: Bearer <key>'", headers=challenge
+            )
         with transaction(rt.factory) as s:
             key = repository.authenticate(s, creds.credentials)
         if key is None:

@@ -31,7 +31,9 @@ class KeyOut(BaseModel):
 
     @classmethod
     def of(cls, k: ApiKey) -> KeyOut:
-        return cls(id=k.id, name=k.name, role=k.role, created_at=k.created_at, revoked_at=k.revoked_at)
+        return cls(
+            id=k.id, name=k.name, role=k.role, created_at=k.created_at, revoked_at=k.revoked_at
+        )
 
 
 class NewKeyOut(KeyOut):

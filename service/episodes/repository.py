@@ -36,7 +36,11 @@ def metrics_of(session: Session, episode_ids: Sequence[str]) -> dict[str, list[E
 
 
 def store_metrics(
-    session: Session, episode_id: str, scorer: str, version: str, metrics: Mapping[str, float | None]
+    session: Session,
+    episode_id: str,
+    scorer: str,
+    version: str,
+    metrics: Mapping[str, float | None],
 ) -> None:
     """Replace this scorer's metrics for the episode and mark it scored."""
     session.execute(

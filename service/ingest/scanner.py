@@ -78,7 +78,9 @@ class McapScanner:
             _MAGIC: "inside the leading magic",
             _TRAILER: "inside the closing magic",
         }.get(self._state, "before the Footer record")
-        raise FormatError(f"truncated MCAP: the body ends after {self.result.bytes_seen} bytes, {where}")
+        raise FormatError(
+            f"truncated MCAP: the body ends after {self.result.bytes_seen} bytes, {where}"
+        )
 
     def _advance(self) -> None:
         # Zero-length bodies complete immediately, hence the loop.
@@ -107,7 +109,9 @@ class McapScanner:
         opcode, length = RECORD_PREFIX.unpack(buf)
         at = self.result.bytes_seen - RECORD_PREFIX.size
         if self.result.records == 0 and opcode != OP_HEADER:
-            raise FormatError(f"the first record must be a Header (0x01), found opcode {opcode:#04x}")
+            raise FormatError(
+                f"the first record must be a Header (0x01), found opcode {opcode:#04x}"
+            )
         if opcode == 0:
             raise FormatError(f"invalid opcode 0x00 at offset {at}")
         if opcode == OP_FOOTER and length != FOOTER_LEN:

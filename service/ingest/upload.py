@@ -85,7 +85,8 @@ async def receive(rt: Runtime, body: AsyncIterator[bytes], req: UploadRequest) -
     limit = rt.settings.max_upload_bytes
     if req.content_length is not None and req.content_length > limit:
         raise PayloadTooLarge(
-            f"the body is {req.content_length} bytes; the limit is {limit} (WINNOW_MAX_UPLOAD_BYTES)"
+            f"the body is {req.content_length} bytes; "
+            f"the limit is {limit} (WINNOW_MAX_UPLOAD_BYTES)"
         )
     if req.idempotency_key and req.client_sha256:
         # A retry that names its bytes can be answered without reading them again.
@@ -197,11 +198,15 @@ def _store(
 
 
 def _remember_key(s: Session, req: UploadRequest, sha: str, episode_id: str) -> None:
-    if req.idempotency_key and repository.idempotency_record(
-        s, req.api_key_id, req.idempotency_key
-    ) is None:
+    if (
+        req.idempotency_key
+        and repository.idempotency_record(s, req.api_key_id, req.idempotency_key) is None
+    ):
         s.add(
             IdempotencyRecord(
-                api_key_id=req.api_key_id, key=req.idempotency_key, sha256=sha, episode_id=episode_id
+                api_key_id=req.api_key_id,
+                key=req.idempotency_key,
+                sha256=sha,
+                episode_id=episode_id,
             )
         )

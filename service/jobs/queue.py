@@ -86,12 +86,10 @@ def complete(session: Session, job_id: int, worker: str) -> bool:
     return _finish(session, job_id, worker, state="done", last_error=None)
 
 
-def fail(
-    session: Session, claimed: Claimed, worker: str, error: str, *, permanent: bool
-) -> bool:
+def fail(session: Session, claimed: Claimed, worker: str, error: str, *, permanent: bool) -> bool:
     """Retry with backoff while attempts remain (unless permanent); else fail the episode."""
     if not permanent and claimed.attempts < claimed.max_attempts:
-        backoff = dt.timedelta(seconds=min(300.0, 2.0 ** claimed.attempts))
+        backoff = dt.timedelta(seconds=min(300.0, 2.0**claimed.attempts))
         result = session.execute(
             update(Job)
             .where(Job.id == claimed.id, Job.state == "running", Job.worker == worker)
@@ -111,9 +109,7 @@ def fail(
     if not _finish(session, claimed.id, worker, state="failed", last_error=error):
         return False
     session.execute(
-        update(Episode)
-        .where(Episode.id == claimed.episode_id)
-        .values(status="failed", error=error)
+        update(Episode).where(Episode.id == claimed.episode_id).values(status="failed", error=error)
     )
     return True
 

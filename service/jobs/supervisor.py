@@ -32,7 +32,9 @@ class Supervisor:
         while not self._stop.wait(self.check_every_s):
             for i, proc in enumerate(self.procs):
                 if proc.poll() is not None and not self._stop.is_set():
-                    log.warning("worker pid %d exited with %s; restarting", proc.pid, proc.returncode)
+                    log.warning(
+                        "worker pid %d exited with %s; restarting", proc.pid, proc.returncode
+                    )
                     self.procs[i] = self._spawn()
 
     def stop(self, timeout_s: float = 10.0) -> None:

@@ -44,9 +44,7 @@ def decompress(
     if len(out) > limit:
         raise FormatError(f"chunk decompresses past the limit of {limit} bytes")
     if len(out) != declared_size:
-        raise FormatError(
-            f"chunk decompressed to {len(out)} bytes but declares {declared_size}"
-        )
+        raise FormatError(f"chunk decompressed to {len(out)} bytes but declares {declared_size}")
     if declared_crc != 0 and zlib.crc32(out) != declared_crc:
         raise FormatError("chunk CRC mismatch: the uncompressed records are corrupt")
     return out

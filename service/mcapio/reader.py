@@ -246,8 +246,8 @@ def _read_summary(f: BinaryIO, session: _Session) -> list[_ChunkRef] | None:
         return None
     for ref in refs:
         for cid in ref.channel_ids:
-            channel = session.channels.get(cid)
-            if channel is None or (channel.schema_id and channel.schema_id not in session.schemas):
+            known = session.channels.get(cid)
+            if known is None or (known.schema_id and known.schema_id not in session.schemas):
                 return None  # summary without channel/schema copies: stream instead
         if not ref.channel_ids:
             return None  # written without message indexes: cannot tell what a chunk holds

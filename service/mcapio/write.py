@@ -98,13 +98,16 @@ def write_episode(
                 writer.add_message(cid, t, extra.payload, t, sequence=i)
     if metadata is not None:
         writer.add_metadata("episode", dict(metadata))
-    writer.finish()
+    writer.finish()  # type: ignore[no-untyped-call]
 
 
 def _register(writer: Any, encoding: str, topic: str) -> int:
     if encoding == "json":
         schema = json.dumps(
-            {"type": "object", "properties": {"data": {"type": "array", "items": {"type": "number"}}}}
+            {
+                "type": "object",
+                "properties": {"data": {"type": "array", "items": {"type": "number"}}},
+            }
         ).encode()
         sid = writer.register_schema("winnow.Vector", "jsonschema", schema)
         return int(writer.register_channel(topic, "json", sid))

@@ -34,7 +34,9 @@ class _DatabaseCollector(Collector):
             )
             stored = s.scalar(select(func.coalesce(func.sum(Episode.size_bytes), 0)))
             done = Job.state == "done"
-            cols = [func.sum(case((done & (Job.duration_s <= b), 1), else_=0)) for b in SCORING_BUCKETS]
+            cols = [
+                func.sum(case((done & (Job.duration_s <= b), 1), else_=0)) for b in SCORING_BUCKETS
+            ]
             row = s.execute(
                 select(
                     func.sum(case((done, 1), else_=0)),
