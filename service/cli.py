@@ -105,7 +105,7 @@ def cmd_worker(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     try:
-        worker = Worker(settings, rt.factory, rt.blobs, load_scorers())
+        worker = Worker(settings, rt.factory, rt.blobs, load_scorers(settings.scorers))
         if args.once:
             outcome = worker.run_once()
             print("no job" if outcome is None else f"job {outcome.job_id}: ok={outcome.ok}")

@@ -49,6 +49,11 @@ class Settings(BaseModel):
     )
     max_attempts: int = Field(3, ge=1, description="Scoring attempts before a job is failed.")
     poll_seconds: float = Field(0.5, gt=0, description="Idle worker poll interval.")
+    scorers: str = Field(
+        "",
+        description="Extra scorers, comma-separated `module:attribute`, beside the "
+        "`winnow.scorers` entry points.",
+    )
     bootstrap_admin_key: str | None = Field(
         None, description="When set at start, this admin key is registered (idempotent)."
     )

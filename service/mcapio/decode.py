@@ -103,7 +103,17 @@ class _Collector:
     ) -> None:
         decoder = self.decoders.get(channel.id)
         if decoder is None:
-            decoder = self.decoders[channel.id] = _make_decoder(channel, schema)
+            try:
+                decoder = _make_decoder(channel, schema)
+            except DecodeError:
+                raise
+            except Exception as exc:
+                name = schema.name if schema else "?"
+                raise DecodeError(
+                    f"topic {channel.topic!r}: schema {name!r} cannot be parsed: "
+                    f"{type(exc).__name__}: {exc}"
+                ) from None
+            self.decoders[channel.id] = decoder
         try:
             message = decoder(bytes(payload))
         except Exception as exc:

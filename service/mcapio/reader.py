@@ -170,7 +170,20 @@ def _check_record_size(op: int, length: int, limits: Limits) -> None:
         )
 
 
+def _check_tail(f: BinaryIO) -> None:
+    tail = RECORD_PREFIX.size + FOOTER_LEN + len(MAGIC)
+    size = f.seek(0, 2)
+    if size >= len(MAGIC) + tail:
+        f.seek(size - tail)
+        raw = f.read(tail)
+        op, length = RECORD_PREFIX.unpack_from(raw, 0)
+        if op == OP_FOOTER and length == FOOTER_LEN and raw[-len(MAGIC) :] == MAGIC:
+            return
+    raise FormatError("truncated MCAP: no Footer and closing magic at the end")
+
+
 def read_stream(f: BinaryIO, session: _Session) -> None:
+    _check_tail(f)
     f.seek(0)
     if _read_exact(f, len(MAGIC), "the magic") != MAGIC:
         raise FormatError("not an MCAP file: bad magic")
@@ -212,7 +225,20 @@ class _ChunkRef:
 
 
 def _read_summary(f: BinaryIO, session: _Session) -> list[_ChunkRef] | None:
-    """Chunk references from the summary, or None when the indexed path cannot be trusted."""
+    """Chunk references from the summary, or None when the indexed path cannot be trusted.
+
+    The summary is optional and only an index: when it is missing, inconsistent or damaged,
+    the stream path reads the data section itself and is the judge of whether the file is valid.
+    """
+    try:
+        return _summary_refs(f, session)
+    except (FormatError, struct.error):
+        session.schemas.clear()
+        session.channels.clear()
+        return None
+
+
+def _summary_refs(f: BinaryIO, session: _Session) -> list[_ChunkRef] | None:
     f.seek(0, 2)
     size = f.tell()
     tail = RECORD_PREFIX.size + FOOTER_LEN + len(MAGIC)
@@ -244,7 +270,10 @@ def _read_summary(f: BinaryIO, session: _Session) -> list[_ChunkRef] | None:
             refs.append(_parse_chunk_index(body))
     if not refs:
         return None
+    size = f.seek(0, 2)
     for ref in refs:
+        if ref.offset + ref.length > size:
+            return None
         for cid in ref.channel_ids:
             known = session.channels.get(cid)
             if known is None or (known.schema_id and known.schema_id not in session.schemas):

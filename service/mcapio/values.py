@@ -44,7 +44,11 @@ def _flatten(obj: Any, out: list[float], top: bool) -> None:
         out.append(1.0 if obj else 0.0)
     elif isinstance(obj, int | float):
         out.append(float(obj))
-    elif isinstance(obj, str | bytes | bytearray | memoryview) or obj is None:
+    elif obj is None:
+        # JSON null in a numeric field is a missing value: NaN keeps the vector's width and
+        # lets the NaN check flag it.
+        out.append(float("nan"))
+    elif isinstance(obj, str | bytes | bytearray | memoryview):
         return
     elif _is_sequence(obj):
         for item in obj:

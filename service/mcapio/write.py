@@ -128,8 +128,8 @@ def _register(writer: Any, encoding: str, topic: str) -> int:
 def _payload(encoding: str, row: npt.NDArray[np.float64], proto: Any) -> bytes:
     values = [float(v) for v in row]
     if encoding == "json":
-        # json cannot carry NaN/Inf portably; the JSON encoding writes them as null.
-        return json.dumps({"data": [v if np.isfinite(v) else None for v in values]}).encode()
+        # Written the way Python loggers write them (NaN, Infinity); null decodes as NaN too.
+        return json.dumps({"data": values}).encode()
     if encoding == "ros2":
         # CDR, little endian: 4-byte encapsulation header, u32 length, aligned f64s.
         head = b"\x00\x01\x00\x00" + struct.pack("<I", len(values))

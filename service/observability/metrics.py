@@ -28,10 +28,11 @@ class _DatabaseCollector(Collector):
 
     def collect(self) -> Iterator[Metric]:
         with self._factory() as s:
-            jobs = dict(s.execute(select(Job.state, func.count()).group_by(Job.state)).tuples())
-            episodes = dict(
-                s.execute(select(Episode.status, func.count()).group_by(Episode.status)).tuples()
-            )
+            jobs = {k: n for k, n in s.execute(select(Job.state, func.count()).group_by(Job.state))}
+            episodes = {
+                k: n
+                for k, n in s.execute(select(Episode.status, func.count()).group_by(Episode.status))
+            }
             stored = s.scalar(select(func.coalesce(func.sum(Episode.size_bytes), 0)))
             done = Job.state == "done"
             cols = [

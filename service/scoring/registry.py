@@ -6,6 +6,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
+from importlib import import_module
 from importlib.metadata import entry_points
 
 from service.mcapio.decode import DecodedEpisode
@@ -28,13 +29,24 @@ def builtin_scorers() -> list[Scorer]:
     return [BASIC]
 
 
-def load_scorers() -> list[Scorer]:
+def _import(ref: str) -> object:
+    module, _, attr = ref.partition(":")
+    if not module or not attr:
+        raise ValueError(f"scorer reference {ref!r} is not `module:attribute`")
+    return getattr(import_module(module), attr)
+
+
+def load_scorers(extra: str = "") -> list[Scorer]:
+    """Built-ins, then entry-point scorers, then `extra` (WINNOW_SCORERS) references."""
     scorers = builtin_scorers()
+    found: list[tuple[str, object]] = [
+        (f"entry point {ep.name!r}", ep.load()) for ep in entry_points(group=ENTRY_POINT_GROUP)
+    ]
+    found += [(ref, _import(ref)) for ref in (r.strip() for r in extra.split(",")) if ref]
     seen = {s.name for s in scorers}
-    for ep in entry_points(group=ENTRY_POINT_GROUP):
-        scorer = ep.load()
+    for origin, scorer in found:
         if not isinstance(scorer, Scorer):
-            raise TypeError(f"entry point {ep.name!r} in {ENTRY_POINT_GROUP} is not a Scorer")
+            raise TypeError(f"{origin} is not a winnow Scorer")
         if scorer.name in seen:
             raise ValueError(f"two scorers are named {scorer.name!r}")
         seen.add(scorer.name)

@@ -1,0 +1,95 @@
+"""Shared fixtures: a temp data dir with SQLite, the real app under uvicorn, keys, a worker."""
+
+from __future__ import annotations
+
+import socket
+import threading
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import httpx
+import pytest
+import uvicorn
+
+from service.app import create_app, prepare
+from service.auth import repository as keys_repo
+from service.config import Settings
+from service.db.engine import transaction
+from service.jobs.worker import Worker
+from service.runtime import Runtime
+from service.scoring.registry import load_scorers
+
+ADMIN_KEY = "test-admin-key-0123456789abcdef"
+DEADLINE_S = 30.0
+
+
+@pytest.fixture
+def settings(tmp_path: Path) -> Settings:
+    return Settings(data_dir=tmp_path / "data", workers=0, bootstrap_admin_key=ADMIN_KEY)
+
+
+@pytest.fixture
+def runtime(settings: Settings) -> Iterator[Runtime]:
+    rt = Runtime.open(settings)
+    prepare(rt)
+    yield rt
+    rt.close()
+
+
+@dataclass
+class Live:
+    url: str
+    runtime: Runtime
+    settings: Settings
+
+    def client(self, key: str | None = ADMIN_KEY) -> httpx.Client:
+        headers = {"Authorization": f"Bearer {key}"} if key else {}
+        return httpx.Client(base_url=self.url, headers=headers, timeout=30)
+
+    def key(self, role: str) -> str:
+        with transaction(self.runtime.factory) as s:
+            _, token = keys_repo.create(s, role, f"test {role}")
+        return token
+
+    def drain(self) -> int:
+        """Run a worker in this process until no job is claimable."""
+        worker = Worker(self.settings, self.runtime.factory, self.runtime.blobs, load_scorers())
+        return worker.run(until_empty=True)
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port: int = s.getsockname()[1]
+        return port
+
+
+@pytest.fixture
+def live(settings: Settings, runtime: Runtime) -> Iterator[Live]:
+    port = _free_port()
+    config = uvicorn.Config(
+        create_app(settings, runtime=runtime),
+        host="127.0.0.1",
+        port=port,
+        log_level="warning",
+        lifespan="on",
+    )
+    server = uvicorn.Server(config)
+    thread = threading.Thread(target=server.run, daemon=True)
+    thread.start()
+    deadline = time.monotonic() + DEADLINE_S
+    while not server.started:
+        if not thread.is_alive() or time.monotonic() > deadline:
+            raise RuntimeError("uvicorn did not start")
+        time.sleep(0.01)
+    yield Live(f"http://127.0.0.1:{port}", runtime, settings)
+    server.should_exit = True
+    thread.join(DEADLINE_S)
+
+
+@pytest.fixture
+def api(live: Live) -> Iterator[httpx.Client]:
+    with live.client() as c:
+        yield c
