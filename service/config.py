@@ -22,7 +22,9 @@ class Settings(BaseModel):
     database_url: str = Field(
         "", description="SQLAlchemy URL; default `sqlite:///<data_dir>/winnow.db`."
     )
-    blob_url: str = Field("", description="Blob store; default `file://<data_dir>/blobs`.")
+    blob_url: str = Field(
+        "", description="Blob store URL, `file:///abs/path`; default `file://<data_dir>/blobs`."
+    )
     host: str = Field("127.0.0.1", description="Address the API binds to.")
     port: int = Field(8000, ge=0, le=65535, description="Port the API binds to.")
     workers: int = Field(

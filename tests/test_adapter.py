@@ -94,7 +94,9 @@ def test_field_selector_picks_one_field(tmp_path: Path) -> None:
     decoded = decode_episode(_file(tmp_path, data), mapping, LIMITS)
     assert decoded.streams["action"].values.shape == (10, 7)
     with pytest.raises(DecodeError, match="no field 'position'"):
-        decode_episode(_file(tmp_path, data), {"action": TopicMapping("/action", "position")}, LIMITS)
+        decode_episode(
+            _file(tmp_path, data), {"action": TopicMapping("/action", "position")}, LIMITS
+        )
 
 
 def test_missing_topic_is_reported_not_fatal(tmp_path: Path) -> None:
@@ -140,7 +142,9 @@ def test_chunk_that_inflates_past_the_limit_is_refused(tmp_path: Path) -> None:
         return _chunk(lying, "zstd", payload)
 
     with pytest.raises(DecodeError, match="limit"):
-        decode_episode(_file(tmp_path, _rewrite_first_chunk(data, bomb)), DEFAULT, Limits(1 << 20, 64 << 20))
+        decode_episode(
+            _file(tmp_path, _rewrite_first_chunk(data, bomb)), DEFAULT, Limits(1 << 20, 64 << 20)
+        )
 
 
 def test_unknown_compression_and_bad_crc_are_refused(tmp_path: Path) -> None:

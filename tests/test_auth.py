@@ -23,7 +23,9 @@ ENDPOINTS = [
 
 
 @pytest.mark.parametrize(("method", "path", "permission"), ENDPOINTS)
-def test_missing_invalid_and_wrong_role(live: Live, method: str, path: str, permission: str) -> None:
+def test_missing_invalid_and_wrong_role(
+    live: Live, method: str, path: str, permission: str
+) -> None:
     body = episode_bytes(5) if path == "/episodes" and method == "POST" else None
     with live.client(None) as anon:
         r = anon.request(method, path, content=body)

@@ -40,8 +40,12 @@ def test_get_unknown_episode_is_a_json_404(api: httpx.Client) -> None:
 
 def test_listing_filters_and_keyset_pagination(live: Live, api: httpx.Client) -> None:
     ids = [
-        _upload(api, episode_bytes(5 + i, seed=i), dataset="a" if i % 2 else "b",
-                success="true" if i % 3 == 0 else "false")
+        _upload(
+            api,
+            episode_bytes(5 + i, seed=i),
+            dataset="a" if i % 2 else "b",
+            success="true" if i % 3 == 0 else "false",
+        )
         for i in range(7)
     ]
     seen: list[str] = []
@@ -67,7 +71,9 @@ def test_listing_filters_and_keyset_pagination(live: Live, api: httpx.Client) ->
 
 def test_dataset_topic_mapping_drives_scoring(live: Live, api: httpx.Client) -> None:
     assert api.get("/datasets/arms/config").json()["action_topic"] == "/action"
-    r = api.put("/datasets/arms/config", json={"action_topic": "/joint_commands", "action_field": "data"})
+    r = api.put(
+        "/datasets/arms/config", json={"action_topic": "/joint_commands", "action_field": "data"}
+    )
     assert r.status_code == 200 and r.json()["action_topic"] == "/joint_commands"
     eid = _upload(api, episode_bytes(12, action_topic="/joint_commands"), dataset="arms")
     live.drain()
@@ -78,7 +84,10 @@ def test_dataset_topic_mapping_drives_scoring(live: Live, api: httpx.Client) -> 
 def test_health_and_metrics(live: Live, api: httpx.Client) -> None:
     anonymous = live.client(None)
     health = anonymous.get("/health")
-    assert health.status_code == 200 and health.json()["checks"] == {"database": "ok", "blobs": "ok"}
+    assert health.status_code == 200 and health.json()["checks"] == {
+        "database": "ok",
+        "blobs": "ok",
+    }
     data = episode_bytes(20)
     _upload(api, data)
     api.post("/episodes", content=data, headers=OCTET)

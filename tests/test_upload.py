@@ -28,8 +28,14 @@ def _counts(live: Live) -> tuple[int, int]:
 def test_upload_is_accepted_claimed_and_scored(live: Live, api: httpx.Client) -> None:
     data = episode_bytes(
         50,
-        metadata={"dataset": "pick", "task": "pick up the cup", "embodiment": "franka",
-                  "success": "true", "robot_id": "arm-1", "site": "lab-2"},
+        metadata={
+            "dataset": "pick",
+            "task": "pick up the cup",
+            "embodiment": "franka",
+            "success": "true",
+            "robot_id": "arm-1",
+            "site": "lab-2",
+        },
         encoding="ros2",
     )
     r = api.post("/episodes", content=data, headers=OCTET)
@@ -37,7 +43,10 @@ def test_upload_is_accepted_claimed_and_scored(live: Live, api: httpx.Client) ->
     body = r.json()
     assert body["status"] == "queued" and body["duplicate"] is False
     assert body["sha256"] == hashlib.sha256(data).hexdigest()
-    assert body["links"] == {"self": f"/episodes/{body['id']}", "mcap": f"/episodes/{body['id']}/mcap"}
+    assert body["links"] == {
+        "self": f"/episodes/{body['id']}",
+        "mcap": f"/episodes/{body['id']}/mcap",
+    }
     assert r.headers["location"] == f"/episodes/{body['id']}"
     assert body["success"] is True and body["embodiment"] == "franka"
     assert body["extra"]["site"] == "lab-2" and body["extra"]["mcap_profile"] == "ros2"
@@ -82,16 +91,15 @@ def test_idempotency_key(live: Live, api: httpx.Client) -> None:
 
 def test_checksum_mismatch_stores_nothing(live: Live, api: httpx.Client) -> None:
     data = episode_bytes(10)
-    r = api.post(
-        "/episodes", content=data, headers={"X-Content-SHA256": "0" * 64, **OCTET}
-    )
+    r = api.post("/episodes", content=data, headers={"X-Content-SHA256": "0" * 64, **OCTET})
     assert r.status_code == 400
     err = r.json()["error"]
     assert err["code"] == "checksum_mismatch"
     assert err["detail"]["actual"] == hashlib.sha256(data).hexdigest()
     assert _counts(live) == (0, 0) and _blob_files(live) == []
     good = api.post(
-        "/episodes", content=data,
+        "/episodes",
+        content=data,
         headers={"X-Content-SHA256": hashlib.sha256(data).hexdigest().upper(), **OCTET},
     )
     assert good.status_code == 202
@@ -140,11 +148,17 @@ def test_metadata_rules(live: Live, api: httpx.Client) -> None:
     r = api.post("/episodes", content=no_dataset, headers=OCTET)
     assert r.status_code == 422 and "dataset is required" in r.json()["error"]["message"]
     r = api.post(
-        "/episodes", content=no_dataset, headers=OCTET,
+        "/episodes",
+        content=no_dataset,
+        headers=OCTET,
         params={"dataset": "waves", "success": "false", "robot_id": "r9"},
     )
     assert r.status_code == 202
-    assert (r.json()["dataset"], r.json()["success"], r.json()["robot_id"]) == ("waves", False, "r9")
+    assert (r.json()["dataset"], r.json()["success"], r.json()["robot_id"]) == (
+        "waves",
+        False,
+        "r9",
+    )
     r = api.post("/episodes", content=episode_bytes(6), headers=OCTET, params={"success": "maybe"})
     assert r.status_code == 422 and "success" in r.json()["error"]["message"]
     unknown = api.post("/episodes", content=episode_bytes(7), headers=OCTET).json()

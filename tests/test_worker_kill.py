@@ -28,7 +28,9 @@ def _poll(condition: object, what: str) -> None:
 
 def test_killed_worker_loses_nothing(live: Live, api: httpx.Client, tmp_path: Path) -> None:
     live.runtime.settings = live.settings = live.settings.model_copy(update={"lease_seconds": 1.0})
-    r = api.post("/episodes", content=episode_bytes(30), headers={"Content-Type": "application/octet-stream"})
+    r = api.post(
+        "/episodes", content=episode_bytes(30), headers={"Content-Type": "application/octet-stream"}
+    )
     episode_id = r.json()["id"]
     marker = tmp_path / "started"
     env = {

@@ -1,0 +1,57 @@
+#!/usr/bin/env bash
+# The two Quickstart commands:
+#   ./dev.sh serve   set up .venv (pinned), migrate the SQLite db in ./data, run API + workers
+#   ./dev.sh test    set up .venv, then lint, type-check and run the whole test suite
+set -euo pipefail
+cd "$(dirname "$0")"
+
+VENV=.venv
+PY=${PYTHON:-python3.11}
+command -v "$PY" >/dev/null 2>&1 || PY=python3
+
+setup() {
+    if [ ! -x "$VENV/bin/python" ]; then
+        if ! "$PY" -m venv "$VENV" 2>/dev/null; then
+            # Debian splits venv out of the interpreter package.
+            if command -v apt-get >/dev/null && [ "$(id -u)" = 0 ]; then
+                apt-get install -y -qq python3-venv >/dev/null
+                rm -rf "$VENV"
+                "$PY" -m venv "$VENV"
+            else
+                echo "error: '$PY -m venv' failed; install python3-venv" >&2
+                exit 1
+            fi
+        fi
+    fi
+    # Reinstall only when the pins or the package definitions change.
+    local stamp="$VENV/.winnow-installed"
+    local want
+    want=$(cat constraints.txt pyproject.toml clients/pyproject.toml | sha256sum | cut -d' ' -f1)
+    if [ "$(cat "$stamp" 2>/dev/null)" != "$want" ]; then
+        "$VENV/bin/python" -m pip install -q --disable-pip-version-check -U pip
+        "$VENV/bin/python" -m pip install -q --disable-pip-version-check \
+            -c constraints.txt -e '.[dev]' -e ./clients
+        echo "$want" > "$stamp"
+    fi
+}
+
+case "${1:-}" in
+    serve)
+        shift
+        setup
+        "$VENV/bin/winnow" migrate
+        exec "$VENV/bin/winnow" serve "$@"
+        ;;
+    test)
+        shift
+        setup
+        "$VENV/bin/ruff" check .
+        "$VENV/bin/ruff" format --check .
+        "$VENV/bin/mypy" service clients/winnow_client
+        exec "$VENV/bin/pytest" "$@"
+        ;;
+    *)
+        echo "usage: ./dev.sh serve [winnow serve options] | ./dev.sh test [pytest options]" >&2
+        exit 2
+        ;;
+esac

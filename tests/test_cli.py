@@ -1,0 +1,87 @@
+"""The `winnow` command as a user runs it."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+from service.config import Settings, settings_table
+from tests.conftest import Live
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def winnow(*args: str, data_dir: Path) -> subprocess.CompletedProcess[str]:
+    env = {**os.environ, "WINNOW_DATA_DIR": str(data_dir)}
+    return subprocess.run(
+        [sys.executable, "-m", "service", *args],
+        env=env,
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
+
+
+def test_migrate_keys_and_worker(tmp_path: Path) -> None:
+    data = tmp_path / "data"
+    out = winnow("migrate", data_dir=data)
+    assert out.returncode == 0 and "at revision 0001 (head 0001)" in out.stdout
+    created = winnow("keys", "create", "--role", "robot", "--name", "arm-3", data_dir=data)
+    assert created.returncode == 0, created.stderr
+    token = created.stdout.strip()
+    assert token.startswith("wn_") and "shown only once" in created.stderr
+    listed = winnow("keys", "list", data_dir=data).stdout
+    assert "robot" in listed and "arm-3" in listed and token.split("_")[2] not in listed
+    key_id = token.split("_")[1]
+    assert winnow("keys", "revoke", key_id, data_dir=data).stdout.strip() == f"revoked {key_id}"
+    assert "revoked" in winnow("keys", "list", data_dir=data).stdout
+    assert winnow("keys", "revoke", "nope", data_dir=data).returncode == 1
+    bad = winnow("keys", "create", "--role", "root", data_dir=data)
+    assert bad.returncode == 2 and "invalid choice" in bad.stderr
+    assert "queue empty" in winnow("worker", "--until-empty", data_dir=data).stdout
+
+
+def test_bad_configuration_is_one_clear_line(tmp_path: Path) -> None:
+    env = {**os.environ, "WINNOW_PORT": "http", "WINNOW_DATA_DIR": str(tmp_path)}
+    out = subprocess.run(
+        [sys.executable, "-m", "service", "migrate"],
+        env=env,
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
+    assert out.returncode == 1 and "invalid configuration: WINNOW_PORT" in out.stderr
+
+
+def test_demo_uploads_good_and_bad_episodes(live: Live) -> None:
+    from service.demo import run_demo
+
+    assert run_demo(live.url, live.key("admin"), wait_s=0) == 0
+    with live.client() as c:
+        items = c.get("/episodes").json()["items"]
+    assert len(items) == 5  # 4 encodings + the short one; bad files were refused
+    live.drain()
+    with live.client() as c:
+        statuses = {e["status"] for e in c.get("/episodes").json()["items"]}
+    assert statuses == {"scored"}
+
+
+def test_readme_lists_every_setting() -> None:
+    readme = (ROOT / "README.md").read_text()
+    assert settings_table() in readme, "README settings table is stale: paste settings_table()"
+    for name in Settings.model_fields:
+        assert f"WINNOW_{name.upper()}" in readme
+
+
+def test_settings_from_env() -> None:
+    s = Settings.from_env({"WINNOW_WORKERS": "3", "WINNOW_MAX_UPLOAD_BYTES": "1000"})
+    assert (s.workers, s.max_upload_bytes) == (3, 1000)
+    assert s.resolved_database_url.startswith("sqlite:///") and s.resolved_blob_url.startswith(
+        "file://"
+    )
