@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import io
+import json
 import struct
 from pathlib import Path
 
@@ -176,7 +177,7 @@ def test_changing_vector_width_is_refused(tmp_path: Path) -> None:
     sid = w.register_schema("v", "jsonschema", b"{}")
     cid = w.register_channel("/action", "json", sid)
     for i, width in enumerate((7, 7, 6)):
-        w.add_message(cid, i, ('{"data": %s}' % a[i, :width].tolist()).encode(), i)
+        w.add_message(cid, i, json.dumps({"data": a[i, :width].tolist()}).encode(), i)
     w.finish()
     with pytest.raises(DecodeError, match="6 values, earlier ones had 7"):
         decode_episode(_file(tmp_path, buf.getvalue()), DEFAULT, LIMITS)
