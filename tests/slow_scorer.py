@@ -11,16 +11,16 @@ import time
 from pathlib import Path
 
 from service.mcapio.decode import DecodedEpisode
-from service.scoring.registry import Metrics, Scorer
+from service.scoring.registry import Context, Scorer, ScoreResult
 
 
-def _block(_: DecodedEpisode) -> Metrics:
+def _block(_: DecodedEpisode, __: Context) -> ScoreResult:
     marker = Path(os.environ["WINNOW_TEST_MARKER"])
     marker.write_text(str(os.getpid()))
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline and not marker.with_suffix(".release").exists():
         time.sleep(0.05)
-    return {"slow": 1.0}
+    return ScoreResult(metrics={"slow": 1.0})
 
 
 SLOW = Scorer(name="slow", version="test", score=_block)

@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 from service.config import Settings, settings_table
+from service.db import migrate
 from tests.conftest import Live
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -29,7 +30,8 @@ def winnow(*args: str, data_dir: Path) -> subprocess.CompletedProcess[str]:
 def test_migrate_keys_and_worker(tmp_path: Path) -> None:
     data = tmp_path / "data"
     out = winnow("migrate", data_dir=data)
-    assert out.returncode == 0 and "at revision 0001 (head 0001)" in out.stdout
+    head = migrate.head()
+    assert out.returncode == 0 and f"at revision {head} (head {head})" in out.stdout
     created = winnow("keys", "create", "--role", "robot", "--name", "arm-3", data_dir=data)
     assert created.returncode == 0, created.stderr
     token = created.stdout.strip()

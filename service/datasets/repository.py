@@ -7,6 +7,7 @@ from sqlalchemy.orm import Session
 from service.db.models import DatasetConfig
 from service.db.types import utcnow
 from service.mcapio.decode import TopicMapping
+from service.scoring.policy import Policy
 
 DEFAULT_ACTION_TOPIC = "/action"
 DEFAULT_OBSERVATION_TOPIC = "/observation/state"
@@ -21,6 +22,8 @@ def get_config(session: Session, name: str) -> DatasetConfig:
             action_field=None,
             observation_topic=DEFAULT_OBSERVATION_TOPIC,
             observation_field=None,
+            policy={},
+            policy_version=1,
         )
     return row
 
@@ -36,12 +39,29 @@ def put_config(
 ) -> DatasetConfig:
     row = session.get(DatasetConfig, name)
     if row is None:
-        row = DatasetConfig(name=name)
+        row = get_config(session, name)
         session.add(row)
     row.action_topic = action_topic
     row.action_field = action_field
     row.observation_topic = observation_topic
     row.observation_field = observation_field
+    row.updated_at = utcnow()
+    session.flush()
+    return row
+
+
+def policy_of(cfg: DatasetConfig) -> Policy:
+    return Policy.model_validate(cfg.policy or {})
+
+
+def put_policy(session: Session, name: str, policy: Policy) -> DatasetConfig:
+    """Store a new policy and bump its version, so new outputs say which rules made them."""
+    row = session.get(DatasetConfig, name)
+    if row is None:
+        row = get_config(session, name)
+        session.add(row)
+    row.policy = policy.model_dump(mode="json")
+    row.policy_version = (row.policy_version or 1) + 1
     row.updated_at = utcnow()
     session.flush()
     return row

@@ -36,6 +36,7 @@ NAMING = {
 
 class Base(DeclarativeBase):
     metadata = MetaData(naming_convention=NAMING)
+    type_annotation_map = {dict[str, Any]: JSON, list[float]: JSON}
 
 
 class ApiKey(Base):
@@ -86,6 +87,35 @@ class EpisodeMetric(Base):
     scorer_version: Mapped[str] = mapped_column(String(32))
 
 
+class EpisodeFlag(Base):
+    __tablename__ = "episode_flags"
+
+    episode_id: Mapped[str] = mapped_column(
+        ForeignKey("episodes.id", ondelete="CASCADE"), primary_key=True
+    )
+    reason: Mapped[str] = mapped_column(String(64), primary_key=True)
+    value: Mapped[float | None] = mapped_column(Float, nullable=True)
+    threshold: Mapped[float | None] = mapped_column(Float, nullable=True)
+    detail: Mapped[str] = mapped_column(Text, default="")
+    scorer: Mapped[str] = mapped_column(String(100))
+    scorer_version: Mapped[str] = mapped_column(String(32))
+
+    __table_args__ = (Index("ix_episode_flags_reason", "reason"),)
+
+
+class EpisodeVector(Base):
+    """Per-episode arrays (per-dimension stats, fingerprint, a bounded action sample)."""
+
+    __tablename__ = "episode_vectors"
+
+    episode_id: Mapped[str] = mapped_column(
+        ForeignKey("episodes.id", ondelete="CASCADE"), primary_key=True
+    )
+    name: Mapped[str] = mapped_column(String(100), primary_key=True)
+    values: Mapped[list[float]] = mapped_column(JSON)
+    scorer: Mapped[str] = mapped_column(String(100))
+
+
 class Job(Base):
     __tablename__ = "jobs"
 
@@ -128,4 +158,6 @@ class DatasetConfig(Base):
     action_field: Mapped[str | None] = mapped_column(String(500), nullable=True)
     observation_topic: Mapped[str] = mapped_column(String(500), default="/observation/state")
     observation_field: Mapped[str | None] = mapped_column(String(500), nullable=True)
+    policy: Mapped[dict[str, Any]] = mapped_column(JSON, default=dict)
+    policy_version: Mapped[int] = mapped_column(Integer, default=1)
     updated_at: Mapped[dt.datetime] = mapped_column(UTCDateTime, default=utcnow)

@@ -3,14 +3,22 @@
 from __future__ import annotations
 
 import datetime as dt
-from collections.abc import Mapping, Sequence
+import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 from sqlalchemy import delete, func, select, update
 from sqlalchemy.orm import Session
 
-from service.db.models import Episode, EpisodeMetric, IdempotencyRecord
+from service.db.models import (
+    Episode,
+    EpisodeFlag,
+    EpisodeMetric,
+    EpisodeVector,
+    IdempotencyRecord,
+)
 from service.db.types import utcnow
+from service.scoring.registry import Flag, ScoreResult
 
 
 def by_sha(session: Session, sha256: str) -> Episode | None:
@@ -19,6 +27,19 @@ def by_sha(session: Session, sha256: str) -> Episode | None:
 
 def idempotency_record(session: Session, api_key_id: str, key: str) -> IdempotencyRecord | None:
     return session.get(IdempotencyRecord, (api_key_id, key))
+
+
+def flags_of(session: Session, episode_ids: Sequence[str]) -> dict[str, list[EpisodeFlag]]:
+    out: dict[str, list[EpisodeFlag]] = {i: [] for i in episode_ids}
+    if episode_ids:
+        rows = session.scalars(
+            select(EpisodeFlag)
+            .where(EpisodeFlag.episode_id.in_(episode_ids))
+            .order_by(EpisodeFlag.episode_id, EpisodeFlag.reason)
+        )
+        for f in rows:
+            out[f.episode_id].append(f)
+    return out
 
 
 def metrics_of(session: Session, episode_ids: Sequence[str]) -> dict[str, list[EpisodeMetric]]:
@@ -35,25 +56,58 @@ def metrics_of(session: Session, episode_ids: Sequence[str]) -> dict[str, list[E
     return out
 
 
-def store_metrics(
-    session: Session,
-    episode_id: str,
-    scorer: str,
-    version: str,
-    metrics: Mapping[str, float | None],
+def _finite(value: float | None) -> float | None:
+    # NaN and ±Inf do not survive JSON or every database; a missing value is None.
+    return value if value is not None and math.isfinite(value) else None
+
+
+def store_result(
+    session: Session, episode_id: str, scorer: str, version: str, result: ScoreResult
 ) -> None:
-    """Replace this scorer's metrics for the episode and mark it scored."""
-    session.execute(
-        delete(EpisodeMetric).where(
-            EpisodeMetric.episode_id == episode_id, EpisodeMetric.scorer == scorer
-        )
-    )
+    """Replace this scorer's metrics, flags and vectors for the episode."""
+    for table in (EpisodeMetric, EpisodeFlag, EpisodeVector):
+        session.execute(delete(table).where(table.episode_id == episode_id, table.scorer == scorer))
     session.add_all(
         EpisodeMetric(
-            episode_id=episode_id, name=name, value=value, scorer=scorer, scorer_version=version
+            episode_id=episode_id,
+            name=name,
+            value=_finite(value),
+            scorer=scorer,
+            scorer_version=version,
         )
-        for name, value in metrics.items()
+        for name, value in result.metrics.items()
     )
+    session.add_all(
+        EpisodeFlag(
+            episode_id=episode_id,
+            reason=f.reason,
+            value=_finite(f.value),
+            threshold=_finite(f.threshold),
+            detail=f.detail,
+            scorer=scorer,
+            scorer_version=version,
+        )
+        for f in _dedupe(result.flags)
+    )
+    session.add_all(
+        EpisodeVector(
+            episode_id=episode_id,
+            name=name,
+            values=[v if math.isfinite(v) else None for v in values],
+            scorer=scorer,
+        )
+        for name, values in result.vectors.items()
+    )
+
+
+def _dedupe(flags: Sequence[Flag]) -> list[Flag]:
+    seen: dict[str, Flag] = {}
+    for f in flags:
+        seen.setdefault(f.reason, f)
+    return list(seen.values())
+
+
+def mark_scored(session: Session, episode_id: str) -> None:
     session.execute(
         update(Episode)
         .where(Episode.id == episode_id)

@@ -18,14 +18,14 @@ from dataclasses import dataclass
 from sqlalchemy.orm import Session, sessionmaker
 
 from service.config import Settings
-from service.datasets.repository import mapping_for
+from service.datasets.repository import get_config, mapping_for, policy_of
 from service.db.engine import transaction
 from service.db.models import Episode
-from service.episodes.repository import store_metrics
+from service.episodes.repository import mark_scored, store_result
 from service.jobs import queue
 from service.mcapio.decode import DecodeError, decode_episode
 from service.mcapio.reader import Limits
-from service.scoring.registry import Scorer
+from service.scoring.registry import Context, Scorer
 from service.storage.blobs import BlobStore
 
 log = logging.getLogger("winnow.worker")
@@ -113,9 +113,12 @@ class Worker:
                 if episode is None:
                     raise LookupError(f"episode {claimed.episode_id} vanished")
                 sha, mapping = episode.sha256, mapping_for(s, episode.dataset)
+                cfg = get_config(s, episode.dataset)
+                ctx = Context(episode.id, episode.task, episode.success, policy_of(cfg))
+                policy_version = cfg.policy_version or 1
             with self.blobs.local_file(sha) as path:
                 decoded = decode_episode(path, mapping, self.limits)
-            results = [(scorer, scorer.score(decoded)) for scorer in self.scorers]
+            results = [(scorer, scorer.score(decoded, ctx)) for scorer in self.scorers]
         except DecodeError as exc:
             # The file itself is bad: retrying cannot help.
             return self._failed(claimed, str(exc), permanent=True)
@@ -125,8 +128,10 @@ class Worker:
         with transaction(self.factory) as s:
             won = queue.complete(s, claimed.id, self.name)
             if won:
-                for scorer, metrics in results:
-                    store_metrics(s, claimed.episode_id, scorer.name, scorer.version, metrics)
+                for scorer, result in results:
+                    version = f"{scorer.version}.p{policy_version}"
+                    store_result(s, claimed.episode_id, scorer.name, version, result)
+                mark_scored(s, claimed.episode_id)
         if not won:
             # Our lease expired and another worker took the job: its result stands, not ours.
             log.warning("job %s: finished after losing the lease; result dropped", claimed.id)

@@ -1,15 +1,20 @@
 """The scorer registry. Built-ins are listed here; labs add their own through the Python entry
-point group `winnow.scorers` (each entry point names a `Scorer` object), without forking.
+point group `winnow.scorers` (each entry point names a `Scorer` object) or WINNOW_SCORERS.
+
+A scorer is a pure function of the decoded episode and its context (metadata and the dataset's
+policy) returning metrics, flags and vectors. Its version is stored with every output, so a
+change of code or policy shows which rules produced what.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from importlib import import_module
 from importlib.metadata import entry_points
 
 from service.mcapio.decode import DecodedEpisode
+from service.scoring.policy import Policy
 
 ENTRY_POINT_GROUP = "winnow.scorers"
 
@@ -17,16 +22,39 @@ Metrics = Mapping[str, float | None]
 
 
 @dataclass(frozen=True)
+class Flag:
+    reason: str
+    value: float | None
+    threshold: float | None
+    detail: str = ""
+
+
+@dataclass(frozen=True)
+class Context:
+    episode_id: str
+    task: str
+    success: bool | None
+    policy: Policy
+
+
+@dataclass
+class ScoreResult:
+    metrics: dict[str, float | None] = field(default_factory=dict)
+    flags: list[Flag] = field(default_factory=list)
+    vectors: dict[str, list[float]] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
 class Scorer:
     name: str
     version: str
-    score: Callable[[DecodedEpisode], Metrics]
+    score: Callable[[DecodedEpisode, Context], ScoreResult]
 
 
 def builtin_scorers() -> list[Scorer]:
-    from service.scoring.basic import BASIC
+    from service.scoring.core import CORE
 
-    return [BASIC]
+    return [CORE]
 
 
 def _import(ref: str) -> object:

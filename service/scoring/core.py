@@ -1,0 +1,168 @@
+"""The built-in `core` scorer: every per-episode metric and scoring-time flag.
+
+Metric names are flat strings; the action stream defines the episode's steps (the observation
+stream when no actions are logged). Relative flags (`length_outlier`, `jerk_outlier`) are not
+set here: they depend on the dataset as it is now and are evaluated at query time
+(service/scoring/relative.py).
+
+Quality score in [0, 1], for ranking: `finite × length_ok × mean(smooth, motion, instruction,
+success)` where smooth = 1 / (1 + jerk / mean action σ) (scale free), motion = 1 − the larger
+of the frozen and idle fractions, instruction is 1 unless the task text is empty or a
+placeholder, success is 1 / 0 / 0.5 for true / false / unknown.
+"""
+
+from __future__ import annotations
+
+import hashlib
+
+import numpy as np
+
+from service.mcapio.decode import DecodedEpisode, Stream
+from service.scoring import metrics as m
+from service.scoring.registry import Context, Flag, Scorer, ScoreResult
+
+VERSION = "2"
+SAMPLE_ROWS = 32
+
+
+def _stream_metrics(prefix: str, s: Stream, out: dict[str, float | None]) -> None:
+    t = m.timing(s.log_time_ns)
+    bad = m.nonfinite(s.values)
+    frozen_s, frozen_frac = m.longest_frozen_s(s.values, s.log_time_ns)
+    out.update(
+        {
+            f"{prefix}length": float(t.length),
+            f"{prefix}duration_s": t.duration_s,
+            f"{prefix}rate_hz": t.rate_hz,
+            f"{prefix}rate_jitter": t.jitter,
+            f"{prefix}max_gap_s": t.max_gap_s,
+            f"{prefix}max_gap_at_s": t.max_gap_at_s,
+            f"{prefix}duplicate_stamps": float(t.duplicate_stamps),
+            f"{prefix}nonfinite_values": float(bad.count),
+            f"{prefix}nonfinite_rows": float(bad.rows),
+            f"{prefix}nonfinite_first_row": None if bad.first_row is None else float(bad.first_row),
+            f"{prefix}frozen_s": frozen_s,
+            f"{prefix}frozen_fraction": frozen_frac,
+            f"{prefix}dims": float(s.values.shape[1]) if s.values.ndim == 2 else 0.0,
+        }
+    )
+
+
+def kept_failure(episode_id: str, fraction: float) -> bool:
+    """A seeded, stable share of failures kept for recovery learning."""
+    u = int(hashlib.sha256(episode_id.encode()).hexdigest()[:12], 16) / float(1 << 48)
+    return u < fraction
+
+
+def score(episode: DecodedEpisode, ctx: Context) -> ScoreResult:
+    p = ctx.policy
+    out: dict[str, float | None] = {}
+    flags: list[Flag] = []
+    vectors: dict[str, list[float]] = {}
+    action = episode.streams.get("action")
+    obs = episode.streams.get("observation")
+    main = action if action is not None and len(action) else obs
+    for role, s in (("action", action), ("observation", obs)):
+        if s is not None and len(s):
+            _stream_metrics("" if role == "action" else "obs_", s, out)
+    for role in episode.missing:
+        flags.append(Flag("missing_stream", 0.0, None, f"no messages on the {role} topic"))
+    length = len(main) if main is not None else 0
+    out["length"] = float(length)
+    out.setdefault("duration_s", 0.0)
+
+    nonfinite = (out.get("nonfinite_values") or 0.0) + (out.get("obs_nonfinite_values") or 0.0)
+    if nonfinite:
+        flags.append(Flag("nan_or_inf", nonfinite, 0.0, "non-finite values in the streams"))
+    if length < p.min_length:
+        flags.append(Flag("too_short", float(length), float(p.min_length)))
+    if p.max_length is not None and length > p.max_length:
+        flags.append(Flag("too_long", float(length), float(p.max_length)))
+    out["success"] = None if ctx.success is None else float(ctx.success)
+    if (
+        p.success_only
+        and ctx.success is False
+        and not kept_failure(ctx.episode_id, p.keep_failed_fraction)
+    ):
+        flags.append(Flag("failed_episode", 0.0, None))
+    problem = m.instruction_problem(ctx.task)
+    out["instruction_ok"] = 0.0 if problem else 1.0
+    if problem:
+        flags.append(Flag("bad_instruction", None, None, f"task text is {problem}"))
+
+    smooth = 1.0
+    if action is not None and len(action):
+        a, t = action.values, action.log_time_ns
+        jerk = m.jerk_per_step(a)
+        out["jerk"] = jerk
+        out["jerk_per_s3"] = m.jerk_per_second(a, t)
+        if p.jerk_threshold is not None and jerk > p.jerk_threshold:
+            flags.append(Flag("high_jerk", jerk, p.jerk_threshold))
+        stats = m.dim_stats(a)
+        if (
+            p.action_low is not None
+            and p.action_high is not None
+            and len(p.action_low) == a.shape[1]
+        ):
+            util = m.utilisation_bounds(
+                stats.min, stats.max, np.array(p.action_low), np.array(p.action_high)
+            )
+            out["utilisation_from_bounds"] = 1.0
+        else:
+            util = m.utilisation_course(stats.min, stats.max)
+            out["utilisation_from_bounds"] = 0.0
+        out["range_utilisation"] = float(np.nanmean(util)) if util.size else None
+        vectors.update(
+            action_min=stats.min.tolist(),
+            action_max=stats.max.tolist(),
+            action_mean=stats.mean.tolist(),
+            action_std=stats.std.tolist(),
+            action_sum=stats.sum.tolist(),
+            action_sumsq=stats.sumsq.tolist(),
+            action_utilisation=util.tolist(),
+            action_sample=m.sample_rows(a, SAMPLE_ROWS).ravel().tolist(),
+        )
+        scale = float(np.nanmean(stats.std)) if stats.std.size else 0.0
+        smooth = 1.0 / (1.0 + jerk / (scale + 1e-8)) if np.isfinite(jerk) else 0.0
+        if p.action_kind == "absolute" and obs is not None and len(obs):
+            out["tracking_offset"] = m.tracking_offset(a, t, obs.values, obs.log_time_ns)
+    if obs is not None and len(obs):
+        fp = m.fingerprint(obs.values)
+        if fp is not None:
+            vectors["fingerprint"] = fp.tolist()
+    if main is not None and len(main):
+        idle = m.idle_head_tail(main.values)
+        out.update(
+            idle_head_steps=float(idle.head_steps),
+            idle_tail_steps=float(idle.tail_steps),
+            keep_start=float(idle.keep_start),
+            keep_end=float(idle.keep_end),
+        )
+    frozen = max(out.get("frozen_s") or 0.0, out.get("obs_frozen_s") or 0.0)
+    frozen_frac = max(out.get("frozen_fraction") or 0.0, out.get("obs_frozen_fraction") or 0.0)
+    if frozen > p.frozen_seconds or (length >= 2 and frozen_frac >= 1.0):
+        flags.append(Flag("frozen_stream", frozen, p.frozen_seconds, "values stop changing"))
+
+    idle_frac = ((out.get("idle_head_steps") or 0.0) + (out.get("idle_tail_steps") or 0.0)) / max(
+        1, length
+    )
+    components = {
+        "quality_finite": 0.0 if nonfinite else 1.0,
+        "quality_length": 0.0 if any(f.reason in ("too_short", "too_long") for f in flags) else 1.0,
+        "quality_smooth": smooth,
+        "quality_motion": max(0.0, 1.0 - max(frozen_frac, min(1.0, idle_frac))),
+        "quality_instruction": out["instruction_ok"] or 0.0,
+        "quality_success": 0.5 if ctx.success is None else float(ctx.success),
+    }
+    out.update(components)
+    soft = np.mean(
+        [
+            components[k]
+            for k in ("quality_smooth", "quality_motion", "quality_instruction", "quality_success")
+        ]
+    )
+    out["quality"] = components["quality_finite"] * components["quality_length"] * float(soft)
+    return ScoreResult(metrics=out, flags=flags, vectors=vectors)
+
+
+CORE = Scorer(name="core", version=VERSION, score=score)

@@ -1,0 +1,231 @@
+"""Per-episode metrics: pure, vectorised numpy over one stream's (log_time_ns, values).
+
+No loop runs over time steps. Every function takes plain arrays, so the course formulas can be
+checked on hand-made inputs (tests/test_metrics.py) and reused by any scorer.
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+F64 = npt.NDArray[np.float64]
+I64 = npt.NDArray[np.int64]
+
+
+@dataclass(frozen=True)
+class Timing:
+    length: int
+    duration_s: float
+    rate_hz: float | None  # (n - 1) / duration
+    jitter: float | None  # std(dt) / mean(dt): 0 for a perfect clock
+    max_gap_s: float | None
+    max_gap_at_s: float | None  # offset of the gap's start from the stream's first message
+    duplicate_stamps: int
+
+
+def timing(t_ns: I64) -> Timing:
+    n = int(t_ns.shape[0])
+    if n == 0:
+        return Timing(0, 0.0, None, None, None, None, 0)
+    duration = float(t_ns[-1] - t_ns[0]) / 1e9
+    if n < 2:
+        return Timing(n, duration, None, None, None, None, 0)
+    dt = np.diff(t_ns).astype(np.float64) / 1e9
+    gap = int(np.argmax(dt))
+    mean = float(dt.mean())
+    return Timing(
+        length=n,
+        duration_s=duration,
+        rate_hz=(n - 1) / duration if duration > 0 else None,
+        jitter=float(dt.std()) / mean if mean > 0 else None,
+        max_gap_s=float(dt[gap]),
+        max_gap_at_s=float(t_ns[gap] - t_ns[0]) / 1e9,
+        duplicate_stamps=int(np.count_nonzero(dt == 0)),
+    )
+
+
+@dataclass(frozen=True)
+class NonFinite:
+    count: int  # number of non-finite values
+    rows: int  # number of time steps with at least one
+    first_row: int | None
+
+
+def nonfinite(values: F64) -> NonFinite:
+    bad = ~np.isfinite(values)
+    rows = np.flatnonzero(bad.any(axis=1)) if values.ndim == 2 else np.flatnonzero(bad)
+    return NonFinite(int(bad.sum()), int(rows.size), int(rows[0]) if rows.size else None)
+
+
+def jerk_per_step(actions: F64) -> float:
+    """The course's smoothness: mean |third difference| per step, 0 below 4 steps."""
+    if actions.shape[0] < 4:
+        return 0.0
+    return float(np.mean(np.abs(np.diff(actions, n=3, axis=0))))
+
+
+def jerk_per_second(actions: F64, t_ns: I64) -> float | None:
+    """Mean |d³a/dt³| from the real timestamps (third divided difference × 3!).
+
+    With a uniform step h this is jerk_per_step / h³; with irregular sampling it does not
+    mistake a slow clock for smooth motion. Steps with repeated timestamps are left out.
+    """
+    if actions.shape[0] < 4:
+        return None
+    t = (t_ns - t_ns[0]).astype(np.float64) / 1e9
+    with np.errstate(divide="ignore", invalid="ignore"):
+        d1 = np.diff(actions, axis=0) / np.diff(t)[:, None]
+        d2 = np.diff(d1, axis=0) / (t[2:] - t[:-2])[:, None]
+        d3 = 6.0 * np.diff(d2, axis=0) / (t[3:] - t[:-3])[:, None]
+    finite = np.isfinite(d3).all(axis=1)
+    if not finite.any():
+        return None
+    return float(np.mean(np.abs(d3[finite])))
+
+
+@dataclass(frozen=True)
+class DimStats:
+    count: int
+    min: F64
+    max: F64
+    mean: F64
+    std: F64
+    sum: F64
+    sumsq: F64
+
+
+def dim_stats(values: F64) -> DimStats:
+    """Per-dimension statistics over finite values (NaN/Inf are counted elsewhere)."""
+    v = np.where(np.isfinite(values), values, np.nan)
+    with warnings.catch_warnings():
+        # An all-NaN dimension gives NaN statistics; that is the answer, not a problem.
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return DimStats(
+            count=int(values.shape[0]),
+            min=np.nanmin(v, axis=0),
+            max=np.nanmax(v, axis=0),
+            mean=np.nanmean(v, axis=0),
+            std=np.nanstd(v, axis=0),
+            sum=np.nansum(v, axis=0),
+            sumsq=np.nansum(v * v, axis=0),
+        )
+
+
+def utilisation_course(lo: F64, hi: F64) -> F64:
+    """The course formula, for datasets that declare no bounds: (max-min) / (2·max(|max|,|min|))."""
+    return (hi - lo) / (2 * np.maximum(np.abs(hi), np.abs(lo)) + 1e-8)
+
+
+def utilisation_bounds(lo: F64, hi: F64, low: F64, high: F64) -> F64:
+    """Share of each declared action range the episode covers, clipped to [0, 1]."""
+    span = np.where(high > low, high - low, np.nan)
+    covered = np.minimum(hi, high) - np.maximum(lo, low)
+    return np.clip(covered / span, 0.0, 1.0)
+
+
+def longest_frozen_s(values: F64, t_ns: I64) -> tuple[float, float]:
+    """(longest run in seconds during which no value changed, fraction of the stream frozen)."""
+    n = values.shape[0]
+    if n < 2:
+        return 0.0, 0.0
+    same = np.all(np.diff(values, axis=0) == 0, axis=1)
+    if not same.any():
+        return 0.0, 0.0
+    # Runs of consecutive unchanged steps: boundaries where `same` switches.
+    padded = np.concatenate(([False], same, [False]))
+    edges = np.flatnonzero(np.diff(padded.astype(np.int8)))
+    starts, ends = edges[0::2], edges[1::2]  # step i unchanged means rows i..i+1 equal
+    spans = (t_ns[ends] - t_ns[starts]).astype(np.float64) / 1e9
+    total = float(t_ns[-1] - t_ns[0])
+    frozen_fraction = float(spans.sum() * 1e9 / total) if total > 0 else 1.0
+    return float(spans.max()), min(1.0, frozen_fraction)
+
+
+@dataclass(frozen=True)
+class Idle:
+    head_steps: int
+    tail_steps: int
+    keep_start: int  # first step to keep
+    keep_end: int  # one past the last step to keep
+
+
+def idle_head_tail(values: F64, rel_tol: float = 0.01) -> Idle:
+    """Steps at the start and end where nothing moves more than rel_tol of its range."""
+    n = values.shape[0]
+    if n < 2:
+        return Idle(0, 0, 0, n)
+    finite = np.where(np.isfinite(values), values, 0.0)
+    span = finite.max(axis=0) - finite.min(axis=0)
+    tol = np.maximum(span * rel_tol, 1e-9)
+    moving = np.any(np.abs(np.diff(finite, axis=0)) > tol, axis=1)
+    idx = np.flatnonzero(moving)
+    if idx.size == 0:
+        return Idle(n, n, 0, 0)
+    first, last = int(idx[0]), int(idx[-1])
+    return Idle(first, n - 2 - last, first, last + 2)
+
+
+def tracking_offset(actions: F64, t_a: I64, state: F64, t_s: I64) -> float | None:
+    """Mean |action − state| for absolute joint targets, each action against the latest state."""
+    if actions.shape[0] == 0 or state.shape[0] == 0:
+        return None
+    d = min(actions.shape[1], state.shape[1])
+    at = np.clip(np.searchsorted(t_s, t_a, side="right") - 1, 0, state.shape[0] - 1)
+    diff = np.abs(actions[:, :d] - state[at, :d])
+    return float(np.nanmean(diff)) if d else None
+
+
+def fingerprint(obs: F64) -> F64 | None:
+    """Start and end observation, concatenated: the course's strategy fingerprint."""
+    if obs.shape[0] == 0:
+        return None
+    return np.concatenate([obs[0], obs[-1]])
+
+
+def sample_rows(values: F64, k: int) -> F64:
+    """k evenly spaced rows (all when fewer): a bounded sample for dataset distributions."""
+    n = values.shape[0]
+    if n <= k:
+        return values
+    return values[np.linspace(0, n - 1, k).round().astype(np.int64)]
+
+
+PLACEHOLDER_TASKS = frozenset(
+    {
+        "",
+        "none",
+        "null",
+        "n/a",
+        "na",
+        "todo",
+        "tbd",
+        "test",
+        "task",
+        "default",
+        "demo",
+        "placeholder",
+        "instruction",
+        "xxx",
+        "-",
+        "?",
+        "unknown",
+        "lorem ipsum",
+    }
+)
+
+
+def instruction_problem(task: str) -> str | None:
+    text = " ".join(task.split()).lower()
+    if not text:
+        return "empty"
+    if text in PLACEHOLDER_TASKS:
+        return "placeholder"
+    if not any(c.isalpha() for c in text):
+        return "no words"
+    if len(text) < 3:
+        return "too short"
+    return None

@@ -1,0 +1,48 @@
+"""A dataset's quality policy: the thresholds and declarations its flags are judged by."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+
+class Policy(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    min_length: int = Field(10, ge=0, description="fewer steps: `too_short` (course default 10)")
+    max_length: int | None = Field(
+        None, ge=1, description="more steps: `too_long`; null disables (the course used 1000)"
+    )
+    success_only: bool = Field(False, description="flag failed episodes `failed_episode`")
+    keep_failed_fraction: float = Field(
+        0.0, ge=0, le=1, description="with success_only, a seeded share of failures to keep"
+    )
+    jerk_threshold: float | None = Field(
+        None, gt=0, description="absolute per-step jerk above which `high_jerk` is set"
+    )
+    action_low: list[float] | None = Field(None, description="declared lower action bounds")
+    action_high: list[float] | None = Field(None, description="declared upper action bounds")
+    action_kind: Literal["delta", "absolute"] = Field(
+        "delta", description="`absolute`: actions are joint targets, compared with the state"
+    )
+    outlier_rule: Literal["sigma", "mad"] = Field(
+        "sigma", description="length outliers: > 3σ from the mean (course) or > 3.5 robust z (MAD)"
+    )
+    frozen_seconds: float = Field(
+        2.0, gt=0, description="a stream unchanged longer than this: `frozen_stream`"
+    )
+
+    @model_validator(mode="after")
+    def _bounds(self) -> Policy:
+        lo, hi = self.action_low, self.action_high
+        if (lo is None) != (hi is None):
+            raise ValueError("action_low and action_high go together")
+        if lo is not None and hi is not None:
+            if len(lo) != len(hi):
+                raise ValueError("action_low and action_high differ in length")
+            if any(a >= b for a, b in zip(lo, hi, strict=True)):
+                raise ValueError("every action_low must be below its action_high")
+        if self.max_length is not None and self.max_length < self.min_length:
+            raise ValueError("max_length is below min_length")
+        return self
