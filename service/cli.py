@@ -135,6 +135,25 @@ def cmd_migrate(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_rescore(args: argparse.Namespace) -> int:
+    from service.app import prepare
+    from service.db.engine import transaction
+    from service.jobs.queue import enqueue_rescore
+    from service.runtime import Runtime
+
+    settings = _settings(args)
+    rt = Runtime.open(settings)
+    try:
+        prepare(rt)
+        with transaction(rt.factory) as s:
+            n = enqueue_rescore(s, max_attempts=settings.max_attempts, dataset=args.dataset)
+        where = f"dataset {args.dataset}" if args.dataset else "all datasets"
+        print(f"queued {n} scoring jobs for {where}; workers pick them up")
+    finally:
+        rt.close()
+    return 0
+
+
 def cmd_keys(args: argparse.Namespace) -> int:
     from service.app import prepare
     from service.auth import repository
@@ -205,6 +224,10 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--revision", default="head")
     m.add_argument("--downgrade", metavar="REV", help="downgrade to REV instead")
     m.set_defaults(fn=cmd_migrate)
+
+    r = sub.add_parser("rescore", help="re-score episodes with the current code and policy")
+    r.add_argument("--dataset", help="only this dataset (default: all)")
+    r.set_defaults(fn=cmd_rescore)
 
     k = sub.add_parser("keys", help="manage API keys")
     ksub = k.add_subparsers(dest="keys_cmd", required=True)

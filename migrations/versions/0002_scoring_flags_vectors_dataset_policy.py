@@ -36,7 +36,7 @@ def upgrade() -> None:
     op.create_table('episode_vectors',
     sa.Column('episode_id', sa.String(length=32), nullable=False),
     sa.Column('name', sa.String(length=100), nullable=False),
-    sa.Column('values', sa.JSON(), nullable=False),
+    sa.Column('data', sa.LargeBinary(), nullable=False),
     sa.Column('scorer', sa.String(length=100), nullable=False),
     sa.ForeignKeyConstraint(['episode_id'], ['episodes.id'], name=op.f('fk_episode_vectors_episode_id_episodes'), ondelete='CASCADE'),
     sa.PrimaryKeyConstraint('episode_id', 'name', name=op.f('pk_episode_vectors'))

@@ -1,14 +1,23 @@
-"""Dataset topic mapping: `GET/PUT /datasets/{name}/config`."""
+"""Dataset endpoints: topic mapping, quality policy, rescoring, report, normalisation, compare."""
 
 from __future__ import annotations
 
+from typing import Any, Literal
+
 from fastapi import APIRouter
+from fastapi.responses import PlainTextResponse
 from pydantic import BaseModel, Field
+from sqlalchemy import func, select
 
 from service.api.deps import Admin, Reader, RuntimeDep
-from service.datasets import repository
+from service.datasets import repository, statistics
+from service.datasets.compare import compare, normalisation
+from service.datasets.report import build_report, render_text
 from service.db.engine import transaction
-from service.db.models import DatasetConfig
+from service.db.models import DatasetConfig, Episode
+from service.errors import NotFound
+from service.jobs.queue import enqueue_rescore
+from service.scoring.policy import Policy
 
 router = APIRouter(tags=["datasets"])
 
@@ -38,6 +47,105 @@ class DatasetConfigOut(DatasetConfigIn):
         )
 
 
+class PolicyOut(BaseModel):
+    dataset: str
+    version: int
+    policy: Policy
+    rescore_jobs: int = Field(0, description="scoring jobs queued by this change")
+
+
+class DatasetSummary(BaseModel):
+    name: str
+    episodes: int
+    by_status: dict[str, int]
+    policy_version: int
+
+
+class RescoreOut(BaseModel):
+    dataset: str
+    jobs: int
+
+
+def _exists(s: Any, name: str) -> None:
+    if s.scalar(select(Episode.id).where(Episode.dataset == name).limit(1)) is None:
+        raise NotFound(f"no episodes in dataset {name!r}")
+
+
+@router.get("/datasets", response_model=list[DatasetSummary])
+def list_datasets(rt: RuntimeDep, _: Reader) -> list[DatasetSummary]:
+    with transaction(rt.factory) as s:
+        rows = s.execute(
+            select(Episode.dataset, Episode.status, func.count()).group_by(
+                Episode.dataset, Episode.status
+            )
+        ).all()
+        by: dict[str, dict[str, int]] = {}
+        for name, status, n in rows:
+            by.setdefault(name, {})[status] = int(n)
+        return [
+            DatasetSummary(
+                name=name,
+                episodes=sum(st.values()),
+                by_status=st,
+                policy_version=repository.get_config(s, name).policy_version or 1,
+            )
+            for name, st in sorted(by.items())
+        ]
+
+
+@router.get("/datasets/compare", summary="Compare two datasets' action distributions")
+def compare_datasets(rt: RuntimeDep, _: Reader, a: str, b: str, seed: int = 0) -> dict[str, Any]:
+    with transaction(rt.factory) as s:
+        samples = []
+        for name in (a, b):
+            _exists(s, name)
+            rows, _n = statistics.vectors(
+                s, name, "action_sample", sample=statistics.SAMPLE_EPISODES, seed=seed
+            )
+            dims = _dims(s, name)
+            samples.append(_rows(rows, dims))
+    return compare(samples[0], samples[1], a, b)
+
+
+def _dims(s: Any, name: str) -> int:
+    stats, _ = statistics.vectors(s, name, "action_stats", sample=50)
+    stacked = statistics.stack_same_width(stats)
+    return (stacked.shape[1] - 1) // 4 if stacked.size else 0
+
+
+def _rows(rows: list[Any], dims: int) -> Any:
+    import numpy as np
+
+    if dims == 0:
+        return np.empty((0, 0))
+    parts = [r.reshape(-1, dims) for r in rows if r.size % dims == 0]
+    return np.concatenate(parts) if parts else np.empty((0, dims))
+
+
+@router.get("/datasets/{name}/report", summary="Dataset quality report (JSON or ?format=text)")
+def report(rt: RuntimeDep, _: Reader, name: str, format: Literal["json", "text"] = "json") -> Any:
+    with transaction(rt.factory) as s:
+        _exists(s, name)
+        rep = build_report(statistics.report_input(s, name))
+    if format == "text":
+        return PlainTextResponse(render_text(rep))
+    return rep
+
+
+@router.get("/datasets/{name}/normalization", summary="Per-dimension action statistics")
+def normalization(rt: RuntimeDep, _: Reader, name: str) -> dict[str, Any]:
+    """Mean/std/min/max (exact) and q01/q99 (sampled) over scored, unflagged episodes."""
+    with transaction(rt.factory) as s:
+        _exists(s, name)
+        stats, _n = statistics.vectors(s, name, "action_stats", unflagged=True)
+        stacked = statistics.stack_same_width(stats)
+        dims = (stacked.shape[1] - 1) // 4 if stacked.size else 0
+        rows, _n = statistics.vectors(
+            s, name, "action_sample", unflagged=True, sample=statistics.SAMPLE_EPISODES
+        )
+    return {"dataset": name, **normalisation(stacked, _rows(rows, dims))}
+
+
 @router.get("/datasets/{name}/config", response_model=DatasetConfigOut)
 def get_config(rt: RuntimeDep, _: Reader, name: str) -> DatasetConfigOut:
     """The dataset's topic mapping (the convention's defaults when none was set)."""
@@ -47,7 +155,7 @@ def get_config(rt: RuntimeDep, _: Reader, name: str) -> DatasetConfigOut:
 
 @router.put("/datasets/{name}/config", response_model=DatasetConfigOut)
 def put_config(rt: RuntimeDep, _: Admin, name: str, body: DatasetConfigIn) -> DatasetConfigOut:
-    """Set which topics/fields hold actions and observations; applies to episodes scored next."""
+    """Set which topics/fields hold actions and observations; re-scores the dataset."""
     with transaction(rt.factory) as s:
         row = repository.put_config(
             s,
@@ -57,4 +165,32 @@ def put_config(rt: RuntimeDep, _: Admin, name: str, body: DatasetConfigIn) -> Da
             observation_topic=body.observation_topic,
             observation_field=body.observation_field or None,
         )
+        enqueue_rescore(s, max_attempts=rt.settings.max_attempts, dataset=name)
         return DatasetConfigOut.of(row)
+
+
+@router.get("/datasets/{name}/policy", response_model=PolicyOut)
+def get_policy(rt: RuntimeDep, _: Reader, name: str) -> PolicyOut:
+    with transaction(rt.factory) as s:
+        cfg = repository.get_config(s, name)
+        return PolicyOut(
+            dataset=name, version=cfg.policy_version or 1, policy=repository.policy_of(cfg)
+        )
+
+
+@router.put("/datasets/{name}/policy", response_model=PolicyOut)
+def put_policy(rt: RuntimeDep, _: Admin, name: str, body: Policy) -> PolicyOut:
+    """Replace the dataset's quality policy; its episodes are re-scored in the background."""
+    with transaction(rt.factory) as s:
+        cfg = repository.put_policy(s, name, body)
+        jobs = enqueue_rescore(s, max_attempts=rt.settings.max_attempts, dataset=name)
+        return PolicyOut(dataset=name, version=cfg.policy_version, policy=body, rescore_jobs=jobs)
+
+
+@router.post("/datasets/{name}/rescore", response_model=RescoreOut, status_code=202)
+def rescore(rt: RuntimeDep, _: Admin, name: str) -> RescoreOut:
+    """Queue re-scoring of the dataset's episodes (no re-upload needed)."""
+    with transaction(rt.factory) as s:
+        _exists(s, name)
+        jobs = enqueue_rescore(s, max_attempts=rt.settings.max_attempts, dataset=name)
+    return RescoreOut(dataset=name, jobs=jobs)

@@ -16,6 +16,7 @@ from sqlalchemy import (
     ForeignKey,
     Index,
     Integer,
+    LargeBinary,
     MetaData,
     String,
     Text,
@@ -36,7 +37,7 @@ NAMING = {
 
 class Base(DeclarativeBase):
     metadata = MetaData(naming_convention=NAMING)
-    type_annotation_map = {dict[str, Any]: JSON, list[float]: JSON}
+    type_annotation_map = {dict[str, Any]: JSON}
 
 
 class ApiKey(Base):
@@ -104,7 +105,11 @@ class EpisodeFlag(Base):
 
 
 class EpisodeVector(Base):
-    """Per-episode arrays (per-dimension stats, fingerprint, a bounded action sample)."""
+    """Per-episode arrays (per-dimension stats, fingerprint, a bounded action sample).
+
+    Stored as little-endian float64 bytes: a dataset report reads 10^5 of them, and
+    `np.frombuffer` over the joined bytes is orders of magnitude faster than parsing JSON.
+    """
 
     __tablename__ = "episode_vectors"
 
@@ -112,7 +117,7 @@ class EpisodeVector(Base):
         ForeignKey("episodes.id", ondelete="CASCADE"), primary_key=True
     )
     name: Mapped[str] = mapped_column(String(100), primary_key=True)
-    values: Mapped[list[float]] = mapped_column(JSON)
+    data: Mapped[bytes] = mapped_column(LargeBinary)
     scorer: Mapped[str] = mapped_column(String(100))
 
 

@@ -7,7 +7,8 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-from sqlalchemy import delete, func, select, update
+import numpy as np
+from sqlalchemy import ColumnElement, delete, func, select, update
 from sqlalchemy.orm import Session
 
 from service.db.models import (
@@ -40,6 +41,10 @@ def flags_of(session: Session, episode_ids: Sequence[str]) -> dict[str, list[Epi
         for f in rows:
             out[f.episode_id].append(f)
     return out
+
+
+def known_reasons(session: Session) -> set[str]:
+    return set(session.scalars(select(EpisodeFlag.reason).distinct()))
 
 
 def metrics_of(session: Session, episode_ids: Sequence[str]) -> dict[str, list[EpisodeMetric]]:
@@ -93,7 +98,7 @@ def store_result(
         EpisodeVector(
             episode_id=episode_id,
             name=name,
-            values=[v if math.isfinite(v) else None for v in values],
+            data=np.asarray(values, dtype="<f8").tobytes(),
             scorer=scorer,
         )
         for name, values in result.vectors.items()
@@ -126,6 +131,8 @@ class EpisodeFilter:
     success_unknown: bool = False
     created_after: dt.datetime | None = None
     created_before: dt.datetime | None = None
+    flags: ColumnElement[bool] | None = None  # from datasets.statistics.flag_condition
+    flagged: bool = True
 
 
 def list_page(
@@ -151,6 +158,8 @@ def list_page(
         q = q.where(Episode.created_at >= f.created_after)
     if f.created_before is not None:
         q = q.where(Episode.created_at < f.created_before)
+    if f.flags is not None:
+        q = q.where(f.flags if f.flagged else ~f.flags)
     if after is not None:
         q = q.where(Episode.id > after)
     return list(session.scalars(q.order_by(Episode.id).limit(limit)))

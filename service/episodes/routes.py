@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import datetime as dt
 from typing import Annotated
 
@@ -9,12 +10,14 @@ from fastapi import APIRouter, Header, Query, Request
 from fastapi.responses import JSONResponse, StreamingResponse
 
 from service.api.deps import MetricsDep, Reader, RuntimeDep, Uploader
+from service.datasets.statistics import baselines, flag_condition
 from service.db.engine import transaction
 from service.db.models import Episode
 from service.episodes import repository
+from service.episodes.flags import BUILTIN_REASONS, flags_for_page
 from service.episodes.ranges import parse_range
 from service.episodes.schemas import EpisodeOut, EpisodePage, UploadOut
-from service.errors import BadRequest, NotFound, UnsupportedMediaType, WinnowError
+from service.errors import BadRequest, NotFound, Unprocessable, UnsupportedMediaType, WinnowError
 from service.ingest.metadata import parse_success
 from service.ingest.upload import SHA256_HEADER, UploadRequest, receive
 from service.storage.blobs import is_sha256
@@ -111,6 +114,12 @@ def list_episodes(
     success: Annotated[str | None, Query(description="true, false or unknown")] = None,
     created_after: dt.datetime | None = None,
     created_before: dt.datetime | None = None,
+    flagged: Annotated[
+        bool | None, Query(description="true: only flagged; false: only unflagged")
+    ] = None,
+    reason: Annotated[
+        str | None, Query(description="comma-separated flag reasons; implies flagged=true")
+    ] = None,
     cursor: str | None = None,
     limit: Annotated[int, Query(ge=1, le=1000)] = 100,
 ) -> EpisodePage:
@@ -125,12 +134,27 @@ def list_episodes(
         created_after=_aware(created_after),
         created_before=_aware(created_before),
     )
+    reasons = _csv(reason)
     with transaction(rt.factory) as s:
+        if reasons:
+            unknown = set(reasons) - BUILTIN_REASONS - repository.known_reasons(s)
+            if unknown:
+                raise Unprocessable(
+                    f"unknown flag reason(s) {', '.join(sorted(unknown))}; known: "
+                    f"{', '.join(sorted(BUILTIN_REASONS | repository.known_reasons(s)))}"
+                )
+        if reasons or flagged is not None:
+            bases = baselines(s, f.dataset or None)
+            f = dataclasses.replace(
+                f, flags=flag_condition(reasons, bases), flagged=flagged is not False
+            )
         rows = repository.list_page(s, f, after=cursor, limit=limit + 1)
         page = rows[:limit]
-        metrics = repository.metrics_of(s, [e.id for e in page])
+        ids = [e.id for e in page]
+        metrics = repository.metrics_of(s, ids)
+        flags = flags_for_page(s, page, repository.flags_of(s, ids), metrics)
     return EpisodePage(
-        items=[EpisodeOut.of(e, metrics[e.id]) for e in page],
+        items=[EpisodeOut.of(e, metrics[e.id], flags[e.id]) for e in page],
         next_cursor=page[-1].id if len(rows) > limit else None,
     )
 
@@ -153,8 +177,9 @@ def _get(rt: RuntimeDep, episode_id: str) -> Episode:
 def get_episode(rt: RuntimeDep, _: Reader, episode_id: str) -> EpisodeOut:
     episode = _get(rt, episode_id)
     with transaction(rt.factory) as s:
-        metrics = repository.metrics_of(s, [episode.id])[episode.id]
-    return EpisodeOut.of(episode, metrics)
+        metrics = repository.metrics_of(s, [episode.id])
+        flags = flags_for_page(s, [episode], repository.flags_of(s, [episode.id]), metrics)
+    return EpisodeOut.of(episode, metrics[episode.id], flags[episode.id])
 
 
 @router.get(

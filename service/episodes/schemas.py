@@ -16,6 +16,15 @@ class MetricOut(BaseModel):
     scorer_version: str
 
 
+class FlagOut(BaseModel):
+    reason: str
+    value: float | None
+    threshold: float | None
+    detail: str = ""
+    scorer_version: str = Field(description="scorer and policy version, or `relative`")
+    relative: bool = Field(False, description="judged against the dataset's current statistics")
+
+
 class EpisodeOut(BaseModel):
     id: str
     status: str = Field(description="queued, scoring, scored or failed")
@@ -32,10 +41,16 @@ class EpisodeOut(BaseModel):
     created_at: dt.datetime
     scored_at: dt.datetime | None
     metrics: dict[str, MetricOut]
+    flags: list[FlagOut]
     links: dict[str, str]
 
     @classmethod
-    def of(cls, e: Episode, metrics: list[EpisodeMetric] | None = None) -> EpisodeOut:
+    def of(
+        cls,
+        e: Episode,
+        metrics: list[EpisodeMetric] | None = None,
+        flags: list[FlagOut] | None = None,
+    ) -> EpisodeOut:
         return cls(
             id=e.id,
             status=e.status,
@@ -55,6 +70,7 @@ class EpisodeOut(BaseModel):
                 m.name: MetricOut(value=m.value, scorer=m.scorer, scorer_version=m.scorer_version)
                 for m in metrics or []
             },
+            flags=flags or [],
             links={"self": f"/episodes/{e.id}", "mcap": f"/episodes/{e.id}/mcap"},
         )
 

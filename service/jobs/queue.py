@@ -11,11 +11,11 @@ from __future__ import annotations
 import datetime as dt
 from dataclasses import dataclass
 
-from sqlalchemy import and_, func, or_, select, update
+from sqlalchemy import and_, func, insert, literal, or_, select, update
 from sqlalchemy.orm import Session
 
 from service.db.models import Episode, Job
-from service.db.types import utcnow
+from service.db.types import UTCDateTime, utcnow
 
 
 @dataclass(frozen=True)
@@ -151,3 +151,31 @@ def pending(session: Session) -> int:
         )
         or 0
     )
+
+
+def enqueue_rescore(session: Session, *, max_attempts: int, dataset: str | None = None) -> int:
+    """Queue a scoring job for every episode (of `dataset`) without one already queued.
+
+    A job that is running now may be using the old policy, so it does not count: the new job
+    runs after it and its result stands.
+    """
+    now = utcnow()
+    pending = select(Job.id).where(Job.episode_id == Episode.id, Job.state == "queued").exists()
+    source = select(
+        Episode.id,
+        literal("score"),
+        literal("queued"),
+        literal(0),
+        literal(max_attempts),
+        literal(now, UTCDateTime),
+        literal(now, UTCDateTime),
+    ).where(~pending, Episode.status.in_(("scored", "failed", "queued", "scoring")))
+    if dataset is not None:
+        source = source.where(Episode.dataset == dataset)
+    result = session.execute(
+        insert(Job).from_select(
+            ["episode_id", "kind", "state", "attempts", "max_attempts", "run_after", "created_at"],
+            source,
+        )
+    )
+    return int(result.rowcount or 0)  # type: ignore[attr-defined]

@@ -112,16 +112,12 @@ def score(episode: DecodedEpisode, ctx: Context) -> ScoreResult:
             util = m.utilisation_course(stats.min, stats.max)
             out["utilisation_from_bounds"] = 0.0
         out["range_utilisation"] = float(np.nanmean(util)) if util.size else None
-        vectors.update(
-            action_min=stats.min.tolist(),
-            action_max=stats.max.tolist(),
-            action_mean=stats.mean.tolist(),
-            action_std=stats.std.tolist(),
-            action_sum=stats.sum.tolist(),
-            action_sumsq=stats.sumsq.tolist(),
-            action_utilisation=util.tolist(),
-            action_sample=m.sample_rows(a, SAMPLE_ROWS).ravel().tolist(),
-        )
+        # [count, sum(d), sumsq(d), min(d), max(d)]: combinable into dataset statistics.
+        vectors["action_stats"] = np.concatenate(
+            ([float(stats.count)], stats.sum, stats.sumsq, stats.min, stats.max)
+        ).tolist()
+        vectors["action_utilisation"] = util.tolist()
+        vectors["action_sample"] = m.sample_rows(a, SAMPLE_ROWS).ravel().tolist()
         scale = float(np.nanmean(stats.std)) if stats.std.size else 0.0
         smooth = 1.0 / (1.0 + jerk / (scale + 1e-8)) if np.isfinite(jerk) else 0.0
         if p.action_kind == "absolute" and obs is not None and len(obs):
