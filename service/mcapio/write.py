@@ -28,6 +28,7 @@ class ExtraTopic:
     message_encoding: str
     payload: bytes
     every: int = 1  # one message per `every` action steps
+    once_at_ns: int | None = None  # instead: a single message at this log time (static topics)
 
 
 def _compression(name: str) -> Any:
@@ -89,12 +90,15 @@ def write_episode(
         sid = writer.register_schema(extra.schema_name, extra.schema_encoding, extra.schema_data)
         extras.append((extra, writer.register_channel(extra.topic, extra.message_encoding, sid)))
     proto = _proto_class() if encoding == "protobuf" else None
+    for extra, cid in extras:
+        if extra.once_at_ns is not None:
+            writer.add_message(cid, extra.once_at_ns, extra.payload, extra.once_at_ns)
     for i in range(n):
         t = int(times_ns[i])
         for (_, data), channel in zip(streams, channels, strict=True):
             writer.add_message(channel, t, _payload(encoding, data[i], proto), t, sequence=i)
         for extra, cid in extras:
-            if i % extra.every == 0:
+            if extra.once_at_ns is None and i % extra.every == 0:
                 writer.add_message(cid, t, extra.payload, t, sequence=i)
     if metadata is not None:
         writer.add_metadata("episode", dict(metadata))

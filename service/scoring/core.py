@@ -65,8 +65,11 @@ def score(episode: DecodedEpisode, ctx: Context) -> ScoreResult:
     for role, s in (("action", action), ("observation", obs)):
         if s is not None and len(s):
             _stream_metrics("" if role == "action" else "obs_", s, out)
-    for role in episode.missing:
-        flags.append(Flag("missing_stream", 0.0, None, f"no messages on the {role} topic"))
+    # No actions means nothing to imitate: flagged. Missing observations only cost the
+    # fingerprint and tracking metrics, and many datasets log no state topic at all.
+    out["has_observation"] = 0.0 if "observation" in episode.missing else 1.0
+    if "action" in episode.missing:
+        flags.append(Flag("missing_stream", 0.0, None, "no messages on the action topic"))
     length = len(main) if main is not None else 0
     out["length"] = float(length)
     out.setdefault("duration_s", 0.0)

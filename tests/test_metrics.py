@@ -1,0 +1,179 @@
+"""Golden values of every metric on small hand-made arrays, against the course formulas."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from service.datasets.report import ReportInput, build_report
+from service.scoring import metrics as m
+
+
+def course_smoothness(actions: np.ndarray) -> float:
+    """DataQualityPipeline.compute_smoothness, as the course wrote it."""
+    if len(actions) < 4:
+        return 0.0
+    velocity = np.diff(actions, axis=0)
+    acceleration = np.diff(velocity, axis=0)
+    jerk = np.diff(acceleration, axis=0)
+    return float(np.mean(np.abs(jerk)))
+
+
+def ns(seconds: np.ndarray) -> np.ndarray:
+    return np.round(np.asarray(seconds) * 1e9).astype(np.int64)
+
+
+def test_jerk_per_step_is_the_course_formula() -> None:
+    rng = np.random.default_rng(3)
+    for n in (1, 3, 4, 5, 50):
+        a = rng.normal(size=(n, 4))
+        assert m.jerk_per_step(a) == pytest.approx(course_smoothness(a))
+    assert m.jerk_per_step(np.array([[0.0], [1.0], [8.0], [27.0]])) == 6.0  # x = k³
+
+
+def test_time_normalised_jerk_uses_the_real_clock() -> None:
+    # x(t) = t³ has a third derivative of exactly 6 everywhere; divided differences are exact
+    # for cubics, so irregular sampling must still give 6.
+    t = np.array([0.0, 0.1, 0.25, 0.3, 0.55, 0.6, 0.9])
+    a = (t**3)[:, None]
+    assert m.jerk_per_second(a, ns(t)) == pytest.approx(6.0, rel=1e-6)
+    # Uniform step h: jerk_per_second = jerk_per_step / h³.
+    h = 0.02
+    u = np.random.default_rng(0).normal(size=(40, 3))
+    tu = ns(np.arange(40) * h)
+    assert m.jerk_per_second(u, tu) == pytest.approx(m.jerk_per_step(u) / h**3, rel=1e-6)
+    # The per-step value cannot tell a 10 Hz from a 100 Hz recording; this one can.
+    slow = m.jerk_per_second(u, ns(np.arange(40) * 0.1))
+    fast = m.jerk_per_second(u, ns(np.arange(40) * 0.01))
+    assert slow is not None and fast is not None and fast == pytest.approx(slow * 1000, rel=1e-6)
+    assert m.jerk_per_second(u[:3], tu[:3]) is None
+
+
+def test_timing_rate_jitter_and_gaps() -> None:
+    t = ns([0.0, 0.02, 0.04, 0.06, 0.5, 0.52])
+    timing = m.timing(t)
+    assert timing.length == 6 and timing.duration_s == pytest.approx(0.52)
+    assert timing.rate_hz == pytest.approx(5 / 0.52)
+    assert timing.max_gap_s == pytest.approx(0.44) and timing.max_gap_at_s == pytest.approx(0.06)
+    assert m.timing(ns(np.arange(10) * 0.02)).jitter == pytest.approx(0.0, abs=1e-9)
+    assert m.timing(np.array([], dtype=np.int64)).length == 0
+    assert m.timing(ns([0.0, 0.0, 0.1])).duplicate_stamps == 1
+
+
+def test_nonfinite_counts_and_positions() -> None:
+    a = np.zeros((6, 3))
+    a[2, 1] = np.nan
+    a[4, 0] = np.inf
+    a[4, 2] = -np.inf
+    bad = m.nonfinite(a)
+    assert (bad.count, bad.rows, bad.first_row) == (3, 2, 2)
+    assert m.nonfinite(np.ones((3, 2))).first_row is None
+
+
+def test_range_utilisation_course_formula_and_bounds() -> None:
+    lo, hi = np.array([-1.0, 0.0, 2.0]), np.array([0.5, 0.0, 4.0])
+    course = m.utilisation_course(lo, hi)
+    # The course's (max-min) / (2·max(|max|,|min|) + 1e-8).
+    expected = (hi - lo) / (2 * np.maximum(np.abs(hi), np.abs(lo)) + 1e-8)
+    np.testing.assert_allclose(course, expected)
+    assert course[0] == pytest.approx(0.75)
+    bounded = m.utilisation_bounds(lo, hi, np.array([-2.0, -1.0, 0.0]), np.array([2.0, 1.0, 4.0]))
+    np.testing.assert_allclose(bounded, [1.5 / 4, 0.0, 0.5])
+
+
+def test_frozen_streams() -> None:
+    t = ns(np.arange(10) * 0.5)
+    moving = np.arange(10, dtype=float)[:, None]
+    assert m.longest_frozen_s(moving, t) == (0.0, 0.0)
+    stuck = moving.copy()
+    stuck[3:8] = 3.0  # rows 3..7 equal: 2 s frozen out of 4.5
+    longest, fraction = m.longest_frozen_s(stuck, t)
+    assert longest == pytest.approx(2.0) and fraction == pytest.approx(2.0 / 4.5)
+    assert m.longest_frozen_s(np.ones((10, 2)), t) == (pytest.approx(4.5), 1.0)
+
+
+def test_idle_head_and_tail_give_keep_range() -> None:
+    x = np.concatenate([np.zeros(5), np.linspace(0, 1, 10), np.ones(4)])[:, None]
+    idle = m.idle_head_tail(x)
+    assert (idle.head_steps, idle.tail_steps) == (5, 4)  # 19 rows, 18 steps: 5 + 9 + 4
+    kept = x[idle.keep_start : idle.keep_end, 0]
+    assert kept[0] == 0.0 and kept[-1] == 1.0 and len(kept) == 10  # exactly the ramp
+    assert m.idle_head_tail(np.ones((5, 1))).keep_end == 0
+
+
+def test_tracking_offset_against_latest_state() -> None:
+    t_a = ns([0.0, 0.1, 0.2, 0.3])
+    actions = np.array([[1.0, 1.0], [2.0, 2.0], [3.0, 3.0], [4.0, 4.0]])
+    t_s = ns([0.0, 0.2])
+    state = np.array([[1.0, 0.0, 9.0], [3.0, 2.0, 9.0]])
+    # pairs: a0-s0, a1-s0, a2-s1, a3-s1 over the 2 shared dims
+    expected = np.mean(np.abs(actions - state[[0, 0, 1, 1], :2]))
+    assert m.tracking_offset(actions, t_a, state, t_s) == pytest.approx(expected)
+
+
+@pytest.mark.parametrize(
+    ("task", "problem"),
+    [
+        ("", "empty"),
+        ("  ", "empty"),
+        ("TODO", "placeholder"),
+        ("N/A", "placeholder"),
+        ("123", "no words"),
+        ("go", "too short"),
+        ("pick up the red block", None),
+    ],
+)
+def test_instruction_problems(task: str, problem: str | None) -> None:
+    assert m.instruction_problem(task) == problem
+
+
+def test_report_matches_the_course_dataset_report() -> None:
+    rng = np.random.default_rng(5)
+    episodes = [rng.normal(size=(int(n), 3)) for n in rng.integers(20, 60, size=25)]
+    success = [bool(x) for x in rng.integers(0, 2, size=25)]
+    stats = []
+    for a in episodes:
+        s = m.dim_stats(a)
+        stats.append(np.concatenate(([s.count], s.sum, s.sumsq, s.min, s.max)))
+    lengths = np.array([len(a) for a in episodes], dtype=float)
+    jerks = np.array([m.jerk_per_step(a) for a in episodes])
+    rep = build_report(
+        ReportInput(
+            dataset="d",
+            episodes=25,
+            scored=25,
+            failed=0,
+            success_true=sum(success),
+            success_known=25,
+            lengths=lengths,
+            jerks=jerks,
+            action_stats=np.stack(stats),
+            fingerprints=np.stack([np.concatenate([a[0], a[-1]]) for a in episodes]),
+            fingerprint_population=25,
+            action_low=None,
+            action_high=None,
+            flagged=0,
+        )
+    )
+    # The course's numbers, computed its way.
+    all_actions = np.concatenate(episodes)
+    assert rep["success"]["rate"] == pytest.approx(sum(success) / 25)
+    assert rep["length"]["mean"] == pytest.approx(np.mean(lengths))
+    assert rep["length"]["std"] == pytest.approx(np.std(lengths))
+    assert rep["total_transitions"] == sum(len(a) for a in episodes)
+    for d, dim in enumerate(rep["actions"]["per_dim"]):
+        col = all_actions[:, d]
+        util = (col.max() - col.min()) / (2 * max(abs(col.max()), abs(col.min())) + 1e-8)
+        assert dim["mean"] == pytest.approx(col.mean())
+        assert dim["std"] == pytest.approx(col.std())
+        assert (dim["min"], dim["max"]) == (col.min(), col.max())
+        assert dim["utilisation"] == pytest.approx(util)
+    assert rep["jerk"]["mean"] == pytest.approx(np.mean(jerks))
+    assert rep["jerk"]["above_mean_plus_2sigma"] == sum(
+        1 for j in jerks if j > np.mean(jerks) + 2 * np.std(jerks)
+    )
+    from scipy.spatial.distance import pdist
+
+    fps = np.stack([np.concatenate([a[0], a[-1]]) for a in episodes])
+    assert rep["diversity"]["mean"] == pytest.approx(np.mean(pdist(fps)))
+    assert rep["diversity"]["sample_size"] == 25

@@ -1,0 +1,166 @@
+"""Scoring through the real service: flags with reasons, live relative rules, policy re-scores,
+reports, normalisation and comparison."""
+
+from __future__ import annotations
+
+import io
+
+import httpx
+import numpy as np
+
+from service.mcapio.write import ExtraTopic, write_episode
+from tests.conftest import Live
+
+OCTET = {"Content-Type": "application/octet-stream"}
+
+
+def upload(
+    api: httpx.Client,
+    actions: np.ndarray,
+    *,
+    obs: np.ndarray | None = None,
+    times: np.ndarray | None = None,
+    extra: list[ExtraTopic] | None = None,
+    **meta: str,
+) -> str:
+    buf = io.BytesIO()
+    metadata = {"dataset": "d", "task": "pick up the cup", "success": "true", **meta}
+    write_episode(
+        buf,
+        actions=actions,
+        observations=obs,
+        times_ns=times,
+        metadata=metadata,
+        extra_topics=extra or [],
+    )
+    r = api.post("/episodes", content=buf.getvalue(), headers=OCTET)
+    assert r.status_code == 202, r.text
+    episode_id: str = r.json()["id"]
+    return episode_id
+
+
+def smooth(n: int, dims: int = 3, seed: int = 0) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    t = np.linspace(0, 1, n)[:, None]
+    return np.sin(2 * np.pi * t * rng.uniform(0.5, 1.5, dims)) + rng.normal(0, 1e-3, (n, dims))
+
+
+def reasons(api: httpx.Client, episode_id: str) -> dict[str, dict[str, object]]:
+    return {f["reason"]: f for f in api.get(f"/episodes/{episode_id}").json()["flags"]}
+
+
+def test_scoring_time_flags_with_reasons(live: Live, api: httpx.Client) -> None:
+    good = upload(api, smooth(60), obs=smooth(60, 5, seed=1))
+    nan = smooth(60)
+    nan[10, 1] = np.nan
+    bad_nan = upload(api, nan)
+    short = upload(api, smooth(5))
+    placeholder = upload(api, smooth(40, seed=2), task="TODO")
+    frozen = upload(api, np.ones((60, 3)))
+    live.drain()
+    assert reasons(api, good) == {}
+    ep = api.get(f"/episodes/{good}").json()
+    assert ep["metrics"]["rate_hz"]["value"] == 10.0 and ep["metrics"]["quality"]["value"] > 0.5
+    flag = reasons(api, bad_nan)["nan_or_inf"]
+    assert flag["value"] == 1 and flag["scorer_version"] == "core 2.p1"
+    assert api.get(f"/episodes/{bad_nan}").json()["metrics"]["quality"]["value"] == 0
+    assert reasons(api, short)["too_short"]["threshold"] == 10
+    assert "placeholder" in reasons(api, placeholder)["bad_instruction"]["detail"]
+    assert "frozen_stream" in reasons(api, frozen)
+
+    flagged = api.get("/episodes", params={"flagged": "true"}).json()["items"]
+    assert {e["id"] for e in flagged} == {bad_nan, short, placeholder, frozen}
+    only = api.get("/episodes", params={"reason": "too_short,nan_or_inf"}).json()["items"]
+    assert {e["id"] for e in only} == {bad_nan, short}
+    clean = api.get("/episodes", params={"flagged": "false"}).json()["items"]
+    assert [e["id"] for e in clean] == [good]
+    r = api.get("/episodes", params={"reason": "too_shrt"})
+    assert r.status_code == 422 and "too_short" in r.json()["error"]["message"]
+
+
+def test_static_topic_at_time_zero_does_not_stretch_duration(live: Live, api: httpx.Client) -> None:
+    tf_static = ExtraTopic("/tf_static", "tf", "jsonschema", b"{}", "json", b"{}", once_at_ns=0)
+    times = (5_000_000_000 + np.arange(30) * 20_000_000).astype(np.int64)  # starts at 5 s
+    eid = upload(api, smooth(30), times=times, extra=[tf_static])
+    live.drain()
+    metrics = api.get(f"/episodes/{eid}").json()["metrics"]
+    assert metrics["duration_s"]["value"] == 29 * 0.02
+    assert metrics["rate_hz"]["value"] == 50.0
+
+
+def test_relative_outliers_follow_the_dataset_as_it_grows(live: Live, api: httpx.Client) -> None:
+    for i in range(14):
+        upload(api, smooth(50 + (i % 3), seed=i), dataset="s")
+    long_one = upload(api, smooth(80, seed=99), dataset="s")
+    live.drain()
+    assert "length_outlier" in reasons(api, long_one)
+    listed = api.get("/episodes", params={"dataset": "s", "reason": "length_outlier"}).json()
+    assert [e["id"] for e in listed["items"]] == [long_one]
+    # More episodes arrive with a wide spread of lengths: the same episode is no longer unusual.
+    for i, n in enumerate(range(20, 130, 5)):
+        upload(api, smooth(n, seed=200 + i), dataset="s")
+    live.drain()
+    assert "length_outlier" not in reasons(api, long_one)
+    assert (
+        api.get("/episodes", params={"dataset": "s", "reason": "length_outlier"}).json()["items"]
+        == []
+    )
+
+
+def test_policy_change_rescores_without_reupload(live: Live, api: httpx.Client) -> None:
+    ids = [upload(api, smooth(40 + i, seed=i), dataset="p") for i in range(3)]
+    live.drain()
+    assert all(reasons(api, i) == {} for i in ids)
+    r = api.put("/datasets/p/policy", json={"min_length": 42, "outlier_rule": "mad"})
+    assert r.status_code == 200, r.text
+    assert r.json()["version"] == 2 and r.json()["rescore_jobs"] == 3
+    assert api.get("/datasets/p/policy").json()["policy"]["min_length"] == 42
+    live.drain()
+    too_short = {i for i in ids if "too_short" in reasons(api, i)}
+    assert too_short == set(ids[:2])
+    assert reasons(api, ids[0])["too_short"]["scorer_version"] == "core 2.p2"
+    bad = api.put("/datasets/p/policy", json={"min_length": 5, "max_length": 2})
+    assert bad.status_code == 422
+    assert api.post("/datasets/p/rescore").json() == {"dataset": "p", "jobs": 3}
+    assert api.post("/datasets/nope/rescore").status_code == 404
+
+
+def test_report_normalisation_and_compare(live: Live, api: httpx.Client) -> None:
+    for i in range(6):
+        upload(
+            api,
+            smooth(30 + 5 * i, seed=i),
+            obs=smooth(30 + 5 * i, 4, seed=i),
+            dataset="arm7",
+            success="true" if i < 5 else "false",
+        )
+    upload(api, smooth(30, seed=9), dataset="arm7", success="")
+    nan = smooth(30) * 100
+    nan[3, 0] = np.nan
+    upload(api, nan, dataset="arm7")
+    for i in range(4):
+        upload(api, smooth(30, dims=2, seed=50 + i) * 10, dataset="mobile")
+    live.drain()
+    datasets = {d["name"]: d for d in api.get("/datasets").json()}
+    assert datasets["arm7"]["episodes"] == 8 and datasets["mobile"]["by_status"] == {"scored": 4}
+
+    rep = api.get("/datasets/arm7/report").json()
+    assert rep["episodes"] == 8 and rep["success"]["known"] == 7
+    assert rep["success"]["rate"] == 6 / 7  # the unknown one is not counted as a success
+    assert rep["checks"]["success_rate"]["status"] == "pass"
+    assert rep["actions"]["dims"] == 3 and rep["actions"]["utilisation_basis"] == "course_formula"
+    assert rep["diversity"]["sample_size"] == 6 and rep["flagged"] >= 1
+    text = api.get("/datasets/arm7/report", params={"format": "text"}).text
+    assert "DATASET QUALITY REPORT: arm7" in text and "Success rate: 85.7%" in text
+
+    norm = api.get("/datasets/arm7/normalization").json()
+    flagged = api.get("/episodes", params={"dataset": "arm7", "flagged": "true"}).json()["items"]
+    assert len(flagged) == rep["flagged"]
+    assert norm["dims"] == 3 and norm["episodes"] == 8 - rep["flagged"]  # flagged are excluded
+    assert all(d["q01"] <= d["q99"] for d in norm["per_dim"])
+    assert max(d["max"] for d in norm["per_dim"]) < 2  # the ×100 NaN episode is not in it
+
+    cmp = api.get("/datasets/compare", params={"a": "arm7", "b": "mobile"}).json()
+    assert cmp["dims"] == {"a": 3, "b": 2, "compared": 2}
+    assert cmp["negative_transfer_risk"] is True and "dimensions" in cmp["warnings"][0]
+    assert api.get("/datasets/ghost/report").status_code == 404
