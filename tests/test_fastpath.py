@@ -1,0 +1,121 @@
+"""The fast decoding paths give exactly the generic decoder's arrays, or step aside."""
+
+from __future__ import annotations
+
+import io
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mcap.writer import Writer
+from mcap_ros2.writer import Writer as Ros2Writer
+
+from service.mcapio.decode import TopicMapping, decode_episode
+from service.mcapio.reader import Limits
+from service.mcapio.write import COMPRESSIONS, ENCODINGS, write_episode
+
+LIMITS = Limits(64 << 20, 64 << 20)
+DEFAULT = {"action": TopicMapping("/action"), "observation": TopicMapping("/observation/state")}
+
+
+def _both(path: Path, mapping: dict[str, TopicMapping] = DEFAULT) -> tuple[object, object]:
+    return decode_episode(path, mapping, LIMITS), decode_episode(path, mapping, LIMITS, fast=False)
+
+
+def _same(fast: object, generic: object) -> None:
+    for role, s in generic.streams.items():  # type: ignore[attr-defined]
+        f = fast.streams[role]  # type: ignore[attr-defined]
+        np.testing.assert_array_equal(f.values, s.values)
+        np.testing.assert_array_equal(f.log_time_ns, s.log_time_ns)
+
+
+@pytest.mark.parametrize("compression", COMPRESSIONS)
+@pytest.mark.parametrize("encoding", ENCODINGS)
+def test_fast_equals_generic_on_every_encoding(tmp_path: Path, encoding: str, compression: str) -> None:
+    rng = np.random.default_rng(4)
+    actions = rng.normal(size=(300, 7))
+    actions[[3, 100], [1, 6]] = np.nan
+    actions[50] = 0.0  # zeros make offsets ambiguous in one message, not across a sample
+    path = tmp_path / "e.mcap"
+    with open(path, "wb") as f:
+        write_episode(f, actions=actions, observations=rng.normal(size=(300, 14)),
+                      encoding=encoding, compression=compression)
+    fast, generic = _both(path)
+    _same(fast, generic)
+    assert fast.decoders == {"action": "fast", "observation": "fast"}  # type: ignore[attr-defined]
+    assert generic.decoders == {"action": "generic", "observation": "generic"}  # type: ignore[attr-defined]
+
+
+JOINT_STATE = (
+    "std_msgs/Header header\nstring[] name\nfloat64[] position\nfloat32[] velocity\n"
+    "float64[] effort\nbool enabled\n"
+    "================================================================================\n"
+    "MSG: std_msgs/Header\nbuiltin_interfaces/Time stamp\nstring frame_id\n"
+    "================================================================================\n"
+    "MSG: builtin_interfaces/Time\nint32 sec\nuint32 nanosec\n"
+)
+
+
+def _joint_states(path: Path, n: int, *, ragged: bool = False) -> None:
+    rng = np.random.default_rng(7)
+    with open(path, "wb") as f:
+        w = Ros2Writer(f)
+        schema = w.register_msgdef("sensor_msgs/msg/JointState", JOINT_STATE)
+        for i in range(n):
+            dof = 6 + (i % 2 if ragged else 0)
+            w.write_message(
+                "/joint_states", schema,
+                {"header": {"stamp": {"sec": i, "nanosec": 0}, "frame_id": "base"},
+                 "name": [f"j{k}" for k in range(dof)],
+                 "position": rng.normal(size=dof).tolist(),
+                 "velocity": np.float32(rng.normal(size=dof)).tolist(),
+                 "effort": [0.0] * dof, "enabled": True},
+                log_time=i * 20_000_000,
+            )
+        w.finish()
+
+
+def test_ros2_joint_state_with_selector_float32_and_constant_fields(tmp_path: Path) -> None:
+    path = tmp_path / "js.mcap"
+    _joint_states(path, 200)
+    for field in ("position", "velocity", None):
+        mapping = {"observation": TopicMapping("/joint_states", field)}
+        fast, generic = _both(path, mapping)
+        _same(fast, generic)
+    # Without a selector the bool is a 0/1 value, which no float layout holds: generic it is,
+    # with identical results.
+    assert fast.decoders == {"observation": "generic"}  # type: ignore[attr-defined]
+    fast_pos, _ = _both(path, {"observation": TopicMapping("/joint_states", "position")})
+    assert fast_pos.decoders == {"observation": "fast"}  # type: ignore[attr-defined]
+
+
+def test_varying_message_sizes_fall_back_to_generic(tmp_path: Path) -> None:
+    path = tmp_path / "ragged.mcap"
+    _joint_states(path, 40, ragged=True)
+    mapping = {"observation": TopicMapping("/joint_states", "position")}
+    from service.mcapio.decode import DecodeError
+
+    with pytest.raises(DecodeError, match="values, earlier ones had"):
+        decode_episode(path, mapping, LIMITS)
+
+
+def test_json_with_nested_fields_nulls_and_bools(tmp_path: Path) -> None:
+    buf = io.BytesIO()
+    w = Writer(buf)
+    w.start()
+    sid = w.register_schema("s", "jsonschema", b"{}")
+    cid = w.register_channel("/action", "json", sid)
+    rng = np.random.default_rng(1)
+    for i in range(100):
+        msg = {"header": {"seq": i}, "arm": {"joints": rng.normal(size=6).tolist(), "speed": 1},
+               "gripper": bool(i % 2), "label": "x", "torque": None if i == 5 else 0.5}
+        w.add_message(cid, i * 10**7, json.dumps(msg).encode(), i * 10**7)
+    w.finish()
+    path = tmp_path / "j.mcap"
+    path.write_bytes(buf.getvalue())
+    fast, generic = _both(path, {"action": TopicMapping("/action")})
+    _same(fast, generic)
+    assert fast.decoders == {"action": "fast"}  # type: ignore[attr-defined]
+    assert fast.streams["action"].values.shape == (100, 9)  # type: ignore[attr-defined]
+    assert np.isnan(fast.streams["action"].values[5, 8])  # type: ignore[attr-defined]
