@@ -14,6 +14,25 @@ from pathlib import Path
 from service.config import ENV_PREFIX, Settings
 
 ADMIN_KEY_FILE = "admin.key"
+PARENT_PID_ENV = "WINNOW_SUPERVISOR_PID"
+
+
+def _exit_on_signal(signum: int, _frame: object) -> None:
+    raise SystemExit(128 + signum)
+
+
+def _watch_parent(stop: threading.Event) -> None:
+    """A supervised worker exits when `winnow serve` is gone, even if it was SIGKILLed."""
+    expected = os.environ.get(PARENT_PID_ENV)
+    if not expected:
+        return
+
+    def watch() -> None:
+        while not stop.wait(1.0):
+            if str(os.getppid()) != expected:
+                stop.set()
+
+    threading.Thread(target=watch, name="parent-watch", daemon=True).start()
 
 
 def _settings(args: argparse.Namespace) -> Settings:
@@ -72,7 +91,11 @@ def cmd_serve(args: argparse.Namespace) -> int:
     env = worker_env({f"{ENV_PREFIX}DATA_DIR": str(settings.data_dir.resolve())})
     if settings.database_url:
         env[f"{ENV_PREFIX}DATABASE_URL"] = settings.database_url
+    env[PARENT_PID_ENV] = str(os.getpid())
     supervisor = Supervisor(settings.workers, env)
+    # uvicorn re-raises the SIGTERM it caught once it has shut down; make that an exception
+    # so the `finally` below still stops the workers instead of the process just dying.
+    signal.signal(signal.SIGTERM, _exit_on_signal)
     supervisor.start()
     try:
         print(
@@ -104,6 +127,7 @@ def cmd_worker(args: argparse.Namespace) -> int:
     # SIGTERM lets the current job finish; its lease keeps it ours until then.
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     signal.signal(signal.SIGINT, lambda *_: stop.set())
+    _watch_parent(stop)
     try:
         worker = Worker(settings, rt.factory, rt.blobs, load_scorers(settings.scorers))
         if args.once:

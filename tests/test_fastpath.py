@@ -32,15 +32,22 @@ def _same(fast: object, generic: object) -> None:
 
 @pytest.mark.parametrize("compression", COMPRESSIONS)
 @pytest.mark.parametrize("encoding", ENCODINGS)
-def test_fast_equals_generic_on_every_encoding(tmp_path: Path, encoding: str, compression: str) -> None:
+def test_fast_equals_generic_on_every_encoding(
+    tmp_path: Path, encoding: str, compression: str
+) -> None:
     rng = np.random.default_rng(4)
     actions = rng.normal(size=(300, 7))
     actions[[3, 100], [1, 6]] = np.nan
     actions[50] = 0.0  # zeros make offsets ambiguous in one message, not across a sample
     path = tmp_path / "e.mcap"
     with open(path, "wb") as f:
-        write_episode(f, actions=actions, observations=rng.normal(size=(300, 14)),
-                      encoding=encoding, compression=compression)
+        write_episode(
+            f,
+            actions=actions,
+            observations=rng.normal(size=(300, 14)),
+            encoding=encoding,
+            compression=compression,
+        )
     fast, generic = _both(path)
     _same(fast, generic)
     assert fast.decoders == {"action": "fast", "observation": "fast"}  # type: ignore[attr-defined]
@@ -65,12 +72,16 @@ def _joint_states(path: Path, n: int, *, ragged: bool = False) -> None:
         for i in range(n):
             dof = 6 + (i % 2 if ragged else 0)
             w.write_message(
-                "/joint_states", schema,
-                {"header": {"stamp": {"sec": i, "nanosec": 0}, "frame_id": "base"},
-                 "name": [f"j{k}" for k in range(dof)],
-                 "position": rng.normal(size=dof).tolist(),
-                 "velocity": np.float32(rng.normal(size=dof)).tolist(),
-                 "effort": [0.0] * dof, "enabled": True},
+                "/joint_states",
+                schema,
+                {
+                    "header": {"stamp": {"sec": i, "nanosec": 0}, "frame_id": "base"},
+                    "name": [f"j{k}" for k in range(dof)],
+                    "position": rng.normal(size=dof).tolist(),
+                    "velocity": np.float32(rng.normal(size=dof)).tolist(),
+                    "effort": [0.0] * dof,
+                    "enabled": True,
+                },
                 log_time=i * 20_000_000,
             )
         w.finish()
@@ -108,8 +119,13 @@ def test_json_with_nested_fields_nulls_and_bools(tmp_path: Path) -> None:
     cid = w.register_channel("/action", "json", sid)
     rng = np.random.default_rng(1)
     for i in range(100):
-        msg = {"header": {"seq": i}, "arm": {"joints": rng.normal(size=6).tolist(), "speed": 1},
-               "gripper": bool(i % 2), "label": "x", "torque": None if i == 5 else 0.5}
+        msg = {
+            "header": {"seq": i},
+            "arm": {"joints": rng.normal(size=6).tolist(), "speed": 1},
+            "gripper": bool(i % 2),
+            "label": "x",
+            "torque": None if i == 5 else 0.5,
+        }
         w.add_message(cid, i * 10**7, json.dumps(msg).encode(), i * 10**7)
     w.finish()
     path = tmp_path / "j.mcap"

@@ -9,7 +9,7 @@ from fastapi import Depends, Request
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
 from service.auth import keys, repository
-from service.db.engine import transaction
+from service.db.engine import reading
 from service.db.models import ApiKey
 from service.errors import Forbidden, Unauthorized
 from service.observability.metrics import ApiMetrics
@@ -42,7 +42,7 @@ def require(permission: str) -> Callable[..., ApiKey]:
             raise Unauthorized(
                 "missing API key: send 'Authorization: Bearer <key>'", headers=challenge
             )
-        with transaction(rt.factory) as s:
+        with reading(rt.factory) as s:
             key = repository.authenticate(s, creds.credentials)
         if key is None:
             raise Unauthorized("invalid or revoked API key", headers=challenge)

@@ -8,6 +8,7 @@ from sqlalchemy import text
 
 from service import __version__
 from service.api.deps import MetricsDep, Reader, RuntimeDep
+from service.db.engine import reading
 
 router = APIRouter(tags=["system"])
 
@@ -16,8 +17,8 @@ router = APIRouter(tags=["system"])
 def health(rt: RuntimeDep) -> JSONResponse:
     checks: dict[str, str] = {}
     try:
-        with rt.engine.connect() as conn:
-            conn.execute(text("SELECT 1"))
+        with reading(rt.factory) as s:
+            s.execute(text("SELECT 1"))
         checks["database"] = "ok"
     except Exception as exc:
         checks["database"] = f"error: {type(exc).__name__}: {exc}"

@@ -13,7 +13,7 @@ from service.api.deps import Admin, Reader, RuntimeDep
 from service.datasets import repository, statistics
 from service.datasets.compare import compare, normalisation
 from service.datasets.report import build_report, render_text
-from service.db.engine import transaction
+from service.db.engine import reading, transaction
 from service.db.models import DatasetConfig, Episode
 from service.errors import NotFound
 from service.jobs.queue import enqueue_rescore
@@ -73,7 +73,7 @@ def _exists(s: Any, name: str) -> None:
 
 @router.get("/datasets", response_model=list[DatasetSummary])
 def list_datasets(rt: RuntimeDep, _: Reader) -> list[DatasetSummary]:
-    with transaction(rt.factory) as s:
+    with reading(rt.factory) as s:
         rows = s.execute(
             select(Episode.dataset, Episode.status, func.count()).group_by(
                 Episode.dataset, Episode.status
@@ -95,7 +95,7 @@ def list_datasets(rt: RuntimeDep, _: Reader) -> list[DatasetSummary]:
 
 @router.get("/datasets/compare", summary="Compare two datasets' action distributions")
 def compare_datasets(rt: RuntimeDep, _: Reader, a: str, b: str, seed: int = 0) -> dict[str, Any]:
-    with transaction(rt.factory) as s:
+    with reading(rt.factory) as s:
         samples = []
         for name in (a, b):
             _exists(s, name)
@@ -124,7 +124,7 @@ def _rows(rows: list[Any], dims: int) -> Any:
 
 @router.get("/datasets/{name}/report", summary="Dataset quality report (JSON or ?format=text)")
 def report(rt: RuntimeDep, _: Reader, name: str, format: Literal["json", "text"] = "json") -> Any:
-    with transaction(rt.factory) as s:
+    with reading(rt.factory) as s:
         _exists(s, name)
         rep = build_report(statistics.report_input(s, name))
     if format == "text":
@@ -135,7 +135,7 @@ def report(rt: RuntimeDep, _: Reader, name: str, format: Literal["json", "text"]
 @router.get("/datasets/{name}/normalization", summary="Per-dimension action statistics")
 def normalization(rt: RuntimeDep, _: Reader, name: str) -> dict[str, Any]:
     """Mean/std/min/max (exact) and q01/q99 (sampled) over scored, unflagged episodes."""
-    with transaction(rt.factory) as s:
+    with reading(rt.factory) as s:
         _exists(s, name)
         stats, _n = statistics.vectors(s, name, "action_stats", unflagged=True)
         stacked = statistics.stack_same_width(stats)
@@ -149,7 +149,7 @@ def normalization(rt: RuntimeDep, _: Reader, name: str) -> dict[str, Any]:
 @router.get("/datasets/{name}/config", response_model=DatasetConfigOut)
 def get_config(rt: RuntimeDep, _: Reader, name: str) -> DatasetConfigOut:
     """The dataset's topic mapping (the convention's defaults when none was set)."""
-    with transaction(rt.factory) as s:
+    with reading(rt.factory) as s:
         return DatasetConfigOut.of(repository.get_config(s, name))
 
 
@@ -171,7 +171,7 @@ def put_config(rt: RuntimeDep, _: Admin, name: str, body: DatasetConfigIn) -> Da
 
 @router.get("/datasets/{name}/policy", response_model=PolicyOut)
 def get_policy(rt: RuntimeDep, _: Reader, name: str) -> PolicyOut:
-    with transaction(rt.factory) as s:
+    with reading(rt.factory) as s:
         cfg = repository.get_config(s, name)
         return PolicyOut(
             dataset=name, version=cfg.policy_version or 1, policy=repository.policy_of(cfg)

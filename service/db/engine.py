@@ -25,6 +25,25 @@ def make_sessionmaker(engine: Engine) -> sessionmaker[Session]:
 
 
 @contextmanager
+def reading(factory: sessionmaker[Session]) -> Iterator[Session]:
+    """A read-only transaction: never takes SQLite's write lock.
+
+    It ends with a commit (there is nothing to write) because a rollback would expire the
+    loaded objects the caller goes on using.
+    """
+    session = factory()
+    try:
+        session.connection(execution_options={sqlite.READ_ONLY: True})
+        yield session
+        session.commit()
+    except BaseException:
+        session.rollback()
+        raise
+    finally:
+        session.close()
+
+
+@contextmanager
 def transaction(factory: sessionmaker[Session]) -> Iterator[Session]:
     """Commit on success, roll back on any error. Services only flush."""
     session = factory()

@@ -8,7 +8,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from sqlalchemy import ColumnElement, delete, func, select, update
+from sqlalchemy import ColumnElement, delete, func, insert, select, update
 from sqlalchemy.orm import Session
 
 from service.db.models import (
@@ -72,37 +72,41 @@ def store_result(
     """Replace this scorer's metrics, flags and vectors for the episode."""
     for table in (EpisodeMetric, EpisodeFlag, EpisodeVector):
         session.execute(delete(table).where(table.episode_id == episode_id, table.scorer == scorer))
-    session.add_all(
-        EpisodeMetric(
-            episode_id=episode_id,
-            name=name,
-            value=_finite(value),
-            scorer=scorer,
-            scorer_version=version,
-        )
+    # Core bulk inserts: one statement per table instead of one ORM object per row.
+    metrics = [
+        {
+            "episode_id": episode_id,
+            "name": name,
+            "value": _finite(value),
+            "scorer": scorer,
+            "scorer_version": version,
+        }
         for name, value in result.metrics.items()
-    )
-    session.add_all(
-        EpisodeFlag(
-            episode_id=episode_id,
-            reason=f.reason,
-            value=_finite(f.value),
-            threshold=_finite(f.threshold),
-            detail=f.detail,
-            scorer=scorer,
-            scorer_version=version,
-        )
+    ]
+    flags = [
+        {
+            "episode_id": episode_id,
+            "reason": f.reason,
+            "value": _finite(f.value),
+            "threshold": _finite(f.threshold),
+            "detail": f.detail,
+            "scorer": scorer,
+            "scorer_version": version,
+        }
         for f in _dedupe(result.flags)
-    )
-    session.add_all(
-        EpisodeVector(
-            episode_id=episode_id,
-            name=name,
-            data=np.asarray(values, dtype="<f8").tobytes(),
-            scorer=scorer,
-        )
+    ]
+    vectors = [
+        {
+            "episode_id": episode_id,
+            "name": name,
+            "data": np.asarray(values, dtype="<f8").tobytes(),
+            "scorer": scorer,
+        }
         for name, values in result.vectors.items()
-    )
+    ]
+    for table, rows in ((EpisodeMetric, metrics), (EpisodeFlag, flags), (EpisodeVector, vectors)):
+        if rows:
+            session.execute(insert(table), rows)
 
 
 def _dedupe(flags: Sequence[Flag]) -> list[Flag]:

@@ -11,7 +11,7 @@ from fastapi.responses import JSONResponse, StreamingResponse
 
 from service.api.deps import MetricsDep, Reader, RuntimeDep, Uploader
 from service.datasets.statistics import baselines, flag_condition
-from service.db.engine import transaction
+from service.db.engine import reading
 from service.db.models import Episode
 from service.episodes import repository
 from service.episodes.flags import BUILTIN_REASONS, flags_for_page
@@ -135,7 +135,7 @@ def list_episodes(
         created_before=_aware(created_before),
     )
     reasons = _csv(reason)
-    with transaction(rt.factory) as s:
+    with reading(rt.factory) as s:
         if reasons:
             unknown = set(reasons) - BUILTIN_REASONS - repository.known_reasons(s)
             if unknown:
@@ -166,7 +166,7 @@ def _aware(t: dt.datetime | None) -> dt.datetime | None:
 
 
 def _get(rt: RuntimeDep, episode_id: str) -> Episode:
-    with transaction(rt.factory) as s:
+    with reading(rt.factory) as s:
         episode = s.get(Episode, episode_id)
     if episode is None:
         raise NotFound(f"no episode {episode_id!r}")
@@ -176,7 +176,7 @@ def _get(rt: RuntimeDep, episode_id: str) -> Episode:
 @router.get("/episodes/{episode_id}", response_model=EpisodeOut, summary="One episode")
 def get_episode(rt: RuntimeDep, _: Reader, episode_id: str) -> EpisodeOut:
     episode = _get(rt, episode_id)
-    with transaction(rt.factory) as s:
+    with reading(rt.factory) as s:
         metrics = repository.metrics_of(s, [episode.id])
         flags = flags_for_page(s, [episode], repository.flags_of(s, [episode.id]), metrics)
     return EpisodeOut.of(episode, metrics[episode.id], flags[episode.id])

@@ -143,23 +143,15 @@ def _reused(key: str, earlier: str, now: str) -> IdempotencyKeyReused:
 def _store(
     rt: Runtime, sink: _Sink, scan: ScanResult, meta: EpisodeMeta, sha: str, req: UploadRequest
 ) -> UploadResult:
-    with transaction(rt.factory) as s:
-        if req.idempotency_key:
-            record = repository.idempotency_record(s, req.api_key_id, req.idempotency_key)
-            if record is not None:
-                if record.sha256 != sha:
-                    raise _reused(req.idempotency_key, record.sha256, sha)
-                existing = s.get(Episode, record.episode_id)
-                if existing is not None:
-                    return UploadResult(existing, created=False)
-        existing = repository.by_sha(s, sha)
-        if existing is not None:
-            _remember_key(s, req, sha, existing.id)
-            return UploadResult(existing, created=False)
-    if not rt.blobs.exists(sha):
-        sink.staged.commit(sha)
+    """One write transaction: find an earlier copy, or publish the blob and add the rows."""
     try:
         with transaction(rt.factory) as s:
+            earlier = _earlier(s, req, sha)
+            if earlier is not None:
+                return UploadResult(earlier, created=False)
+            # Published before the rows commit, so a committed row always has its blob.
+            if not rt.blobs.exists(sha):
+                sink.staged.commit(sha)
             extra = dict(meta.extra)
             if scan.profile:
                 extra["mcap_profile"] = scan.profile
@@ -185,16 +177,29 @@ def _store(
             _remember_key(s, req, sha, episode.id)
         return UploadResult(episode, created=True)
     except IntegrityError:
-        # Two uploads of the same bytes raced; the other one won. Answer with its episode.
+        # Two uploads of the same bytes raced (possible where writers do not serialise, as
+        # on PostgreSQL); the other one won. Answer with its episode.
         with transaction(rt.factory) as s:
-            existing = repository.by_sha(s, sha)
-            if existing is None:
+            earlier = _earlier(s, req, sha)
+            if earlier is None:
                 raise
-            if req.idempotency_key:
-                record = repository.idempotency_record(s, req.api_key_id, req.idempotency_key)
-                if record is not None and record.sha256 != sha:
-                    raise _reused(req.idempotency_key, record.sha256, sha) from None
-            return UploadResult(existing, created=False)
+            return UploadResult(earlier, created=False)
+
+
+def _earlier(s: Session, req: UploadRequest, sha: str) -> Episode | None:
+    """The episode these bytes (or this idempotency key) already produced, if any."""
+    if req.idempotency_key:
+        record = repository.idempotency_record(s, req.api_key_id, req.idempotency_key)
+        if record is not None:
+            if record.sha256 != sha:
+                raise _reused(req.idempotency_key, record.sha256, sha)
+            existing = s.get(Episode, record.episode_id)
+            if existing is not None:
+                return existing
+    existing = repository.by_sha(s, sha)
+    if existing is not None:
+        _remember_key(s, req, sha, existing.id)
+    return existing
 
 
 def _remember_key(s: Session, req: UploadRequest, sha: str, episode_id: str) -> None:

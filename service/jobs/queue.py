@@ -24,6 +24,7 @@ class Claimed:
     episode_id: str
     attempts: int
     max_attempts: int
+    started_at: dt.datetime | None = None
 
 
 def enqueue(session: Session, episode_id: str, *, max_attempts: int, kind: str = "score") -> Job:
@@ -56,7 +57,7 @@ def claim(session: Session, worker: str, lease_s: float) -> Claimed | None:
     if row is None:
         return None
     session.execute(update(Episode).where(Episode.id == row.episode_id).values(status="scoring"))
-    return Claimed(row.id, row.episode_id, row.attempts, row.max_attempts)
+    return Claimed(row.id, row.episode_id, row.attempts, row.max_attempts, now)
 
 
 def renew(session: Session, job_id: int, worker: str, lease_s: float) -> bool:
@@ -69,11 +70,18 @@ def renew(session: Session, job_id: int, worker: str, lease_s: float) -> bool:
     return bool(result.rowcount)  # type: ignore[attr-defined]
 
 
-def _finish(session: Session, job_id: int, worker: str, **values: object) -> bool:
+def _finish(
+    session: Session,
+    job_id: int,
+    worker: str,
+    started_at: dt.datetime | None = None,
+    **values: object,
+) -> bool:
     now = utcnow()
     # Duration in Python rather than SQL: date arithmetic differs between SQLite and PostgreSQL.
-    job = session.get(Job, job_id)
-    duration = (now - job.started_at).total_seconds() if job and job.started_at else None
+    if started_at is None:
+        started_at = session.scalar(select(Job.started_at).where(Job.id == job_id))
+    duration = (now - started_at).total_seconds() if started_at else None
     result = session.execute(
         update(Job)
         .where(Job.id == job_id, Job.state == "running", Job.worker == worker)
@@ -82,8 +90,10 @@ def _finish(session: Session, job_id: int, worker: str, **values: object) -> boo
     return bool(result.rowcount)  # type: ignore[attr-defined]
 
 
-def complete(session: Session, job_id: int, worker: str) -> bool:
-    return _finish(session, job_id, worker, state="done", last_error=None)
+def complete(
+    session: Session, job_id: int, worker: str, started_at: dt.datetime | None = None
+) -> bool:
+    return _finish(session, job_id, worker, started_at, state="done", last_error=None)
 
 
 def fail(session: Session, claimed: Claimed, worker: str, error: str, *, permanent: bool) -> bool:
@@ -106,7 +116,9 @@ def fail(session: Session, claimed: Claimed, worker: str, error: str, *, permane
                 update(Episode).where(Episode.id == claimed.episode_id).values(status="queued")
             )
         return bool(result.rowcount)  # type: ignore[attr-defined]
-    if not _finish(session, claimed.id, worker, state="failed", last_error=error):
+    if not _finish(
+        session, claimed.id, worker, claimed.started_at, state="failed", last_error=error
+    ):
         return False
     session.execute(
         update(Episode).where(Episode.id == claimed.episode_id).values(status="failed", error=error)

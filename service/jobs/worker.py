@@ -11,6 +11,7 @@ import logging
 import os
 import socket
 import threading
+import time
 import traceback
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -19,7 +20,7 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from service.config import Settings
 from service.datasets.repository import get_config, mapping_for, policy_of
-from service.db.engine import transaction
+from service.db.engine import reading, transaction
 from service.db.models import Episode
 from service.episodes.repository import mark_scored, store_result
 from service.jobs import queue
@@ -82,11 +83,15 @@ class Worker:
         self.scorers = list(scorers)
         self.name = name or f"{socket.gethostname()}:{os.getpid()}"
         self.limits = Limits(settings.max_chunk_bytes, settings.max_record_bytes)
+        self._next_reap = 0.0
 
     def run_once(self) -> Outcome | None:
         """Claim and process one job; None when nothing is claimable."""
         with transaction(self.factory) as s:
-            queue.reap(s)
+            # Reaping scans for dead jobs; once per third of a lease is often enough.
+            if time.monotonic() >= self._next_reap:
+                queue.reap(s)
+                self._next_reap = time.monotonic() + self.settings.lease_seconds / 3
             claimed = queue.claim(s, self.name, self.settings.lease_seconds)
         if claimed is None:
             return None
@@ -108,7 +113,7 @@ class Worker:
 
     def _process(self, claimed: queue.Claimed) -> Outcome:
         try:
-            with transaction(self.factory) as s:
+            with reading(self.factory) as s:
                 episode = s.get(Episode, claimed.episode_id)
                 if episode is None:
                     raise LookupError(f"episode {claimed.episode_id} vanished")
@@ -126,7 +131,7 @@ class Worker:
             log.error("job %s failed:\n%s", claimed.id, traceback.format_exc())
             return self._failed(claimed, f"{type(exc).__name__}: {exc}", permanent=False)
         with transaction(self.factory) as s:
-            won = queue.complete(s, claimed.id, self.name)
+            won = queue.complete(s, claimed.id, self.name, claimed.started_at)
             if won:
                 for scorer, result in results:
                     version = f"{scorer.version}.p{policy_version}"

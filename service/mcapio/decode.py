@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import json
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -13,7 +14,7 @@ import numpy.typing as npt
 
 from service.mcapio.fastpath import fixed_layout, json_channel
 from service.mcapio.format import FormatError
-from service.mcapio.reader import ChannelInfo, Limits, SchemaInfo, read_messages
+from service.mcapio.reader import Batch, ChannelInfo, Limits, SchemaInfo, read_messages
 from service.mcapio.values import to_floats
 
 
@@ -46,6 +47,7 @@ class DecodedEpisode:
 
 
 Decoder = Callable[[bytes], Any]
+F64 = npt.NDArray[np.float64]
 
 
 def _json_decoder(data: bytes) -> Any:
@@ -92,8 +94,35 @@ def _make_decoder(channel: ChannelInfo, schema: SchemaInfo | None) -> Decoder:
 class _Pending:
     channel: ChannelInfo
     schema: SchemaInfo | None
-    times: list[int] = field(default_factory=list)
-    payloads: list[bytes] = field(default_factory=list)
+    batches: list[Batch] = field(default_factory=list)
+
+    def times(self) -> npt.NDArray[np.int64]:
+        return np.fromiter(
+            (t for b in self.batches for t in b.times), dtype=np.int64, count=len(self)
+        )
+
+    def __len__(self) -> int:
+        return sum(len(b.times) for b in self.batches)
+
+    def payloads(self) -> list[bytes]:
+        return [b.data[s:e] for b in self.batches for s, e in zip(b.starts, b.stops, strict=True)]
+
+    def matrix(self) -> npt.NDArray[np.uint8] | None:
+        """All payloads as one (n, width) byte matrix, when they share one width."""
+        parts = []
+        width = None
+        for b in self.batches:
+            starts = np.asarray(b.starts, dtype=np.int64)
+            sizes = np.asarray(b.stops, dtype=np.int64) - starts
+            if sizes.size == 0:
+                continue
+            if width is None:
+                width = int(sizes[0])
+            if width == 0 or np.any(sizes != width):
+                return None
+            raw = np.frombuffer(b.data, dtype=np.uint8)
+            parts.append(raw[starts[:, None] + np.arange(width)])
+        return np.concatenate(parts) if parts else None
 
 
 class _Collector:
@@ -106,32 +135,46 @@ class _Collector:
     def wanted(self, channel: ChannelInfo) -> bool:
         return channel.topic in self.topics
 
-    def on_message(
-        self, channel: ChannelInfo, schema: SchemaInfo | None, log_time: int, payload: memoryview
-    ) -> None:
+    def on_batch(self, channel: ChannelInfo, schema: SchemaInfo | None, batch: Batch) -> None:
         p = self.pending.get(channel.id)
         if p is None:
             p = self.pending[channel.id] = _Pending(channel, schema)
-        p.times.append(log_time)
-        p.payloads.append(bytes(payload))
+        p.batches.append(batch)
+
+
+@functools.lru_cache(maxsize=128)
+def _cached_decoder(
+    encoding: str, sid: int, name: str, schema_encoding: str, data: bytes, topic: str
+) -> Decoder:
+    # Building a decoder parses the schema (genpy even compiles code): once per schema and
+    # process, not once per episode.
+    channel = ChannelInfo(0, sid, topic, encoding)
+    schema = SchemaInfo(sid, name, schema_encoding, data) if schema_encoding or data else None
+    return _make_decoder(channel, schema)
 
 
 def _decoder(p: _Pending) -> Decoder:
+    s = p.schema
     try:
-        return _make_decoder(p.channel, p.schema)
+        return _cached_decoder(
+            p.channel.message_encoding,
+            s.id if s else 0,
+            s.name if s else "",
+            s.encoding if s else "",
+            s.data if s else b"",
+            p.channel.topic,
+        )
     except DecodeError:
         raise
     except Exception as exc:
-        name = p.schema.name if p.schema else "?"
+        name = s.name if s else "?"
         raise DecodeError(
             f"topic {p.channel.topic!r}: schema {name!r} cannot be parsed: "
             f"{type(exc).__name__}: {exc}"
         ) from None
 
 
-def _row_fn(p: _Pending, decoder: Decoder, selector: str | None) -> Callable[[bytes], list[float]]:
-    topic = p.channel.topic
-
+def _row_fn(topic: str, decoder: Decoder, selector: str | None) -> Callable[[bytes], list[float]]:
     def row(payload: bytes) -> list[float]:
         try:
             message = decoder(payload)
@@ -147,30 +190,33 @@ def _row_fn(p: _Pending, decoder: Decoder, selector: str | None) -> Callable[[by
     return row
 
 
-def _generic(p: _Pending, row: Callable[[bytes], list[float]]) -> npt.NDArray[np.float64]:
-    rows = [row(payload) for payload in p.payloads]
+def _generic(topic: str, payloads: list[bytes], row: Callable[[bytes], list[float]]) -> F64:
+    rows = [row(payload) for payload in payloads]
     width = len(rows[0]) if rows else 0
     for i, r in enumerate(rows):
         if len(r) != width:
             raise DecodeError(
-                f"topic {p.channel.topic!r}: message {i} has {len(r)} values, "
-                f"earlier ones had {width}"
+                f"topic {topic!r}: message {i} has {len(r)} values, earlier ones had {width}"
             )
     return np.asarray(rows, dtype=np.float64).reshape(len(rows), width)
 
 
-def _channel_values(
-    p: _Pending, selector: str | None, fast: bool
-) -> tuple[npt.NDArray[np.float64], str]:
-    row = _row_fn(p, _decoder(p), selector)
+def _channel_values(p: _Pending, selector: str | None, fast: bool) -> tuple[F64, str]:
+    topic = p.channel.topic
+    row = _row_fn(topic, _decoder(p), selector)
     if fast:
         if p.channel.message_encoding == "json":
-            values = json_channel(p.payloads, selector, row)
-        else:
-            values = fixed_layout(p.payloads, row)
-        if values is not None:
-            return values, "fast"
-    return _generic(p, row), "generic"
+            payloads = p.payloads()
+            values = json_channel(payloads, selector, row)
+            if values is not None:
+                return values, "fast"
+            return _generic(topic, payloads, row), "generic"
+        matrix = p.matrix()
+        if matrix is not None:
+            values = fixed_layout(matrix, row)
+            if values is not None:
+                return values, "fast"
+    return _generic(topic, p.payloads(), row), "generic"
 
 
 def decode_episode(
@@ -183,7 +229,7 @@ def decode_episode(
     collector = _Collector(mapping)
     try:
         with open(path, "rb") as f:
-            read_path = read_messages(f, limits, collector.wanted, collector.on_message)
+            read_path = read_messages(f, limits, collector.wanted, collector.on_batch)
         streams: dict[str, Stream] = {}
         missing: list[str] = []
         paths: dict[str, str] = {}
@@ -192,7 +238,7 @@ def decode_episode(
             times_parts, value_parts = [], []
             for p in parts:
                 values, how = _channel_values(p, m.field, fast)
-                times_parts.append(np.asarray(p.times, dtype=np.int64))
+                times_parts.append(p.times())
                 value_parts.append(values)
                 paths[role] = how
             if len({v.shape[1] for v in value_parts}) > 1:

@@ -26,7 +26,7 @@ from service.mcapio.values import SKIP_TOP_LEVEL, select
 F64 = npt.NDArray[np.float64]
 Row = Callable[[bytes], list[float]]
 
-_SAMPLE = 16
+_SAMPLE = 8  # messages decoded generically to find, and again to verify, the layout
 _LAYOUTS = (("<f8", 8), ("<f4", 4))
 
 
@@ -45,25 +45,22 @@ def _agrees(values: F64, rows: Sequence[list[float]], idx: npt.NDArray[np.int64]
     )
 
 
-def fixed_layout(payloads: Sequence[bytes], row: Row) -> F64 | None:
+def fixed_layout(raw: npt.NDArray[np.uint8], row: Row) -> F64 | None:
+    """`raw` holds every payload of the channel as one (n, width) byte matrix."""
     # Arbitrary bytes read as floats are often NaN or out of range: expected, not an error.
     with np.errstate(all="ignore"):
-        return _fixed_layout(payloads, row)
+        return _fixed_layout(raw, row)
 
 
-def _fixed_layout(payloads: Sequence[bytes], row: Row) -> F64 | None:
-    n = len(payloads)
+def _fixed_layout(raw: npt.NDArray[np.uint8], row: Row) -> F64 | None:
+    n, width = raw.shape
     if n < 2:
         return None
-    width = len(payloads[0])
-    if width == 0 or any(len(p) != width for p in payloads):
-        return None
     probe = _sample(n, _SAMPLE, seed=1)
-    rows = [row(payloads[i]) for i in probe]
+    rows = [row(raw[i].tobytes()) for i in probe]
     d = len(rows[0])
     if d == 0 or any(len(r) != d for r in rows):
         return None
-    raw = np.frombuffer(b"".join(payloads), dtype=np.uint8).reshape(n, width)
     sample = raw[probe]
     target = np.asarray(rows, dtype=np.float64)  # (s, d)
     windows = {
@@ -96,7 +93,7 @@ def _fixed_layout(payloads: Sequence[bytes], row: Row) -> F64 | None:
     for k, (offset, dt, size) in enumerate(layout):
         values[:, k] = np.ascontiguousarray(raw[:, offset : offset + size]).view(dt)[:, 0]
     check = _sample(n, _SAMPLE, seed=2)
-    return values if _agrees(values, [row(payloads[i]) for i in check], check) else None
+    return values if _agrees(values, [row(raw[i].tobytes()) for i in check], check) else None
 
 
 Path = tuple[Any, ...]

@@ -62,8 +62,18 @@ class ChannelInfo:
     message_encoding: str
 
 
-# Called for each message on a wanted channel: (channel, its schema, log_time_ns, payload).
-OnMessage = Callable[[ChannelInfo, "SchemaInfo | None", int, memoryview], None]
+@dataclass
+class Batch:
+    """Messages of one channel from one chunk: payload i is data[starts[i]:stops[i]]."""
+
+    data: bytes
+    times: list[int]
+    starts: list[int]
+    stops: list[int]
+
+
+# Called with each batch of messages on a wanted channel: (channel, its schema, batch).
+OnMessage = Callable[[ChannelInfo, "SchemaInfo | None", Batch], None]
 Wanted = Callable[[ChannelInfo], bool]
 
 
@@ -123,8 +133,9 @@ class _Session:
                 want = self._want[cid] = self.wanted(channel)
             if want:
                 channel = self.channels[cid]
-                schema = self.schemas.get(channel.schema_id)
-                self.on_message(channel, schema, log_time, body[_MESSAGE_HEAD.size :])
+                payload = bytes(body)
+                batch = Batch(payload, [log_time], [_MESSAGE_HEAD.size], [len(payload)])
+                self.on_message(channel, self.schemas.get(channel.schema_id), batch)
         elif op == OP_SCHEMA:
             schema = _parse_schema(body)
             self.schemas[schema.id] = schema
@@ -151,8 +162,49 @@ class _Session:
             declared_crc=crc,
             limit=self.limits.max_chunk_bytes,
         )
-        for op, rec in _iter_records(memoryview(data)):
-            self.record(op, rec)
+        self.records(data)
+
+    def records(self, data: bytes) -> None:
+        """The hot loop: thousands of records per chunk, so Message records are handled inline
+        with local names and sliced straight out of `data`; the rest go through `record`."""
+        unpack_prefix = RECORD_PREFIX.unpack_from
+        unpack_message = _MESSAGE_HEAD.unpack_from
+        head, prefix = _MESSAGE_HEAD.size, RECORD_PREFIX.size
+        want, channels = self._want, self.channels
+        batches: dict[int, Batch] = {}
+        pos, end = 0, len(data)
+        view = memoryview(data)
+        while pos < end:
+            if pos + prefix > end:
+                raise FormatError("record header runs past the end of its chunk")
+            op, length = unpack_prefix(data, pos)
+            pos += prefix
+            stop = pos + length
+            if stop > end:
+                raise FormatError(f"record {op:#04x} runs past the end of its chunk")
+            if op == OP_MESSAGE:
+                if length < head:
+                    raise FormatError("Message record is shorter than its fixed fields")
+                cid, _seq, log_time, _pub = unpack_message(data, pos)
+                w = want.get(cid)
+                if w is None:
+                    channel = channels.get(cid)
+                    if channel is None:
+                        raise FormatError(f"Message on channel {cid} before that Channel record")
+                    w = want[cid] = self.wanted(channel)
+                if w:
+                    batch = batches.get(cid)
+                    if batch is None:
+                        batch = batches[cid] = Batch(data, [], [], [])
+                    batch.times.append(log_time)
+                    batch.starts.append(pos + head)
+                    batch.stops.append(stop)
+            else:
+                self.record(op, view[pos:stop])
+            pos = stop
+        for cid, batch in batches.items():
+            channel = channels[cid]
+            self.on_message(channel, self.schemas.get(channel.schema_id), batch)
 
 
 def _read_exact(f: BinaryIO, n: int, what: str) -> bytes:

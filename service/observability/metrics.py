@@ -15,6 +15,7 @@ from prometheus_client.registry import Collector
 from sqlalchemy import case, func, select
 from sqlalchemy.orm import Session, sessionmaker
 
+from service.db.engine import reading
 from service.db.models import Episode, Job
 
 SCORING_BUCKETS = (0.05, 0.1, 0.25, 0.5, 1.0, 2.5, 5.0, 10.0, 30.0, 60.0, 300.0)
@@ -27,7 +28,7 @@ class _DatabaseCollector(Collector):
         self._factory = factory
 
     def collect(self) -> Iterator[Metric]:
-        with self._factory() as s:
+        with reading(self._factory) as s:
             jobs = {k: n for k, n in s.execute(select(Job.state, func.count()).group_by(Job.state))}
             episodes = {
                 k: n

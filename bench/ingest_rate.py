@@ -1,0 +1,196 @@
+"""Ingest end to end vs the mcap library's own decode-only rate, per encoding.
+
+The standard episode: 1,500 steps at 50 Hz, a 7-dim action and a 14-dim joint state, zstd
+chunks. Baseline, measured side by side in this run: the library's reader with its decoder
+factories, turning each topic's messages into a numpy array (decode only: no upload, no
+storage, no scoring, no database). Winnow: a real `winnow serve` (API + 2 workers) receives the
+episodes over loopback HTTP and stores, decodes, scores and writes them to SQLite; the clock
+stops when the last episode reads `scored`.
+
+    .venv/bin/python bench/ingest_rate.py [--episodes 40] [--encodings json,ros2,protobuf,ros1]
+"""
+
+from __future__ import annotations
+
+import argparse
+import io
+import json
+import os
+import shutil
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import httpx
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from service.mcapio.write import write_episode  # noqa: E402
+
+KEY = "bench-admin-key-0123456789abcdef"
+
+
+def standard_episode(encoding: str, seed: int) -> bytes:
+    rng = np.random.default_rng(seed)
+    n = 1500
+    t = np.linspace(0, 30, n)[:, None]
+    actions = np.sin(t * rng.uniform(0.2, 2, 7)) + rng.normal(0, 0.01, (n, 7))
+    state = np.cumsum(rng.normal(0, 0.01, (n, 14)), axis=0)
+    buf = io.BytesIO()
+    write_episode(
+        buf,
+        actions=actions,
+        observations=state,
+        encoding=encoding,
+        compression="zstd",
+        times_ns=(np.arange(n) * 20_000_000).astype(np.int64),
+        metadata={
+            "dataset": f"bench_{encoding}",
+            "task": "pick up the block",
+            "success": "true",
+            "embodiment": "franka",
+        },
+    )
+    return buf.getvalue()
+
+
+def library_decode(data: bytes, encoding: str) -> dict[str, np.ndarray]:
+    """The course-style way: the library's reader and decoders, one object per message."""
+    from mcap.reader import make_reader
+
+    if encoding == "json":
+        reader = make_reader(io.BytesIO(data))
+        rows: dict[str, list[list[float]]] = {}
+        for _schema, channel, message in reader.iter_messages():
+            rows.setdefault(channel.topic, []).append(json.loads(message.data)["data"])
+    else:
+        if encoding == "ros2":
+            from mcap_ros2.decoder import DecoderFactory
+        elif encoding == "ros1":
+            from mcap_ros1.decoder import DecoderFactory  # type: ignore[no-redef]
+        else:
+            from mcap_protobuf.decoder import DecoderFactory  # type: ignore[no-redef]
+        reader = make_reader(io.BytesIO(data), decoder_factories=[DecoderFactory()])
+        rows = {}
+        for _schema, channel, _message, decoded in reader.iter_decoded_messages():
+            rows.setdefault(channel.topic, []).append(list(decoded.data))
+    return {topic: np.asarray(r, dtype=np.float64) for topic, r in rows.items()}
+
+
+def _port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port: int = s.getsockname()[1]
+        return port
+
+
+def winnow_ingest(files: list[bytes], data_dir: Path, workers: int) -> float:
+    port = _port()
+    url = f"http://127.0.0.1:{port}"
+    env = {
+        **os.environ,
+        "WINNOW_DATA_DIR": str(data_dir),
+        "WINNOW_WORKERS": str(workers),
+        "WINNOW_BOOTSTRAP_ADMIN_KEY": KEY,
+        "WINNOW_LOG_LEVEL": "warning",
+        "WINNOW_POLL_SECONDS": "0.05",
+    }
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "service", "serve", "--port", str(port)],
+        env=env,
+        cwd=ROOT,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    headers = {"Authorization": f"Bearer {KEY}", "Content-Type": "application/octet-stream"}
+    try:
+        deadline = time.monotonic() + 60
+        while True:
+            try:
+                if httpx.get(url + "/health", timeout=1).status_code == 200:
+                    break
+            except httpx.TransportError:
+                pass
+            if time.monotonic() > deadline:
+                raise RuntimeError("server did not start")
+            time.sleep(0.1)
+        with httpx.Client(base_url=url, headers=headers, timeout=120) as client:
+            start = time.perf_counter()
+
+            def send(data: bytes) -> str:
+                r = client.post("/episodes", content=data)
+                r.raise_for_status()
+                episode_id: str = r.json()["id"]
+                return episode_id
+
+            with ThreadPoolExecutor(2) as pool:
+                ids = list(pool.map(send, files))
+            uploaded = time.perf_counter() - start
+            deadline = time.monotonic() + 600
+            # A light poll (one row), so the measuring does not compete with the work.
+            while client.get("/episodes", params={"status": "queued,scoring", "limit": 1}).json()[
+                "items"
+            ]:
+                if time.monotonic() > deadline:
+                    raise RuntimeError("episodes not scored in time")
+                time.sleep(0.1)
+            elapsed = time.perf_counter() - start
+            if os.environ.get("BENCH_VERBOSE"):
+                print(f"  uploads done after {uploaded:.2f} s, all scored after {elapsed:.2f} s")
+            page = client.get("/episodes", params={"limit": 1000})
+            assert len(page.json()["items"]) == len(ids)
+            failed = [e for e in page.json()["items"] if e["status"] == "failed"]
+            if failed:
+                raise RuntimeError(f"scoring failed: {failed[0]['error']}")
+            return elapsed
+    finally:
+        proc.terminate()
+        proc.wait(30)
+
+
+ENC: list[str] = []
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--episodes", type=int, default=40)
+    ap.add_argument("--encodings", default="json,ros2,protobuf,ros1")
+    ap.add_argument("--workers", type=int, default=2)
+    args = ap.parse_args()
+    print(
+        f"standard episode: 1500 steps @ 50 Hz, 7-dim action, 14-dim state, zstd; "
+        f"{args.episodes} episodes per encoding; {os.cpu_count()} CPUs\n"
+    )
+    print(
+        f"{'encoding':10} {'library decode-only':>22} {'winnow ingest e2e':>22} {'ratio':>7} target"
+    )
+    for encoding in args.encodings.split(","):
+        ENC[:] = [encoding]
+        files = [standard_episode(encoding, seed) for seed in range(args.episodes)]
+        t0 = time.perf_counter()
+        for data in files:
+            arrays = library_decode(data, encoding)
+            assert arrays["/action"].shape == (1500, 7), arrays["/action"].shape
+        lib = time.perf_counter() - t0
+        tmp = Path(tempfile.mkdtemp(prefix="winnow-bench-", dir=ROOT / "bench"))
+        try:
+            ours = winnow_ingest(files, tmp / "data", args.workers)
+        finally:
+            shutil.rmtree(tmp, ignore_errors=True)
+        n = len(files)
+        target = "1x" if encoding == "json" else "3x"
+        print(
+            f"{encoding:10} {n / lib:9.1f} ep/s {lib / n * 1000:6.1f} ms/ep "
+            f"{n / ours:9.1f} ep/s {ours / n * 1000:6.1f} ms/ep {lib / ours:6.2f}x {target}"
+        )
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
