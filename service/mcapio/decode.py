@@ -97,15 +97,20 @@ class _Pending:
     batches: list[Batch] = field(default_factory=list)
 
     def times(self) -> npt.NDArray[np.int64]:
-        return np.fromiter(
-            (t for b in self.batches for t in b.times), dtype=np.int64, count=len(self)
-        )
+        parts = [np.asarray(b.times, dtype=np.int64) for b in self.batches]
+        return np.concatenate(parts) if parts else np.empty(0, dtype=np.int64)
 
     def __len__(self) -> int:
         return sum(len(b.times) for b in self.batches)
 
     def payloads(self) -> list[bytes]:
-        return [b.data[s:e] for b in self.batches for s, e in zip(b.starts, b.stops, strict=True)]
+        return [
+            b.data[s:e]
+            for b in self.batches
+            for s, e in zip(
+                np.asarray(b.starts).tolist(), np.asarray(b.stops).tolist(), strict=True
+            )
+        ]
 
     def matrix(self) -> npt.NDArray[np.uint8] | None:
         """All payloads as one (n, width) byte matrix, when they share one width."""

@@ -15,7 +15,9 @@ import struct
 import zlib
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
-from typing import BinaryIO
+from typing import Any, BinaryIO
+
+import numpy as np
 
 from service.mcapio.chunks import decompress
 from service.mcapio.format import (
@@ -28,6 +30,7 @@ from service.mcapio.format import (
     OP_FOOTER,
     OP_HEADER,
     OP_MESSAGE,
+    OP_MESSAGE_INDEX,
     OP_SCHEMA,
     RECORD_PREFIX,
     FormatError,
@@ -64,12 +67,15 @@ class ChannelInfo:
 
 @dataclass
 class Batch:
-    """Messages of one channel from one chunk: payload i is data[starts[i]:stops[i]]."""
+    """Messages of one channel from one chunk: payload i is data[starts[i]:stops[i]].
+
+    The scan path fills lists; the index path numpy arrays.
+    """
 
     data: bytes
-    times: list[int]
-    starts: list[int]
-    stops: list[int]
+    times: Any
+    starts: Any
+    stops: Any
 
 
 # Called with each batch of messages on a wanted channel: (channel, its schema, batch).
@@ -147,6 +153,9 @@ class _Session:
             self.chunk(body)
 
     def chunk(self, body: memoryview) -> None:
+        self.records(self.decompress(body))
+
+    def decompress(self, body: memoryview) -> bytes:
         if len(body) < _CHUNK_HEAD.size:
             raise FormatError("Chunk record is shorter than its fixed fields")
         _start, _end, size, crc = _CHUNK_HEAD.unpack_from(body, 0)
@@ -155,14 +164,13 @@ class _Session:
         pos += 8
         if pos + n > len(body):
             raise FormatError("Chunk records run past the Chunk")
-        data = decompress(
+        return decompress(
             compression,
             bytes(body[pos : pos + n]),
             declared_size=size,
             declared_crc=crc,
             limit=self.limits.max_chunk_bytes,
         )
-        self.records(data)
 
     def records(self, data: bytes) -> None:
         """The hot loop: thousands of records per chunk, so Message records are handled inline
@@ -274,6 +282,7 @@ class _ChunkRef:
     offset: int
     length: int
     channel_ids: frozenset[int]
+    index_offsets: dict[int, int]  # channel id -> file offset of its MessageIndex record
 
 
 def _read_summary(f: BinaryIO, session: _Session) -> list[_ChunkRef] | None:
@@ -339,11 +348,50 @@ def _parse_chunk_index(body: memoryview) -> _ChunkRef:
     # start u64, end u64, chunk_start_offset u64, chunk_length u64, then a map<u16,u64>.
     _s, _e, offset, length, map_len = struct.unpack_from("<QQQQI", body, 0)
     pos = 36
-    ids = set()
+    offsets: dict[int, int] = {}
     for i in range(map_len // 10):
-        (cid,) = struct.unpack_from("<H", body, pos + i * 10)
-        ids.add(cid)
-    return _ChunkRef(offset, length, frozenset(ids))
+        cid, index_offset = struct.unpack_from("<HQ", body, pos + i * 10)
+        offsets[cid] = index_offset
+    return _ChunkRef(offset, length, frozenset(offsets), offsets)
+
+
+_INDEX_ENTRY = np.dtype([("log_time", "<u8"), ("offset", "<u8")])
+
+
+def _indexed_batch(f: BinaryIO, index_offset: int, cid: int, data: bytes) -> Batch | None:
+    """The channel's messages in one decompressed chunk, located through its MessageIndex.
+
+    Every entry is checked (opcode, channel id, bounds) in one vectorised pass; None means
+    the index cannot be trusted and the chunk must be scanned record by record instead.
+    """
+    f.seek(index_offset)
+    head = f.read(RECORD_PREFIX.size + 6)
+    if len(head) < RECORD_PREFIX.size + 6:
+        return None
+    op, length = RECORD_PREFIX.unpack_from(head, 0)
+    index_cid, n_bytes = struct.unpack_from("<HI", head, RECORD_PREFIX.size)
+    if op != OP_MESSAGE_INDEX or index_cid != cid or n_bytes % 16 or n_bytes + 6 > length:
+        return None
+    entries = np.frombuffer(f.read(n_bytes), dtype=_INDEX_ENTRY)
+    if entries.size * 16 != n_bytes:
+        return None
+    raw = np.frombuffer(data, dtype=np.uint8)
+    offsets = entries["offset"].astype(np.int64)
+    first = RECORD_PREFIX.size + _MESSAGE_HEAD.size
+    if offsets.size and (offsets.min() < 0 or offsets.max() + first > raw.size):
+        return None
+    opcodes = raw[offsets]
+    lengths = (raw[offsets[:, None] + np.arange(1, 9)].copy().view("<u8")[:, 0]).astype(np.int64)
+    channel = raw[offsets[:, None] + np.arange(9, 11)].copy().view("<u2")[:, 0]
+    stops = offsets + RECORD_PREFIX.size + lengths
+    if (
+        np.any(opcodes != OP_MESSAGE)
+        or np.any(channel != cid)
+        or np.any(lengths < _MESSAGE_HEAD.size)
+        or (stops.size and stops.max() > raw.size)
+    ):
+        return None
+    return Batch(data, entries["log_time"].astype(np.int64), offsets + first, stops)
 
 
 def read_indexed(f: BinaryIO, session: _Session, refs: list[_ChunkRef]) -> None:
@@ -357,7 +405,16 @@ def read_indexed(f: BinaryIO, session: _Session, refs: list[_ChunkRef]) -> None:
         op, length = RECORD_PREFIX.unpack_from(raw, 0)
         if op != OP_CHUNK or length != ref.length - RECORD_PREFIX.size:
             raise FormatError(f"chunk index points at offset {ref.offset}, which is no Chunk")
-        session.chunk(memoryview(raw)[RECORD_PREFIX.size :])
+        data = session.decompress(memoryview(raw)[RECORD_PREFIX.size :])
+        wanted_here = sorted(ref.channel_ids & wanted_ids)
+        batches = [_indexed_batch(f, ref.index_offsets[cid], cid, data) for cid in wanted_here]
+        if any(b is None for b in batches):
+            session.records(data)  # the message index disagrees: scan the chunk instead
+            continue
+        for cid, batch in zip(wanted_here, batches, strict=True):
+            channel = session.channels[cid]
+            assert batch is not None
+            session.on_message(channel, session.schemas.get(channel.schema_id), batch)
 
 
 def read_messages(
