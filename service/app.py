@@ -39,6 +39,13 @@ def prepare(rt: Runtime) -> None:
         log.info("removed %d stale staged uploads", removed)
 
 
+def warm_up() -> None:
+    """Import the heavy numeric modules now, not inside the first report request."""
+    import scipy.cluster.hierarchy
+    import scipy.spatial.distance
+    import scipy.stats  # noqa: F401
+
+
 def create_app(settings: Settings, *, runtime: Runtime | None = None) -> FastAPI:
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
@@ -46,6 +53,7 @@ def create_app(settings: Settings, *, runtime: Runtime | None = None) -> FastAPI
 
         rt = runtime or Runtime.open(settings)
         prepare(rt)
+        warm_up()
         app.state.runtime = rt
         app.state.metrics = ApiMetrics(rt.factory)
         try:

@@ -11,7 +11,14 @@ from sqlalchemy.orm import Session
 from service.datasets.report import ReportInput
 from service.datasets.repository import get_config, policy_of
 from service.db.models import Episode, EpisodeFlag, EpisodeMetric, EpisodeVector
-from service.scoring.relative import RELATIVE_REASONS, Baseline, Moments, baseline
+from service.db.rows import fetch_tuples
+from service.scoring.relative import (
+    RELATIVE_REASONS,
+    Baseline,
+    Moments,
+    baseline,
+    baseline_of_arrays,
+)
 
 
 def dataset_names(session: Session) -> list[str]:
@@ -22,8 +29,7 @@ def _moments(session: Session, dataset: str, metric: str) -> Moments:
     v = EpisodeMetric.value
     count, total, total_sq = session.execute(
         select(func.count(v), func.sum(v), func.sum(v * v))
-        .join(Episode, Episode.id == EpisodeMetric.episode_id)
-        .where(Episode.dataset == dataset, Episode.status == "scored", EpisodeMetric.name == metric)
+        .where(EpisodeMetric.dataset == dataset, EpisodeMetric.name == metric)
         .where(v.is_not(None))
     ).one()
     return Moments.of(int(count or 0), float(total or 0.0), float(total_sq or 0.0))
@@ -32,8 +38,7 @@ def _moments(session: Session, dataset: str, metric: str) -> Moments:
 def metric_values(session: Session, dataset: str, metric: str) -> np.ndarray:
     rows = session.execute(
         select(EpisodeMetric.value)
-        .join(Episode, Episode.id == EpisodeMetric.episode_id)
-        .where(Episode.dataset == dataset, Episode.status == "scored", EpisodeMetric.name == metric)
+        .where(EpisodeMetric.dataset == dataset, EpisodeMetric.name == metric)
         .where(EpisodeMetric.value.is_not(None))
     ).scalars()
     return np.fromiter(rows, dtype=np.float64)
@@ -87,6 +92,8 @@ def flag_condition(reasons: Sequence[str], bases: dict[str, Baseline]) -> Column
 # --- report inputs ---------------------------------------------------------------------------
 
 SAMPLE_EPISODES = 2000
+# Clustering is O(n²) in time and memory; 1,000 fingerprints keep it well under a second.
+DIVERSITY_SAMPLE = 1000
 
 
 def _scored_ids(session: Session, dataset: str, unflagged: bool) -> list[str]:
@@ -110,24 +117,35 @@ def vectors(
     Returns (vectors, population): the population is how many episodes were eligible.
     """
     ids: list[str] | None = None
-    if unflagged or sample is not None:
+    if unflagged:
         ids = _scored_ids(session, dataset, unflagged)
+    elif sample is not None:
+        ids = [
+            r[0]
+            for r in fetch_tuples(
+                session,
+                select(EpisodeVector.episode_id)
+                .where(EpisodeVector.dataset == dataset, EpisodeVector.name == name)
+                .order_by(EpisodeVector.episode_id),
+            )
+        ]
+    if ids is not None:
         population = len(ids)
         if sample is not None and len(ids) > sample:
             pick = np.random.default_rng(seed).choice(len(ids), sample, replace=False)
             ids = [ids[i] for i in np.sort(pick)]
-    q = (
-        select(EpisodeVector.data)
-        .join(Episode, Episode.id == EpisodeVector.episode_id)
-        .where(Episode.dataset == dataset, Episode.status == "scored", EpisodeVector.name == name)
+    # Episodes keep their latest scoring's vectors while re-scored; failed ones keep none.
+    q = select(EpisodeVector.data).where(
+        EpisodeVector.dataset == dataset, EpisodeVector.name == name
     )
     blobs: list[bytes] = []
     if ids is None:
-        blobs = list(session.scalars(q))
+        blobs = [row[0] for row in fetch_tuples(session, q)]
         population = len(blobs)
     else:
         for i in range(0, len(ids), 500):
-            blobs += session.scalars(q.where(EpisodeVector.episode_id.in_(ids[i : i + 500])))
+            part = q.where(EpisodeVector.episode_id.in_(ids[i : i + 500]))
+            blobs += [row[0] for row in fetch_tuples(session, part)]
     return [np.frombuffer(b, dtype="<f8") for b in blobs], population
 
 
@@ -140,16 +158,6 @@ def stack_same_width(rows: list[np.ndarray]) -> np.ndarray:
     if np.all(widths == common):
         return np.frombuffer(b"".join(r.tobytes() for r in rows), dtype="<f8").reshape(-1, common)
     return np.stack([r for r in rows if r.size == common])
-
-
-def count_flagged(session: Session, dataset: str) -> int:
-    cond = flag_condition([], baselines(session, [dataset]))
-    return int(
-        session.scalar(
-            select(func.count()).select_from(Episode).where(Episode.dataset == dataset, cond)
-        )
-        or 0
-    )
 
 
 def report_input(session: Session, dataset: str) -> ReportInput:
@@ -168,8 +176,23 @@ def report_input(session: Session, dataset: str) -> ReportInput:
         ).where(Episode.dataset == dataset)
     ).one()
     policy = policy_of(get_config(session, dataset))
-    fps, population = vectors(session, dataset, "fingerprint", sample=SAMPLE_EPISODES)
+    fps, population = vectors(session, dataset, "fingerprint", sample=DIVERSITY_SAMPLE)
     stats, _ = vectors(session, dataset, "action_stats")
+    lengths = _values(session, dataset, "length")
+    jerks = _values(session, dataset, "jerk")
+    # Flagged = stored flags ∪ relative outliers, judged in numpy on the arrays just read
+    # rather than by a second pass of correlated SQL.
+    base = baseline_of_arrays(dataset, policy.outlier_rule, lengths, jerks)
+    stored = set(
+        session.scalars(
+            select(EpisodeFlag.episode_id)
+            .join(Episode, Episode.id == EpisodeFlag.episode_id)
+            .where(Episode.dataset == dataset)
+            .distinct()
+        )
+    )
+    outliers = _ids_outside(session, dataset, "length", base.length_lo, base.length_hi)
+    outliers |= _ids_outside(session, dataset, "jerk", None, base.jerk_hi)
     return ReportInput(
         dataset=dataset,
         episodes=sum(counts.values()),
@@ -177,12 +200,45 @@ def report_input(session: Session, dataset: str) -> ReportInput:
         failed=counts.get("failed", 0),
         success_true=int(true or 0),
         success_known=int(known or 0),
-        lengths=metric_values(session, dataset, "length"),
-        jerks=metric_values(session, dataset, "jerk"),
+        lengths=lengths,
+        jerks=jerks,
         action_stats=stack_same_width(stats),
         fingerprints=stack_same_width(fps),
         fingerprint_population=population,
         action_low=policy.action_low,
         action_high=policy.action_high,
-        flagged=count_flagged(session, dataset),
+        flagged=len(stored | outliers),
     )
+
+
+def _values(session: Session, dataset: str, metric: str) -> np.ndarray:
+    """One metric over the dataset, from one covering-index scan."""
+    rows = fetch_tuples(
+        session,
+        select(EpisodeMetric.value).where(
+            EpisodeMetric.dataset == dataset,
+            EpisodeMetric.name == metric,
+            EpisodeMetric.value.is_not(None),
+        ),
+    )
+    return np.fromiter((r[0] for r in rows), dtype=np.float64, count=len(rows))
+
+
+def _ids_outside(
+    session: Session, dataset: str, metric: str, lo: float | None, hi: float | None
+) -> set[str]:
+    """Episodes whose metric lies outside [lo, hi]: two short index ranges."""
+    bounds = []
+    if lo is not None:
+        bounds.append(EpisodeMetric.value < lo)
+    if hi is not None:
+        bounds.append(EpisodeMetric.value > hi)
+    if not bounds:
+        return set()
+    rows = fetch_tuples(
+        session,
+        select(EpisodeMetric.episode_id).where(
+            EpisodeMetric.dataset == dataset, EpisodeMetric.name == metric, or_(*bounds)
+        ),
+    )
+    return {r[0] for r in rows}

@@ -86,6 +86,14 @@ class EpisodeMetric(Base):
     value: Mapped[float | None] = mapped_column(Float, nullable=True)
     scorer: Mapped[str] = mapped_column(String(100))
     scorer_version: Mapped[str] = mapped_column(String(32))
+    # Copied from the episode (which never changes dataset): dataset statistics read one
+    # index range instead of joining 10^5 episodes.
+    dataset: Mapped[str] = mapped_column(String(200), default="")
+
+    # Covering (value, episode_id included): a dataset's lengths are one index-only scan.
+    __table_args__ = (
+        Index("ix_episode_metrics_dataset_name", "dataset", "name", "value", "episode_id"),
+    )
 
 
 class EpisodeFlag(Base):
@@ -119,6 +127,9 @@ class EpisodeVector(Base):
     name: Mapped[str] = mapped_column(String(100), primary_key=True)
     data: Mapped[bytes] = mapped_column(LargeBinary)
     scorer: Mapped[str] = mapped_column(String(100))
+    dataset: Mapped[str] = mapped_column(String(200), default="")
+
+    __table_args__ = (Index("ix_episode_vectors_dataset_name", "dataset", "name", "episode_id"),)
 
 
 class Job(Base):

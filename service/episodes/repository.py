@@ -67,7 +67,12 @@ def _finite(value: float | None) -> float | None:
 
 
 def store_result(
-    session: Session, episode_id: str, scorer: str, version: str, result: ScoreResult
+    session: Session,
+    episode_id: str,
+    dataset: str,
+    scorer: str,
+    version: str,
+    result: ScoreResult,
 ) -> None:
     """Replace this scorer's metrics, flags and vectors for the episode."""
     for table in (EpisodeMetric, EpisodeFlag, EpisodeVector):
@@ -80,6 +85,7 @@ def store_result(
             "value": _finite(value),
             "scorer": scorer,
             "scorer_version": version,
+            "dataset": dataset,
         }
         for name, value in result.metrics.items()
     ]
@@ -101,12 +107,19 @@ def store_result(
             "name": name,
             "data": np.asarray(values, dtype="<f8").tobytes(),
             "scorer": scorer,
+            "dataset": dataset,
         }
         for name, values in result.vectors.items()
     ]
     for table, rows in ((EpisodeMetric, metrics), (EpisodeFlag, flags), (EpisodeVector, vectors)):
         if rows:
             session.execute(insert(table), rows)
+
+
+def clear_results(session: Session, episode_id: str) -> None:
+    """An episode that cannot be scored keeps no metrics from an earlier scoring."""
+    for table in (EpisodeMetric, EpisodeFlag, EpisodeVector):
+        session.execute(delete(table).where(table.episode_id == episode_id))
 
 
 def _dedupe(flags: Sequence[Flag]) -> list[Flag]:

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import datetime as dt
 from dataclasses import dataclass
+from typing import Literal
 
 from sqlalchemy import and_, func, insert, literal, or_, select, update
 from sqlalchemy.orm import Session
@@ -96,8 +97,13 @@ def complete(
     return _finish(session, job_id, worker, started_at, state="done", last_error=None)
 
 
-def fail(session: Session, claimed: Claimed, worker: str, error: str, *, permanent: bool) -> bool:
-    """Retry with backoff while attempts remain (unless permanent); else fail the episode."""
+def fail(
+    session: Session, claimed: Claimed, worker: str, error: str, *, permanent: bool
+) -> Literal["retry", "failed", "lost"]:
+    """Retry with backoff while attempts remain (unless permanent); else fail the episode.
+
+    "lost" means the lease had already passed to another worker: nothing was changed.
+    """
     if not permanent and claimed.attempts < claimed.max_attempts:
         backoff = dt.timedelta(seconds=min(300.0, 2.0**claimed.attempts))
         result = session.execute(
@@ -111,19 +117,20 @@ def fail(session: Session, claimed: Claimed, worker: str, error: str, *, permane
                 worker=None,
             )
         )
-        if result.rowcount:  # type: ignore[attr-defined]
-            session.execute(
-                update(Episode).where(Episode.id == claimed.episode_id).values(status="queued")
-            )
-        return bool(result.rowcount)  # type: ignore[attr-defined]
+        if not result.rowcount:  # type: ignore[attr-defined]
+            return "lost"
+        session.execute(
+            update(Episode).where(Episode.id == claimed.episode_id).values(status="queued")
+        )
+        return "retry"
     if not _finish(
         session, claimed.id, worker, claimed.started_at, state="failed", last_error=error
     ):
-        return False
+        return "lost"
     session.execute(
         update(Episode).where(Episode.id == claimed.episode_id).values(status="failed", error=error)
     )
-    return True
+    return "failed"
 
 
 def reap(session: Session) -> int:

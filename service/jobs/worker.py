@@ -22,7 +22,7 @@ from service.config import Settings
 from service.datasets.repository import get_config, mapping_for, policy_of
 from service.db.engine import reading, transaction
 from service.db.models import Episode
-from service.episodes.repository import mark_scored, store_result
+from service.episodes.repository import clear_results, mark_scored, store_result
 from service.jobs import queue
 from service.mcapio.decode import DecodeError, decode_episode
 from service.mcapio.reader import Limits
@@ -117,7 +117,8 @@ class Worker:
                 episode = s.get(Episode, claimed.episode_id)
                 if episode is None:
                     raise LookupError(f"episode {claimed.episode_id} vanished")
-                sha, mapping = episode.sha256, mapping_for(s, episode.dataset)
+                sha, dataset = episode.sha256, episode.dataset
+                mapping = mapping_for(s, dataset)
                 cfg = get_config(s, episode.dataset)
                 ctx = Context(episode.id, episode.task, episode.success, policy_of(cfg))
                 policy_version = cfg.policy_version or 1
@@ -135,7 +136,7 @@ class Worker:
             if won:
                 for scorer, result in results:
                     version = f"{scorer.version}.p{policy_version}"
-                    store_result(s, claimed.episode_id, scorer.name, version, result)
+                    store_result(s, claimed.episode_id, dataset, scorer.name, version, result)
                 mark_scored(s, claimed.episode_id)
         if not won:
             # Our lease expired and another worker took the job: its result stands, not ours.
@@ -145,5 +146,6 @@ class Worker:
 
     def _failed(self, claimed: queue.Claimed, error: str, *, permanent: bool) -> Outcome:
         with transaction(self.factory) as s:
-            queue.fail(s, claimed, self.name, error, permanent=permanent)
+            if queue.fail(s, claimed, self.name, error, permanent=permanent) == "failed":
+                clear_results(s, claimed.episode_id)
         return Outcome(claimed.id, claimed.episode_id, ok=False, error=error)

@@ -61,6 +61,16 @@ class Baseline:
     def jerk_outlier(self, jerk: float | None) -> bool:
         return jerk is not None and self.jerk_hi is not None and jerk > self.jerk_hi
 
+    def length_mask(self, lengths: npt.NDArray[np.float64]) -> npt.NDArray[np.bool_]:
+        if self.length_lo is None or self.length_hi is None:
+            return np.zeros(lengths.shape, dtype=bool)
+        return (lengths < self.length_lo) | (lengths > self.length_hi)
+
+    def jerk_mask(self, jerks: npt.NDArray[np.float64]) -> npt.NDArray[np.bool_]:
+        if self.jerk_hi is None:
+            return np.zeros(jerks.shape, dtype=bool)
+        return jerks > self.jerk_hi
+
 
 def sigma_bounds(m: Moments, k: float) -> tuple[float | None, float | None]:
     if m.count < 2 or not m.std > 0:
@@ -77,6 +87,19 @@ def mad_bounds(lengths: npt.NDArray[np.float64]) -> tuple[float | None, float | 
         return None, None, median, mad
     half = MAD_Z * mad / MAD_SCALE
     return median - half, median + half, median, mad
+
+
+def moments_of(values: npt.NDArray[np.float64]) -> Moments:
+    v = values[np.isfinite(values)]
+    return Moments.of(int(v.size), float(v.sum()), float((v * v).sum()))
+
+
+def baseline_of_arrays(
+    dataset: str, rule: str, lengths: npt.NDArray[np.float64], jerks: npt.NDArray[np.float64]
+) -> Baseline:
+    """The same thresholds as `baseline`, from arrays already in memory."""
+    finite = lengths[np.isfinite(lengths)]
+    return baseline(dataset, rule, moments_of(lengths), moments_of(jerks), finite)
 
 
 def baseline(
