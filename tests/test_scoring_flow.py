@@ -164,3 +164,49 @@ def test_report_normalisation_and_compare(live: Live, api: httpx.Client) -> None
     assert cmp["dims"] == {"a": 3, "b": 2, "compared": 2}
     assert cmp["negative_transfer_risk"] is True and "dimensions" in cmp["warnings"][0]
     assert api.get("/datasets/ghost/report").status_code == 404
+
+
+def test_failure_policy_jerk_threshold_and_tracking(live: Live, api: httpx.Client) -> None:
+    failed = [upload(api, smooth(30, seed=i), dataset="f", success="false") for i in range(6)]
+    ok = upload(api, smooth(30, seed=9), dataset="f", success="true")
+    unknown = upload(api, smooth(30, seed=10), dataset="f", success="")
+    assert api.put("/datasets/f/policy", json={"success_only": True}).status_code == 200
+    live.drain()
+    assert all("failed_episode" in reasons(api, e) for e in failed)
+    assert reasons(api, ok) == {} and reasons(api, unknown) == {}  # unknown is not a failure
+    api.put("/datasets/f/policy", json={"success_only": True, "keep_failed_fraction": 0.5})
+    live.drain()
+    kept = [e for e in failed if "failed_episode" not in reasons(api, e)]
+    assert 0 < len(kept) < len(failed)  # a seeded share is kept for recovery learning
+    api.put("/datasets/f/policy", json={"success_only": True, "keep_failed_fraction": 0.5})
+    live.drain()
+    assert kept == [e for e in failed if "failed_episode" not in reasons(api, e)]  # stable
+
+    noisy = smooth(60) + np.random.default_rng(0).normal(0, 0.5, (60, 3))
+    jerky = upload(api, noisy, dataset="j")
+    calm = upload(api, smooth(60), dataset="j")
+    api.put("/datasets/j/policy", json={"jerk_threshold": 0.5, "action_kind": "absolute"})
+    upload(api, smooth(60, seed=3), obs=smooth(60, seed=3) + 0.1, dataset="j")
+    live.drain()
+    flag = reasons(api, jerky)["high_jerk"]
+    assert flag["threshold"] == 0.5 and flag["value"] > 0.5
+    assert "high_jerk" not in reasons(api, calm)
+    tracked = api.get("/episodes", params={"dataset": "j"}).json()["items"][-1]
+    assert abs(tracked["metrics"]["tracking_offset"]["value"] - 0.1) < 1e-6
+
+
+def test_episode_detail_shows_per_dimension_actions_and_nan_steps(
+    live: Live, api: httpx.Client
+) -> None:
+    a = smooth(40)
+    a[[4, 7], 1] = np.nan
+    eid = upload(api, a)
+    live.drain()
+    ep = api.get(f"/episodes/{eid}").json()
+    dims = ep["actions"]
+    assert len(dims) == 3 and dims[0]["min"] <= dims[0]["mean"] <= dims[0]["max"]
+    assert ep["nonfinite_steps"] == {"action": [4, 7]}
+    assert ep["keep_range"] == [
+        ep["metrics"]["keep_start"]["value"],
+        ep["metrics"]["keep_end"]["value"],
+    ]

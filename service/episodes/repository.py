@@ -43,6 +43,13 @@ def flags_of(session: Session, episode_ids: Sequence[str]) -> dict[str, list[Epi
     return out
 
 
+def vectors_of(session: Session, episode_id: str) -> dict[str, np.ndarray]:
+    rows = session.execute(
+        select(EpisodeVector.name, EpisodeVector.data).where(EpisodeVector.episode_id == episode_id)
+    ).all()
+    return {name: np.frombuffer(data, dtype="<f8") for name, data in rows}
+
+
 def known_reasons(session: Session) -> set[str]:
     return set(session.scalars(select(EpisodeFlag.reason).distinct()))
 

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import dataclasses
 import datetime as dt
-from typing import Annotated
+import math
+from typing import Annotated, Any
 
 from fastapi import APIRouter, Header, Query, Request
 from fastapi.responses import JSONResponse, StreamingResponse
@@ -16,7 +17,7 @@ from service.db.models import Episode
 from service.episodes import repository
 from service.episodes.flags import BUILTIN_REASONS, flags_for_page
 from service.episodes.ranges import parse_range
-from service.episodes.schemas import EpisodeOut, EpisodePage, UploadOut
+from service.episodes.schemas import ActionDimOut, EpisodeOut, EpisodePage, UploadOut
 from service.errors import BadRequest, NotFound, Unprocessable, UnsupportedMediaType, WinnowError
 from service.ingest.metadata import parse_success
 from service.ingest.upload import SHA256_HEADER, UploadRequest, receive
@@ -179,7 +180,46 @@ def get_episode(rt: RuntimeDep, _: Reader, episode_id: str) -> EpisodeOut:
     with reading(rt.factory) as s:
         metrics = repository.metrics_of(s, [episode.id])
         flags = flags_for_page(s, [episode], repository.flags_of(s, [episode.id]), metrics)
-    return EpisodeOut.of(episode, metrics[episode.id], flags[episode.id])
+        vectors = repository.vectors_of(s, episode.id)
+    out = EpisodeOut.of(episode, metrics[episode.id], flags[episode.id])
+    return detail(out, vectors)
+
+
+def detail(out: EpisodeOut, vectors: dict[str, Any]) -> EpisodeOut:
+    """Add the per-dimension and position views that only the single-episode read carries."""
+    stats = vectors.get("action_stats")
+    if stats is not None and stats.size > 1:
+        d = (stats.size - 1) // 4
+        count = stats[0] or 1.0
+        util = vectors.get("action_utilisation")
+        out.actions = []
+        for i in range(d):
+            mean = stats[1 + i] / count
+            var = max(stats[1 + d + i] / count - mean * mean, 0.0)
+            out.actions.append(
+                ActionDimOut(
+                    dim=i,
+                    min=_num(stats[1 + 2 * d + i]),
+                    max=_num(stats[1 + 3 * d + i]),
+                    mean=_num(mean),
+                    std=_num(math.sqrt(var)),
+                    utilisation=_num(util[i]) if util is not None and i < util.size else None,
+                )
+            )
+    steps = {
+        role: [int(v) for v in vectors[f"{role}_nonfinite_steps"]]
+        for role in ("action", "observation")
+        if f"{role}_nonfinite_steps" in vectors
+    }
+    out.nonfinite_steps = steps
+    start, end = out.metrics.get("keep_start"), out.metrics.get("keep_end")
+    if start is not None and end is not None and start.value is not None and end.value is not None:
+        out.keep_range = [start.value, end.value]
+    return out
+
+
+def _num(x: float) -> float | None:
+    return float(x) if math.isfinite(x) else None
 
 
 @router.get(

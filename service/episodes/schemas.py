@@ -25,6 +25,15 @@ class FlagOut(BaseModel):
     relative: bool = Field(False, description="judged against the dataset's current statistics")
 
 
+class ActionDimOut(BaseModel):
+    dim: int
+    min: float | None
+    max: float | None
+    mean: float | None
+    std: float | None
+    utilisation: float | None
+
+
 class EpisodeOut(BaseModel):
     id: str
     status: str = Field(description="queued, scoring, scored or failed")
@@ -43,6 +52,15 @@ class EpisodeOut(BaseModel):
     metrics: dict[str, MetricOut]
     flags: list[FlagOut]
     links: dict[str, str]
+    actions: list[ActionDimOut] | None = Field(
+        None, description="per action dimension (episode detail only)"
+    )
+    nonfinite_steps: dict[str, list[int]] | None = Field(
+        None, description="steps holding NaN/Inf per stream, first 100 (episode detail only)"
+    )
+    keep_range: list[float] | None = Field(
+        None, description="[start, end) steps without the idle head and tail (detail only)"
+    )
 
     @classmethod
     def of(

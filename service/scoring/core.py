@@ -23,6 +23,7 @@ from service.scoring.registry import Context, Flag, Scorer, ScoreResult
 
 VERSION = "2"
 SAMPLE_ROWS = 32
+MAX_POSITIONS = 100
 
 
 def _stream_metrics(prefix: str, s: Stream, out: dict[str, float | None]) -> None:
@@ -65,6 +66,9 @@ def score(episode: DecodedEpisode, ctx: Context) -> ScoreResult:
     for role, s in (("action", action), ("observation", obs)):
         if s is not None and len(s):
             _stream_metrics("" if role == "action" else "obs_", s, out)
+            rows = np.flatnonzero(~np.isfinite(s.values).all(axis=1))
+            if rows.size:  # where the NaN/Inf are, for "show me" (first 100 steps)
+                vectors[f"{role}_nonfinite_steps"] = rows[:MAX_POSITIONS].astype(float).tolist()
     # No actions means nothing to imitate: flagged. Missing observations only cost the
     # fingerprint and tracking metrics, and many datasets log no state topic at all.
     out["has_observation"] = 0.0 if "observation" in episode.missing else 1.0
