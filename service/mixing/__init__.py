@@ -1,0 +1,1 @@
+"""Mixing: dataset weights, exact counts and reproducible sampling into training manifests."""

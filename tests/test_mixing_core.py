@@ -1,0 +1,85 @@
+"""Mixing weights, counts and draws: the course's table, limits, exact n, reproducibility."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from service.mixing import sampling, weights
+
+COURSE_SIZES = np.array([100000, 5000, 1000, 500], dtype=float)
+
+
+@pytest.mark.parametrize("T", [0.3, 0.5, 1.0, 2.0])
+def test_course_weight_table_exact(T: float) -> None:
+    formula = COURSE_SIZES ** (1.0 / T) / np.sum(COURSE_SIZES ** (1.0 / T))
+    np.testing.assert_allclose(
+        weights.temperature_weights(COURSE_SIZES, T), formula, rtol=0, atol=1e-12
+    )
+
+
+def test_temperature_direction_follows_the_formula() -> None:
+    sharp = weights.temperature_weights(COURSE_SIZES, 0.5)
+    flat = weights.temperature_weights(COURSE_SIZES, 2.0)
+    prop = weights.proportional_weights(COURSE_SIZES)
+    assert sharp[0] > prop[0] > flat[0]  # T < 1 concentrates on the largest dataset
+    np.testing.assert_allclose(weights.temperature_weights(COURSE_SIZES, math.inf), 0.25)
+    assert list(weights.temperature_weights(COURSE_SIZES, 0.0)) == [1.0, 0.0, 0.0, 0.0]
+    np.testing.assert_allclose(
+        weights.exponent_weights(COURSE_SIZES, 0.5), weights.temperature_weights(COURSE_SIZES, 2.0)
+    )
+
+
+def test_extreme_temperatures_stay_finite_and_normalised() -> None:
+    sizes = np.array([1e7, 9.9e6, 5e6, 10.0])
+    p = weights.temperature_weights(sizes, 0.01)  # naive n**100 overflows
+    assert np.isfinite(p).all() and p.sum() == pytest.approx(1.0, abs=1e-12)
+    assert p[0] > p[1] > p[2] >= 0
+    zero = weights.temperature_weights(np.array([10.0, 0.0, 5.0]), 1.0)
+    assert zero[1] == 0 and zero.sum() == pytest.approx(1.0)
+
+
+def test_task_balanced_and_quality_weights() -> None:
+    p = weights.task_balanced_weights([{"pick": 90, "place": 10}, {"pick": 10}, {"wipe": 5}])
+    np.testing.assert_allclose(p, [(0.9 + 1.0) / 3, 0.1 / 3, 1 / 3])
+    q, notes = weights.quality_weights(
+        np.array([0.9, 0.5, np.nan]), np.array([2.0, 4.0, 1.0]), np.array([10.0, 10.0, 10.0])
+    )
+    assert q.sum() == pytest.approx(1.0) and notes and "mean" in notes[0]
+    np.testing.assert_allclose(
+        q / q[0], [1.0, (0.5 * 1.0) / (0.9 * 0.5), (0.7 * 0.25) / (0.9 * 0.5)]
+    )
+
+
+def test_repeat_cap_redistributes() -> None:
+    sizes = np.array([1000.0, 10.0, 10.0])
+    p = weights.uniform_weights(sizes)
+    capped, which = weights.cap_epochs(p, sizes, n=300, max_epochs=2)
+    assert which == [1, 2]
+    np.testing.assert_allclose(capped * 300, [260, 20, 20])
+    with pytest.raises(ValueError, match="exceed"):
+        weights.cap_epochs(p, np.array([1.0, 1.0, 1.0]), n=300, max_epochs=2)
+
+
+@pytest.mark.parametrize("n", [1, 7, 100, 100_003])
+def test_apportionment_gives_exactly_n(n: int) -> None:
+    p = weights.temperature_weights(np.array([5e5, 3e4, 2e4, 7.0, 1.0]), 2.0)
+    counts = sampling.apportion(p, n)
+    assert counts.sum() == n and np.all(np.abs(counts - p * n) < 1)
+    assert sampling.multinomial(p, n, seed=1).sum() == n
+
+
+def test_draws_cycle_permutations_and_are_seeded() -> None:
+    rng = sampling.dataset_rng(7, "tiny")
+    idx = sampling.draw(5, 12, rng, replacement=False)
+    assert (
+        len(idx) == 12 and sorted(idx[:5]) == list(range(5)) and sorted(idx[5:10]) == list(range(5))
+    )
+    assert sampling.repeats(idx) == (7, 3)
+    again = sampling.draw(5, 12, sampling.dataset_rng(7, "tiny"), replacement=False)
+    assert np.array_equal(idx, again)
+    other = sampling.draw(5, 12, sampling.dataset_rng(8, "tiny"), replacement=False)
+    assert not np.array_equal(idx, other)
+    assert len(sampling.draw(5, 3, rng, replacement=True)) == 3
