@@ -73,7 +73,8 @@ def create_app(settings: Settings, *, runtime: Runtime | None = None) -> FastAPI
     from service.auth.routes import router as keys
     from service.datasets.routes import router as datasets
     from service.episodes.routes import router as episodes
+    from service.mixing.routes import router as mixing
 
-    for router in (system, episodes, datasets, keys):
+    for router in (system, episodes, datasets, mixing, keys):
         app.include_router(router)
     return app

@@ -177,3 +177,16 @@ class DatasetConfig(Base):
     policy: Mapped[dict[str, Any]] = mapped_column(JSON, default=dict)
     policy_version: Mapped[int] = mapped_column(Integer, default=1)
     updated_at: Mapped[dt.datetime] = mapped_column(UTCDateTime, default=utcnow)
+
+
+class Mix(Base):
+    """A stored manifest: the exact bytes served, so a re-fetch is byte-identical forever."""
+
+    __tablename__ = "mixes"
+
+    id: Mapped[str] = mapped_column(String(64), primary_key=True)
+    params: Mapped[dict[str, Any]] = mapped_column(JSON)
+    n: Mapped[int] = mapped_column(Integer)
+    body: Mapped[bytes] = mapped_column(LargeBinary)  # zstd-compressed JSON
+    created_by: Mapped[str | None] = mapped_column(String(16), nullable=True)
+    created_at: Mapped[dt.datetime] = mapped_column(UTCDateTime, default=utcnow)

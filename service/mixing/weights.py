@@ -105,7 +105,7 @@ def cap_epochs(weights: F64, sizes: F64, n: int, max_epochs: float) -> tuple[F64
     caps = max_epochs * np.asarray(sizes, dtype=np.float64) / n
     capped: list[int] = []
     for _ in range(len(p)):
-        over = [i for i in np.flatnonzero(p > caps + 1e-15) if i not in capped]
+        over = [int(i) for i in np.flatnonzero(p > caps + 1e-15) if int(i) not in capped]
         if not over:
             break
         capped += over

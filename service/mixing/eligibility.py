@@ -1,0 +1,164 @@
+"""Which episodes a mix may use, read from the database.
+
+The rule (`decide`): a curator's verdict wins when there is one (keep / drop); otherwise an
+episode is eligible when it is scored and carries no flag that the request does not tolerate —
+stored flags and relative ones judged against the dataset now. Verdicts come from the
+curation workflow; until reviews exist the verdict source is empty and flags decide alone.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from sqlalchemy import select
+from sqlalchemy.orm import Session
+
+from service.datasets.repository import get_config, policy_of
+from service.datasets.statistics import DIVERSITY_SAMPLE, baselines, vectors
+from service.db.models import Episode, EpisodeFlag, EpisodeMetric
+from service.db.rows import fetch_tuples
+from service.mixing.manifest import Pool
+from service.scoring.core import kept_failure
+
+
+@dataclass(frozen=True)
+class Filters:
+    datasets: Sequence[str] = ()
+    embodiments: Sequence[str] = ()
+    tasks: Sequence[str] = ()
+    created_after: dt.datetime | None = None
+    created_before: dt.datetime | None = None
+    tolerate: frozenset[str] = frozenset()  # flag reasons that do not exclude
+    exclude_only: frozenset[str] | None = None  # when set, only these reasons exclude
+    keep_failed_fraction: float | None = None  # overrides the dataset policy's
+    quality: bool = False  # compute success rate and diversity per dataset
+    trim: bool = False
+    extra: dict[str, str] = field(default_factory=dict)
+
+
+def verdicts(session: Session, episode_ids: Sequence[str]) -> dict[str, str]:
+    """Curators' verdicts ("keep" / "drop") by episode; empty until reviews exist."""
+    return {}
+
+
+def decide(reasons: set[str], verdict: str | None, f: Filters) -> str | None:
+    """None when eligible, else the reason it is excluded."""
+    if verdict == "keep":
+        return None
+    if verdict == "drop":
+        return "curator_drop"
+    blocking = reasons - f.tolerate
+    if f.exclude_only is not None:
+        blocking &= f.exclude_only
+    return min(blocking) if blocking else None
+
+
+def pools(session: Session, f: Filters) -> list[Pool]:
+    q = select(Episode.id, Episode.dataset, Episode.task, Episode.sha256, Episode.status).order_by(
+        Episode.dataset, Episode.id
+    )
+    if f.datasets:
+        q = q.where(Episode.dataset.in_(f.datasets))
+    if f.embodiments:
+        q = q.where(Episode.embodiment.in_(f.embodiments))
+    if f.tasks:
+        q = q.where(Episode.task.in_(f.tasks))
+    if f.created_after is not None:
+        q = q.where(Episode.created_at >= f.created_after.astimezone(dt.UTC).replace(tzinfo=None))
+    if f.created_before is not None:
+        q = q.where(Episode.created_at < f.created_before.astimezone(dt.UTC).replace(tzinfo=None))
+    rows = fetch_tuples(session, q)
+    names = sorted({r[1] for r in rows} | set(f.datasets))
+    flags: dict[str, set[str]] = {}
+    for eid, reason in session.execute(
+        select(EpisodeFlag.episode_id, EpisodeFlag.reason)
+        .join(Episode, Episode.id == EpisodeFlag.episode_id)
+        .where(Episode.dataset.in_(names))
+    ):
+        flags.setdefault(eid, set()).add(reason)
+    bases = baselines(session, names)
+    out: dict[str, Pool] = {n: Pool(n, [], [], [], []) for n in names}
+    by_dataset: dict[str, list[tuple[str, str, str, str]]] = {}
+    for eid, dataset, task, sha, status in rows:
+        by_dataset.setdefault(dataset, []).append((eid, task, sha, status))
+    for name in names:
+        pool = out[name]
+        items = by_dataset.get(name, [])
+        metric = _metrics(session, name, ("length", "jerk", "keep_start", "keep_end"))
+        base = bases[name]
+        keep_failed = (
+            f.keep_failed_fraction
+            if f.keep_failed_fraction is not None
+            else policy_of(get_config(session, name)).keep_failed_fraction
+        )
+        verdict_of = verdicts(session, [i[0] for i in items])
+        for eid, task, sha, status in items:
+            if status != "scored":
+                pool.excluded[f"not_scored:{status}"] = (
+                    pool.excluded.get(f"not_scored:{status}", 0) + 1
+                )
+                continue
+            reasons = set(flags.get(eid, ()))
+            m = metric.get(eid, {})
+            if base.length_outlier(m.get("length")):
+                reasons.add("length_outlier")
+            if base.jerk_outlier(m.get("jerk")):
+                reasons.add("jerk_outlier")
+            if "failed_episode" in reasons and kept_failure(eid, keep_failed):
+                reasons.discard("failed_episode")
+            why = decide(reasons, verdict_of.get(eid), f)
+            if why is not None:
+                pool.excluded[why] = pool.excluded.get(why, 0) + 1
+                continue
+            pool.ids.append(eid)
+            pool.tasks.append(task)
+            pool.sha256.append(sha)
+            pool.steps.append(float(m.get("length") or 0.0))
+            if f.trim:
+                ks, ke = m.get("keep_start"), m.get("keep_end")
+                if pool.keep is None:
+                    pool.keep = []
+                pool.keep.append((ks, ke) if ks is not None and ke is not None else None)
+        if f.quality:
+            _quality(session, pool)
+    return [out[n] for n in names]
+
+
+def _metrics(session: Session, dataset: str, names: Sequence[str]) -> dict[str, dict[str, float]]:
+    rows = fetch_tuples(
+        session,
+        select(EpisodeMetric.episode_id, EpisodeMetric.name, EpisodeMetric.value).where(
+            EpisodeMetric.dataset == dataset, EpisodeMetric.name.in_(names)
+        ),
+    )
+    out: dict[str, dict[str, float]] = {}
+    for eid, name, value in rows:
+        out.setdefault(eid, {})[name] = value
+    return out
+
+
+def _quality(session: Session, pool: Pool) -> None:
+    """Success rate over known outcomes and mean fingerprint distance, of the eligible set."""
+    if not pool.ids:
+        return
+    known = fetch_tuples(
+        session,
+        select(Episode.success).where(
+            Episode.dataset == pool.dataset,
+            Episode.status == "scored",
+            Episode.success.is_not(None),
+        ),
+    )
+    if known:
+        pool.success_rate = float(np.mean([bool(k[0]) for k in known]))
+    fps, _ = vectors(session, pool.dataset, "fingerprint", sample=DIVERSITY_SAMPLE)
+    widths = {v.size for v in fps}
+    if len(fps) >= 2 and len(widths) == 1:
+        from scipy.spatial.distance import pdist
+
+        d = pdist(np.stack(fps))
+        pool.diversity = float(d.mean()) if d.size and np.isfinite(d).all() else math.nan

@@ -1,0 +1,202 @@
+"""Build a manifest from eligible pools: pure code over arrays, no I/O.
+
+The manifest holds the parameters, per-dataset weights, counts, repeats, eligibility figures,
+warnings and the entries. It is deterministic for the same parameters and eligible set: pools
+are sorted by name, episodes by id, and every draw is seeded by (seed, dataset).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+import numpy as np
+
+from service.mixing import sampling, weights
+
+Strategy = Literal["uniform", "proportional", "temperature", "task-balanced", "quality-weighted"]
+
+
+@dataclass
+class Pool:
+    """The eligible episodes of one dataset, sorted by id."""
+
+    dataset: str
+    ids: list[str]
+    tasks: list[str]
+    sha256: list[str]
+    steps: list[float]
+    excluded: dict[str, int] = field(default_factory=dict)
+    success_rate: float = math.nan
+    diversity: float = math.nan
+    keep: list[tuple[float, float] | None] | None = None
+
+    def size(self, size_by: str) -> float:
+        return float(sum(self.steps)) if size_by == "steps" else float(len(self.ids))
+
+
+@dataclass(frozen=True)
+class MixParams:
+    strategy: Strategy = "temperature"
+    T: float | None = None
+    alpha: float | None = None
+    n: int = 1000
+    seed: int = 0
+    size_by: Literal["episodes", "steps"] = "episodes"
+    max_epochs: float | None = None
+    allocation: Literal["exact", "multinomial"] = "exact"
+    replacement: bool = False
+    trim: bool = False
+
+    def canonical(self) -> dict[str, Any]:
+        return {k: v for k, v in self.__dict__.items()}
+
+
+def _weights(pools: list[Pool], p: MixParams) -> tuple[np.ndarray, list[str]]:
+    sizes = np.array([pool.size(p.size_by) for pool in pools])
+    notes: list[str] = []
+    if p.strategy == "uniform":
+        return weights.uniform_weights(sizes), notes
+    if p.strategy == "proportional":
+        return weights.proportional_weights(sizes), notes
+    if p.strategy == "temperature":
+        if p.alpha is not None:
+            return weights.exponent_weights(sizes, p.alpha), notes
+        t = 1.0 if p.T is None else p.T
+        if t < 1:
+            notes.append(
+                f"T={t:g} < 1 concentrates weight on the largest datasets (p ∝ n^(1/T)); "
+                "use T > 1 to upweight small ones"
+            )
+        return weights.temperature_weights(sizes, t), notes
+    if p.strategy == "task-balanced":
+        counts = []
+        for pool in pools:
+            c: dict[str, int] = {}
+            for task in pool.tasks:
+                c[task] = c.get(task, 0) + 1
+            counts.append(c)
+        return weights.task_balanced_weights(counts), notes
+    success = np.array([pool.success_rate for pool in pools])
+    diversity = np.array([pool.diversity for pool in pools])
+    w, q_notes = weights.quality_weights(success, diversity, sizes)
+    return w, notes + q_notes
+
+
+def build(pools: list[Pool], p: MixParams, mcap_url: str = "/episodes/{id}/mcap") -> dict[str, Any]:
+    pools = sorted(pools, key=lambda x: x.dataset)
+    warnings: list[str] = []
+    empty = [pool.dataset for pool in pools if not pool.ids]
+    if empty:
+        warnings.append(f"no eligible episode in: {', '.join(empty)}")
+    w, notes = _weights(pools, p)
+    warnings += notes
+    capped: list[int] = []
+    if p.max_epochs is not None and w.sum() > 0:
+        sizes = np.array([len(pool.ids) for pool in pools], dtype=float)
+        w, capped = weights.cap_epochs(w, sizes, p.n, p.max_epochs)
+        if capped:
+            names = ", ".join(pools[i].dataset for i in capped)
+            warnings.append(
+                f"capped at {p.max_epochs:g} epochs: {names}; their excess weight went to the "
+                "other datasets"
+            )
+    if w.sum() <= 0:
+        raise ValueError("no eligible episodes in any dataset")
+    counts = (
+        sampling.apportion(w, p.n)
+        if p.allocation == "exact"
+        else sampling.multinomial(w, p.n, p.seed)
+    )
+    entries: list[dict[str, Any]] = []
+    per: dict[str, dict[str, Any]] = {}
+    for i, pool in enumerate(pools):
+        k = int(counts[i])
+        idx = sampling.draw(
+            len(pool.ids), k, sampling.dataset_rng(p.seed, pool.dataset), replacement=p.replacement
+        )
+        rep, most = sampling.repeats(idx)
+        per[pool.dataset] = {
+            "weight": float(w[i]),
+            "count": k,
+            "eligible": len(pool.ids),
+            "excluded": dict(sorted(pool.excluded.items())),
+            "repeats": rep,
+            "max_uses": most,
+            "epochs": k / len(pool.ids) if pool.ids else 0.0,
+            "capped": i in capped,
+        }
+        if most > 3:
+            warnings.append(f"{pool.dataset}: one episode is used {most} times (heavy repetition)")
+        for j in idx.tolist():
+            eid = pool.ids[j]
+            entry: dict[str, Any] = {
+                "episode_id": eid,
+                "dataset": pool.dataset,
+                "task": pool.tasks[j],
+                "mcap_url": mcap_url.format(id=eid),
+                "sha256": pool.sha256[j],
+            }
+            if p.trim and pool.keep is not None and pool.keep[j] is not None:
+                entry["keep"] = list(pool.keep[j])
+            entries.append(entry)
+    # Interleave datasets reproducibly, so a trainer reading a prefix gets the mix.
+    order = np.random.default_rng([p.seed, 0x5EED]).permutation(len(entries))
+    entries = [entries[i] for i in order]
+    return {
+        "id": manifest_id(pools, p),
+        "params": p.canonical(),
+        "weights": {d: v["weight"] for d, v in per.items()},
+        "counts": {d: v["count"] for d, v in per.items()},
+        "datasets": per,
+        "warnings": warnings,
+        "n": len(entries),
+        "entries": entries,
+    }
+
+
+def manifest_id(pools: list[Pool], p: MixParams) -> str:
+    """Content address of (parameters, eligible set): same inputs, same id."""
+    h = hashlib.sha256(json.dumps(p.canonical(), sort_keys=True).encode())
+    for pool in sorted(pools, key=lambda x: x.dataset):
+        h.update(pool.dataset.encode() + b"\0")
+        h.update("\n".join(pool.ids).encode() + b"\1")
+    return "mix_" + h.hexdigest()[:24]
+
+
+def weight_table(pools: list[Pool], temps: list[float], size_by: str) -> dict[str, Any]:
+    sizes = np.array([pool.size(size_by) for pool in sorted(pools, key=lambda x: x.dataset)])
+    names = [pool.dataset for pool in sorted(pools, key=lambda x: x.dataset)]
+    return {
+        "sizes": dict(zip(names, sizes.tolist(), strict=True)),
+        "size_by": size_by,
+        "temperatures": {
+            ("inf" if math.isinf(t) else f"{t:g}"): dict(
+                zip(names, weights.temperature_weights(sizes, t).tolist(), strict=True)
+            )
+            for t in temps
+        },
+    }
+
+
+def to_ndjson(manifest: dict[str, Any]) -> list[bytes]:
+    """Header line (everything but the entries), then one line per entry."""
+    head = {k: v for k, v in manifest.items() if k != "entries"}
+    return [json.dumps(head).encode() + b"\n"] + [
+        json.dumps(e).encode() + b"\n" for e in manifest["entries"]
+    ]
+
+
+def exports(manifest: dict[str, Any], pools: list[Pool]) -> dict[str, Any]:
+    """The weights in the shapes trainers already use."""
+    index = {pool.dataset: {eid: i for i, eid in enumerate(pool.ids)} for pool in pools}
+    lerobot: dict[str, list[int]] = {}
+    for e in manifest["entries"]:
+        lerobot.setdefault(e["dataset"], []).append(index[e["dataset"]][e["episode_id"]])
+    return {
+        "octo": [[d, w] for d, w in manifest["weights"].items()],  # [(dataset, weight), ...]
+        "lerobot": {d: sorted(v) for d, v in lerobot.items()},  # episode indices per dataset
+    }

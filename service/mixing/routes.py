@@ -1,0 +1,190 @@
+"""Mixing endpoints: `GET /mix`, `GET /mix/weights`, `POST /mixes`, `GET /mixes/{id}`."""
+
+from __future__ import annotations
+
+import datetime as dt
+import json
+import math
+from typing import Annotated, Any, Literal
+
+import zstandard
+from fastapi import APIRouter, Depends, Query
+from fastapi.responses import Response, StreamingResponse
+
+from service.api.deps import Reader, RuntimeDep
+from service.db.engine import reading, transaction
+from service.db.models import Mix
+from service.errors import NotFound, Unprocessable
+from service.mixing import manifest
+from service.mixing.eligibility import Filters, pools
+
+router = APIRouter(tags=["mixing"])
+
+
+def _csv(value: str | None) -> list[str]:
+    return [v.strip() for v in value.split(",") if v.strip()] if value else []
+
+
+def _float(name: str, value: str | None) -> float | None:
+    if value is None or value == "":
+        return None
+    if value.lower() in ("inf", "infinity"):
+        return math.inf
+    try:
+        return float(value)
+    except ValueError:
+        raise Unprocessable(f"{name} must be a number or inf, got {value!r}") from None
+
+
+class MixQuery:
+    """The query parameters of a mix, shared by GET /mix and POST /mixes."""
+
+    def __init__(
+        self,
+        strategy: Literal[
+            "uniform", "proportional", "temperature", "task-balanced", "quality-weighted"
+        ] = "temperature",
+        T: Annotated[
+            str | None, Query(description="temperature; p ∝ n^(1/T); inf: uniform")
+        ] = None,
+        alpha: Annotated[float | None, Query(description="exponent instead of T (1/T)")] = None,
+        n: Annotated[int, Query(ge=1, le=10_000_000)] = 1000,
+        seed: int = 0,
+        datasets: Annotated[str | None, Query(description="comma-separated")] = None,
+        embodiments: Annotated[str | None, Query(description="comma-separated")] = None,
+        tasks: Annotated[str | None, Query(description="comma-separated")] = None,
+        created_after: dt.datetime | None = None,
+        created_before: dt.datetime | None = None,
+        tolerate: Annotated[
+            str | None, Query(description="flag reasons that do not exclude")
+        ] = None,
+        exclude: Annotated[
+            str | None, Query(description="only these flag reasons exclude (default: all)")
+        ] = None,
+        keep_failed_fraction: Annotated[float | None, Query(ge=0, le=1)] = None,
+        size_by: Literal["episodes", "steps"] = "episodes",
+        max_epochs: Annotated[float | None, Query(gt=0)] = None,
+        allocation: Literal["exact", "multinomial"] = "exact",
+        replacement: bool = False,
+        trim: Annotated[bool, Query(description="add keep ranges without idle head/tail")] = False,
+    ) -> None:
+        temperature = _float("T", T)
+        if temperature is not None and temperature < 0:
+            raise Unprocessable("T must be >= 0")
+        if temperature is not None and alpha is not None:
+            raise Unprocessable("give T or alpha, not both")
+        if strategy != "temperature" and (temperature is not None or alpha is not None):
+            raise Unprocessable(f"T and alpha apply to strategy=temperature, not {strategy}")
+        self.params = manifest.MixParams(
+            strategy=strategy,
+            T=temperature,
+            alpha=alpha,
+            n=n,
+            seed=seed,
+            size_by=size_by,
+            max_epochs=max_epochs,
+            allocation=allocation,
+            replacement=replacement,
+            trim=trim,
+        )
+        self.filters = Filters(
+            datasets=_csv(datasets),
+            embodiments=_csv(embodiments),
+            tasks=_csv(tasks),
+            created_after=_aware(created_after),
+            created_before=_aware(created_before),
+            tolerate=frozenset(_csv(tolerate)),
+            exclude_only=frozenset(_csv(exclude)) if exclude else None,
+            keep_failed_fraction=keep_failed_fraction,
+            quality=strategy == "quality-weighted",
+            trim=trim,
+        )
+
+
+def _aware(t: dt.datetime | None) -> dt.datetime | None:
+    return t.replace(tzinfo=dt.UTC) if t is not None and t.tzinfo is None else t
+
+
+MixDep = Annotated[MixQuery, Depends()]
+
+
+def _build(rt: Any, q: MixQuery) -> tuple[dict[str, Any], list[manifest.Pool]]:
+    with reading(rt.factory) as s:
+        eligible = pools(s, q.filters)
+    try:
+        return manifest.build(eligible, q.params), eligible
+    except ValueError as exc:
+        raise Unprocessable(str(exc)) from None
+
+
+def _json(body: dict[str, Any]) -> bytes:
+    return json.dumps(body, separators=(",", ":"), allow_nan=False).encode()
+
+
+@router.get("/mix", summary="A reproducible, temperature-weighted sample manifest")
+def get_mix(
+    rt: RuntimeDep,
+    _: Reader,
+    q: MixDep,
+    format: Literal["json", "ndjson"] = "json",
+    export: Annotated[bool, Query(description="add octo/lerobot-shaped weights")] = False,
+) -> Response:
+    body, eligible = _build(rt, q)
+    if export:
+        body["exports"] = manifest.exports(body, eligible)
+    if format == "ndjson":
+        return StreamingResponse(iter(manifest.to_ndjson(body)), media_type="application/x-ndjson")
+    return Response(_json(body), media_type="application/json")
+
+
+@router.get("/mix/weights", summary="Dataset weights across temperatures, without sampling")
+def get_weights(
+    rt: RuntimeDep,
+    _: Reader,
+    temperatures: Annotated[str, Query(alias="T", description="comma-separated")] = "0.1,0.5,1,2,5",
+    datasets: Annotated[str | None, Query(description="comma-separated")] = None,
+    tolerate: Annotated[str | None, Query(description="flag reasons that do not exclude")] = None,
+    size_by: Literal["episodes", "steps"] = "episodes",
+) -> dict[str, Any]:
+    temps = [_float("T", t) for t in _csv(temperatures)]
+    if not temps or any(t is None or t < 0 for t in temps):
+        raise Unprocessable("T must list temperatures >= 0, e.g. T=0.1,0.5,1,2,5")
+    filters = Filters(datasets=_csv(datasets), tolerate=frozenset(_csv(tolerate)))
+    with reading(rt.factory) as s:
+        eligible = pools(s, filters)
+    return manifest.weight_table(eligible, [t for t in temps if t is not None], size_by)
+
+
+@router.post("/mixes", status_code=201, summary="Build and store a manifest")
+def post_mix(rt: RuntimeDep, key: Reader, q: MixDep) -> Response:
+    body, _eligible = _build(rt, q)
+    data = _json(body)
+    with transaction(rt.factory) as s:
+        if s.get(Mix, body["id"]) is None:
+            s.add(
+                Mix(
+                    id=body["id"],
+                    params=body["params"],
+                    n=body["n"],
+                    body=zstandard.ZstdCompressor().compress(data),
+                    created_by=key.id,
+                )
+            )
+        else:  # same parameters and eligible set: the stored bytes are the answer
+            data = zstandard.ZstdDecompressor().decompress(s.get(Mix, body["id"]).body)  # type: ignore[union-attr]
+    return Response(
+        data,
+        status_code=201,
+        media_type="application/json",
+        headers={"Location": f"/mixes/{body['id']}"},
+    )
+
+
+@router.get("/mixes/{mix_id}", summary="A stored manifest, byte-identical on every fetch")
+def get_stored(rt: RuntimeDep, _: Reader, mix_id: str) -> Response:
+    with reading(rt.factory) as s:
+        row = s.get(Mix, mix_id)
+        if row is None:
+            raise NotFound(f"no stored mix {mix_id!r}")
+        data = zstandard.ZstdDecompressor().decompress(row.body)
+    return Response(data, media_type="application/json")
