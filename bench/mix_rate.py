@@ -1,0 +1,213 @@
+"""`/mix` over loopback HTTP vs the course's sampler in-process, on a power-law mix.
+
+Episodes are bulk-inserted into a temporary SQLite database (scored, a share of them flagged),
+in power-law datasets. Measured side by side:
+- the course's `DataMixer.sample_batch` (multinomial counts, `np.random.choice` without
+  replacement, capped at the dataset size — it returns fewer than asked) on in-memory id lists;
+- the raw-driver read of the eligible ids (`sqlite3`, no SQLAlchemy);
+- `GET /mix?T=...&n=...` end to end over real HTTP (uvicorn), parsed by the client.
+
+    .venv/bin/python bench/mix_rate.py [--episodes 100000] [--datasets 20] [--n 100000]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import sqlite3
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import httpx
+import numpy as np
+from sqlalchemy import insert
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "bench"))
+
+from ingest_rate import _port  # noqa: E402
+
+from service.app import prepare  # noqa: E402
+from service.config import Settings  # noqa: E402
+from service.db.engine import transaction  # noqa: E402
+from service.db.models import Episode, EpisodeFlag, EpisodeMetric  # noqa: E402
+from service.runtime import Runtime  # noqa: E402
+
+KEY = "bench-admin-key-0123456789abcdef"
+
+
+def sizes_power_law(total: int, k: int) -> list[int]:
+    raw = 1.0 / np.arange(1, k + 1) ** 1.2
+    s = np.maximum(1, np.round(raw / raw.sum() * total)).astype(int)
+    return s.tolist()
+
+
+def populate(rt: Runtime, sizes: list[int], flagged_share: float = 0.15) -> None:
+    rng = np.random.default_rng(0)
+    i = 0
+    for d, size in enumerate(sizes):
+        name = f"ds{d:02d}"
+        for lo in range(0, size, 20000):
+            eps, mets, flags = [], [], []
+            for _ in range(min(20000, size - lo)):
+                eid = f"{i:032x}"
+                eps.append(
+                    {
+                        "id": eid,
+                        "sha256": f"{i:064x}",
+                        "size_bytes": 1,
+                        "dataset": name,
+                        "task": f"task{i % 7}",
+                        "embodiment": "e",
+                        "robot_id": "r",
+                        "extra": {},
+                        "status": "scored",
+                        "success": True,
+                    }
+                )
+                mets.append(
+                    {
+                        "episode_id": eid,
+                        "name": "length",
+                        "value": 100.0,
+                        "scorer": "core",
+                        "scorer_version": "2.p1",
+                        "dataset": name,
+                    }
+                )
+                if rng.random() < flagged_share:
+                    flags.append(
+                        {
+                            "episode_id": eid,
+                            "reason": "too_short",
+                            "value": 3.0,
+                            "threshold": 10.0,
+                            "detail": "",
+                            "scorer": "core",
+                            "scorer_version": "2.p1",
+                        }
+                    )
+                i += 1
+            with transaction(rt.factory) as s:
+                s.execute(insert(Episode), eps)
+                s.execute(insert(EpisodeMetric), mets)
+                if flags:
+                    s.execute(insert(EpisodeFlag), flags)
+
+
+def course_sample(datasets: list[list[str]], weights: np.ndarray, n: int) -> list[str]:
+    batch: list[str] = []
+    counts = np.random.multinomial(n, weights)
+    for ds, k in zip(datasets, counts, strict=True):
+        if k > 0:
+            idx = np.random.choice(len(ds), min(k, len(ds)), replace=False)
+            batch.extend(ds[j] for j in idx)
+    np.random.shuffle(batch)
+    return batch
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--episodes", type=int, default=100_000)
+    ap.add_argument("--datasets", type=int, default=20)
+    ap.add_argument("--n", type=int, default=100_000)
+    ap.add_argument("--T", type=float, default=2.0)
+    args = ap.parse_args()
+    tmp = Path(tempfile.mkdtemp(prefix="winnow-bench-", dir=ROOT / "bench"))
+    try:
+        settings = Settings(data_dir=tmp, workers=0, bootstrap_admin_key=KEY)
+        rt = Runtime.open(settings)
+        prepare(rt)
+        sizes = sizes_power_law(args.episodes, args.datasets)
+        t0 = time.perf_counter()
+        populate(rt, sizes)
+        rt.close()
+        print(
+            f"{sum(sizes):,} episodes in {len(sizes)} power-law datasets "
+            f"(largest {sizes[0]:,}, smallest {sizes[-1]:,}); populated in "
+            f"{time.perf_counter() - t0:.0f} s; n = {args.n:,}, T = {args.T}"
+        )
+
+        t0 = time.perf_counter()
+        con = sqlite3.connect(tmp / "winnow.db")
+        rows = con.execute(
+            "SELECT e.id, e.dataset FROM episodes e WHERE e.status = 'scored' AND NOT EXISTS "
+            "(SELECT 1 FROM episode_flags f WHERE f.episode_id = e.id) ORDER BY e.dataset, e.id"
+        ).fetchall()
+        raw_read = time.perf_counter() - t0
+        con.close()
+        by: dict[str, list[str]] = {}
+        for eid, ds in rows:
+            by.setdefault(ds, []).append(eid)
+        lists = [by[k] for k in sorted(by)]
+        n_i = np.array([len(x) for x in lists], dtype=float)
+        w = n_i ** (1 / args.T) / np.sum(n_i ** (1 / args.T))
+        t0 = time.perf_counter()
+        got = course_sample(lists, w, args.n)
+        course_s = time.perf_counter() - t0
+
+        port = _port()
+        env = {
+            **os.environ,
+            "WINNOW_DATA_DIR": str(tmp),
+            "WINNOW_WORKERS": "0",
+            "WINNOW_BOOTSTRAP_ADMIN_KEY": KEY,
+            "WINNOW_LOG_LEVEL": "warning",
+        }
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "service", "serve", "--port", str(port)],
+            env=env,
+            cwd=ROOT,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
+        try:
+            url = f"http://127.0.0.1:{port}"
+            deadline = time.monotonic() + 60
+            while True:
+                try:
+                    if httpx.get(url + "/health", timeout=1).status_code == 200:
+                        break
+                except httpx.TransportError:
+                    pass
+                if time.monotonic() > deadline:
+                    raise RuntimeError("server did not start")
+                time.sleep(0.1)
+            with httpx.Client(
+                base_url=url, headers={"Authorization": f"Bearer {KEY}"}, timeout=600
+            ) as c:
+                times = []
+                for _ in range(3):
+                    t0 = time.perf_counter()
+                    m = c.get("/mix", params={"T": args.T, "n": args.n, "seed": 7}).json()
+                    times.append(time.perf_counter() - t0)
+        finally:
+            proc.terminate()
+            proc.wait(30)
+        assert m["n"] == args.n, m.get("error")
+        print(
+            f"course sampler in-process: {course_s * 1000:8.0f} ms, returned "
+            f"{len(got):,} of {args.n:,} ({1 - len(got) / args.n:.1%} short)"
+        )
+        print(f"raw-driver eligible-id read: {raw_read * 1000:6.0f} ms ({len(rows):,} ids)")
+        print(
+            "winnow GET /mix (first, then warm): "
+            + ", ".join(f"{t * 1000:.0f} ms" for t in times)
+            + f"; exactly {m['n']:,} entries"
+        )
+        print(
+            f"warm /mix / course sampler: {min(times[1:]) / course_s:.1f}x (target 0.5x); "
+            f"first /mix / raw read: {times[0] / raw_read:.1f}x (target 2x)"
+        )
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
