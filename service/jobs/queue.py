@@ -191,10 +191,13 @@ def enqueue_rescore(session: Session, *, max_attempts: int, dataset: str | None 
     ).where(~pending, Episode.status.in_(("scored", "failed", "queued", "scoring")))
     if dataset is not None:
         source = source.where(Episode.dataset == dataset)
+    # RETURNING, because drivers disagree on rowcount for INSERT ... SELECT (psycopg: -1).
     result = session.execute(
-        insert(Job).from_select(
+        insert(Job)
+        .from_select(
             ["episode_id", "kind", "state", "attempts", "max_attempts", "run_after", "created_at"],
             source,
         )
+        .returning(Job.id)
     )
-    return int(result.rowcount or 0)  # type: ignore[attr-defined]
+    return len(result.all())
