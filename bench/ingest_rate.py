@@ -17,8 +17,6 @@ import io
 import json
 import os
 import shutil
-import socket
-import subprocess
 import sys
 import tempfile
 import time
@@ -30,10 +28,11 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "bench"))
+
+from serving import KEY, winnow_server  # noqa: E402
 
 from service.mcapio.write import write_episode  # noqa: E402
-
-KEY = "bench-admin-key-0123456789abcdef"
 
 
 def standard_episode(encoding: str, seed: int) -> bytes:
@@ -83,75 +82,40 @@ def library_decode(data: bytes, encoding: str) -> dict[str, np.ndarray]:
     return {topic: np.asarray(r, dtype=np.float64) for topic, r in rows.items()}
 
 
-def _port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port: int = s.getsockname()[1]
-        return port
-
-
 def winnow_ingest(files: list[bytes], data_dir: Path, workers: int) -> float:
-    port = _port()
-    url = f"http://127.0.0.1:{port}"
-    env = {
-        **os.environ,
-        "WINNOW_DATA_DIR": str(data_dir),
-        "WINNOW_WORKERS": str(workers),
-        "WINNOW_BOOTSTRAP_ADMIN_KEY": KEY,
-        "WINNOW_LOG_LEVEL": "warning",
-        "WINNOW_POLL_SECONDS": "0.05",
-    }
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "service", "serve", "--port", str(port)],
-        env=env,
-        cwd=ROOT,
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-    )
     headers = {"Authorization": f"Bearer {KEY}", "Content-Type": "application/octet-stream"}
-    try:
-        deadline = time.monotonic() + 60
-        while True:
-            try:
-                if httpx.get(url + "/health", timeout=1).status_code == 200:
-                    break
-            except httpx.TransportError:
-                pass
+    with (
+        winnow_server(data_dir, workers=str(workers), poll_seconds="0.05") as url,
+        httpx.Client(base_url=url, headers=headers, timeout=120) as client,
+    ):
+        start = time.perf_counter()
+
+        def send(data: bytes) -> str:
+            r = client.post("/episodes", content=data)
+            r.raise_for_status()
+            episode_id: str = r.json()["id"]
+            return episode_id
+
+        with ThreadPoolExecutor(2) as pool:
+            ids = list(pool.map(send, files))
+        uploaded = time.perf_counter() - start
+        deadline = time.monotonic() + 600
+        # A light poll (one row), so the measuring does not compete with the work.
+        while client.get("/episodes", params={"status": "queued,scoring", "limit": 1}).json()[
+            "items"
+        ]:
             if time.monotonic() > deadline:
-                raise RuntimeError("server did not start")
+                raise RuntimeError("episodes not scored in time")
             time.sleep(0.1)
-        with httpx.Client(base_url=url, headers=headers, timeout=120) as client:
-            start = time.perf_counter()
-
-            def send(data: bytes) -> str:
-                r = client.post("/episodes", content=data)
-                r.raise_for_status()
-                episode_id: str = r.json()["id"]
-                return episode_id
-
-            with ThreadPoolExecutor(2) as pool:
-                ids = list(pool.map(send, files))
-            uploaded = time.perf_counter() - start
-            deadline = time.monotonic() + 600
-            # A light poll (one row), so the measuring does not compete with the work.
-            while client.get("/episodes", params={"status": "queued,scoring", "limit": 1}).json()[
-                "items"
-            ]:
-                if time.monotonic() > deadline:
-                    raise RuntimeError("episodes not scored in time")
-                time.sleep(0.1)
-            elapsed = time.perf_counter() - start
-            if os.environ.get("BENCH_VERBOSE"):
-                print(f"  uploads done after {uploaded:.2f} s, all scored after {elapsed:.2f} s")
-            page = client.get("/episodes", params={"limit": 1000})
-            assert len(page.json()["items"]) == len(ids)
-            failed = [e for e in page.json()["items"] if e["status"] == "failed"]
-            if failed:
-                raise RuntimeError(f"scoring failed: {failed[0]['error']}")
-            return elapsed
-    finally:
-        proc.terminate()
-        proc.wait(30)
+        elapsed = time.perf_counter() - start
+        if os.environ.get("BENCH_VERBOSE"):
+            print(f"  uploads done after {uploaded:.2f} s, all scored after {elapsed:.2f} s")
+        page = client.get("/episodes", params={"limit": 1000})
+        assert len(page.json()["items"]) == len(ids)
+        failed = [e for e in page.json()["items"] if e["status"] == "failed"]
+        if failed:
+            raise RuntimeError(f"scoring failed: {failed[0]['error']}")
+        return elapsed
 
 
 ENC: list[str] = []

@@ -13,10 +13,8 @@ in power-law datasets. Measured side by side:
 from __future__ import annotations
 
 import argparse
-import os
 import shutil
 import sqlite3
-import subprocess
 import sys
 import tempfile
 import time
@@ -30,15 +28,13 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "bench"))
 
-from ingest_rate import _port  # noqa: E402
+from serving import KEY, winnow_server  # noqa: E402
 
 from service.app import prepare  # noqa: E402
 from service.config import Settings  # noqa: E402
 from service.db.engine import transaction  # noqa: E402
 from service.db.models import Episode, EpisodeFlag, EpisodeMetric  # noqa: E402
 from service.runtime import Runtime  # noqa: E402
-
-KEY = "bench-admin-key-0123456789abcdef"
 
 
 def sizes_power_law(total: int, k: int) -> list[int]:
@@ -151,44 +147,17 @@ def main() -> int:
         got = course_sample(lists, w, args.n)
         course_s = time.perf_counter() - t0
 
-        port = _port()
-        env = {
-            **os.environ,
-            "WINNOW_DATA_DIR": str(tmp),
-            "WINNOW_WORKERS": "0",
-            "WINNOW_BOOTSTRAP_ADMIN_KEY": KEY,
-            "WINNOW_LOG_LEVEL": "warning",
-        }
-        proc = subprocess.Popen(
-            [sys.executable, "-m", "service", "serve", "--port", str(port)],
-            env=env,
-            cwd=ROOT,
-            stdout=subprocess.DEVNULL,
-            stderr=subprocess.DEVNULL,
-        )
-        try:
-            url = f"http://127.0.0.1:{port}"
-            deadline = time.monotonic() + 60
-            while True:
-                try:
-                    if httpx.get(url + "/health", timeout=1).status_code == 200:
-                        break
-                except httpx.TransportError:
-                    pass
-                if time.monotonic() > deadline:
-                    raise RuntimeError("server did not start")
-                time.sleep(0.1)
-            with httpx.Client(
+        with (
+            winnow_server(tmp, workers="0") as url,
+            httpx.Client(
                 base_url=url, headers={"Authorization": f"Bearer {KEY}"}, timeout=600
-            ) as c:
-                times = []
-                for _ in range(3):
-                    t0 = time.perf_counter()
-                    m = c.get("/mix", params={"T": args.T, "n": args.n, "seed": 7}).json()
-                    times.append(time.perf_counter() - t0)
-        finally:
-            proc.terminate()
-            proc.wait(30)
+            ) as c,
+        ):
+            times = []
+            for _ in range(3):
+                t0 = time.perf_counter()
+                m = c.get("/mix", params={"T": args.T, "n": args.n, "seed": 7}).json()
+                times.append(time.perf_counter() - t0)
         assert m["n"] == args.n, m.get("error")
         print(
             f"course sampler in-process: {course_s * 1000:8.0f} ms, returned "

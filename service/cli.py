@@ -8,10 +8,15 @@ import os
 import signal
 import sys
 import threading
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from service.config import ENV_PREFIX, Settings
+
+if TYPE_CHECKING:
+    from service.runtime import Runtime
 
 ADMIN_KEY_FILE = "admin.key"
 PARENT_PID_ENV = "WINNOW_SUPERVISOR_PID"
@@ -56,24 +61,16 @@ def _ensure_admin_key(settings: Settings) -> Path | None:
     """On a fresh install with no admin key, make one and keep it in a 0600 file."""
     from service.auth import repository
     from service.db.engine import transaction
-    from service.runtime import Runtime
 
-    rt = Runtime.open(settings)
-    try:
-        from service.app import prepare
-
-        prepare(rt)
-        with transaction(rt.factory) as s:
-            if repository.has_admin(s):
-                return None
-            _row, token = repository.create(s, "admin", "first admin (winnow serve)")
-        path = settings.data_dir / ADMIN_KEY_FILE
-        fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
-        with os.fdopen(fd, "w") as f:
-            f.write(token + "\n")
-        return path
-    finally:
-        rt.close()
+    with _prepared(settings) as rt, transaction(rt.factory) as s:
+        if repository.has_admin(s):
+            return None
+        _row, token = repository.create(s, "admin", "first admin (winnow serve)")
+    path = settings.data_dir / ADMIN_KEY_FILE
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    with os.fdopen(fd, "w") as f:
+        f.write(token + "\n")
+    return path
 
 
 def cmd_serve(args: argparse.Namespace) -> int:
@@ -159,51 +156,51 @@ def cmd_migrate(args: argparse.Namespace) -> int:
     return 0
 
 
-def cmd_rescore(args: argparse.Namespace) -> int:
+@contextmanager
+def _prepared(settings: Settings) -> Iterator[Runtime]:
+    """A migrated runtime for one command, closed afterwards."""
     from service.app import prepare
-    from service.db.engine import transaction
-    from service.jobs.queue import enqueue_rescore
     from service.runtime import Runtime
 
-    settings = _settings(args)
     rt = Runtime.open(settings)
     try:
         prepare(rt)
-        with transaction(rt.factory) as s:
-            n = enqueue_rescore(s, max_attempts=settings.max_attempts, dataset=args.dataset)
-        where = f"dataset {args.dataset}" if args.dataset else "all datasets"
-        print(f"queued {n} scoring jobs for {where}; workers pick them up")
+        yield rt
     finally:
         rt.close()
+
+
+def cmd_rescore(args: argparse.Namespace) -> int:
+    from service.db.engine import transaction
+    from service.jobs.queue import enqueue_rescore
+
+    settings = _settings(args)
+    with _prepared(settings) as rt, transaction(rt.factory) as s:
+        n = enqueue_rescore(s, max_attempts=settings.max_attempts, dataset=args.dataset)
+    where = f"dataset {args.dataset}" if args.dataset else "all datasets"
+    print(f"queued {n} scoring jobs for {where}; workers pick them up")
     return 0
 
 
 def cmd_keys(args: argparse.Namespace) -> int:
-    from service.app import prepare
     from service.auth import repository
     from service.db.engine import transaction
-    from service.runtime import Runtime
 
-    rt = Runtime.open(_settings(args))
-    try:
-        prepare(rt)
-        with transaction(rt.factory) as s:
-            if args.keys_cmd == "create":
-                row, token = repository.create(s, args.role, args.name)
-                print(token)
-                print(f"created {row.role} key {row.id}; it is shown only once", file=sys.stderr)
-            elif args.keys_cmd == "list":
-                for k in repository.list_keys(s):
-                    state = f"revoked {k.revoked_at:%Y-%m-%d}" if k.revoked_at else "active"
-                    print(f"{k.id}  {k.role:8}  {state:18}  {k.name}")
-            else:
-                revoked = repository.revoke(s, args.key_id)
-                if revoked is None:
-                    print(f"no key {args.key_id}", file=sys.stderr)
-                    return 1
-                print(f"revoked {revoked.id}")
-    finally:
-        rt.close()
+    with _prepared(_settings(args)) as rt, transaction(rt.factory) as s:
+        if args.keys_cmd == "create":
+            row, token = repository.create(s, args.role, args.name)
+            print(token)
+            print(f"created {row.role} key {row.id}; it is shown only once", file=sys.stderr)
+        elif args.keys_cmd == "list":
+            for k in repository.list_keys(s):
+                state = f"revoked {k.revoked_at:%Y-%m-%d}" if k.revoked_at else "active"
+                print(f"{k.id}  {k.role:8}  {state:18}  {k.name}")
+        else:
+            revoked = repository.revoke(s, args.key_id)
+            if revoked is None:
+                print(f"no key {args.key_id}", file=sys.stderr)
+                return 1
+            print(f"revoked {revoked.id}")
     return 0
 
 

@@ -35,21 +35,12 @@ def _moments(session: Session, dataset: str, metric: str) -> Moments:
     return Moments.of(int(count or 0), float(total or 0.0), float(total_sq or 0.0))
 
 
-def metric_values(session: Session, dataset: str, metric: str) -> np.ndarray:
-    rows = session.execute(
-        select(EpisodeMetric.value)
-        .where(EpisodeMetric.dataset == dataset, EpisodeMetric.name == metric)
-        .where(EpisodeMetric.value.is_not(None))
-    ).scalars()
-    return np.fromiter(rows, dtype=np.float64)
-
-
 def baselines(session: Session, datasets: Sequence[str] | None = None) -> dict[str, Baseline]:
     names = list(datasets) if datasets else dataset_names(session)
     out: dict[str, Baseline] = {}
     for name in names:
         rule = policy_of(get_config(session, name)).outlier_rule
-        lengths = metric_values(session, name, "length") if rule == "mad" else None
+        lengths = _values(session, name, "length") if rule == "mad" else None
         out[name] = baseline(
             name, rule, _moments(session, name, "length"), _moments(session, name, "jerk"), lengths
         )
