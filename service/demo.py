@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import io
 import time
+from typing import Any
 
 import numpy as np
 
@@ -56,6 +57,15 @@ def demo_files(seed: int = 0) -> list[tuple[str, bytes, str]]:
     return files
 
 
+def _summary(ep: dict[str, Any]) -> str:
+    if ep["status"] == "failed":
+        return str(ep.get("error") or "")
+    m = {k: v["value"] for k, v in ep["metrics"].items()}
+    shown = [f"{k}={m[k]:g}" for k in ("length", "duration_s", "quality") if m.get(k) is not None]
+    flags = ",".join(f["reason"] for f in ep["flags"])
+    return "  ".join(shown) + (f"  flags: {flags}" if flags else "")
+
+
 def run_demo(url: str, key: str, *, wait_s: float = 60.0) -> int:
     from winnow_client import WinnowAPIError, WinnowClient
 
@@ -66,7 +76,7 @@ def run_demo(url: str, key: str, *, wait_s: float = 60.0) -> int:
                 ep = client.upload(data)
                 note = "duplicate of " if ep["duplicate"] else "accepted as "
                 print(f"  {label:38} -> {note}{ep['id']}   (expected: {expect})")
-                if not ep["duplicate"]:
+                if ep["id"] not in accepted:
                     accepted.append(ep["id"])
             except WinnowAPIError as exc:
                 print(f"  {label:38} -> {exc.status} {exc.code}: {exc.message[:70]}")
@@ -74,7 +84,9 @@ def run_demo(url: str, key: str, *, wait_s: float = 60.0) -> int:
         print("\nwaiting for the quality workers ...")
         for episode_id in accepted:
             ep = client.wait_until_scored(episode_id, max(0.0, deadline - time.monotonic()))
-            metrics = ", ".join(f"{k}={v['value']:g}" for k, v in ep["metrics"].items())
-            print(f"  {episode_id}  {ep['status']:8} {metrics or ep.get('error') or ''}")
-    print(f"\nlook at: {url}/episodes   {url}/docs   {url}/metrics")
+            print(f"  {episode_id}  {ep['status']:8} {_summary(ep)}")
+    print(
+        f"\nlook at: {url}/episodes?flagged=true   {url}/datasets/demo_pick/report?format=text\n"
+        f"         {url}/mix?T=2&n=20   {url}/docs   {url}/metrics"
+    )
     return 0

@@ -7,6 +7,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 from service.config import Settings, settings_table
 from service.db import migrate
 from tests.conftest import Live
@@ -61,17 +63,23 @@ def test_bad_configuration_is_one_clear_line(tmp_path: Path) -> None:
     assert out.returncode == 1 and "invalid configuration: WINNOW_PORT" in out.stderr
 
 
-def test_demo_uploads_good_and_bad_episodes(live: Live) -> None:
+def test_demo_uploads_good_and_bad_episodes(live: Live, capsys: pytest.CaptureFixture[str]) -> None:
     from service.demo import run_demo
 
-    assert run_demo(live.url, live.key("admin"), wait_s=0) == 0
+    key = live.key("admin")
+    assert run_demo(live.url, key, wait_s=0) == 0
     with live.client() as c:
         items = c.get("/episodes").json()["items"]
     assert len(items) == 5  # 4 encodings + the short one; bad files were refused
     live.drain()
     with live.client() as c:
-        statuses = {e["status"] for e in c.get("/episodes").json()["items"]}
-    assert statuses == {"scored"}
+        episodes = c.get("/episodes").json()["items"]
+    assert {e["status"] for e in episodes} == {"scored"}
+    short = [e for e in episodes if e["metrics"]["length"]["value"] == 3]
+    assert [f["reason"] for f in short[0]["flags"]] == ["too_short"]
+    assert run_demo(live.url, key, wait_s=0) == 0  # again: duplicates, now with metrics shown
+    out = capsys.readouterr().out
+    assert "duplicate of" in out and "flags: too_short" in out and "quality=" in out
 
 
 def test_readme_lists_every_setting() -> None:
