@@ -49,6 +49,7 @@ def warm_up() -> None:
 def create_app(settings: Settings, *, runtime: Runtime | None = None) -> FastAPI:
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        from service.mixing.cache import PoolCache
         from service.observability.metrics import ApiMetrics
 
         rt = runtime or Runtime.open(settings)
@@ -56,6 +57,7 @@ def create_app(settings: Settings, *, runtime: Runtime | None = None) -> FastAPI
         warm_up()
         app.state.runtime = rt
         app.state.metrics = ApiMetrics(rt.factory)
+        app.state.pool_cache = PoolCache()
         try:
             yield
         finally:

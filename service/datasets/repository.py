@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from sqlalchemy.orm import Session
 
+from service.db import generation
 from service.db.models import DatasetConfig
 from service.db.types import utcnow
 from service.mcapio.decode import TopicMapping
@@ -47,6 +48,7 @@ def put_config(
     row.observation_field = observation_field
     row.updated_at = utcnow()
     session.flush()
+    generation.bump(session)
     return row
 
 
@@ -64,6 +66,7 @@ def put_policy(session: Session, name: str, policy: Policy) -> DatasetConfig:
     row.policy_version = (row.policy_version or 1) + 1
     row.updated_at = utcnow()
     session.flush()
+    generation.bump(session)
     return row
 
 

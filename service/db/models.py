@@ -190,3 +190,12 @@ class Mix(Base):
     body: Mapped[bytes] = mapped_column(LargeBinary)  # zstd-compressed JSON
     created_by: Mapped[str | None] = mapped_column(String(16), nullable=True)
     created_at: Mapped[dt.datetime] = mapped_column(UTCDateTime, default=utcnow)
+
+
+class Counter(Base):
+    """Change counters; `eligibility` moves whenever what a mix may draw from can change."""
+
+    __tablename__ = "counters"
+
+    name: Mapped[str] = mapped_column(String(50), primary_key=True)
+    value: Mapped[int] = mapped_column(BigInteger, default=0)

@@ -11,6 +11,7 @@ import numpy as np
 from sqlalchemy import ColumnElement, delete, func, insert, select, update
 from sqlalchemy.orm import Session
 
+from service.db import generation
 from service.db.models import (
     Episode,
     EpisodeFlag,
@@ -142,6 +143,7 @@ def mark_scored(session: Session, episode_id: str) -> None:
         .where(Episode.id == episode_id)
         .values(status="scored", error=None, scored_at=utcnow())
     )
+    generation.bump(session)
 
 
 @dataclass(frozen=True)

@@ -17,6 +17,7 @@ import anyio.to_thread
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
+from service.db import generation
 from service.db.engine import transaction
 from service.db.models import Episode, IdempotencyRecord
 from service.episodes import repository
@@ -174,6 +175,7 @@ def _store(
             s.add(episode)
             s.flush()
             queue.enqueue(s, episode.id, max_attempts=rt.settings.max_attempts)
+            generation.bump(s)
             _remember_key(s, req, sha, episode.id)
         return UploadResult(episode, created=True)
     except IntegrityError:

@@ -15,6 +15,7 @@ from typing import Literal
 from sqlalchemy import and_, func, insert, literal, or_, select, update
 from sqlalchemy.orm import Session
 
+from service.db import generation
 from service.db.models import Episode, Job
 from service.db.types import UTCDateTime, utcnow
 
@@ -58,6 +59,7 @@ def claim(session: Session, worker: str, lease_s: float) -> Claimed | None:
     if row is None:
         return None
     session.execute(update(Episode).where(Episode.id == row.episode_id).values(status="scoring"))
+    generation.bump(session)
     return Claimed(row.id, row.episode_id, row.attempts, row.max_attempts, now)
 
 
@@ -122,6 +124,7 @@ def fail(
         session.execute(
             update(Episode).where(Episode.id == claimed.episode_id).values(status="queued")
         )
+        generation.bump(session)
         return "retry"
     if not _finish(
         session, claimed.id, worker, claimed.started_at, state="failed", last_error=error
@@ -130,6 +133,7 @@ def fail(
     session.execute(
         update(Episode).where(Episode.id == claimed.episode_id).values(status="failed", error=error)
     )
+    generation.bump(session)
     return "failed"
 
 
@@ -155,6 +159,7 @@ def reap(session: Session) -> int:
             session.execute(
                 update(Episode).where(Episode.id == episode_id).values(status="failed", error=error)
             )
+            generation.bump(session)
     return len(dead)
 
 

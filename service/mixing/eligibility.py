@@ -11,7 +11,7 @@ from __future__ import annotations
 import datetime as dt
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 from sqlalchemy import select
@@ -37,7 +37,6 @@ class Filters:
     keep_failed_fraction: float | None = None  # overrides the dataset policy's
     quality: bool = False  # compute success rate and diversity per dataset
     trim: bool = False
-    extra: dict[str, str] = field(default_factory=dict)
 
 
 def verdicts(session: Session, episode_ids: Sequence[str]) -> dict[str, str]:
@@ -88,7 +87,8 @@ def pools(session: Session, f: Filters) -> list[Pool]:
     for name in names:
         pool = out[name]
         items = by_dataset.get(name, [])
-        metric = _metrics(session, name, ("length", "jerk", "keep_start", "keep_end"))
+        wanted = ("length", "jerk", "keep_start", "keep_end") if f.trim else ("length", "jerk")
+        metric = _metrics(session, name, wanted)
         base = bases[name]
         keep_failed = (
             f.keep_failed_fraction

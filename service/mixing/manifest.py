@@ -17,6 +17,8 @@ import numpy as np
 
 from service.mixing import sampling, weights
 
+MCAP_URL = "/episodes/{id}/mcap"
+
 Strategy = Literal["uniform", "proportional", "temperature", "task-balanced", "quality-weighted"]
 
 
@@ -33,6 +35,25 @@ class Pool:
     success_rate: float = math.nan
     diversity: float = math.nan
     keep: list[tuple[float, float] | None] | None = None
+    _fragments: list[bytes] | None = None
+
+    def fragments(self) -> list[bytes]:
+        """Each episode's entry, JSON-encoded once per cached pool."""
+        if self._fragments is None:
+            dumps = json.JSONEncoder(separators=(",", ":")).encode
+            self._fragments = [
+                dumps(
+                    {
+                        "episode_id": eid,
+                        "dataset": self.dataset,
+                        "task": task,
+                        "mcap_url": MCAP_URL.format(id=eid),
+                        "sha256": sha,
+                    }
+                ).encode()
+                for eid, task, sha in zip(self.ids, self.tasks, self.sha256, strict=True)
+            ]
+        return self._fragments
 
     def size(self, size_by: str) -> float:
         return float(sum(self.steps)) if size_by == "steps" else float(len(self.ids))
@@ -86,7 +107,17 @@ def _weights(pools: list[Pool], p: MixParams) -> tuple[np.ndarray, list[str]]:
     return w, notes + q_notes
 
 
-def build(pools: list[Pool], p: MixParams, mcap_url: str = "/episodes/{id}/mcap") -> dict[str, Any]:
+@dataclass
+class Plan:
+    """A manifest without its entries materialised: `head` plus, in order, for each entry
+    the pool index and the episode's position in that pool."""
+
+    head: dict[str, Any]
+    pool_index: np.ndarray
+    position: np.ndarray
+
+
+def plan(pools: list[Pool], p: MixParams) -> tuple[Plan, list[Pool]]:
     pools = sorted(pools, key=lambda x: x.dataset)
     warnings: list[str] = []
     empty = [pool.dataset for pool in pools if not pool.ids]
@@ -111,8 +142,8 @@ def build(pools: list[Pool], p: MixParams, mcap_url: str = "/episodes/{id}/mcap"
         if p.allocation == "exact"
         else sampling.multinomial(w, p.n, p.seed)
     )
-    entries: list[dict[str, Any]] = []
     per: dict[str, dict[str, Any]] = {}
+    pool_parts, pos_parts = [], []
     for i, pool in enumerate(pools):
         k = int(counts[i])
         idx = sampling.draw(
@@ -131,31 +162,71 @@ def build(pools: list[Pool], p: MixParams, mcap_url: str = "/episodes/{id}/mcap"
         }
         if most > 3:
             warnings.append(f"{pool.dataset}: one episode is used {most} times (heavy repetition)")
-        for j in idx.tolist():
-            eid = pool.ids[j]
-            entry: dict[str, Any] = {
-                "episode_id": eid,
-                "dataset": pool.dataset,
-                "task": pool.tasks[j],
-                "mcap_url": mcap_url.format(id=eid),
-                "sha256": pool.sha256[j],
-            }
-            if p.trim and pool.keep is not None and pool.keep[j] is not None:
-                entry["keep"] = list(pool.keep[j])
-            entries.append(entry)
+        pool_parts.append(np.full(idx.size, i, dtype=np.int64))
+        pos_parts.append(idx)
+    pool_index = np.concatenate(pool_parts) if pool_parts else np.empty(0, dtype=np.int64)
+    position = np.concatenate(pos_parts) if pos_parts else np.empty(0, dtype=np.int64)
     # Interleave datasets reproducibly, so a trainer reading a prefix gets the mix.
-    order = np.random.default_rng([p.seed, 0x5EED]).permutation(len(entries))
-    entries = [entries[i] for i in order]
-    return {
+    order = np.random.default_rng([p.seed, 0x5EED]).permutation(pool_index.size)
+    head = {
         "id": manifest_id(pools, p),
         "params": p.canonical(),
         "weights": {d: v["weight"] for d, v in per.items()},
         "counts": {d: v["count"] for d, v in per.items()},
         "datasets": per,
         "warnings": warnings,
-        "n": len(entries),
-        "entries": entries,
+        "n": int(pool_index.size),
     }
+    return Plan(head, pool_index[order], position[order]), pools
+
+
+def _entry(pool: Pool, j: int, trim: bool, mcap_url: str) -> dict[str, Any]:
+    eid = pool.ids[j]
+    entry: dict[str, Any] = {
+        "episode_id": eid,
+        "dataset": pool.dataset,
+        "task": pool.tasks[j],
+        "mcap_url": mcap_url.format(id=eid),
+        "sha256": pool.sha256[j],
+    }
+    keep = pool.keep[j] if trim and pool.keep is not None else None
+    if keep is not None:
+        entry["keep"] = list(keep)
+    return entry
+
+
+def build(pools: list[Pool], p: MixParams, mcap_url: str = MCAP_URL) -> dict[str, Any]:
+    """The manifest as a dict (entries materialised)."""
+    pl, pools = plan(pools, p)
+    return materialise(pl, pools, p, mcap_url)
+
+
+def materialise(
+    pl: Plan, pools: list[Pool], p: MixParams, mcap_url: str = MCAP_URL
+) -> dict[str, Any]:
+    entries = [
+        _entry(pools[i], j, p.trim, mcap_url)
+        for i, j in zip(pl.pool_index.tolist(), pl.position.tolist(), strict=True)
+    ]
+    return {**pl.head, "entries": entries}
+
+
+def encode(pl: Plan, pools: list[Pool], p: MixParams) -> bytes:
+    """The manifest as compact JSON bytes, joined from each episode's pre-encoded entry: the
+    same document `build` gives, without building 10^5 dicts per request."""
+    if p.trim:
+        entries = [
+            _entry(pools[i], j, True, MCAP_URL)
+            for i, j in zip(pl.pool_index.tolist(), pl.position.tolist(), strict=True)
+        ]
+        return json.dumps({**pl.head, "entries": entries}, separators=(",", ":")).encode()
+    offsets = np.cumsum([0] + [len(pool.ids) for pool in pools])
+    fragments: list[bytes] = []
+    for pool in pools:
+        fragments += pool.fragments()
+    flat = (offsets[pl.pool_index] + pl.position).tolist()
+    head = json.dumps(pl.head, separators=(",", ":"), allow_nan=False).encode()
+    return head[:-1] + b',"entries":[' + b",".join([fragments[g] for g in flat]) + b"]}"
 
 
 def manifest_id(pools: list[Pool], p: MixParams) -> str:

@@ -8,7 +8,7 @@ import math
 from typing import Annotated, Any, Literal
 
 import zstandard
-from fastapi import APIRouter, Depends, Query
+from fastapi import APIRouter, Depends, Query, Request
 from fastapi.responses import Response, StreamingResponse
 
 from service.api.deps import Reader, RuntimeDep
@@ -16,13 +16,14 @@ from service.db.engine import reading, transaction
 from service.db.models import Mix
 from service.errors import NotFound, Unprocessable
 from service.mixing import manifest
-from service.mixing.eligibility import Filters, pools
+from service.mixing.cache import PoolCache
+from service.mixing.eligibility import Filters
 
 router = APIRouter(tags=["mixing"])
 
 
-def _csv(value: str | None) -> list[str]:
-    return [v.strip() for v in value.split(",") if v.strip()] if value else []
+def _csv(value: str | None) -> tuple[str, ...]:
+    return tuple(v.strip() for v in value.split(",") if v.strip()) if value else ()
 
 
 def _float(name: str, value: str | None) -> float | None:
@@ -108,11 +109,15 @@ def _aware(t: dt.datetime | None) -> dt.datetime | None:
 MixDep = Annotated[MixQuery, Depends()]
 
 
-def _build(rt: Any, q: MixQuery) -> tuple[dict[str, Any], list[manifest.Pool]]:
+def _pools(request: Request, rt: Any, filters: Filters) -> list[manifest.Pool]:
+    cache: PoolCache = request.app.state.pool_cache
     with reading(rt.factory) as s:
-        eligible = pools(s, q.filters)
+        return cache.get(s, filters)
+
+
+def _plan(request: Request, rt: Any, q: MixQuery) -> tuple[manifest.Plan, list[manifest.Pool]]:
     try:
-        return manifest.build(eligible, q.params), eligible
+        return manifest.plan(_pools(request, rt, q.filters), q.params)
     except ValueError as exc:
         raise Unprocessable(str(exc)) from None
 
@@ -123,13 +128,17 @@ def _json(body: dict[str, Any]) -> bytes:
 
 @router.get("/mix", summary="A reproducible, temperature-weighted sample manifest")
 def get_mix(
+    request: Request,
     rt: RuntimeDep,
     _: Reader,
     q: MixDep,
     format: Literal["json", "ndjson"] = "json",
     export: Annotated[bool, Query(description="add octo/lerobot-shaped weights")] = False,
 ) -> Response:
-    body, eligible = _build(rt, q)
+    pl, eligible = _plan(request, rt, q)
+    if format == "json" and not export:
+        return Response(manifest.encode(pl, eligible, q.params), media_type="application/json")
+    body = manifest.materialise(pl, eligible, q.params)
     if export:
         body["exports"] = manifest.exports(body, eligible)
     if format == "ndjson":
@@ -139,6 +148,7 @@ def get_mix(
 
 @router.get("/mix/weights", summary="Dataset weights across temperatures, without sampling")
 def get_weights(
+    request: Request,
     rt: RuntimeDep,
     _: Reader,
     temperatures: Annotated[str, Query(alias="T", description="comma-separated")] = "0.1,0.5,1,2,5",
@@ -150,15 +160,15 @@ def get_weights(
     if not temps or any(t is None or t < 0 for t in temps):
         raise Unprocessable("T must list temperatures >= 0, e.g. T=0.1,0.5,1,2,5")
     filters = Filters(datasets=_csv(datasets), tolerate=frozenset(_csv(tolerate)))
-    with reading(rt.factory) as s:
-        eligible = pools(s, filters)
+    eligible = _pools(request, rt, filters)
     return manifest.weight_table(eligible, [t for t in temps if t is not None], size_by)
 
 
 @router.post("/mixes", status_code=201, summary="Build and store a manifest")
-def post_mix(rt: RuntimeDep, key: Reader, q: MixDep) -> Response:
-    body, _eligible = _build(rt, q)
-    data = _json(body)
+def post_mix(request: Request, rt: RuntimeDep, key: Reader, q: MixDep) -> Response:
+    pl, eligible = _plan(request, rt, q)
+    data = manifest.encode(pl, eligible, q.params)
+    body = pl.head
     with transaction(rt.factory) as s:
         if s.get(Mix, body["id"]) is None:
             s.add(
