@@ -23,6 +23,7 @@ from service.db.models import Episode, EpisodeFlag, EpisodeMetric
 from service.db.rows import fetch_tuples
 from service.mixing.manifest import Pool
 from service.scoring.core import kept_failure
+from service.scoring.relative import Baseline
 
 
 @dataclass(frozen=True)
@@ -85,47 +86,81 @@ def pools(session: Session, f: Filters) -> list[Pool]:
     for eid, dataset, task, sha, status in rows:
         by_dataset.setdefault(dataset, []).append((eid, task, sha, status))
     for name in names:
-        pool = out[name]
-        items = by_dataset.get(name, [])
-        wanted = ("length", "jerk", "keep_start", "keep_end") if f.trim else ("length", "jerk")
-        metric = _metrics(session, name, wanted)
-        base = bases[name]
-        keep_failed = (
-            f.keep_failed_fraction
-            if f.keep_failed_fraction is not None
-            else policy_of(get_config(session, name)).keep_failed_fraction
-        )
-        verdict_of = verdicts(session, [i[0] for i in items])
-        for eid, task, sha, status in items:
-            if status != "scored":
-                pool.excluded[f"not_scored:{status}"] = (
-                    pool.excluded.get(f"not_scored:{status}", 0) + 1
-                )
-                continue
-            reasons = set(flags.get(eid, ()))
-            m = metric.get(eid, {})
-            if base.length_outlier(m.get("length")):
-                reasons.add("length_outlier")
-            if base.jerk_outlier(m.get("jerk")):
-                reasons.add("jerk_outlier")
-            if "failed_episode" in reasons and kept_failure(eid, keep_failed):
-                reasons.discard("failed_episode")
-            why = decide(reasons, verdict_of.get(eid), f)
-            if why is not None:
-                pool.excluded[why] = pool.excluded.get(why, 0) + 1
-                continue
-            pool.ids.append(eid)
-            pool.tasks.append(task)
-            pool.sha256.append(sha)
-            pool.steps.append(float(m.get("length") or 0.0))
-            if f.trim:
-                ks, ke = m.get("keep_start"), m.get("keep_end")
-                if pool.keep is None:
-                    pool.keep = []
-                pool.keep.append((ks, ke) if ks is not None and ke is not None else None)
+        _fill(session, out[name], by_dataset.get(name, []), flags, bases[name], f)
         if f.quality:
-            _quality(session, pool)
+            _quality(session, out[name])
     return [out[n] for n in names]
+
+
+def _fill(
+    session: Session,
+    pool: Pool,
+    items: list[tuple[str, str, str, str]],
+    flags: dict[str, set[str]],
+    base: Baseline,
+    f: Filters,
+) -> None:
+    """Sort one dataset's episodes into eligible and excluded-by-reason.
+
+    Only episodes with a reason or a verdict are judged one by one; the rest — most of a
+    healthy dataset — are taken in bulk.
+    """
+    length_ids, lengths = _metric_arrays(session, pool.dataset, "length")
+    jerk_ids, jerks = _metric_arrays(session, pool.dataset, "jerk")
+    keep_failed = (
+        f.keep_failed_fraction
+        if f.keep_failed_fraction is not None
+        else policy_of(get_config(session, pool.dataset)).keep_failed_fraction
+    )
+    scored = [i for i in items if i[3] == "scored"]
+    for _eid, _task, _sha, status in items:
+        if status != "scored":
+            key = f"not_scored:{status}"
+            pool.excluded[key] = pool.excluded.get(key, 0) + 1
+    reasons: dict[str, set[str]] = {}
+    for eid, _task, _sha, _status in scored:
+        if eid in flags:
+            reasons[eid] = set(flags[eid])
+    for eid in length_ids[base.length_mask(lengths)].tolist():
+        reasons.setdefault(eid, set()).add("length_outlier")
+    for eid in jerk_ids[base.jerk_mask(jerks)].tolist():
+        reasons.setdefault(eid, set()).add("jerk_outlier")
+    verdict_of = verdicts(session, [i[0] for i in scored])
+    excluded: set[str] = set()
+    for eid in set(reasons) | set(verdict_of):
+        why_set = reasons.get(eid, set())
+        if "failed_episode" in why_set and kept_failure(eid, keep_failed):
+            why_set.discard("failed_episode")
+        why = decide(why_set, verdict_of.get(eid), f)
+        if why is not None:
+            excluded.add(eid)
+            pool.excluded[why] = pool.excluded.get(why, 0) + 1
+    chosen = [i for i in scored if i[0] not in excluded] if excluded else scored
+    pool.ids = [i[0] for i in chosen]
+    pool.tasks = [i[1] for i in chosen]
+    pool.sha256 = [i[2] for i in chosen]
+    length_of = dict(zip(length_ids.tolist(), lengths.tolist(), strict=True))
+    pool.steps = [length_of.get(eid, 0.0) for eid in pool.ids]
+    if f.trim:
+        metric = _metrics(session, pool.dataset, ("keep_start", "keep_end"))
+        pool.keep = []
+        for eid in pool.ids:
+            m = metric.get(eid, {})
+            ks, ke = m.get("keep_start"), m.get("keep_end")
+            pool.keep.append((ks, ke) if ks is not None and ke is not None else None)
+
+
+def _metric_arrays(session: Session, dataset: str, name: str) -> tuple[np.ndarray, np.ndarray]:
+    rows = fetch_tuples(
+        session,
+        select(EpisodeMetric.episode_id, EpisodeMetric.value).where(
+            EpisodeMetric.dataset == dataset,
+            EpisodeMetric.name == name,
+            EpisodeMetric.value.is_not(None),
+        ),
+    )
+    ids = np.array([r[0] for r in rows], dtype=object)
+    return ids, np.fromiter((r[1] for r in rows), dtype=np.float64, count=len(rows))
 
 
 def _metrics(session: Session, dataset: str, names: Sequence[str]) -> dict[str, dict[str, float]]:

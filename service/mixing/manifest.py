@@ -40,19 +40,19 @@ class Pool:
     def fragments(self) -> list[bytes]:
         """Each episode's entry, JSON-encoded once per cached pool."""
         if self._fragments is None:
-            dumps = json.JSONEncoder(separators=(",", ":")).encode
-            self._fragments = [
-                dumps(
-                    {
-                        "episode_id": eid,
-                        "dataset": self.dataset,
-                        "task": task,
-                        "mcap_url": MCAP_URL.format(id=eid),
-                        "sha256": sha,
-                    }
-                ).encode()
-                for eid, task, sha in zip(self.ids, self.tasks, self.sha256, strict=True)
-            ]
+            # Ids and digests are hex; only names and tasks need JSON escaping (once each).
+            dataset = json.dumps(self.dataset)
+            task_json: dict[str, str] = {}
+            url_head, url_tail = MCAP_URL.split("{id}")
+            self._fragments = []
+            for eid, task, sha in zip(self.ids, self.tasks, self.sha256, strict=True):
+                t = task_json.get(task)
+                if t is None:
+                    t = task_json[task] = json.dumps(task)
+                self._fragments.append(
+                    f'{{"episode_id":"{eid}","dataset":{dataset},"task":{t},'
+                    f'"mcap_url":"{url_head}{eid}{url_tail}","sha256":"{sha}"}}'.encode()
+                )
         return self._fragments
 
     def size(self, size_by: str) -> float:
