@@ -73,10 +73,11 @@ def create_app(settings: Settings, *, runtime: Runtime | None = None) -> FastAPI
     install_handlers(app)
     from service.api.system import router as system
     from service.auth.routes import router as keys
+    from service.curation.routes import router as curation
     from service.datasets.routes import router as datasets
     from service.episodes.routes import router as episodes
     from service.mixing.routes import router as mixing
 
-    for router in (system, episodes, datasets, mixing, keys):
+    for router in (system, episodes, curation, datasets, mixing, keys):
         app.include_router(router)
     return app

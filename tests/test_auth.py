@@ -19,6 +19,16 @@ ENDPOINTS = [
     ("GET", "/keys", "admin"),
     ("POST", "/keys", "admin"),
     ("DELETE", "/keys/x", "admin"),
+    ("POST", "/episodes/x/review", "review"),
+    ("GET", "/episodes/x/reviews", "read"),
+    ("GET", "/datasets", "read"),
+    ("GET", "/datasets/d/report", "read"),
+    ("PUT", "/datasets/d/policy", "admin"),
+    ("POST", "/datasets/d/rescore", "admin"),
+    ("GET", "/mix", "read"),
+    ("GET", "/mix/weights", "read"),
+    ("POST", "/mixes", "read"),
+    ("GET", "/mixes/x", "read"),
 ]
 
 

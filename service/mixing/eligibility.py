@@ -2,8 +2,8 @@
 
 The rule (`decide`): a curator's verdict wins when there is one (keep / drop); otherwise an
 episode is eligible when it is scored and carries no flag that the request does not tolerate —
-stored flags and relative ones judged against the dataset now. Verdicts come from the
-curation workflow; until reviews exist the verdict source is empty and flags decide alone.
+stored flags and relative ones judged against the dataset now. Verdicts come from curators'
+reviews (service/curation); a review bumps the eligibility generation like any other change.
 """
 
 from __future__ import annotations
@@ -40,9 +40,11 @@ class Filters:
     trim: bool = False
 
 
-def verdicts(session: Session, episode_ids: Sequence[str]) -> dict[str, str]:
-    """Curators' verdicts ("keep" / "drop") by episode; empty until reviews exist."""
-    return {}
+def verdicts(session: Session, dataset: str) -> dict[str, str]:
+    """Curators' current verdicts ("keep" / "drop") by episode."""
+    from service.curation.repository import current_verdicts
+
+    return current_verdicts(session, dataset)
 
 
 def decide(reasons: set[str], verdict: str | None, f: Filters) -> str | None:
@@ -125,7 +127,7 @@ def _fill(
         reasons.setdefault(eid, set()).add("length_outlier")
     for eid in jerk_ids[base.jerk_mask(jerks)].tolist():
         reasons.setdefault(eid, set()).add("jerk_outlier")
-    verdict_of = verdicts(session, [i[0] for i in scored])
+    verdict_of = verdicts(session, pool.dataset)
     excluded: set[str] = set()
     for eid in set(reasons) | set(verdict_of):
         why_set = reasons.get(eid, set())

@@ -1,0 +1,1 @@
+"""Curation: curators' reviews (verdicts with an audit trail) that override automatic flags."""

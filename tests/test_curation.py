@@ -1,0 +1,46 @@
+"""Reviews: who may review, the audit trail, and verdicts overriding flags in /mix."""
+
+from __future__ import annotations
+
+import httpx
+import numpy as np
+
+from tests.conftest import Live
+from tests.test_scoring_flow import smooth, upload
+
+
+def test_review_audit_trail_and_roles(live: Live, api: httpx.Client) -> None:
+    eid = upload(api, smooth(30))
+    curator = live.client(live.key("curator"))
+    first = curator.post(
+        f"/episodes/{eid}/review", json={"verdict": "drop", "note": "arm hits table"}
+    )
+    assert first.status_code == 201 and first.json()["previous"] is None
+    second = api.post(f"/episodes/{eid}/review", json={"verdict": "keep"})
+    assert second.json()["previous"] == "drop"
+    history = api.get(f"/episodes/{eid}/reviews").json()
+    assert [(r["verdict"], r["note"]) for r in history] == [
+        ("drop", "arm hits table"),
+        ("keep", ""),
+    ]
+    assert history[0]["reviewer"] != history[1]["reviewer"]
+    trainer = live.client(live.key("trainer"))
+    assert trainer.post(f"/episodes/{eid}/review", json={"verdict": "keep"}).status_code == 403
+    assert api.post(f"/episodes/{eid}/review", json={"verdict": "maybe"}).status_code == 422
+    assert api.post("/episodes/nope/review", json={"verdict": "keep"}).status_code == 404
+
+
+def test_verdicts_override_flags_in_mix(live: Live, api: httpx.Client) -> None:
+    good = [upload(api, smooth(30, seed=i), dataset="v") for i in range(4)]
+    bad = smooth(30)
+    bad[1, 1] = np.nan
+    flagged = upload(api, bad, dataset="v")
+    live.drain()
+    m = api.get("/mix", params={"n": 40, "strategy": "uniform"}).json()
+    assert flagged not in {e["episode_id"] for e in m["entries"]}
+    api.post(f"/episodes/{flagged}/review", json={"verdict": "keep", "note": "NaN is a sensor gap"})
+    api.post(f"/episodes/{good[0]}/review", json={"verdict": "drop"})
+    m = api.get("/mix", params={"n": 40, "strategy": "uniform"}).json()
+    used = {e["episode_id"] for e in m["entries"]}
+    assert flagged in used and good[0] not in used
+    assert m["datasets"]["v"]["excluded"].get("curator_drop") == 1
