@@ -74,10 +74,11 @@ def create_app(settings: Settings, *, runtime: Runtime | None = None) -> FastAPI
     from service.api.system import router as system
     from service.auth.routes import router as keys
     from service.curation.routes import router as curation
+    from service.curation.worklists import router as worklists
     from service.datasets.routes import router as datasets
     from service.episodes.routes import router as episodes
     from service.mixing.routes import router as mixing
 
-    for router in (system, episodes, curation, datasets, mixing, keys):
+    for router in (system, episodes, curation, worklists, datasets, mixing, keys):
         app.include_router(router)
     return app

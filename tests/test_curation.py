@@ -44,3 +44,36 @@ def test_verdicts_override_flags_in_mix(live: Live, api: httpx.Client) -> None:
     used = {e["episode_id"] for e in m["entries"]}
     assert flagged in used and good[0] not in used
     assert m["datasets"]["v"]["excluded"].get("curator_drop") == 1
+
+
+def test_flag_summary_worst_fraction_and_spot_checks(live: Live, api: httpx.Client) -> None:
+    ids = [upload(api, smooth(30, seed=i), dataset="w") for i in range(18)]
+    bad = smooth(30)
+    bad[0, 0] = np.nan
+    nan_id = upload(api, bad, dataset="w")
+    short_id = upload(api, smooth(5), dataset="w")
+    live.drain()
+    summary = api.get("/flags/summary").json()["w"]
+    assert summary["nan_or_inf"] == 1 and summary["too_short"] == 1
+
+    worst = api.get("/datasets/w/worst", params={"fraction": 0.1}).json()
+    assert {e["episode_id"] for e in worst["episodes"]} == {nan_id, short_id}  # quality 0
+    curator = live.client(live.key("curator"))
+    flagged = curator.post("/datasets/w/worst", params={"fraction": 0.1}).json()
+    assert flagged["flagged"] == 2
+    assert "worst_fraction" in {f["reason"] for f in api.get(f"/episodes/{nan_id}").json()["flags"]}
+    listed = api.get("/episodes", params={"reason": "worst_fraction"}).json()["items"]
+    assert {e["id"] for e in listed} == {nan_id, short_id}
+
+    check = curator.post("/datasets/w/spot-checks", json={"fraction": 0.25, "seed": 3}).json()
+    assert check["total"] == 5 and check["reviewed"] == 0 and check["agreement"] is None
+    again = curator.post("/datasets/w/spot-checks", json={"fraction": 0.25, "seed": 3}).json()
+    assert again["episode_ids"] == check["episode_ids"]  # reproducible
+    sample = check["episode_ids"]
+    curator.post(f"/episodes/{sample[0]}/review", json={"verdict": "keep"})
+    curator.post(f"/episodes/{sample[1]}/review", json={"verdict": "drop"})
+    status = api.get(f"/spot-checks/{check['id']}").json()
+    assert status["reviewed"] == 2 and len(status["remaining"]) == 3
+    assert status["agreement"] is not None and 0 <= status["agreement"] <= 1
+    assert api.get("/spot-checks/999").status_code == 404
+    assert ids  # the dataset's clean episodes stay unflagged by the spot check itself

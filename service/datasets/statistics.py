@@ -174,16 +174,8 @@ def report_input(session: Session, dataset: str) -> ReportInput:
     # Flagged = stored flags ∪ relative outliers, judged in numpy on the arrays just read
     # rather than by a second pass of correlated SQL.
     base = baseline_of_arrays(dataset, policy.outlier_rule, lengths, jerks)
-    stored = set(
-        session.scalars(
-            select(EpisodeFlag.episode_id)
-            .join(Episode, Episode.id == EpisodeFlag.episode_id)
-            .where(Episode.dataset == dataset)
-            .distinct()
-        )
-    )
-    outliers = _ids_outside(session, dataset, "length", base.length_lo, base.length_hi)
-    outliers |= _ids_outside(session, dataset, "jerk", None, base.jerk_hi)
+    by_reason = flagged_by_reason(session, dataset, base)
+    flagged_ids = set().union(*by_reason.values()) if by_reason else set()
     return ReportInput(
         dataset=dataset,
         episodes=sum(counts.values()),
@@ -198,8 +190,30 @@ def report_input(session: Session, dataset: str) -> ReportInput:
         fingerprint_population=population,
         action_low=policy.action_low,
         action_high=policy.action_high,
-        flagged=len(stored | outliers),
+        flagged=len(flagged_ids),
     )
+
+
+def flagged_by_reason(
+    session: Session, dataset: str, base: Baseline | None = None
+) -> dict[str, set[str]]:
+    """Episode ids per flag reason, stored and relative, for one dataset as it is now."""
+    if base is None:
+        base = baselines(session, [dataset])[dataset]
+    out: dict[str, set[str]] = {}
+    for eid, reason in session.execute(
+        select(EpisodeFlag.episode_id, EpisodeFlag.reason)
+        .join(Episode, Episode.id == EpisodeFlag.episode_id)
+        .where(Episode.dataset == dataset)
+    ):
+        out.setdefault(reason, set()).add(eid)
+    length = _ids_outside(session, dataset, "length", base.length_lo, base.length_hi)
+    jerk = _ids_outside(session, dataset, "jerk", None, base.jerk_hi)
+    if length:
+        out["length_outlier"] = length
+    if jerk:
+        out["jerk_outlier"] = jerk
+    return out
 
 
 def _values(session: Session, dataset: str, metric: str) -> np.ndarray:

@@ -23,6 +23,7 @@ BUILTIN_REASONS = frozenset(
         "missing_stream",
         "length_outlier",
         "jerk_outlier",
+        "worst_fraction",
     }
 )
 
