@@ -77,3 +77,34 @@ def test_flag_summary_worst_fraction_and_spot_checks(live: Live, api: httpx.Clie
     assert status["agreement"] is not None and 0 <= status["agreement"] <= 1
     assert api.get("/spot-checks/999").status_code == 404
     assert ids  # the dataset's clean episodes stay unflagged by the spot check itself
+
+
+def test_sorted_pages_stay_stable_while_episodes_arrive(live: Live, api: httpx.Client) -> None:
+    for i in range(9):
+        upload(api, smooth(20 + 3 * i, seed=i), dataset="s")
+    live.drain()
+    pages, cursor = [], None
+    while True:
+        params = {
+            "dataset": "s",
+            "sort": "length",
+            "limit": 4,
+            **({"cursor": cursor} if cursor else {}),
+        }
+        page = api.get("/episodes", params=params).json()
+        pages.append([e["metrics"]["length"]["value"] for e in page["items"]])
+        cursor = page["next_cursor"]
+        if cursor is None:
+            break
+        # A new episode lands between pages, before the cursor: it must not shift the pages.
+        upload(api, smooth(19, seed=100 + len(pages)), dataset="s")
+        live.drain()
+    lengths = [v for p in pages for v in p]
+    assert lengths == sorted(lengths) and lengths == [20.0 + 3 * i for i in range(9)]
+    worst_first = api.get(
+        "/episodes", params={"dataset": "s", "sort": "quality", "limit": 3}
+    ).json()
+    q = [e["metrics"]["quality"]["value"] for e in worst_first["items"]]
+    assert q == sorted(q)
+    bad = api.get("/episodes", params={"sort": "quality", "cursor": "not-a-cursor"})
+    assert bad.status_code == 400

@@ -8,8 +8,18 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from sqlalchemy import ColumnElement, delete, func, insert, select, update
-from sqlalchemy.orm import Session
+from sqlalchemy import (
+    ColumnElement,
+    Float,
+    Select,
+    delete,
+    func,
+    insert,
+    literal,
+    select,
+    update,
+)
+from sqlalchemy.orm import Session, aliased
 
 from service.db import generation
 from service.db.models import (
@@ -161,11 +171,33 @@ class EpisodeFilter:
     flagged: bool = True
 
 
+SORTABLE_METRICS = ("quality", "jerk", "length")
+
+
+def encode_cursor(sort: str, episode: Episode, value: float | None) -> str:
+    return episode.id if sort == "created" else f"{value!r}|{episode.id}"
+
+
 def list_page(
-    session: Session, f: EpisodeFilter, *, after: str | None, limit: int
-) -> list[Episode]:
-    """Keyset pagination on the time-ordered id: stable while new episodes arrive."""
-    q = select(Episode)
+    session: Session,
+    f: EpisodeFilter,
+    *,
+    after: str | None,
+    limit: int,
+    sort: str = "created",
+) -> list[tuple[Episode, float | None]]:
+    """Keyset pagination, stable while new episodes arrive: on the time-ordered id, or on
+    (metric value, id) ascending for `sort` in SORTABLE_METRICS (scored episodes only)."""
+    m = aliased(EpisodeMetric)
+    q: Select[Episode, float | None]
+    if sort == "created":
+        q = select(Episode, literal(None, Float))
+    else:
+        q = (
+            select(Episode, m.value)
+            .join(m, (m.episode_id == Episode.id) & (m.name == sort))
+            .where(m.value.is_not(None))
+        )
     if f.dataset:
         q = q.where(Episode.dataset.in_(f.dataset))
     if f.status:
@@ -186,9 +218,20 @@ def list_page(
         q = q.where(Episode.created_at < f.created_before)
     if f.flags is not None:
         q = q.where(f.flags if f.flagged else ~f.flags)
-    if after is not None:
-        q = q.where(Episode.id > after)
-    return list(session.scalars(q.order_by(Episode.id).limit(limit)))
+    if sort == "created":
+        if after is not None:
+            q = q.where(Episode.id > after)
+        q = q.order_by(Episode.id)
+    else:
+        if after is not None:
+            value_text, _, after_id = after.partition("|")
+            try:
+                value = float(value_text)
+            except ValueError:
+                raise ValueError(f"cursor {after!r} is not from a sort={sort} page") from None
+            q = q.where((m.value > value) | ((m.value == value) & (Episode.id > after_id)))
+        q = q.order_by(m.value, Episode.id)
+    return [(e, v) for e, v in session.execute(q.limit(limit)).all()]
 
 
 def totals(session: Session) -> tuple[int, int]:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import dataclasses
 import datetime as dt
 import math
-from typing import Annotated, Any
+from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, Header, Query, Request
 from fastapi.responses import JSONResponse, StreamingResponse
@@ -121,6 +121,10 @@ def list_episodes(
     reason: Annotated[
         str | None, Query(description="comma-separated flag reasons; implies flagged=true")
     ] = None,
+    sort: Annotated[
+        Literal["created", "quality", "jerk", "length"],
+        Query(description="created (upload order) or a metric, ascending: quality = worst first"),
+    ] = "created",
     cursor: str | None = None,
     limit: Annotated[int, Query(ge=1, le=1000)] = 100,
 ) -> EpisodePage:
@@ -149,14 +153,19 @@ def list_episodes(
             f = dataclasses.replace(
                 f, flags=flag_condition(reasons, bases), flagged=flagged is not False
             )
-        rows = repository.list_page(s, f, after=cursor, limit=limit + 1)
-        page = rows[:limit]
+        try:
+            rows = repository.list_page(s, f, after=cursor, limit=limit + 1, sort=sort)
+        except ValueError as exc:
+            raise BadRequest(str(exc)) from None
+        page = [e for e, _v in rows[:limit]]
         ids = [e.id for e in page]
         metrics = repository.metrics_of(s, ids)
         flags = flags_for_page(s, page, repository.flags_of(s, ids), metrics)
     return EpisodePage(
         items=[EpisodeOut.of(e, metrics[e.id], flags[e.id]) for e in page],
-        next_cursor=page[-1].id if len(rows) > limit else None,
+        next_cursor=(
+            repository.encode_cursor(sort, *rows[limit - 1]) if len(rows) > limit else None
+        ),
     )
 
 
