@@ -77,8 +77,9 @@ def create_app(settings: Settings, *, runtime: Runtime | None = None) -> FastAPI
     from service.curation.worklists import router as worklists
     from service.datasets.routes import router as datasets
     from service.episodes.routes import router as episodes
+    from service.events.routes import router as events
     from service.mixing.routes import router as mixing
 
-    for router in (system, episodes, curation, worklists, datasets, mixing, keys):
+    for router in (system, episodes, curation, worklists, datasets, mixing, events, keys):
         app.include_router(router)
     return app

@@ -8,6 +8,7 @@ from sqlalchemy.orm import Session
 from service.db import generation
 from service.db.models import Episode, Review
 from service.db.rows import fetch_tuples
+from service.events.repository import emit
 
 VERDICTS = ("keep", "drop")
 
@@ -30,6 +31,7 @@ def add(session: Session, episode: Episode, verdict: str, note: str, reviewer: s
     session.add(row)
     session.flush()
     generation.bump(session)  # a verdict changes what mixes may draw
+    emit(session, "reviewed", episode.id, episode.dataset, verdict=verdict, previous=previous)
     return row
 
 

@@ -27,6 +27,7 @@ from service.errors import (
     InvalidMcap,
     PayloadTooLarge,
 )
+from service.events.repository import emit
 from service.ingest.metadata import EpisodeMeta, merge
 from service.ingest.scanner import McapScanner, ScanResult
 from service.jobs import queue
@@ -176,6 +177,7 @@ def _store(
             s.flush()
             queue.enqueue(s, episode.id, max_attempts=rt.settings.max_attempts)
             generation.bump(s)
+            emit(s, "uploaded", episode.id, episode.dataset, size_bytes=sink.size)
             _remember_key(s, req, sha, episode.id)
         return UploadResult(episode, created=True)
     except IntegrityError:

@@ -23,6 +23,7 @@ from service.datasets.repository import get_config, mapping_for, policy_of
 from service.db.engine import reading, transaction
 from service.db.models import Episode
 from service.episodes.repository import clear_results, mark_scored, store_result
+from service.events.repository import emit
 from service.jobs import queue
 from service.mcapio.decode import DecodeError, decode_episode
 from service.mcapio.reader import Limits
@@ -134,10 +135,15 @@ class Worker:
         with transaction(self.factory) as s:
             won = queue.complete(s, claimed.id, self.name, claimed.started_at)
             if won:
+                reasons: list[str] = []
                 for scorer, result in results:
                     version = f"{scorer.version}.p{policy_version}"
                     store_result(s, claimed.episode_id, dataset, scorer.name, version, result)
+                    reasons += [f.reason for f in result.flags]
                 mark_scored(s, claimed.episode_id)
+                emit(s, "scored", claimed.episode_id, dataset, flags=sorted(set(reasons)))
+                if reasons:
+                    emit(s, "flagged", claimed.episode_id, dataset, reasons=sorted(set(reasons)))
         if not won:
             # Our lease expired and another worker took the job: its result stands, not ours.
             log.warning("job %s: finished after losing the lease; result dropped", claimed.id)
@@ -148,4 +154,7 @@ class Worker:
         with transaction(self.factory) as s:
             if queue.fail(s, claimed, self.name, error, permanent=permanent) == "failed":
                 clear_results(s, claimed.episode_id)
+                episode = s.get(Episode, claimed.episode_id)
+                if episode is not None:
+                    emit(s, "failed", episode.id, episode.dataset, error=error)
         return Outcome(claimed.id, claimed.episode_id, ok=False, error=error)

@@ -1,0 +1,1 @@
+"""Episode change events: written in the writer's transaction, streamed as server-sent events."""
