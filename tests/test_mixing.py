@@ -49,6 +49,12 @@ def test_mix_exact_reproducible_and_flag_aware(live: Live, api: httpx.Client) ->
     e = m["entries"][0]
     assert set(e) == {"episode_id", "dataset", "task", "mcap_url", "sha256"}
     assert e["mcap_url"] == f"/episodes/{e['episode_id']}/mcap"
+    norm = m["normalization"]["big"]
+    assert norm["dims"] == 3 and norm["episodes"] == len(
+        {e["episode_id"] for e in m["entries"] if e["dataset"] == "big"}
+    )
+    assert all(d["min"] <= d["q01"] <= d["mean"] <= d["q99"] <= d["max"] for d in norm["per_dim"])
+    assert "normalization" not in api.get("/mix", params={"n": 5, "stats": "false"}).json()
     tolerant = api.get("/mix", params={"n": 10, "tolerate": "nan_or_inf"}).json()
     assert tolerant["datasets"]["mid"]["eligible"] == m["datasets"]["mid"]["eligible"] + 1
 

@@ -71,6 +71,7 @@ class MixParams:
     allocation: Literal["exact", "multinomial"] = "exact"
     replacement: bool = False
     trim: bool = False
+    stats: bool = True  # per-dataset normalisation statistics of the chosen episodes
 
     def canonical(self) -> dict[str, Any]:
         return {k: v for k, v in self.__dict__.items()}

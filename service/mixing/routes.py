@@ -15,7 +15,7 @@ from service.api.deps import Reader, RuntimeDep
 from service.db.engine import reading, transaction
 from service.db.models import Mix
 from service.errors import NotFound, Unprocessable
-from service.mixing import manifest
+from service.mixing import manifest, normalise
 from service.mixing.cache import PoolCache
 from service.mixing.eligibility import Filters
 
@@ -68,6 +68,9 @@ class MixQuery:
         allocation: Literal["exact", "multinomial"] = "exact",
         replacement: bool = False,
         trim: Annotated[bool, Query(description="add keep ranges without idle head/tail")] = False,
+        stats: Annotated[
+            bool, Query(description="per-dataset normalisation statistics of the chosen episodes")
+        ] = True,
     ) -> None:
         temperature = _float("T", T)
         if temperature is not None and temperature < 0:
@@ -87,6 +90,7 @@ class MixQuery:
             allocation=allocation,
             replacement=replacement,
             trim=trim,
+            stats=stats,
         )
         self.filters = Filters(
             datasets=_csv(datasets),
@@ -117,9 +121,13 @@ def _pools(request: Request, rt: Any, filters: Filters) -> list[manifest.Pool]:
 
 def _plan(request: Request, rt: Any, q: MixQuery) -> tuple[manifest.Plan, list[manifest.Pool]]:
     try:
-        return manifest.plan(_pools(request, rt, q.filters), q.params)
+        pl, eligible = manifest.plan(_pools(request, rt, q.filters), q.params)
     except ValueError as exc:
         raise Unprocessable(str(exc)) from None
+    if q.params.stats:
+        with reading(rt.factory) as s:
+            pl.head["normalization"] = normalise.for_plan(s, pl, eligible)
+    return pl, eligible
 
 
 def _json(body: dict[str, Any]) -> bytes:
