@@ -12,7 +12,7 @@ import datetime as dt
 from dataclasses import dataclass
 from typing import Literal
 
-from sqlalchemy import and_, func, insert, literal, or_, select, update
+from sqlalchemy import ColumnElement, and_, func, insert, literal, or_, select, update
 from sqlalchemy.orm import Session
 
 from service.db import generation
@@ -35,12 +35,21 @@ def enqueue(session: Session, episode_id: str, *, max_attempts: int, kind: str =
     return job
 
 
-def claim(session: Session, worker: str, lease_s: float) -> Claimed | None:
-    now = utcnow()
-    claimable = or_(
+def _claimable(now: dt.datetime) -> ColumnElement[bool]:
+    return or_(
         and_(Job.state == "queued", Job.run_after <= now),
         and_(Job.state == "running", Job.lease_expires_at < now, Job.attempts < Job.max_attempts),
     )
+
+
+def has_claimable(session: Session) -> bool:
+    """A read-only probe, so idle workers do not take the write lock just to find nothing."""
+    return session.scalar(select(Job.id).where(_claimable(utcnow())).limit(1)) is not None
+
+
+def claim(session: Session, worker: str, lease_s: float) -> Claimed | None:
+    now = utcnow()
+    claimable = _claimable(now)
     pick = select(Job.id).where(claimable).order_by(Job.id).limit(1)
     if session.get_bind().dialect.name == "postgresql":
         pick = pick.with_for_update(skip_locked=True)

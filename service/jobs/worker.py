@@ -88,6 +88,11 @@ class Worker:
 
     def run_once(self) -> Outcome | None:
         """Claim and process one job; None when nothing is claimable."""
+        reap_due = time.monotonic() >= self._next_reap
+        if not reap_due:
+            with reading(self.factory) as s:
+                if not queue.has_claimable(s):
+                    return None
         with transaction(self.factory) as s:
             # Reaping scans for dead jobs; once per third of a lease is often enough.
             if time.monotonic() >= self._next_reap:
