@@ -71,7 +71,10 @@ def put_policy(session: Session, name: str, policy: Policy) -> DatasetConfig:
 
 
 def mapping_for(session: Session, dataset: str) -> dict[str, TopicMapping]:
-    cfg = get_config(session, dataset)
+    return mapping_of(get_config(session, dataset))
+
+
+def mapping_of(cfg: DatasetConfig) -> dict[str, TopicMapping]:
     return {
         "action": TopicMapping(cfg.action_topic, cfg.action_field),
         "observation": TopicMapping(cfg.observation_topic, cfg.observation_field),

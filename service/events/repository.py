@@ -4,16 +4,22 @@ from __future__ import annotations
 
 from typing import Any
 
-from sqlalchemy import select
+from sqlalchemy import insert, select
 from sqlalchemy.orm import Session
 
 from service.db.models import Event
+from service.db.types import utcnow
 
 KINDS = ("uploaded", "scored", "flagged", "failed", "reviewed")
 
 
 def emit(session: Session, kind: str, episode_id: str, dataset: str, **data: Any) -> None:
-    session.add(Event(kind=kind, episode_id=episode_id, dataset=dataset, data=data))
+    # A Core insert: no ORM object to track for a row nobody reads back in this transaction.
+    session.execute(
+        insert(Event).values(
+            kind=kind, episode_id=episode_id, dataset=dataset, data=data, created_at=utcnow()
+        )
+    )
 
 
 def after(session: Session, last_id: int, limit: int = 500) -> list[Event]:

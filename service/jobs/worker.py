@@ -19,7 +19,7 @@ from dataclasses import dataclass
 from sqlalchemy.orm import Session, sessionmaker
 
 from service.config import Settings
-from service.datasets.repository import get_config, mapping_for, policy_of
+from service.datasets.repository import get_config, mapping_of, policy_of
 from service.db.engine import reading, transaction
 from service.db.models import Episode
 from service.episodes.repository import clear_results, mark_scored, store_result
@@ -85,11 +85,12 @@ class Worker:
         self.name = name or f"{socket.gethostname()}:{os.getpid()}"
         self.limits = Limits(settings.max_chunk_bytes, settings.max_record_bytes)
         self._next_reap = 0.0
+        self._idle = False
 
     def run_once(self) -> Outcome | None:
         """Claim and process one job; None when nothing is claimable."""
-        reap_due = time.monotonic() >= self._next_reap
-        if not reap_due:
+        # While idle, look with a read-only probe first; while busy, claim straight away.
+        if self._idle and time.monotonic() < self._next_reap:
             with reading(self.factory) as s:
                 if not queue.has_claimable(s):
                     return None
@@ -99,6 +100,7 @@ class Worker:
                 queue.reap(s)
                 self._next_reap = time.monotonic() + self.settings.lease_seconds / 3
             claimed = queue.claim(s, self.name, self.settings.lease_seconds)
+        self._idle = claimed is None
         if claimed is None:
             return None
         with _Heartbeat(self.factory, claimed.id, self.name, self.settings.lease_seconds):
@@ -124,8 +126,8 @@ class Worker:
                 if episode is None:
                     raise LookupError(f"episode {claimed.episode_id} vanished")
                 sha, dataset = episode.sha256, episode.dataset
-                mapping = mapping_for(s, dataset)
-                cfg = get_config(s, episode.dataset)
+                cfg = get_config(s, dataset)
+                mapping = mapping_of(cfg)
                 ctx = Context(episode.id, episode.task, episode.success, policy_of(cfg))
                 policy_version = cfg.policy_version or 1
             with self.blobs.local_file(sha) as path:
