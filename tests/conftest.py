@@ -20,14 +20,34 @@ from service.db.engine import transaction
 from service.jobs.worker import Worker
 from service.runtime import Runtime
 from service.scoring.registry import load_scorers
+from tests.postgres import Cluster, cluster
 
 ADMIN_KEY = "test-admin-key-0123456789abcdef"
 DEADLINE_S = 30.0
 
 
-@pytest.fixture
-def settings(tmp_path: Path) -> Settings:
-    return Settings(data_dir=tmp_path / "data", workers=0, bootstrap_admin_key=ADMIN_KEY)
+@pytest.fixture(scope="session")
+def pg_cluster() -> Iterator[Cluster | None]:
+    with cluster() as c:
+        yield c
+
+
+@pytest.fixture(params=["sqlite", "postgresql"])
+def settings(
+    request: pytest.FixtureRequest, tmp_path: Path, pg_cluster: Cluster | None
+) -> Settings:
+    """Every test that uses the service runs on both embedded SQLite and a real PostgreSQL."""
+    database_url = ""
+    if request.param == "postgresql":
+        if pg_cluster is None:
+            pytest.skip("PostgreSQL binaries are not installed")
+        database_url = pg_cluster.new_database()
+    return Settings(
+        data_dir=tmp_path / "data",
+        workers=0,
+        bootstrap_admin_key=ADMIN_KEY,
+        database_url=database_url,
+    )
 
 
 @pytest.fixture

@@ -37,6 +37,7 @@ def test_killed_worker_loses_nothing(live: Live, api: httpx.Client, tmp_path: Pa
         **os.environ,
         "PYTHONPATH": str(ROOT),
         "WINNOW_DATA_DIR": str(live.settings.data_dir),
+        "WINNOW_DATABASE_URL": live.settings.database_url,
         "WINNOW_LEASE_SECONDS": "1",
         "WINNOW_SCORERS": "tests.slow_scorer:SLOW",
         "WINNOW_TEST_MARKER": str(marker),

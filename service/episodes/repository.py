@@ -12,10 +12,11 @@ from sqlalchemy import (
     ColumnElement,
     Float,
     Select,
+    cast,
     delete,
     func,
     insert,
-    literal,
+    null,
     select,
     update,
 )
@@ -191,7 +192,8 @@ def list_page(
     m = aliased(EpisodeMetric)
     q: Select[Episode, float | None]
     if sort == "created":
-        q = select(Episode, literal(None, Float))
+        # A typed NULL: PostgreSQL would otherwise send an untyped (text) column.
+        q = select(Episode, cast(null(), Float))
     else:
         q = (
             select(Episode, m.value)
