@@ -102,3 +102,32 @@ def test_reaper_fails_a_job_whose_workers_keep_dying(runtime: Runtime) -> None:
     assert error is not None and "lease expired" in error
     with transaction(runtime.factory) as s:
         assert queue.counts_by_state(s) == {"failed": 1}
+
+
+def test_concurrent_claimers_never_share_a_job(runtime: Runtime) -> None:
+    import threading
+
+    ids = _episode(runtime, 40)
+    claimed: list[str] = []
+    lock = threading.Lock()
+    errors: list[BaseException] = []
+
+    def claimer(name: str) -> None:
+        try:
+            while True:
+                with transaction(runtime.factory) as s:
+                    c = queue.claim(s, name, 30)
+                if c is None:
+                    return
+                with lock:
+                    claimed.append(c.episode_id)
+        except BaseException as exc:  # surfaced below
+            errors.append(exc)
+
+    threads = [threading.Thread(target=claimer, args=(f"w{i}",)) for i in range(4)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(60)
+    assert not errors, errors
+    assert sorted(claimed) == sorted(ids)  # every job once, none twice
