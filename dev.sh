@@ -35,6 +35,19 @@ setup() {
     fi
 }
 
+# The UI tests drive Debian's Chromium; install it (as root, from Debian's archive) when missing.
+browser() {
+    command -v chromium >/dev/null 2>&1 && return
+    if command -v apt-get >/dev/null && [ "$(id -u)" = 0 ]; then
+        echo "installing Debian's chromium for the browser tests ..." >&2
+        apt-get install -y -qq chromium >/dev/null 2>&1 ||
+            { apt-get update -qq >/dev/null && apt-get install -y -qq chromium >/dev/null; }
+    else
+        echo "error: the UI tests need Debian's chromium: sudo apt-get install chromium" >&2
+        exit 1
+    fi
+}
+
 case "${1:-}" in
     serve)
         shift
@@ -45,6 +58,8 @@ case "${1:-}" in
     test)
         shift
         setup
+        browser
+        export WINNOW_REQUIRE_BROWSER=1
         "$VENV/bin/ruff" check .
         "$VENV/bin/ruff" format --check .
         "$VENV/bin/mypy" service clients/winnow_client

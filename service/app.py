@@ -73,13 +73,16 @@ def create_app(settings: Settings, *, runtime: Runtime | None = None) -> FastAPI
     install_handlers(app)
     from service.api.system import router as system
     from service.auth.routes import router as keys
+    from service.auth.routes import whoami_router
     from service.curation.routes import router as curation
     from service.curation.worklists import router as worklists
     from service.datasets.routes import router as datasets
     from service.episodes.routes import router as episodes
     from service.events.routes import router as events
     from service.mixing.routes import router as mixing
+    from service.ui import router as ui
 
-    for router in (system, episodes, curation, worklists, datasets, mixing, events, keys):
+    routers = (system, episodes, curation, worklists, datasets, mixing, events, keys, whoami_router)
+    for router in (*routers, ui):
         app.include_router(router)
     return app

@@ -57,6 +57,65 @@ def demo_files(seed: int = 0) -> list[tuple[str, bytes, str]]:
     return files
 
 
+def scene_files(seed: int = 0) -> list[tuple[str, bytes]]:
+    """Two small datasets for the curator UI, with the problems the flags exist to catch.
+
+    `pick_place`: 24 smooth episodes of varied length plus one with NaNs, one shaky (high
+    jerk), one with a 2-second clock gap, one far too long and one failure. `wipe_table`: 8
+    episodes with more steps each, so the mixing weights differ by dataset size and length.
+    """
+    rng = np.random.default_rng(seed + 1)
+    files: list[tuple[str, bytes]] = []
+
+    def add(label: str, n: int, dataset: str, *, success: bool = True, **kw: Any) -> None:
+        meta = {
+            "dataset": dataset,
+            "task": "pick the cube and place it in the bin"
+            if dataset == "pick_place"
+            else "wipe the table",
+            "embodiment": "franka" if dataset == "pick_place" else "ur5",
+            "success": "true" if success else "false",
+            "robot_id": f"{dataset}-{len(files) % 3}",
+        }
+        files.append((label, _episode(rng, n, metadata=meta, **kw)))
+
+    for i in range(24):
+        add(f"pick_place smooth {i}", int(rng.normal(110, 12)), "pick_place")
+    nan = np.stack([np.sin(np.linspace(0, 6, 100) + k) for k in range(7)], axis=1)
+    nan[40:43, 2] = np.nan
+    files.append(("pick_place with NaN", _raw(nan, "pick_place")))
+    shaky = np.stack([np.sin(np.linspace(0, 6, 100) + k) for k in range(7)], axis=1)
+    shaky += rng.normal(0, 0.4, shaky.shape)
+    files.append(("pick_place shaky", _raw(shaky, "pick_place")))
+    times = np.arange(100, dtype=np.int64) * 100_000_000
+    times[60:] += 2_000_000_000
+    add("pick_place clock gap", 100, "pick_place", times_ns=times)
+    add("pick_place far too long", 400, "pick_place")
+    add("pick_place failed", 105, "pick_place", success=False)
+    for i in range(8):
+        add(f"wipe_table {i}", int(rng.normal(220, 20)), "wipe_table")
+    return files
+
+
+def _raw(actions: Any, dataset: str) -> bytes:
+    buf = io.BytesIO()
+    meta = {"dataset": dataset, "task": "pick the cube and place it in the bin", "success": "true"}
+    write_episode(
+        buf, actions=actions, observations=np.cumsum(actions, axis=0) / 100, metadata=meta
+    )
+    return buf.getvalue()
+
+
+def upload_scene(client: Any, seed: int = 0) -> list[str]:
+    """Upload `scene_files`; returns the episode ids in upload order (duplicates skipped)."""
+    ids: list[str] = []
+    for _label, data in scene_files(seed):
+        ep = client.upload(data)
+        if ep["id"] not in ids:
+            ids.append(ep["id"])
+    return ids
+
+
 def _summary(ep: dict[str, Any]) -> str:
     if ep["status"] == "failed":
         return str(ep.get("error") or "")
@@ -80,13 +139,18 @@ def run_demo(url: str, key: str, *, wait_s: float = 60.0) -> int:
                     accepted.append(ep["id"])
             except WinnowAPIError as exc:
                 print(f"  {label:38} -> {exc.status} {exc.code}: {exc.message[:70]}")
+        scene = upload_scene(client)
+        print(f"  {'curation scene: pick_place, wipe_table':38} -> {len(scene)} episodes")
         deadline = time.monotonic() + wait_s
         print("\nwaiting for the quality workers ...")
         for episode_id in accepted:
             ep = client.wait_until_scored(episode_id, max(0.0, deadline - time.monotonic()))
             print(f"  {episode_id}  {ep['status']:8} {_summary(ep)}")
+        for episode_id in scene:
+            client.wait_until_scored(episode_id, max(0.0, deadline - time.monotonic()))
     print(
-        f"\nlook at: {url}/episodes?flagged=true   {url}/datasets/demo_pick/report?format=text\n"
+        f"\nopen the curator UI: {url}/ui/  (sign in with the key you used here)\n"
+        f"look at: {url}/episodes?flagged=true   {url}/datasets/demo_pick/report?format=text\n"
         f"         {url}/mix?T=2&n=20   {url}/docs   {url}/metrics"
     )
     return 0

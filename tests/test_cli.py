@@ -64,17 +64,21 @@ def test_bad_configuration_is_one_clear_line(tmp_path: Path) -> None:
 
 
 def test_demo_uploads_good_and_bad_episodes(live: Live, capsys: pytest.CaptureFixture[str]) -> None:
-    from service.demo import run_demo
+    from service.demo import run_demo, scene_files
 
     key = live.key("admin")
     assert run_demo(live.url, key, wait_s=0) == 0
     with live.client() as c:
-        items = c.get("/episodes").json()["items"]
+        items = c.get("/episodes", params={"dataset": "demo_pick"}).json()["items"]
+        scene = c.get("/episodes", params={"dataset": "pick_place,wipe_table"}).json()["items"]
     assert len(items) == 5  # 4 encodings + the short one; bad files were refused
+    assert len(scene) == len(scene_files())  # the curation scene, every file distinct
     live.drain()
     with live.client() as c:
-        episodes = c.get("/episodes").json()["items"]
+        episodes = c.get("/episodes", params={"dataset": "demo_pick"}).json()["items"]
+        flagged = c.get("/flags/summary").json()
     assert {e["status"] for e in episodes} == {"scored"}
+    assert {"nan_or_inf", "jerk_outlier", "length_outlier"} <= set(flagged["pick_place"])
     short = [e for e in episodes if e["metrics"]["length"]["value"] == 3]
     assert [f["reason"] for f in short[0]["flags"]] == ["too_short"]
     assert run_demo(live.url, key, wait_s=0) == 0  # again: duplicates, now with metrics shown

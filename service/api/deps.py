@@ -46,7 +46,7 @@ def require(permission: str) -> Callable[..., ApiKey]:
             key = repository.authenticate(s, creds.credentials)
         if key is None:
             raise Unauthorized("invalid or revoked API key", headers=challenge)
-        if not keys.allows(key.role, permission):
+        if permission and not keys.allows(key.role, permission):
             raise Forbidden(
                 f"a {key.role} key cannot {permission}; roles that can: "
                 f"{', '.join(keys.roles_with(permission))}"
@@ -56,6 +56,9 @@ def require(permission: str) -> Callable[..., ApiKey]:
     return check
 
 
+# Any valid key, whatever its role.
+Authenticated = Annotated[ApiKey, Depends(require(""))]
 Uploader = Annotated[ApiKey, Depends(require("upload"))]
 Reader = Annotated[ApiKey, Depends(require("read"))]
+Reviewer = Annotated[ApiKey, Depends(require("review"))]
 Admin = Annotated[ApiKey, Depends(require("admin"))]

@@ -8,13 +8,14 @@ from typing import Literal
 from fastapi import APIRouter
 from pydantic import BaseModel, Field
 
-from service.api.deps import Admin, RuntimeDep
-from service.auth import repository
+from service.api.deps import Admin, Authenticated, RuntimeDep
+from service.auth import keys, repository
 from service.db.engine import transaction
 from service.db.models import ApiKey
 from service.errors import NotFound
 
 router = APIRouter(prefix="/keys", tags=["keys"])
+whoami_router = APIRouter(tags=["keys"])
 
 
 class KeyIn(BaseModel):
@@ -60,3 +61,18 @@ def revoke_key(rt: RuntimeDep, _: Admin, key_id: str) -> KeyOut:
         if row is None:
             raise NotFound(f"no key {key_id!r}")
         return KeyOut.of(row)
+
+
+class WhoAmIOut(BaseModel):
+    id: str
+    name: str
+    role: str
+    permissions: list[str]
+
+
+@whoami_router.get("/whoami", response_model=WhoAmIOut, summary="The key making this request")
+def whoami(key: Authenticated) -> WhoAmIOut:
+    """Any valid key may ask; the UI uses it to check a key and show only what its role allows."""
+    return WhoAmIOut(
+        id=key.id, name=key.name, role=key.role, permissions=sorted(keys.ROLES[key.role])
+    )

@@ -3,19 +3,18 @@
 from __future__ import annotations
 
 import datetime as dt
-from typing import Annotated, Literal
+from typing import Literal
 
-from fastapi import APIRouter, Depends
+from fastapi import APIRouter
 from pydantic import BaseModel, Field
 
-from service.api.deps import Reader, RuntimeDep, require
+from service.api.deps import Reader, Reviewer, RuntimeDep
 from service.curation import repository
 from service.db.engine import reading, transaction
-from service.db.models import ApiKey, Episode, Review
+from service.db.models import Episode, Review
 from service.errors import NotFound
 
 router = APIRouter(tags=["curation"])
-Reviewer = Annotated[ApiKey, Depends(require("review"))]
 
 
 class ReviewIn(BaseModel):

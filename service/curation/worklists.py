@@ -4,21 +4,22 @@ from __future__ import annotations
 
 from typing import Annotated, Any
 
-from fastapi import APIRouter, Depends, Query
+from fastapi import APIRouter, Query
 from pydantic import BaseModel, Field
 from sqlalchemy import delete, select
 from sqlalchemy.orm import Session
 
-from service.api.deps import Reader, RuntimeDep, require
+from service.api.deps import Reader, Reviewer, RuntimeDep
 from service.curation import repository, spotcheck
 from service.datasets.statistics import dataset_names, flagged_by_reason
 from service.db import generation
 from service.db.engine import reading, transaction
-from service.db.models import ApiKey, Episode, EpisodeFlag, EpisodeMetric, SpotCheck
+from service.db.models import Episode, EpisodeFlag, EpisodeMetric, SpotCheck
+from service.episodes.flags import BUILTIN_REASONS, REASON_TEXT
+from service.episodes.repository import known_reasons
 from service.errors import NotFound
 
 router = APIRouter(tags=["curation"])
-Reviewer = Annotated[ApiKey, Depends(require("review"))]
 WORST = "worst_fraction"
 
 
@@ -29,6 +30,17 @@ def flags_summary(rt: RuntimeDep, _: Reader) -> dict[str, dict[str, int]]:
             name: {r: len(ids) for r, ids in sorted(flagged_by_reason(s, name).items())}
             for name in dataset_names(s)
         }
+
+
+@router.get("/flags/reasons", summary="Every flag reason in plain words")
+def flag_reasons(rt: RuntimeDep, _: Reader) -> dict[str, str]:
+    """Built-in reasons with their explanation; reasons from plug-in scorers say so."""
+    with reading(rt.factory) as s:
+        extra = known_reasons(s) - BUILTIN_REASONS
+    return {
+        **REASON_TEXT,
+        **{r: "Set by a plug-in scorer; see its documentation." for r in sorted(extra)},
+    }
 
 
 def _ranked(s: Session, dataset: str, fraction: float) -> list[tuple[str, float]]:
@@ -127,6 +139,15 @@ def create_spot_check(
         s.add(row)
         s.flush()
         return _status(s, row)
+
+
+@router.get("/datasets/{name}/spot-checks", summary="A dataset's spot checks, newest first")
+def list_spot_checks(rt: RuntimeDep, _: Reader, name: str) -> list[dict[str, Any]]:
+    with reading(rt.factory) as s:
+        rows = s.scalars(
+            select(SpotCheck).where(SpotCheck.dataset == name).order_by(SpotCheck.id.desc())
+        ).all()
+        return [_status(s, row) for row in rows]
 
 
 @router.get("/spot-checks/{check_id}")

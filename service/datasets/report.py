@@ -96,6 +96,34 @@ def diversity(fingerprints: F64) -> dict[str, Any]:
     }
 
 
+HISTOGRAM_BINS = 30
+
+
+def histogram(values: F64, sigmas: float, bins: int = HISTOGRAM_BINS) -> dict[str, Any] | None:
+    """Counts over equal-width bins, with the mean ± `sigmas`·σ lines the flags are drawn at.
+
+    Length outliers are judged at 3σ, high jerk at 2σ (the course's report); the UI draws
+    the lines where those rules cut.
+    """
+    v = values[np.isfinite(values)]
+    if v.size == 0:
+        return None
+    mean, std = float(v.mean()), float(v.std())
+    lo, hi = float(v.min()), float(v.max())
+    if hi == lo:
+        lo, hi = lo - 0.5, hi + 0.5
+    counts, edges = np.histogram(v, bins=bins, range=(lo, hi))
+    return {
+        "edges": [float(e) for e in edges],
+        "counts": [int(c) for c in counts],
+        "mean": mean,
+        "std": std,
+        "sigmas": sigmas,
+        "lower": mean - sigmas * std,
+        "upper": mean + sigmas * std,
+    }
+
+
 def _check(ok: bool | None, value: float | None, rule: str) -> dict[str, Any]:
     status = "unknown" if ok is None else ("pass" if ok else "warn")
     return {"status": status, "value": value, "rule": rule}
@@ -166,6 +194,7 @@ def build_report(r: ReportInput) -> dict[str, Any]:
         "actions": {"dims": len(actions), "utilisation_basis": basis, "per_dim": actions},
         "jerk": jerk,
         "diversity": div,
+        "histograms": {"length": histogram(lengths, 3.0), "jerk": histogram(jerks, 2.0)},
         "checks": {
             "success_rate": _check(
                 None if success_rate is None else success_rate > SUCCESS_MIN,

@@ -11,21 +11,28 @@ from service.db.models import Episode, EpisodeFlag, EpisodeMetric
 from service.episodes.schemas import FlagOut
 from service.scoring.relative import SIGMA_JERK, Baseline
 
-BUILTIN_REASONS = frozenset(
-    {
-        "nan_or_inf",
-        "too_short",
-        "too_long",
-        "failed_episode",
-        "high_jerk",
-        "frozen_stream",
-        "bad_instruction",
-        "missing_stream",
-        "length_outlier",
-        "jerk_outlier",
-        "worst_fraction",
-    }
-)
+# Each built-in reason in plain words, for curators (the UI and `GET /flags/reasons`).
+REASON_TEXT: dict[str, str] = {
+    "nan_or_inf": "An action or observation holds NaN or infinite values: a sensor or the "
+    "logger broke, and training on it poisons the gradients.",
+    "too_short": "Fewer steps than the dataset's minimum length: usually an aborted or "
+    "truncated recording.",
+    "too_long": "More steps than the dataset's maximum length: the operator may have "
+    "forgotten to stop recording.",
+    "failed_episode": "The episode is marked as a failure and the dataset keeps successes only.",
+    "high_jerk": "The actions' jerk (third difference) exceeds the dataset's absolute "
+    "threshold: shaky teleoperation or a controller glitch.",
+    "frozen_stream": "A stream did not change for longer than the policy allows: a stuck "
+    "sensor or a paused robot.",
+    "bad_instruction": "The task instruction is empty, a placeholder or unreadable.",
+    "missing_stream": "A mapped topic (action or observation) holds no message.",
+    "length_outlier": "The length is far from the dataset's other episodes (3σ, or the "
+    "robust MAD rule), judged against the dataset as it is now.",
+    "jerk_outlier": "The jerk is above the dataset's mean + 2σ, judged against the dataset "
+    "as it is now: much less smooth than its peers.",
+    "worst_fraction": "A curator flagged the dataset's lowest-quality fraction in one step.",
+}
+BUILTIN_REASONS = frozenset(REASON_TEXT)
 
 
 def relative_flags(base: Baseline, metrics: dict[str, float | None]) -> list[FlagOut]:

@@ -29,6 +29,7 @@ from service.db.models import (
     EpisodeMetric,
     EpisodeVector,
     IdempotencyRecord,
+    Review,
 )
 from service.db.types import utcnow
 from service.scoring.registry import Flag, ScoreResult
@@ -53,6 +54,18 @@ def flags_of(session: Session, episode_ids: Sequence[str]) -> dict[str, list[Epi
         for f in rows:
             out[f.episode_id].append(f)
     return out
+
+
+def verdicts_of(session: Session, episode_ids: Sequence[str]) -> dict[str, str]:
+    """The latest curator verdict of each reviewed episode among `episode_ids`."""
+    if not episode_ids:
+        return {}
+    rows = session.execute(
+        select(Review.episode_id, Review.verdict)
+        .where(Review.episode_id.in_(episode_ids))
+        .order_by(Review.id)
+    ).all()
+    return {eid: verdict for eid, verdict in rows}
 
 
 def vectors_of(session: Session, episode_id: str) -> dict[str, np.ndarray]:
@@ -170,6 +183,7 @@ class EpisodeFilter:
     created_before: dt.datetime | None = None
     flags: ColumnElement[bool] | None = None  # from datasets.statistics.flag_condition
     flagged: bool = True
+    reviewed: bool | None = None  # True: has a curator's verdict; False: has none
 
 
 SORTABLE_METRICS = ("quality", "jerk", "length")
@@ -220,6 +234,9 @@ def list_page(
         q = q.where(Episode.created_at < f.created_before)
     if f.flags is not None:
         q = q.where(f.flags if f.flagged else ~f.flags)
+    if f.reviewed is not None:
+        has_review = select(Review.id).where(Review.episode_id == Episode.id).exists()
+        q = q.where(has_review if f.reviewed else ~has_review)
     if sort == "created":
         if after is not None:
             q = q.where(Episode.id > after)

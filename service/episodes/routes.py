@@ -11,16 +11,26 @@ from fastapi import APIRouter, Header, Query, Request
 from fastapi.responses import JSONResponse, StreamingResponse
 
 from service.api.deps import MetricsDep, Reader, RuntimeDep, Uploader
+from service.datasets.repository import get_config, mapping_of
 from service.datasets.statistics import baselines, flag_condition
 from service.db.engine import reading
 from service.db.models import Episode
-from service.episodes import repository
+from service.episodes import repository, series
 from service.episodes.flags import BUILTIN_REASONS, flags_for_page
 from service.episodes.ranges import parse_range
-from service.episodes.schemas import ActionDimOut, EpisodeOut, EpisodePage, UploadOut
+from service.episodes.schemas import (
+    ActionDimOut,
+    EpisodeOut,
+    EpisodePage,
+    SeriesOut,
+    StreamSeriesOut,
+    UploadOut,
+)
 from service.errors import BadRequest, NotFound, Unprocessable, UnsupportedMediaType, WinnowError
 from service.ingest.metadata import parse_success
 from service.ingest.upload import SHA256_HEADER, UploadRequest, receive
+from service.mcapio.decode import DecodeError, decode_episode
+from service.mcapio.reader import Limits
 from service.storage.blobs import is_sha256
 
 router = APIRouter(tags=["episodes"])
@@ -125,6 +135,9 @@ def list_episodes(
         Literal["created", "quality", "jerk", "length"],
         Query(description="created (upload order) or a metric, ascending: quality = worst first"),
     ] = "created",
+    reviewed: Annotated[
+        bool | None, Query(description="true: only with a curator's verdict; false: only without")
+    ] = None,
     cursor: str | None = None,
     limit: Annotated[int, Query(ge=1, le=1000)] = 100,
 ) -> EpisodePage:
@@ -138,6 +151,7 @@ def list_episodes(
         success_unknown=success == "unknown",
         created_after=_aware(created_after),
         created_before=_aware(created_before),
+        reviewed=reviewed,
     )
     reasons = _csv(reason)
     with reading(rt.factory) as s:
@@ -161,8 +175,9 @@ def list_episodes(
         ids = [e.id for e in page]
         metrics = repository.metrics_of(s, ids)
         flags = flags_for_page(s, page, repository.flags_of(s, ids), metrics)
+        verdicts = repository.verdicts_of(s, ids)
     return EpisodePage(
-        items=[EpisodeOut.of(e, metrics[e.id], flags[e.id]) for e in page],
+        items=[EpisodeOut.of(e, metrics[e.id], flags[e.id], verdicts.get(e.id)) for e in page],
         next_cursor=(
             repository.encode_cursor(sort, *rows[limit - 1]) if len(rows) > limit else None
         ),
@@ -190,7 +205,8 @@ def get_episode(rt: RuntimeDep, _: Reader, episode_id: str) -> EpisodeOut:
         metrics = repository.metrics_of(s, [episode.id])
         flags = flags_for_page(s, [episode], repository.flags_of(s, [episode.id]), metrics)
         vectors = repository.vectors_of(s, episode.id)
-    out = EpisodeOut.of(episode, metrics[episode.id], flags[episode.id])
+        verdict = repository.verdicts_of(s, [episode.id]).get(episode.id)
+    out = EpisodeOut.of(episode, metrics[episode.id], flags[episode.id], verdict)
     return detail(out, vectors)
 
 
@@ -229,6 +245,38 @@ def detail(out: EpisodeOut, vectors: dict[str, Any]) -> EpisodeOut:
 
 def _num(x: float) -> float | None:
     return float(x) if math.isfinite(x) else None
+
+
+@router.get(
+    "/episodes/{episode_id}/series",
+    response_model=SeriesOut,
+    summary="The mapped streams over time, downsampled for plotting, with marked positions",
+)
+def get_series(
+    rt: RuntimeDep,
+    _: Reader,
+    episode_id: str,
+    points: Annotated[int, Query(ge=10, le=20000, description="rows to keep per stream")] = 1000,
+) -> SeriesOut:
+    episode = _get(rt, episode_id)
+    with reading(rt.factory) as s:
+        mapping = mapping_of(get_config(s, episode.dataset))
+    limits = Limits(rt.settings.max_chunk_bytes, rt.settings.max_record_bytes)
+    try:
+        with rt.blobs.local_file(episode.sha256) as path:
+            decoded = decode_episode(path, mapping, limits)
+    except DecodeError as exc:
+        raise Unprocessable(f"episode {episode_id} cannot be decoded: {exc}") from None
+    streams = {
+        role: StreamSeriesOut(
+            topic=st.topic,
+            **dataclasses.asdict(
+                series.series(st.log_time_ns, st.values, points, actions=role == "action")
+            ),
+        )
+        for role, st in decoded.streams.items()
+    }
+    return SeriesOut(episode_id=episode.id, streams=streams, missing=decoded.missing)
 
 
 @router.get(

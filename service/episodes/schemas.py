@@ -51,6 +51,9 @@ class EpisodeOut(BaseModel):
     scored_at: dt.datetime | None
     metrics: dict[str, MetricOut]
     flags: list[FlagOut]
+    verdict: str | None = Field(
+        None, description="the latest curator verdict (keep or drop); it overrides the flags"
+    )
     links: dict[str, str]
     actions: list[ActionDimOut] | None = Field(
         None, description="per action dimension (episode detail only)"
@@ -68,6 +71,7 @@ class EpisodeOut(BaseModel):
         e: Episode,
         metrics: list[EpisodeMetric] | None = None,
         flags: list[FlagOut] | None = None,
+        verdict: str | None = None,
     ) -> EpisodeOut:
         return cls(
             id=e.id,
@@ -89,6 +93,7 @@ class EpisodeOut(BaseModel):
                 for m in metrics or []
             },
             flags=flags or [],
+            verdict=verdict,
             links={"self": f"/episodes/{e.id}", "mcap": f"/episodes/{e.id}/mcap"},
         )
 
@@ -100,3 +105,20 @@ class UploadOut(EpisodeOut):
 class EpisodePage(BaseModel):
     items: list[EpisodeOut]
     next_cursor: str | None = Field(description="pass as ?cursor= for the next page")
+
+
+class StreamSeriesOut(BaseModel):
+    topic: str
+    steps: int = Field(description="messages at full resolution")
+    downsampled: bool = Field(description="true: each bucket's min and max per dimension")
+    t: list[float] = Field(description="seconds from the stream's first message")
+    values: list[list[float | None]] = Field(description="per dimension; null for NaN/Inf")
+    nonfinite: list[float] = Field(description="times of steps holding NaN/Inf (first 200)")
+    gaps: list[tuple[float, float]] = Field(description="clock gaps over 3x the median interval")
+    hotspots: list[float] = Field(description="times where jerk exceeds the episode mean + 3σ")
+
+
+class SeriesOut(BaseModel):
+    episode_id: str
+    streams: dict[str, StreamSeriesOut] = Field(description="by role: action, observation")
+    missing: list[str] = Field(description="mapped roles whose topic holds no message")
