@@ -75,3 +75,37 @@ def test_spot_checks_are_listed_newest_first(live: Live, api: httpx.Client) -> N
     assert [c["id"] for c in listed] == [second["id"], first["id"]]
     assert listed[0]["total"] == 5 and listed[1]["total"] == 2
     assert api.get("/datasets/none/spot-checks").json() == []
+
+
+def _ids(api: httpx.Client, **params: str) -> set[str]:
+    r = api.get("/episodes", params=params)
+    assert r.status_code == 200, r.text
+    return {e["id"] for e in r.json()["items"]}
+
+
+def test_every_episode_filter(live: Live, api: httpx.Client) -> None:
+    a = upload(api, smooth(30), dataset="f1", embodiment="franka", robot_id="r1", task="pick")
+    b = upload(api, smooth(31), dataset="f1", embodiment="ur5", robot_id="r2", success="false")
+    c = upload(api, smooth(3), dataset="f2", embodiment="franka", robot_id="r1", success="")
+    assert _ids(api, status="queued") == {a, b, c}
+    live.drain()
+    after_first = api.get(f"/episodes/{b}").json()["created_at"]
+    assert _ids(api, status="scored") == {a, b, c} and _ids(api, status="queued") == set()
+    assert _ids(api, dataset="f2") == {c} and _ids(api, dataset="f1,f2") == {a, b, c}
+    assert _ids(api, embodiment="franka") == {a, c}
+    assert _ids(api, robot_id="r2") == {b}
+    assert _ids(api, task="pick") == {a}
+    assert _ids(api, success="true") == {a}
+    assert _ids(api, success="false") == {b}
+    assert _ids(api, success="unknown") == {c}
+    assert _ids(api, created_after=after_first) == {b, c}
+    assert _ids(api, created_before=after_first) == {a}
+    assert _ids(api, flagged="true") == {c} and _ids(api, flagged="false") == {a, b}
+    assert _ids(api, reason="too_short") == {c} and _ids(api, reason="high_jerk") == set()
+    assert _ids(api, reason="too_short", dataset="f1") == set()
+    assert _ids(api, embodiment="franka", flagged="false") == {a}
+    by_length = api.get("/episodes", params={"sort": "length"}).json()["items"]
+    assert [e["id"] for e in by_length] == [c, a, b]
+    assert api.get("/episodes", params={"reason": "nonsense"}).status_code == 422
+    assert api.get("/episodes", params={"sort": "length", "cursor": "x"}).status_code == 400
+    assert api.get("/episodes", params={"sort": "colour"}).status_code == 422
