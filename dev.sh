@@ -35,17 +35,26 @@ setup() {
     fi
 }
 
-# The UI tests drive Debian's Chromium; install it (as root, from Debian's archive) when missing.
-browser() {
-    command -v chromium >/dev/null 2>&1 && return
+# Install a Debian package (as root) when the test suite needs it and it is missing.
+need() {  # need PACKAGE TEST-COMMAND...
+    local pkg=$1
+    shift
+    "$@" >/dev/null 2>&1 && return
     if command -v apt-get >/dev/null && [ "$(id -u)" = 0 ]; then
-        echo "installing Debian's chromium for the browser tests ..." >&2
-        apt-get install -y -qq chromium >/dev/null 2>&1 ||
-            { apt-get update -qq >/dev/null && apt-get install -y -qq chromium >/dev/null; }
+        echo "installing Debian's $pkg for the tests ..." >&2
+        apt-get install -y -qq "$pkg" >/dev/null 2>&1 ||
+            { apt-get update -qq >/dev/null && apt-get install -y -qq "$pkg" >/dev/null; }
     else
-        echo "error: the UI tests need Debian's chromium: sudo apt-get install chromium" >&2
+        echo "error: the tests need Debian's $pkg: sudo apt-get install $pkg" >&2
         exit 1
     fi
+}
+
+# The UI tests drive Chromium; the scale-out tests run a throwaway PostgreSQL cluster (the S3
+# endpoint, SeaweedFS, comes from PyPI with the dev dependencies).
+backends() {
+    need chromium command -v chromium
+    need postgresql compgen -G "/usr/lib/postgresql/*/bin/initdb"
 }
 
 case "${1:-}" in
@@ -58,8 +67,8 @@ case "${1:-}" in
     test)
         shift
         setup
-        browser
-        export WINNOW_REQUIRE_BROWSER=1
+        backends
+        export WINNOW_REQUIRE_BROWSER=1 WINNOW_REQUIRE_BACKENDS=1
         "$VENV/bin/ruff" check .
         "$VENV/bin/ruff" format --check .
         "$VENV/bin/mypy" service clients/winnow_client

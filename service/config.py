@@ -23,7 +23,18 @@ class Settings(BaseModel):
         "", description="SQLAlchemy URL; default `sqlite:///<data_dir>/winnow.db`."
     )
     blob_url: str = Field(
-        "", description="Blob store URL, `file:///abs/path`; default `file://<data_dir>/blobs`."
+        "",
+        description="Blob store: `file:///abs/path` or `s3://bucket/prefix` (endpoint and "
+        "credentials from the AWS variables); default `file://<data_dir>/blobs`.",
+    )
+    db_pool_size: int = Field(
+        5, ge=1, description="PostgreSQL: connections each process keeps open."
+    )
+    db_max_overflow: int = Field(
+        10, ge=0, description="PostgreSQL: extra connections a process may open under load."
+    )
+    presign_seconds: int = Field(
+        3600, ge=60, le=7 * 86400, description="Lifetime of presigned S3 download URLs."
     )
     host: str = Field("127.0.0.1", description="Address the API binds to.")
     port: int = Field(8000, ge=0, le=65535, description="Port the API binds to.")

@@ -21,7 +21,11 @@ class Runtime:
 
     @classmethod
     def open(cls, settings: Settings) -> Runtime:
-        engine = make_engine(settings.resolved_database_url)
+        engine = make_engine(
+            settings.resolved_database_url,
+            pool_size=settings.db_pool_size,
+            max_overflow=settings.db_max_overflow,
+        )
         blobs = open_blob_store(settings.resolved_blob_url, tmp_dir=settings.data_dir / "tmp")
         return cls(settings, engine, make_sessionmaker(engine), blobs)
 

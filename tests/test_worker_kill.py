@@ -38,6 +38,7 @@ def test_killed_worker_loses_nothing(live: Live, api: httpx.Client, tmp_path: Pa
         "PYTHONPATH": str(ROOT),
         "WINNOW_DATA_DIR": str(live.settings.data_dir),
         "WINNOW_DATABASE_URL": live.settings.database_url,
+        "WINNOW_BLOB_URL": live.settings.blob_url,
         "WINNOW_LEASE_SECONDS": "1",
         "WINNOW_SCORERS": "tests.slow_scorer:SLOW",
         "WINNOW_TEST_MARKER": str(marker),

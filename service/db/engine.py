@@ -11,13 +11,17 @@ from sqlalchemy.orm import Session, sessionmaker
 from service.db import sqlite
 
 
-def make_engine(url: str) -> Engine:
+def make_engine(url: str, *, pool_size: int = 5, max_overflow: int = 10) -> Engine:
     if sqlite.is_sqlite(url):
         sqlite.prepare_path(url)
         engine = create_engine(url, connect_args={"timeout": sqlite.BUSY_TIMEOUT_MS / 1000})
         sqlite.configure(engine)
         return engine
-    return create_engine(url, pool_pre_ping=True)
+    # Each API or worker process holds its own pool: size the database's max_connections for
+    # processes × (pool_size + max_overflow).
+    return create_engine(
+        url, pool_pre_ping=True, pool_size=pool_size, max_overflow=max_overflow, pool_recycle=1800
+    )
 
 
 def make_sessionmaker(engine: Engine) -> sessionmaker[Session]:

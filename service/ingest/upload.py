@@ -18,7 +18,7 @@ from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
 from service.db import generation
-from service.db.engine import transaction
+from service.db.engine import reading, transaction
 from service.db.models import Episode, IdempotencyRecord
 from service.episodes import repository
 from service.errors import (
@@ -145,15 +145,24 @@ def _reused(key: str, earlier: str, now: str) -> IdempotencyKeyReused:
 def _store(
     rt: Runtime, sink: _Sink, scan: ScanResult, meta: EpisodeMeta, sha: str, req: UploadRequest
 ) -> UploadResult:
-    """One write transaction: find an earlier copy, or publish the blob and add the rows."""
+    """Publish the blob, then one write transaction adds the rows (or finds an earlier copy).
+
+    The blob is published first, outside the transaction, so a committed row always has its
+    blob and no database lock is held while a remote store copies bytes. Content addressing
+    makes publishing idempotent; a crash between the two steps leaves an unreferenced blob,
+    never a row without one.
+    """
+    with reading(rt.factory) as s:
+        earlier = _earlier(s, req, sha)
+    if earlier is not None:
+        return UploadResult(earlier, created=False)
+    if not rt.blobs.exists(sha):
+        sink.staged.commit(sha)
     try:
         with transaction(rt.factory) as s:
             earlier = _earlier(s, req, sha)
             if earlier is not None:
                 return UploadResult(earlier, created=False)
-            # Published before the rows commit, so a committed row always has its blob.
-            if not rt.blobs.exists(sha):
-                sink.staged.commit(sha)
             extra = dict(meta.extra)
             if scan.profile:
                 extra["mcap_profile"] = scan.profile

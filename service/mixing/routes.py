@@ -142,16 +142,44 @@ def get_mix(
     q: MixDep,
     format: Literal["json", "ndjson"] = "json",
     export: Annotated[bool, Query(description="add octo/lerobot-shaped weights")] = False,
+    urls: Annotated[
+        Literal["api", "presigned"],
+        Query(
+            description="presigned: each entry's mcap_url downloads straight from the S3 store "
+            "(expiring; not for stored manifests)"
+        ),
+    ] = "api",
 ) -> Response:
     pl, eligible = _plan(request, rt, q)
-    if format == "json" and not export:
+    if format == "json" and not export and urls == "api":
         return Response(manifest.encode(pl, eligible, q.params), media_type="application/json")
     body = manifest.materialise(pl, eligible, q.params)
+    if urls == "presigned":
+        _presign(rt, body)
     if export:
         body["exports"] = manifest.exports(body, eligible)
     if format == "ndjson":
         return StreamingResponse(iter(manifest.to_ndjson(body)), media_type="application/x-ndjson")
     return Response(_json(body), media_type="application/json")
+
+
+def _presign(rt: Any, body: dict[str, Any]) -> None:
+    """Swap each entry's API URL for a presigned store URL (one signature per distinct blob)."""
+    expires = rt.settings.presign_seconds
+    signed: dict[str, str] = {}
+    for entry in body["entries"]:
+        sha = entry["sha256"]
+        if sha not in signed:
+            url = rt.blobs.presign(sha, expires)
+            if url is None:
+                raise Unprocessable(
+                    "urls=presigned needs an S3 blob store (WINNOW_BLOB_URL=s3://...); "
+                    "this one serves files through the API"
+                )
+            signed[sha] = url
+        entry["mcap_url"] = signed[sha]
+    at = dt.datetime.now(dt.UTC) + dt.timedelta(seconds=expires)
+    body["urls"] = {"kind": "presigned", "expires_at": at.isoformat()}
 
 
 @router.get("/mix/weights", summary="Dataset weights across temperatures, without sampling")
@@ -173,7 +201,15 @@ def get_weights(
 
 
 @router.post("/mixes", status_code=201, summary="Build and store a manifest")
-def post_mix(request: Request, rt: RuntimeDep, key: Reader, q: MixDep) -> Response:
+def post_mix(
+    request: Request,
+    rt: RuntimeDep,
+    key: Reader,
+    q: MixDep,
+    urls: Annotated[
+        Literal["api"], Query(description="stored manifests always carry stable API URLs")
+    ] = "api",
+) -> Response:
     pl, eligible = _plan(request, rt, q)
     data = manifest.encode(pl, eligible, q.params)
     body = pl.head

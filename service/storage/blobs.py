@@ -51,6 +51,9 @@ class BlobStore(Protocol):
     def sweep_stale(self, older_than_s: float) -> int:
         """Drop staged uploads a crash left behind; returns how many."""
 
+    def presign(self, sha256: str, expires_s: int) -> str | None:
+        """A URL that downloads the blob without the API, or None where the store has none."""
+
 
 def open_blob_store(url: str, *, tmp_dir: Path) -> BlobStore:
     """`tmp_dir` is local scratch space for stores that cannot stage in place (S3)."""
@@ -59,4 +62,10 @@ def open_blob_store(url: str, *, tmp_dir: Path) -> BlobStore:
         from service.storage.local import LocalBlobStore
 
         return LocalBlobStore(Path(parsed.path))
-    raise ValueError(f"unsupported blob URL scheme {parsed.scheme!r} (use file://)")
+    if parsed.scheme == "s3":
+        from service.storage.s3 import S3BlobStore
+
+        if not parsed.netloc:
+            raise ValueError(f"blob URL {url!r} names no bucket: use s3://bucket/prefix")
+        return S3BlobStore(parsed.netloc, parsed.path, tmp_dir)
+    raise ValueError(f"unsupported blob URL scheme {parsed.scheme!r} (use file:// or s3://)")

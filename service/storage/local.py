@@ -88,6 +88,9 @@ class LocalBlobStore:
     def local_file(self, sha256: str) -> Iterator[Path]:
         yield self.path_for(sha256)
 
+    def presign(self, sha256: str, expires_s: int) -> str | None:
+        return None  # local files are served through the API
+
     def delete(self, sha256: str) -> None:
         self.path_for(sha256).unlink(missing_ok=True)
 
