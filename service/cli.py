@@ -125,8 +125,17 @@ def cmd_worker(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     _watch_parent(stop)
+    metrics = server = None
+    if args.metrics_port is not None:
+        from service.observability import worker_http
+
+        metrics = worker_http.WorkerMetrics()
+        stale = 3 * max(settings.poll_seconds, settings.lease_seconds)
+        server = worker_http.serve(metrics, args.metrics_host, args.metrics_port, stale)
     try:
-        worker = Worker(settings, rt.factory, rt.blobs, load_scorers(settings.scorers))
+        worker = Worker(
+            settings, rt.factory, rt.blobs, load_scorers(settings.scorers), metrics=metrics
+        )
         if args.once:
             outcome = worker.run_once()
             print("no job" if outcome is None else f"job {outcome.job_id}: ok={outcome.ok}")
@@ -135,6 +144,8 @@ def cmd_worker(args: argparse.Namespace) -> int:
             if args.until_empty:
                 print(f"ran {n} jobs; queue empty")
     finally:
+        if server is not None:
+            server.shutdown()
         rt.close()
     return 0
 
@@ -239,6 +250,10 @@ def build_parser() -> argparse.ArgumentParser:
     w = sub.add_parser("worker", help="run one quality worker")
     w.add_argument("--until-empty", action="store_true", help="exit when no job is claimable")
     w.add_argument("--once", action="store_true", help="run at most one job")
+    w.add_argument(
+        "--metrics-port", type=int, help="serve this worker's /metrics and /health on this port"
+    )
+    w.add_argument("--metrics-host", default="127.0.0.1", help="address for --metrics-port")
     w.set_defaults(fn=cmd_worker)
 
     m = sub.add_parser("migrate", help="apply database migrations")

@@ -27,6 +27,7 @@ from service.events.repository import emit
 from service.jobs import queue
 from service.mcapio.decode import DecodeError, decode_episode
 from service.mcapio.reader import Limits
+from service.observability.worker_http import WorkerMetrics
 from service.scoring.registry import Context, Scorer
 from service.storage.blobs import BlobStore
 
@@ -77,6 +78,7 @@ class Worker:
         blobs: BlobStore,
         scorers: Sequence[Scorer],
         name: str | None = None,
+        metrics: WorkerMetrics | None = None,
     ) -> None:
         self.settings = settings
         self.factory = factory
@@ -86,9 +88,12 @@ class Worker:
         self.limits = Limits(settings.max_chunk_bytes, settings.max_record_bytes)
         self._next_reap = 0.0
         self._idle = False
+        self.metrics = metrics
 
     def run_once(self) -> Outcome | None:
         """Claim and process one job; None when nothing is claimable."""
+        if self.metrics is not None:
+            self.metrics.polled()
         # While idle, look with a read-only probe first; while busy, claim straight away.
         if self._idle and time.monotonic() < self._next_reap:
             with reading(self.factory) as s:
@@ -103,8 +108,22 @@ class Worker:
         self._idle = claimed is None
         if claimed is None:
             return None
-        with _Heartbeat(self.factory, claimed.id, self.name, self.settings.lease_seconds):
-            return self._process(claimed)
+        if self.metrics is None:
+            with _Heartbeat(self.factory, claimed.id, self.name, self.settings.lease_seconds):
+                return self._process(claimed)
+        self.metrics.busy.set(1)
+        started = time.monotonic()
+        try:
+            with _Heartbeat(self.factory, claimed.id, self.name, self.settings.lease_seconds):
+                outcome = self._process(claimed)
+        finally:
+            self.metrics.busy.set(0)
+        self.metrics.job_seconds.observe(time.monotonic() - started)
+        label = (
+            "ok" if outcome.ok else ("lease_lost" if outcome.error == "lease lost" else "failed")
+        )
+        self.metrics.jobs.labels(label).inc()
+        return outcome
 
     def run(self, *, until_empty: bool = False, stop: threading.Event | None = None) -> int:
         """Loop over jobs; with `until_empty`, return once none is claimable. Returns jobs run."""
