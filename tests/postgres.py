@@ -63,8 +63,9 @@ class Cluster:
 
 
 @contextmanager
-def cluster() -> Iterator[Cluster | None]:
-    """None when no PostgreSQL binaries are installed."""
+def cluster(*, fsync: bool = False) -> Iterator[Cluster | None]:
+    """None when no PostgreSQL binaries are installed. Tests run without fsync (nothing there
+    must survive a power cut); benchmarks pass fsync=True to measure real commits."""
     bin_dir = _bin_dir()
     if bin_dir is None:
         yield None
@@ -103,7 +104,7 @@ def cluster() -> Iterator[Cluster | None]:
             "-l",
             str(root / "log"),
             "-o",
-            f"-p {port} -k {root} -c listen_addresses=127.0.0.1 -c fsync=off",
+            f"-p {port} -k {root} -c listen_addresses=127.0.0.1 -c fsync={'on' * fsync or 'off'}",
             "start",
         ],
         check=True,

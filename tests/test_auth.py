@@ -76,7 +76,8 @@ def test_keys_are_hashed_and_revocable(live: Live) -> None:
 
     with transaction(live.runtime.factory) as s:
         row = s.get(ApiKey, key_id)
-        assert row is not None and token.split("_")[2] not in row.secret_hash
+        secret = token.split("_", 2)[2]  # the secret itself may contain "_"
+        assert row is not None and secret and secret not in row.secret_hash
 
 
 def test_bootstrap_key_is_idempotent(live: Live) -> None:

@@ -2,15 +2,18 @@
 
 from __future__ import annotations
 
+import threading
 from pathlib import Path
 
+import pytest
 from alembic.autogenerate import compare_metadata
 from alembic.migration import MigrationContext
-from sqlalchemy import inspect
+from sqlalchemy import Engine, inspect
 
 from service.db import migrate
 from service.db.engine import make_engine
 from service.db.models import Base
+from tests.postgres import Cluster
 
 
 def test_upgrade_from_empty_matches_the_models_and_downgrades(tmp_path: Path) -> None:
@@ -40,3 +43,33 @@ def test_sqlite_pragmas(tmp_path: Path) -> None:
             assert conn.exec_driver_sql("PRAGMA busy_timeout").scalar() == 30000
     finally:
         engine.dispose()
+
+
+@pytest.mark.parametrize("backend", ["sqlite", "postgresql"])
+def test_replicas_starting_together_migrate_once(
+    backend: str, tmp_path: Path, pg_cluster: Cluster | None
+) -> None:
+    if backend == "postgresql":
+        if pg_cluster is None:
+            pytest.skip("PostgreSQL is not installed")
+        url = pg_cluster.new_database()
+    else:
+        url = f"sqlite:///{tmp_path / 'race.db'}"
+    engines = [make_engine(url) for _ in range(4)]
+    errors: list[BaseException] = []
+
+    def start(engine: Engine) -> None:
+        try:
+            migrate.upgrade(engine)
+        except BaseException as exc:  # collected: the test asserts there are none
+            errors.append(exc)
+
+    threads = [threading.Thread(target=start, args=(e,)) for e in engines]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert errors == []
+    assert migrate.current(engines[0]) == migrate.head()
+    for e in engines:
+        e.dispose()

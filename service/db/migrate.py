@@ -8,7 +8,7 @@ from alembic import command
 from alembic.config import Config
 from alembic.runtime.migration import MigrationContext
 from alembic.script import ScriptDirectory
-from sqlalchemy import Engine
+from sqlalchemy import Engine, text
 
 import migrations
 
@@ -19,9 +19,17 @@ def alembic_config() -> Config:
     return cfg
 
 
+# Any constant: every Winnow process that migrates takes this one lock.
+_MIGRATION_LOCK = 0x5717_0A11
+
+
 def upgrade(engine: Engine, revision: str = "head") -> None:
+    """Safe when many replicas start at once: migrations run one process at a time (an advisory
+    lock on PostgreSQL, the write lock on SQLite), and the later ones find the schema at head."""
     cfg = alembic_config()
     with engine.begin() as conn:
+        if conn.dialect.name == "postgresql":
+            conn.execute(text("SELECT pg_advisory_xact_lock(:k)"), {"k": _MIGRATION_LOCK})
         cfg.attributes["connection"] = conn
         command.upgrade(cfg, revision)
 
