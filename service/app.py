@@ -37,6 +37,11 @@ def prepare(rt: Runtime) -> None:
     removed = rt.blobs.sweep_stale(older_than_s=24 * 3600)
     if removed:
         log.info("removed %d stale staged uploads", removed)
+    from service.uploads.routes import sweep
+
+    expired = sweep(rt)
+    if expired:
+        log.info("removed %d expired or orphaned resumable uploads", expired)
 
 
 def warm_up() -> None:
@@ -81,8 +86,20 @@ def create_app(settings: Settings, *, runtime: Runtime | None = None) -> FastAPI
     from service.events.routes import router as events
     from service.mixing.routes import router as mixing
     from service.ui import router as ui
+    from service.uploads.routes import router as uploads
 
-    routers = (system, episodes, curation, worklists, datasets, mixing, events, keys, whoami_router)
+    routers = (
+        system,
+        episodes,
+        uploads,
+        curation,
+        worklists,
+        datasets,
+        mixing,
+        events,
+        keys,
+        whoami_router,
+    )
     for router in (*routers, ui):
         app.include_router(router)
     return app

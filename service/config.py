@@ -33,6 +33,9 @@ class Settings(BaseModel):
     db_max_overflow: int = Field(
         10, ge=0, description="PostgreSQL: extra connections a process may open under load."
     )
+    upload_expire_seconds: int = Field(
+        86400, ge=60, description="A resumable (tus) upload expires this long after its last write."
+    )
     presign_seconds: int = Field(
         3600, ge=60, le=7 * 86400, description="Lifetime of presigned S3 download URLs."
     )

@@ -62,6 +62,28 @@ class IdempotencyKeyReused(Conflict):
     code = "idempotency_key_reused"
 
 
+class Gone(WinnowError):
+    status_code = 410
+    code = "gone"
+
+
+class PreconditionFailed(WinnowError):
+    status_code = 412
+    code = "precondition_failed"
+
+
+class Locked(WinnowError):
+    status_code = 423
+    code = "locked"
+
+
+class UploadChecksumMismatch(WinnowError):
+    """tus's checksum extension answers a chunk that hashes differently with 460."""
+
+    status_code = 460
+    code = "checksum_mismatch"
+
+
 class PayloadTooLarge(WinnowError):
     status_code = 413
     code = "payload_too_large"
