@@ -76,6 +76,21 @@ def create_app(settings: Settings, *, runtime: Runtime | None = None) -> FastAPI
         lifespan=lifespan,
     )
     install_handlers(app)
+    from service.api.limits import BodyLimit, RateLimiter
+
+    app.state.limiter = RateLimiter(settings.rate_limit_per_second, settings.rate_limit_burst)
+    app.add_middleware(BodyLimit, max_bytes=settings.max_json_bytes)
+    origins = [o.strip() for o in settings.cors_origins.split(",") if o.strip()]
+    if origins:
+        from fastapi.middleware.cors import CORSMiddleware
+
+        app.add_middleware(
+            CORSMiddleware,
+            allow_origins=origins,
+            allow_methods=["*"],
+            allow_headers=["*"],
+            expose_headers=["Location", "Upload-Offset", "Upload-Length", "Tus-Resumable"],
+        )
     from service.api.system import router as system
     from service.auth.routes import router as keys
     from service.auth.routes import whoami_router
@@ -100,6 +115,9 @@ def create_app(settings: Settings, *, runtime: Runtime | None = None) -> FastAPI
         keys,
         whoami_router,
     )
-    for router in (*routers, ui):
-        app.include_router(router)
+    from service.errors import ERROR_RESPONSES
+
+    for router in routers:
+        app.include_router(router, responses=ERROR_RESPONSES)
+    app.include_router(ui)
     return app

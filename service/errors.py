@@ -11,6 +11,7 @@ from typing import Any
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
+from pydantic import BaseModel, Field
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 
@@ -104,6 +105,11 @@ class RangeNotSatisfiable(WinnowError):
     code = "range_not_satisfiable"
 
 
+class TooManyRequests(WinnowError):
+    status_code = 429
+    code = "rate_limited"
+
+
 class InsufficientStorage(WinnowError):
     status_code = 507
     code = "insufficient_storage"
@@ -112,6 +118,36 @@ class InsufficientStorage(WinnowError):
 class StorageUnavailable(WinnowError):
     status_code = 503
     code = "storage_unavailable"
+
+
+class ErrorDetail(BaseModel):
+    code: str = Field(description="stable, machine-readable")
+    message: str = Field(description="for people: what went wrong and what to do")
+    detail: Any = None
+
+
+class ErrorOut(BaseModel):
+    error: ErrorDetail
+
+
+# Documented on every route, so the OpenAPI schema describes what the API really answers.
+ERROR_RESPONSES: dict[int | str, dict[str, Any]] = {
+    status: {"model": ErrorOut, "description": text}
+    for status, text in {
+        400: "bad request",
+        401: "missing, invalid or revoked API key",
+        403: "the key's role may not do this",
+        404: "not found",
+        409: "conflict",
+        413: "body too large",
+        415: "unsupported media type",
+        422: "invalid parameters",
+        429: "rate limited; see Retry-After",
+        500: "internal error",
+        503: "storage or database unavailable",
+        507: "no space left on the blob store",
+    }.items()
+}
 
 
 def _body(code: str, message: str, detail: Any = None) -> dict[str, Any]:

@@ -7,8 +7,10 @@ import socket
 import threading
 import time
 from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import httpx
 import pytest
@@ -88,6 +90,7 @@ class Live:
     url: str
     runtime: Runtime
     settings: Settings
+    app: Any = None
 
     def client(self, key: str | None = ADMIN_KEY) -> httpx.Client:
         headers = {"Authorization": f"Bearer {key}"} if key else {}
@@ -111,16 +114,11 @@ def _free_port() -> int:
         return port
 
 
-@pytest.fixture
-def live(settings: Settings, runtime: Runtime) -> Iterator[Live]:
+@contextmanager
+def running(app: Any) -> Iterator[str]:
+    """Serve `app` with a real uvicorn on a free loopback port; yields its base URL."""
     port = _free_port()
-    config = uvicorn.Config(
-        create_app(settings, runtime=runtime),
-        host="127.0.0.1",
-        port=port,
-        log_level="warning",
-        lifespan="on",
-    )
+    config = uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning", lifespan="on")
     server = uvicorn.Server(config)
     thread = threading.Thread(target=server.run, daemon=True)
     thread.start()
@@ -129,9 +127,18 @@ def live(settings: Settings, runtime: Runtime) -> Iterator[Live]:
         if not thread.is_alive() or time.monotonic() > deadline:
             raise RuntimeError("uvicorn did not start")
         time.sleep(0.01)
-    yield Live(f"http://127.0.0.1:{port}", runtime, settings)
-    server.should_exit = True
-    thread.join(DEADLINE_S)
+    try:
+        yield f"http://127.0.0.1:{port}"
+    finally:
+        server.should_exit = True
+        thread.join(DEADLINE_S)
+
+
+@pytest.fixture
+def live(settings: Settings, runtime: Runtime) -> Iterator[Live]:
+    app = create_app(settings, runtime=runtime)
+    with running(app) as url:
+        yield Live(url, runtime, settings, app)
 
 
 @pytest.fixture

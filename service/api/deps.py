@@ -8,10 +8,11 @@ from typing import Annotated
 from fastapi import Depends, Request
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
+from service.api.limits import RateLimiter, retry_after
 from service.auth import keys, repository
 from service.db.engine import reading
 from service.db.models import ApiKey
-from service.errors import Forbidden, Unauthorized
+from service.errors import Forbidden, TooManyRequests, Unauthorized
 from service.observability.metrics import ApiMetrics
 from service.runtime import Runtime
 
@@ -34,6 +35,7 @@ MetricsDep = Annotated[ApiMetrics, Depends(metrics)]
 
 def require(permission: str) -> Callable[..., ApiKey]:
     def check(
+        request: Request,
         rt: RuntimeDep,
         creds: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)],
     ) -> ApiKey:
@@ -51,6 +53,14 @@ def require(permission: str) -> Callable[..., ApiKey]:
                 f"a {key.role} key cannot {permission}; roles that can: "
                 f"{', '.join(keys.roles_with(permission))}"
             )
+        if key.role != "admin":
+            limiter: RateLimiter = request.app.state.limiter
+            wait = limiter.take(key.id)
+            if wait is not None:
+                raise TooManyRequests(
+                    f"key {key.id} is over {limiter.per_second:g} requests/s; retry later",
+                    headers={"Retry-After": retry_after(wait)},
+                )
         return key
 
     return check

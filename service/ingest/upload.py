@@ -33,7 +33,7 @@ from service.ingest.scanner import McapScanner, ScanResult
 from service.jobs import queue
 from service.mcapio.format import FormatError
 from service.runtime import Runtime
-from service.storage.blobs import StagedBlob
+from service.storage.blobs import StagedBlob, storage_errors
 
 _BATCH = 4 << 20
 SHA256_HEADER = "X-Content-SHA256"
@@ -74,7 +74,8 @@ class _Sink:
         except FormatError as exc:
             raise InvalidMcap(str(exc)) from None
         self.hasher.update(data)
-        self.staged.write(data)
+        with storage_errors("storing the upload"):
+            self.staged.write(data)
 
     def finish(self) -> ScanResult:
         try:
@@ -95,7 +96,8 @@ async def receive(rt: Runtime, body: AsyncIterator[bytes], req: UploadRequest) -
         earlier = await anyio.to_thread.run_sync(_replay, rt, req, req.client_sha256)
         if earlier is not None:
             return UploadResult(earlier, created=False)
-    sink = await anyio.to_thread.run_sync(_Sink, rt)
+    with storage_errors("starting the upload"):
+        sink = await anyio.to_thread.run_sync(_Sink, rt)
     try:
         batch = bytearray()
         async for piece in body:
@@ -156,8 +158,9 @@ def _store(
         earlier = _earlier(s, req, sha)
     if earlier is not None:
         return UploadResult(earlier, created=False)
-    if not rt.blobs.exists(sha):
-        sink.staged.commit(sha)
+    with storage_errors("publishing the upload"):
+        if not rt.blobs.exists(sha):
+            sink.staged.commit(sha)
     try:
         with transaction(rt.factory) as s:
             earlier = _earlier(s, req, sha)

@@ -7,8 +7,9 @@ them atomically under the final name; `abort` leaves nothing behind.
 
 from __future__ import annotations
 
+import errno
 from collections.abc import Iterator
-from contextlib import AbstractContextManager
+from contextlib import AbstractContextManager, contextmanager
 from pathlib import Path
 from typing import Protocol
 from urllib.parse import urlparse
@@ -53,6 +54,26 @@ class BlobStore(Protocol):
 
     def presign(self, sha256: str, expires_s: int) -> str | None:
         """A URL that downloads the blob without the API, or None where the store has none."""
+
+
+@contextmanager
+def storage_errors(what: str) -> Iterator[None]:
+    """Turn the store's I/O failures into API errors: 507 for no space, 503 for the rest."""
+    from service.errors import InsufficientStorage, StorageUnavailable
+
+    try:
+        yield
+    except OSError as exc:
+        if exc.errno in (errno.ENOSPC, errno.EDQUOT):
+            raise InsufficientStorage(
+                f"{what}: no space left on the blob store; nothing was stored"
+            ) from None
+        raise StorageUnavailable(f"{what}: blob store I/O error ({exc.strerror or exc})") from None
+    except Exception as exc:
+        # Remote stores (S3) raise their own errors; anything but ours is the store failing.
+        if type(exc).__module__.startswith(("botocore", "boto3", "s3transfer", "urllib3")):
+            raise StorageUnavailable(f"{what}: the object store failed ({exc})") from None
+        raise
 
 
 def open_blob_store(url: str, *, tmp_dir: Path) -> BlobStore:

@@ -45,7 +45,7 @@ from service.errors import (
 from service.ingest.metadata import parse_success
 from service.ingest.upload import UploadRequest, receive
 from service.runtime import Runtime
-from service.storage.blobs import is_sha256
+from service.storage.blobs import is_sha256, storage_errors
 from service.uploads import parts, tus
 
 router = APIRouter(prefix="/uploads", tags=["uploads"])
@@ -154,7 +154,11 @@ def create(
     upload_id = secrets.token_hex(16)
     now = utcnow()
     expires = now + dt.timedelta(seconds=rt.settings.upload_expire_seconds)
-    parts.create(_root(rt), upload_id)
+    try:
+        with storage_errors("creating the upload"):
+            parts.create(_root(rt), upload_id)
+    except WinnowError as exc:
+        raise _err(exc) from None
     with transaction(rt.factory) as s:
         s.add(
             ResumableUpload(
@@ -256,7 +260,7 @@ async def append(
         )
     root = _root(rt)
     try:
-        with parts.locked(root, upload_id) as f:
+        with parts.locked(root, upload_id) as f, storage_errors("storing the upload chunk"):
             received = await _receive(rt, request, f, row, checksum)
             if received is None:  # the client went away
                 return Response(status_code=204, headers=TUS)
@@ -265,6 +269,8 @@ async def append(
                 return await _finish(rt, m, row)
     except parts.Busy:
         raise _err(Locked(f"another request is writing upload {upload_id}")) from None
+    except WinnowError as exc:
+        raise _err(exc) from None
     except FileNotFoundError:
         raise _err(
             StorageUnavailable(
