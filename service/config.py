@@ -36,6 +36,21 @@ class Settings(BaseModel):
     upload_expire_seconds: int = Field(
         86400, ge=60, description="A resumable (tus) upload expires this long after its last write."
     )
+    rate_limit_per_second: float = Field(
+        50.0,
+        ge=0,
+        description="Requests a second each non-admin API key may make, per API process "
+        "(0: unlimited); over it: 429 with Retry-After.",
+    )
+    rate_limit_burst: int = Field(200, ge=1, description="Requests a key may make at once.")
+    max_json_bytes: int = Field(
+        1 * 2**20, gt=0, description="Largest request body on routes other than uploads."
+    )
+    cors_origins: str = Field(
+        "",
+        description="Comma-separated browser origins allowed to call the API; empty: none "
+        "(CORS closed; the UI at /ui is same-origin).",
+    )
     presign_seconds: int = Field(
         3600, ge=60, le=7 * 86400, description="Lifetime of presigned S3 download URLs."
     )
@@ -62,6 +77,9 @@ class Settings(BaseModel):
     )
     lease_seconds: float = Field(
         30.0, gt=0, description="Job lease; a worker renews it every third of this."
+    )
+    job_timeout_seconds: float = Field(
+        600.0, gt=0, description="A scoring job running longer is stopped and its episode failed."
     )
     max_attempts: int = Field(3, ge=1, description="Scoring attempts before a job is failed.")
     poll_seconds: float = Field(0.5, gt=0, description="Idle worker poll interval.")

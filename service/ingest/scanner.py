@@ -40,6 +40,35 @@ class ScanResult:
     metadata_names: list[str] = field(default_factory=list)
 
 
+# What people send instead of MCAP, by its first bytes, and what to do about it.
+_LOOKALIKES: tuple[tuple[bytes, str], ...] = (
+    (
+        b"\x89MCAP0\r\r\n",
+        "an MCAP file whose line endings were rewritten (a text-mode transfer); send it as binary",
+    ),
+    (b"#ROSBAG", "a ROS 1 bag; convert it with `mcap convert in.bag out.mcap`"),
+    (
+        b"SQLite format 3",
+        "a ROS 2 SQLite bag; convert it with `mcap convert` or record to "
+        "MCAP with `ros2 bag record -s mcap`",
+    ),
+    (b"\x1f\x8b", "gzip-compressed; send the MCAP file itself (MCAP compresses its chunks)"),
+    (b"PK\x03\x04", "a zip archive; send each episode's MCAP file"),
+    (b"\x89PNG", "a PNG image"),
+    (b"\xff\xd8\xff", "a JPEG image"),
+    (b"\x28\xb5\x2f\xfd", "zstd-compressed; send the MCAP file itself"),
+)
+
+
+def what_it_is(head: bytes) -> str:
+    for prefix, text in _LOOKALIKES:
+        if head.startswith(prefix[: len(head)]) and len(head) >= min(len(prefix), 2):
+            return f" (it looks like {text})"
+    if head[:1] in (b"{", b"["):
+        return " (it looks like JSON text)"
+    return ""
+
+
 class McapScanner:
     def __init__(self, *, max_metadata_bytes: int) -> None:
         self._max_meta = max_metadata_bytes
@@ -89,7 +118,10 @@ class McapScanner:
             self._buf.clear()
             if state == _MAGIC:
                 if buf != MAGIC:
-                    raise FormatError("not an MCAP file: the first 8 bytes are not the MCAP magic")
+                    raise FormatError(
+                        "not an MCAP file: the first 8 bytes are not the MCAP magic"
+                        + what_it_is(buf)
+                    )
                 self._expect_prefix()
             elif state == _PREFIX:
                 self._on_prefix(buf)

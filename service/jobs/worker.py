@@ -9,11 +9,13 @@ from __future__ import annotations
 
 import logging
 import os
+import signal
 import socket
 import threading
 import time
 import traceback
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 from sqlalchemy.orm import Session, sessionmaker
@@ -32,6 +34,30 @@ from service.scoring.registry import Context, Scorer
 from service.storage.blobs import BlobStore
 
 log = logging.getLogger("winnow.worker")
+
+
+class JobTimeout(Exception):
+    pass
+
+
+@contextmanager
+def time_limit(seconds: float) -> Iterator[None]:
+    """Raise JobTimeout in this thread after `seconds` (SIGALRM: main thread only, which is
+    where `winnow worker` runs jobs; elsewhere no limit is set)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def expire(_signum: int, _frame: object) -> None:
+        raise JobTimeout()
+
+    previous = signal.signal(signal.SIGALRM, expire)
+    signal.setitimer(signal.ITIMER_REAL, seconds)
+    try:
+        yield
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, previous)
 
 
 @dataclass
@@ -149,9 +175,15 @@ class Worker:
                 mapping = mapping_of(cfg)
                 ctx = Context(episode.id, episode.task, episode.success, policy_of(cfg))
                 policy_version = cfg.policy_version or 1
-            with self.blobs.local_file(sha) as path:
-                decoded = decode_episode(path, mapping, self.limits)
-            results = [(scorer, scorer.score(decoded, ctx)) for scorer in self.scorers]
+            with time_limit(self.settings.job_timeout_seconds):
+                with self.blobs.local_file(sha) as path:
+                    decoded = decode_episode(path, mapping, self.limits)
+                results = [(scorer, scorer.score(decoded, ctx)) for scorer in self.scorers]
+        except JobTimeout:
+            limit = self.settings.job_timeout_seconds
+            return self._failed(
+                claimed, f"stopped: the job ran past its time limit of {limit:g} s", permanent=True
+            )
         except DecodeError as exc:
             # The file itself is bad: retrying cannot help.
             return self._failed(claimed, str(exc), permanent=True)

@@ -140,9 +140,19 @@ class ReadSession:
                 self.on_message(channel, self.schemas.get(channel.schema_id), batch)
         elif op == OP_SCHEMA:
             schema = parse_schema(body)
+            known = self.schemas.get(schema.id)
+            if known is not None and known != schema:
+                raise FormatError(f"schema id {schema.id} is declared twice, differently")
             self.schemas[schema.id] = schema
         elif op == OP_CHANNEL:
             channel = parse_channel(body)
+            seen = self.channels.get(channel.id)
+            if seen is not None and seen != channel:
+                # The spec makes ids unique per file; which definition would we believe?
+                raise FormatError(
+                    f"channel id {channel.id} is declared twice, for {seen.topic!r} and "
+                    f"{channel.topic!r}"
+                )
             self.channels[channel.id] = channel
             self._want.pop(channel.id, None)
         elif op == OP_CHUNK:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import socket
 import tempfile
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -12,6 +13,24 @@ from typing import BinaryIO
 from service.storage.blobs import is_sha256
 
 READ_PIECE = 1 << 20
+_HOST = socket.gethostname().replace("-", "_")
+
+
+def _owner_gone(name: str) -> bool:
+    """True when the staged file's creator ran on this host and is no longer running."""
+    parts = name.split("-")
+    if len(parts) < 4 or parts[1] != _HOST or not parts[2].isdigit():
+        return False
+    pid = int(parts[2])
+    if pid == os.getpid():
+        return False
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return True
+    except PermissionError:
+        return False
+    return False
 
 
 def _fsync_dir(path: Path) -> None:
@@ -25,7 +44,9 @@ def _fsync_dir(path: Path) -> None:
 class LocalStagedBlob:
     def __init__(self, store: LocalBlobStore) -> None:
         self._store = store
-        fd, name = tempfile.mkstemp(prefix="upload-", suffix=".part", dir=store.tmp_dir)
+        # The owner's host and pid in the name let a restart remove what a crash left at once.
+        prefix = f"upload-{_HOST}-{os.getpid()}-"
+        fd, name = tempfile.mkstemp(prefix=prefix, suffix=".part", dir=store.tmp_dir)
         self._path = Path(name)
         self._file: BinaryIO | None = os.fdopen(fd, "wb")
 
@@ -102,14 +123,15 @@ class LocalBlobStore:
             probe.abort()
 
     def sweep_stale(self, older_than_s: float) -> int:
-        """Remove staged files left by a crash mid-upload; returns how many were removed."""
+        """Remove staged files left by a crash mid-upload: at once when their process is gone
+        (same host), else once older than `older_than_s`. Returns how many were removed."""
         import time
 
         cutoff = time.time() - older_than_s
         removed = 0
         for part in self.tmp_dir.glob("upload-*.part"):
             try:
-                if part.stat().st_mtime < cutoff:
+                if _owner_gone(part.name) or part.stat().st_mtime < cutoff:
                     part.unlink()
                     removed += 1
             except FileNotFoundError:
