@@ -5,11 +5,11 @@
     .venv/bin/python tests/fuzz_atheris.py -max_total_time=600 /tmp/winnow-fuzz
 
 The first directory collects the inputs atheris finds interesting; tests/corpus/ (the seeds
-and past crashers) is added as a read-only second one. It feeds each input to the upload scanner and, when the scanner accepts it, to the worker's
-decoder. The only allowed failures are the ones Winnow reports to users (FormatError at
-upload, DecodeError in the worker); anything else is a crash, and atheris writes the input
-that caused it to `crash-*`. Move those into tests/corpus/: `tests/test_hostile.py` replays
-every file there on each run.
+and past crashers) is added as a read-only second one. Each input goes to the upload scanner
+and, when the scanner accepts it, to the worker's decoder. The only allowed failures are the
+ones Winnow reports to users (FormatError at upload, DecodeError in the worker); anything
+else is a crash, and atheris writes the input that caused it to `crash-*`. Move those into
+tests/corpus/: `tests/test_hostile.py` replays every file there on each run.
 """
 
 from __future__ import annotations

@@ -33,16 +33,21 @@ def decompress(
     elif compression == "zstd":
         reader = zstandard.ZstdDecompressor().stream_reader(io.BytesIO(data))
         try:
-            out = reader.read(limit + 1)
+            out = reader.read(declared_size + 1)
         except zstandard.ZstdError as exc:
             raise FormatError(f"zstd chunk does not decompress: {exc}") from None
     else:
         try:
-            out = lz4.frame.LZ4FrameDecompressor().decompress(data, max_length=limit + 1)
+            out = lz4.frame.LZ4FrameDecompressor().decompress(data, max_length=declared_size + 1)
         except RuntimeError as exc:
             raise FormatError(f"lz4 chunk does not decompress: {exc}") from None
-    if len(out) > limit:
-        raise FormatError(f"chunk decompresses past the limit of {limit} bytes")
+    if len(out) > declared_size:
+        # Inflation stops one byte past the declared size, so a lying chunk costs no more
+        # memory than an honest one of that size (and never more than the limit).
+        raise FormatError(
+            f"chunk decompresses past its declared {declared_size} bytes (a decompression "
+            f"bomb or a corrupt chunk; the limit is {limit})"
+        )
     if len(out) != declared_size:
         raise FormatError(f"chunk decompressed to {len(out)} bytes but declares {declared_size}")
     if declared_crc != 0 and zlib.crc32(out) != declared_crc:

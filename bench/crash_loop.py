@@ -1,0 +1,206 @@
+"""SIGKILL `winnow serve` (API and workers together) again and again while robots upload and
+workers score, then check that nothing acknowledged was lost and nothing half-done was kept.
+
+Each cycle starts `winnow serve --workers 1` on the same data directory (SQLite + local
+files), uploads episodes, and kills the whole process group: on odd cycles in the middle of an
+upload body, on even cycles right after an acknowledgement, while the worker is scoring. At
+the end one clean start drains the queue and the checks run:
+
+- every acknowledged episode is present, scored, and its stored bytes hash to its sha256;
+- every episode was scored exactly once (one `scored` event), however often its job restarted;
+- no unacknowledged upload left a staged file; an episode committed just before a kill (its
+  answer never arrived) is whole and scored, like any other;
+- every job is done.
+
+    .venv/bin/python bench/crash_loop.py [--cycles 100]
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import hashlib
+import os
+import random
+import signal
+import sqlite3
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import httpx
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "bench"))
+
+from serving import KEY, free_port, wait_healthy  # noqa: E402
+
+from tests.factory import episode_bytes  # noqa: E402
+
+HEADERS = {"Authorization": f"Bearer {KEY}", "Content-Type": "application/octet-stream"}
+
+
+def start(data: Path, port: int) -> subprocess.Popen[bytes]:
+    env = {
+        **os.environ,
+        "WINNOW_DATA_DIR": str(data),
+        "WINNOW_BOOTSTRAP_ADMIN_KEY": KEY,
+        "WINNOW_WORKERS": "1",
+        "WINNOW_LEASE_SECONDS": "2",
+        "WINNOW_POLL_SECONDS": "0.05",
+        "WINNOW_LOG_LEVEL": "error",
+        "WINNOW_RATE_LIMIT_PER_SECOND": "0",
+    }
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "service", "serve", "--port", str(port)],
+        env=env,
+        cwd=ROOT,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,  # its own process group: one kill takes API and workers
+    )
+    wait_healthy(f"http://127.0.0.1:{port}", proc)
+    return proc
+
+
+def kill(proc: subprocess.Popen[bytes]) -> None:
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait(30)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--cycles", type=int, default=100)
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args()
+    rng = random.Random(args.seed)
+    scratch = Path(tempfile.mkdtemp(prefix="winnow-bench-", dir=ROOT / "bench"))
+    data = scratch / "data"
+    acked: dict[str, str] = {}  # episode id -> sha256
+    attempted: set[str] = set()
+    seq = 0
+    mid_upload = after_ack = 0
+    t0 = time.perf_counter()
+    for cycle in range(args.cycles):
+        port = free_port()
+        proc = start(data, port)
+        url = f"http://127.0.0.1:{port}"
+        with httpx.Client(base_url=url, headers=HEADERS, timeout=30) as c:
+            for _ in range(rng.randint(1, 3)):
+                seq += 1
+                body = episode_bytes(rng.randint(200, 3000), seed=seq)
+                attempted.add(hashlib.sha256(body).hexdigest())
+                r = c.post("/episodes", content=body, params={"dataset": f"crash{seq % 3}"})
+                r.raise_for_status()
+                acked[r.json()["id"]] = r.json()["sha256"]
+            if cycle % 2 == 1:
+                seq += 1
+                body = episode_bytes(40_000, compression="none", seed=seq)
+                attempted.add(hashlib.sha256(body).hexdigest())
+
+                def pieces(
+                    b: bytes = body, victim: subprocess.Popen[bytes] = proc
+                ) -> Iterator[bytes]:
+                    half = len(b) // 2
+                    yield b[:half]
+                    kill(victim)  # mid-body: the server has part of the upload
+                    yield b[half:]
+
+                with contextlib.suppress(httpx.HTTPError):
+                    c.post("/episodes", content=pieces(), params={"dataset": "crash"})
+                mid_upload += 1
+            else:
+                kill(proc)  # right after the acks: the worker is likely scoring
+                after_ack += 1
+        if proc.poll() is None:
+            kill(proc)
+    elapsed = time.perf_counter() - t0
+
+    port = free_port()
+    proc = start(data, port)
+    problems: list[str] = []
+    try:
+        with httpx.Client(base_url=f"http://127.0.0.1:{port}", headers=HEADERS, timeout=60) as c:
+            deadline = time.monotonic() + 600
+            while c.get("/episodes", params={"status": "queued,scoring", "limit": 1}).json()[
+                "items"
+            ]:
+                if time.monotonic() > deadline:
+                    problems.append("the queue did not drain")
+                    break
+                time.sleep(0.2)
+            stored: dict[str, dict[str, object]] = {}
+            cursor = None
+            while True:
+                page = c.get("/episodes", params={"limit": 1000, "cursor": cursor}).json()
+                stored.update({e["id"]: e for e in page["items"]})
+                cursor = page["next_cursor"]
+                if not cursor:
+                    break
+            for eid, sha in acked.items():
+                ep = stored.get(eid)
+                if ep is None:
+                    problems.append(f"acknowledged episode {eid} is missing")
+                    continue
+                if ep["status"] != "scored":
+                    problems.append(f"{eid}: {ep['status']} {ep.get('error')}")
+                body = c.get(f"/episodes/{eid}/mcap").content
+                if hashlib.sha256(body).hexdigest() != sha:
+                    problems.append(f"{eid}: stored bytes do not hash to its sha256")
+            unacked_present = [
+                e for e in stored.values() if e["id"] not in acked and e["sha256"] in attempted
+            ]
+            for ep in unacked_present:
+                body = c.get(f"/episodes/{ep['id']}/mcap").content
+                if hashlib.sha256(body).hexdigest() != ep["sha256"] or ep["status"] != "scored":
+                    problems.append(f"unacknowledged {ep['id']} is not whole and scored")
+    finally:
+        kill(proc)
+    db = sqlite3.connect(data / "winnow.db")
+    scored = dict(
+        db.execute("SELECT episode_id, count(*) FROM events WHERE kind='scored' GROUP BY 1")
+    )
+    twice = {e: n for e, n in scored.items() if n != 1}
+    if twice:
+        problems.append(f"scored more than once: {twice}")
+    if set(scored) != set(stored):
+        problems.append("some stored episodes were never scored")
+    jobs = dict(db.execute("SELECT state, count(*) FROM jobs GROUP BY 1"))
+    retried = db.execute("SELECT count(*) FROM jobs WHERE attempts > 1").fetchone()[0]
+    if set(jobs) != {"done"}:
+        problems.append(f"jobs not all done: {jobs}")
+    staged = list((data / "blobs" / ".staging").glob("*"))
+    if staged:
+        problems.append(f"{len(staged)} staged files left behind")
+    blobs = {p.name for p in (data / "blobs").glob("??/??/*")}
+    orphans = blobs - {str(e["sha256"]) for e in stored.values()}
+
+    print(
+        f"{args.cycles} kill/restart cycles in {elapsed:.0f} s "
+        f"({mid_upload} mid-upload, {after_ack} right after an acknowledgement)"
+    )
+    print(
+        f"acknowledged episodes: {len(acked)}; all present, whole and scored: "
+        f"{'yes' if not problems else 'NO'}"
+    )
+    print(
+        f"unacknowledged uploads that committed before the kill: {len(unacked_present)} "
+        "(whole and scored)"
+    )
+    print(
+        f"episodes scored exactly once: {sum(1 for n in scored.values() if n == 1)} of "
+        f"{len(stored)}; jobs restarted after a kill: {retried}"
+    )
+    print(f"staged files left: {len(staged)}; blobs without an episode: {len(orphans)}")
+    print("violations:", len(problems))
+    for p in problems[:20]:
+        print("  ", p)
+    return 1 if problems else 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
