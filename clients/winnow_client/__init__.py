@@ -1,6 +1,31 @@
-"""Python client for Winnow. Depends on httpx only, not on the server."""
+"""Python client for Winnow: sync and async SDK, resumable uploads and the `winnow-client` CLI.
 
-from winnow_client.client import WinnowClient
-from winnow_client.errors import WinnowAPIError
+Depends on httpx only, not on the server.
+"""
 
-__all__ = ["WinnowAPIError", "WinnowClient"]
+from winnow_client.client import AsyncWinnowClient, WinnowClient
+from winnow_client.errors import (
+    BadRequest,
+    Conflict,
+    Forbidden,
+    NotFound,
+    RateLimited,
+    ServerError,
+    Unauthorized,
+    Unprocessable,
+    WinnowAPIError,
+)
+
+__all__ = [
+    "AsyncWinnowClient",
+    "BadRequest",
+    "Conflict",
+    "Forbidden",
+    "NotFound",
+    "RateLimited",
+    "ServerError",
+    "Unauthorized",
+    "Unprocessable",
+    "WinnowAPIError",
+    "WinnowClient",
+]

@@ -1,40 +1,65 @@
-"""A small synchronous client: upload episodes, read them back."""
+"""The sync and async clients: the same endpoints (from `ops`), the same retries and errors.
+
+with WinnowClient("http://127.0.0.1:8000", key) as c:
+    ep = c.upload(Path("episode.mcap"), dataset="pick")
+async with AsyncWinnowClient(url, key) as c:
+    ep = await c.episode(ep["id"])
+"""
 
 from __future__ import annotations
 
-import hashlib
+import asyncio
 import time
-from collections.abc import Iterator
-from pathlib import Path
-from typing import Any
+from collections.abc import AsyncIterator, Awaitable, Callable, Iterator
+from typing import Any, Concatenate, ParamSpec, TypeVar
 
 import httpx
 
-from winnow_client.errors import WinnowAPIError
+from winnow_client import ops
+from winnow_client.models import Episode
 
-_PIECE = 1 << 20
-
-
-def sha256_file(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        while piece := f.read(_PIECE):
-            h.update(piece)
-    return h.hexdigest()
+P = ParamSpec("P")
+T = TypeVar("T")
+__all__ = ["AsyncWinnowClient", "WinnowClient", "sha256_file"]
+sha256_file = ops.sha256_file
+USER_AGENT = "winnow-client/0.2"
 
 
-def _pieces(path: Path) -> Iterator[bytes]:
-    with open(path, "rb") as f:
-        while piece := f.read(_PIECE):
-            yield piece
+def _sync(build: Callable[P, ops.Op[T]]) -> Callable[Concatenate[WinnowClient, P], T]:
+    def method(self: WinnowClient, /, *args: P.args, **kwargs: P.kwargs) -> T:
+        return self.call(build(*args, **kwargs))
+
+    method.__name__, method.__doc__ = build.__name__, build.__doc__
+    return method
+
+
+def _async(
+    build: Callable[P, ops.Op[T]],
+) -> Callable[Concatenate[AsyncWinnowClient, P], Awaitable[T]]:
+    async def method(self: AsyncWinnowClient, /, *args: P.args, **kwargs: P.kwargs) -> T:
+        return await self.call(build(*args, **kwargs))
+
+    method.__name__, method.__doc__ = build.__name__, build.__doc__
+    return method
+
+
+def _headers(api_key: str) -> dict[str, str]:
+    return {"Authorization": f"Bearer {api_key}", "User-Agent": USER_AGENT}
 
 
 class WinnowClient:
-    def __init__(self, base_url: str, api_key: str, *, timeout: float = 60.0) -> None:
+    def __init__(
+        self,
+        base_url: str,
+        api_key: str,
+        *,
+        timeout: float = 60.0,
+        retry: ops.Retry | None = None,
+        transport: httpx.BaseTransport | None = None,
+    ) -> None:
+        self.retry = retry or ops.Retry()
         self._http = httpx.Client(
-            base_url=base_url,
-            headers={"Authorization": f"Bearer {api_key}"},
-            timeout=timeout,
+            base_url=base_url, headers=_headers(api_key), timeout=timeout, transport=transport
         )
 
     def __enter__(self) -> WinnowClient:
@@ -46,70 +71,160 @@ class WinnowClient:
     def close(self) -> None:
         self._http.close()
 
-    def _check(self, r: httpx.Response) -> httpx.Response:
-        if r.is_success:
-            return r
-        try:
-            err = r.json()["error"]
-            raise WinnowAPIError(r.status_code, err["code"], err["message"], err.get("detail"))
-        except (ValueError, KeyError, TypeError):
-            raise WinnowAPIError(r.status_code, "http_error", r.text[:500]) from None
+    @property
+    def http(self) -> httpx.Client:
+        """The underlying httpx client (for the resumable-upload protocol)."""
+        return self._http
 
-    def upload(self, source: Path | bytes, **metadata: str | bool | None) -> dict[str, Any]:
-        """Upload one MCAP episode; safe to retry (the sha256 is the idempotency key)."""
-        if isinstance(source, bytes):
-            sha, body, size = hashlib.sha256(source).hexdigest(), source, len(source)
-            content: Any = body
-        else:
-            sha, size = sha256_file(source), source.stat().st_size
-            content = _pieces(source)
-        params = {
-            k: (str(v).lower() if isinstance(v, bool) else v)
-            for k, v in metadata.items()
-            if v is not None
-        }
-        r = self._http.post(
-            "/episodes",
-            params=params,
-            content=content,
-            headers={
-                "Content-Type": "application/octet-stream",
-                "Content-Length": str(size),
-                "X-Content-SHA256": sha,
-                "Idempotency-Key": sha,
-            },
-        )
-        result: dict[str, Any] = self._check(r).json()
-        return result
-
-    def episode(self, episode_id: str) -> dict[str, Any]:
-        result: dict[str, Any] = self._check(self._http.get(f"/episodes/{episode_id}")).json()
-        return result
-
-    def episodes(self, **filters: str | int | None) -> Iterator[dict[str, Any]]:
-        params = {k: v for k, v in filters.items() if v is not None}
+    def call(self, op: ops.Op[T]) -> T:
+        attempt = 0
         while True:
-            page = self._check(self._http.get("/episodes", params=params)).json()
+            try:
+                r = self._http.request(
+                    op.method,
+                    op.path,
+                    params=op.params,
+                    json=op.json,
+                    headers=op.headers,
+                    content=op.body() if op.body is not None else None,
+                )
+            except httpx.TransportError as exc:
+                if not self.retry.should_retry(op, attempt, error=exc):
+                    raise
+                time.sleep(self.retry.delay(attempt, None))
+            else:
+                if not self.retry.should_retry(op, attempt, response=r):
+                    return op.parse(r)
+                time.sleep(self.retry.delay(attempt, r))
+            attempt += 1
+
+    upload = _sync(ops.upload)
+    episode = _sync(ops.episode)
+    episodes_page = _sync(ops.episodes_page)
+    series = _sync(ops.series)
+    review = _sync(ops.review)
+    reviews = _sync(ops.reviews)
+    datasets = _sync(ops.datasets)
+    report = _sync(ops.report)
+    report_text = _sync(ops.report_text)
+    normalization = _sync(ops.normalization)
+    flags_summary = _sync(ops.flags_summary)
+    flag_reasons = _sync(ops.flag_reasons)
+    worst = _sync(ops.worst)
+    spot_check = _sync(ops.spot_check)
+    spot_check_status = _sync(ops.spot_check_status)
+    mix = _sync(ops.mix)
+    mix_weights = _sync(ops.mix_weights)
+    store_mix = _sync(ops.store_mix)
+    stored_mix = _sync(ops.stored_mix)
+    whoami = _sync(ops.whoami)
+    health = _sync(ops.health)
+    create_key = _sync(ops.create_key)
+    revoke_key = _sync(ops.revoke_key)
+    download_bytes = _sync(ops.download)
+
+    def episodes(self, **filters: Any) -> Iterator[Episode]:
+        """Every episode matching `filters`, across pages."""
+        op: ops.Op[Any] | None = ops.episodes_page(**filters)
+        while op is not None:
+            page = self.call(op)
             yield from page["items"]
-            if not page["next_cursor"]:
-                return
-            params["cursor"] = page["next_cursor"]
+            op = ops.next_page(op, page)
 
-    def download(self, episode_id: str, dest: Path) -> Path:
-        with self._http.stream("GET", f"/episodes/{episode_id}/mcap") as r:
-            if not r.is_success:
-                r.read()
-                self._check(r)
-            with open(dest, "wb") as f:
-                for piece in r.iter_bytes():
-                    f.write(piece)
-        return dest
-
-    def wait_until_scored(self, episode_id: str, timeout_s: float = 60.0) -> dict[str, Any]:
+    def wait_until_scored(self, episode_id: str, timeout_s: float = 60.0) -> Episode:
         """Poll until the episode is scored or failed, or the deadline passes."""
         deadline = time.monotonic() + timeout_s
         while True:
-            episode = self.episode(episode_id)
-            if episode["status"] in ("scored", "failed") or time.monotonic() > deadline:
-                return episode
+            ep = self.episode(episode_id)
+            if ep["status"] in ("scored", "failed") or time.monotonic() > deadline:
+                return ep
             time.sleep(0.25)
+
+
+class AsyncWinnowClient:
+    def __init__(
+        self,
+        base_url: str,
+        api_key: str,
+        *,
+        timeout: float = 60.0,
+        retry: ops.Retry | None = None,
+        transport: httpx.AsyncBaseTransport | None = None,
+    ) -> None:
+        self.retry = retry or ops.Retry()
+        self._http = httpx.AsyncClient(
+            base_url=base_url, headers=_headers(api_key), timeout=timeout, transport=transport
+        )
+
+    async def __aenter__(self) -> AsyncWinnowClient:
+        return self
+
+    async def __aexit__(self, *_: object) -> None:
+        await self.aclose()
+
+    async def aclose(self) -> None:
+        await self._http.aclose()
+
+    async def call(self, op: ops.Op[T]) -> T:
+        attempt = 0
+        while True:
+            content: Any = None
+            if op.body is not None:
+                body = op.body()
+                content = body if isinstance(body, bytes) else _aiter(body)
+            try:
+                r = await self._http.request(
+                    op.method,
+                    op.path,
+                    params=op.params,
+                    json=op.json,
+                    headers=op.headers,
+                    content=content,
+                )
+            except httpx.TransportError as exc:
+                if not self.retry.should_retry(op, attempt, error=exc):
+                    raise
+                await asyncio.sleep(self.retry.delay(attempt, None))
+            else:
+                if not self.retry.should_retry(op, attempt, response=r):
+                    return op.parse(r)
+                await asyncio.sleep(self.retry.delay(attempt, r))
+            attempt += 1
+
+    upload = _async(ops.upload)
+    episode = _async(ops.episode)
+    episodes_page = _async(ops.episodes_page)
+    series = _async(ops.series)
+    review = _async(ops.review)
+    reviews = _async(ops.reviews)
+    datasets = _async(ops.datasets)
+    report = _async(ops.report)
+    report_text = _async(ops.report_text)
+    normalization = _async(ops.normalization)
+    flags_summary = _async(ops.flags_summary)
+    flag_reasons = _async(ops.flag_reasons)
+    worst = _async(ops.worst)
+    spot_check = _async(ops.spot_check)
+    spot_check_status = _async(ops.spot_check_status)
+    mix = _async(ops.mix)
+    mix_weights = _async(ops.mix_weights)
+    store_mix = _async(ops.store_mix)
+    stored_mix = _async(ops.stored_mix)
+    whoami = _async(ops.whoami)
+    health = _async(ops.health)
+    create_key = _async(ops.create_key)
+    revoke_key = _async(ops.revoke_key)
+    download_bytes = _async(ops.download)
+
+    async def episodes(self, **filters: Any) -> AsyncIterator[Episode]:
+        op: ops.Op[Any] | None = ops.episodes_page(**filters)
+        while op is not None:
+            page = await self.call(op)
+            for item in page["items"]:
+                yield item
+            op = ops.next_page(op, page)
+
+
+async def _aiter(pieces: Iterator[bytes]) -> AsyncIterator[bytes]:
+    for piece in pieces:
+        yield piece

@@ -184,6 +184,7 @@ class EpisodeFilter:
     flags: ColumnElement[bool] | None = None  # from datasets.statistics.flag_condition
     flagged: bool = True
     reviewed: bool | None = None  # True: has a curator's verdict; False: has none
+    sha256: Sequence[str] = ()
 
 
 SORTABLE_METRICS = ("quality", "jerk", "length")
@@ -234,6 +235,8 @@ def list_page(
         q = q.where(Episode.created_at < f.created_before)
     if f.flags is not None:
         q = q.where(f.flags if f.flagged else ~f.flags)
+    if f.sha256:
+        q = q.where(Episode.sha256.in_(f.sha256))
     if f.reviewed is not None:
         has_review = select(Review.id).where(Review.episode_id == Episode.id).exists()
         q = q.where(has_review if f.reviewed else ~has_review)

@@ -138,6 +138,9 @@ def list_episodes(
     reviewed: Annotated[
         bool | None, Query(description="true: only with a curator's verdict; false: only without")
     ] = None,
+    sha256: Annotated[
+        str | None, Query(description="comma-separated file hashes: which are already stored")
+    ] = None,
     cursor: str | None = None,
     limit: Annotated[int, Query(ge=1, le=1000)] = 100,
 ) -> EpisodePage:
@@ -152,6 +155,7 @@ def list_episodes(
         created_after=_aware(created_after),
         created_before=_aware(created_before),
         reviewed=reviewed,
+        sha256=[h.lower() for h in _csv(sha256)],
     )
     reasons = _csv(reason)
     with reading(rt.factory) as s:

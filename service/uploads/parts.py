@@ -70,13 +70,20 @@ def remove(root: Path, upload_id: str) -> None:
     path_for(root, upload_id).unlink(missing_ok=True)
 
 
-def sweep(root: Path, keep: set[str]) -> int:
-    """Remove part files whose upload row is gone; returns how many."""
+def sweep(root: Path, keep: set[str], older_than_s: float = 600.0) -> int:
+    """Remove part files whose upload row is gone and that are older than `older_than_s`
+    (younger ones may belong to an upload being created right now). Returns how many."""
+    import time
+
     removed = 0
     if not root.is_dir():
         return 0
+    cutoff = time.time() - older_than_s
     for p in root.glob("*.part"):
-        if p.stem not in keep:
-            p.unlink(missing_ok=True)
-            removed += 1
+        try:
+            if p.stem not in keep and p.stat().st_mtime < cutoff:
+                p.unlink(missing_ok=True)
+                removed += 1
+        except FileNotFoundError:
+            pass
     return removed

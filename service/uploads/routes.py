@@ -154,11 +154,7 @@ def create(
     upload_id = secrets.token_hex(16)
     now = utcnow()
     expires = now + dt.timedelta(seconds=rt.settings.upload_expire_seconds)
-    try:
-        with storage_errors("creating the upload"):
-            parts.create(_root(rt), upload_id)
-    except WinnowError as exc:
-        raise _err(exc) from None
+    # The row first: a sweep never takes a part file whose row exists.
     with transaction(rt.factory) as s:
         s.add(
             ResumableUpload(
@@ -171,6 +167,13 @@ def create(
                 expires_at=expires,
             )
         )
+    try:
+        with storage_errors("creating the upload"):
+            parts.create(_root(rt), upload_id)
+    except WinnowError as exc:
+        with transaction(rt.factory) as s:
+            s.execute(delete(ResumableUpload).where(ResumableUpload.id == upload_id))
+        raise _err(exc) from None
     _sweep_expired(rt)
     return Response(
         status_code=201,
@@ -404,10 +407,17 @@ def _forget(rt: Runtime, row: ResumableUpload, episode_id: str | None, error: st
 def _sweep_expired(rt: Runtime) -> int:
     """Delete expired uploads and their bytes, and bytes no row claims (crash leftovers)."""
     now = utcnow()
+    root = _root(rt)
     with transaction(rt.factory) as s:
-        s.execute(delete(ResumableUpload).where(ResumableUpload.expires_at < now))
+        expired = list(
+            s.scalars(select(ResumableUpload.id).where(ResumableUpload.expires_at < now))
+        )
+        if expired:
+            s.execute(delete(ResumableUpload).where(ResumableUpload.id.in_(expired)))
         keep = set(s.scalars(select(ResumableUpload.id)))
-    return parts.sweep(_root(rt), keep)
+    for upload_id in expired:
+        parts.remove(root, upload_id)
+    return len(expired) + parts.sweep(root, keep)
 
 
 def sweep(rt: Runtime) -> int:

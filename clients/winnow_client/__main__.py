@@ -1,0 +1,3 @@
+from winnow_client.cli import main
+
+raise SystemExit(main())

@@ -1,0 +1,273 @@
+"""`winnow-client`: upload robot logs, fetch mixes, list flagged episodes, print reports, review.
+
+The server and key come from --url/--key or WINNOW_URL/WINNOW_API_KEY. Errors print the
+server's message and exit 1; usage errors exit 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import threading
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+from winnow_client.client import WinnowClient
+from winnow_client.errors import WinnowAPIError
+from winnow_client.uploader import Record, Uploader, as_json, describe, find_files, watch
+
+
+class Progress:
+    """Bytes and files, with tqdm when it is installed, else one line every few percent."""
+
+    def __init__(self, total_bytes: int, files: int, enabled: bool) -> None:
+        self.total, self.files, self.done_files, self.sent = total_bytes, files, 0, 0
+        self._lock = threading.Lock()
+        self._bar: Any = None
+        self._last = -1
+        self.enabled = enabled
+        if enabled:
+            try:
+                from tqdm import tqdm
+
+                self._bar = tqdm(
+                    total=total_bytes, unit="B", unit_scale=True, unit_divisor=1024, file=sys.stderr
+                )
+            except ImportError:
+                self._bar = None
+
+    def add_bytes(self, n: int) -> None:
+        with self._lock:
+            self.sent += n
+            if self._bar is not None:
+                self._bar.update(n)
+            elif self.enabled and self.total:
+                pct = int(100 * self.sent / self.total)
+                if pct // 5 != self._last // 5:
+                    self._last = pct
+                    print(f"  {pct:3d}%  {self.sent / 2**20:.1f} MiB", file=sys.stderr)
+
+    def file_done(self) -> None:
+        with self._lock:
+            self.done_files += 1
+            if self._bar is not None:
+                self._bar.set_postfix_str(f"{self.done_files}/{self.files} files")
+
+    def close(self) -> None:
+        if self._bar is not None:
+            self._bar.close()
+
+
+def _client(args: argparse.Namespace) -> WinnowClient:
+    url = args.url or os.environ.get("WINNOW_URL") or "http://127.0.0.1:8000"
+    key = args.key or os.environ.get("WINNOW_API_KEY")
+    if not key:
+        raise SystemExit("error: give --key or set WINNOW_API_KEY")
+    return WinnowClient(url, key)
+
+
+def _write(data: Any, out: str | None, fmt: str) -> None:
+    if fmt == "ndjson":
+        lines: Iterator[str] = (json.dumps(x) for x in data)
+        text = "\n".join(lines) + "\n"
+    else:
+        text = json.dumps(data, indent=2) + "\n"
+    if out:
+        Path(out).write_text(text)
+    else:
+        sys.stdout.write(text)
+
+
+def cmd_upload(args: argparse.Namespace) -> int:
+    paths = [Path(p) for p in args.paths]
+    missing = [p for p in paths if not p.exists()]
+    if missing:
+        raise SystemExit(f"error: no such file or folder: {', '.join(map(str, missing))}")
+    record_path = Path(args.record) if args.record else _default_record(paths)
+    meta = {
+        k: getattr(args, k)
+        for k in ("dataset", "task", "embodiment", "success", "robot_id", "operator")
+    }
+    with _client(args) as c:
+        if args.watch:
+            if len(paths) != 1 or not paths[0].is_dir():
+                raise SystemExit("error: --watch takes one folder")
+            up = Uploader(c, Record(record_path), metadata=meta, chunk_size=args.chunk_mib << 20)
+            print(f"watching {paths[0]} (record: {record_path}); Ctrl-C stops", file=sys.stderr)
+            try:
+                summary = watch(
+                    paths[0],
+                    up,
+                    settle_s=args.settle,
+                    max_uploads=args.max_uploads,
+                    stop_after_s=args.stop_after,
+                    report=lambda o: print(describe(o), flush=True),
+                )
+            except KeyboardInterrupt:
+                return 0
+        else:
+            files = find_files(paths)
+            progress = Progress(sum(f.stat().st_size for f in files), len(files), args.progress)
+            up = Uploader(
+                c,
+                Record(record_path),
+                metadata=meta,
+                chunk_size=args.chunk_mib << 20,
+                on_bytes=progress.add_bytes,
+            )
+            try:
+                summary = up.run(files, concurrency=args.concurrency)
+            finally:
+                progress.close()
+            for o in summary.outcomes:
+                print(describe(o))
+    if args.json:
+        _write(as_json(summary), args.json, "json")
+    for line in summary.lines():
+        print(line)
+    return 1 if summary.count("failed") else 0
+
+
+def _default_record(paths: list[Path]) -> Path:
+    base = paths[0] if paths[0].is_dir() else paths[0].parent
+    return base / ".winnow-uploads.json"
+
+
+def cmd_mix(args: argparse.Namespace) -> int:
+    params = {
+        "strategy": args.strategy,
+        "T": args.T,
+        "n": args.n,
+        "seed": args.seed,
+        "datasets": args.datasets,
+        "max_epochs": args.max_epochs,
+    }
+    with _client(args) as c:
+        m = c.mix(**params)
+    if args.out or args.format == "ndjson":
+        head = {k: v for k, v in m.items() if k != "entries"}
+        _write([head, *m["entries"]] if args.format == "ndjson" else m, args.out, args.format)
+    if not args.out:
+        print(f"{'dataset':24} {'weight':>8} {'entries':>8} {'eligible':>9} {'repeats':>8}")
+        for name, d in m["datasets"].items():
+            print(
+                f"{name:24} {d['weight']:8.3f} {d['count']:8d} {d['eligible']:9d} {d['repeats']:8d}"
+            )
+        for w in m["warnings"]:
+            print(f"warning: {w}")
+        print(f"manifest {m['id']}: {m['n']} entries")
+    return 0
+
+
+def cmd_flagged(args: argparse.Namespace) -> int:
+    with _client(args) as c:
+        items = list(
+            c.episodes(
+                flagged=True, dataset=args.dataset, reason=args.reason, sort="quality", limit=500
+            )
+        )
+    if args.out or args.format == "ndjson":
+        _write(items, args.out, args.format)
+        if args.out:
+            print(f"{len(items)} flagged episodes written to {args.out}")
+        return 0
+    print(f"{'episode':34} {'dataset':18} {'quality':>8}  reasons")
+    for e in items:
+        metric = e["metrics"].get("quality")
+        q = metric["value"] if metric is not None else None
+        reasons = ",".join(f["reason"] for f in e["flags"])
+        print(
+            f"{e['id']:34} {e['dataset']:18} {q if q is not None else float('nan'):8.3f}  {reasons}"
+        )
+    print(f"{len(items)} flagged")
+    return 0
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    with _client(args) as c:
+        if args.format == "json":
+            _write(c.report(args.dataset), args.out, "json")
+        else:
+            text = c.report_text(args.dataset)
+            if args.out:
+                Path(args.out).write_text(text)
+            else:
+                sys.stdout.write(text)
+    return 0
+
+
+def cmd_review(args: argparse.Namespace) -> int:
+    with _client(args) as c:
+        r = c.review(args.episode_id, args.verdict, args.note)
+    print(f"{r['episode_id']}: {r['verdict']} (was {r['previous'] or 'unreviewed'})")
+    return 0
+
+
+def parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="winnow-client", description=__doc__)
+    ap.add_argument("--url", help="server (default WINNOW_URL or http://127.0.0.1:8000)")
+    ap.add_argument("--key", help="API key (default WINNOW_API_KEY)")
+    sub = ap.add_subparsers(dest="command", required=True)
+
+    u = sub.add_parser("upload", help="upload MCAP files or whole folders, resumably")
+    u.add_argument("paths", nargs="+")
+    for name in ("dataset", "task", "embodiment", "success", "robot_id", "operator"):
+        u.add_argument(f"--{name.replace('_', '-')}", dest=name, help=f"episode {name}")
+    u.add_argument("--concurrency", type=int, default=4)
+    u.add_argument("--chunk-mib", type=int, default=8, help="resumable upload chunk size")
+    u.add_argument("--record", help="resume record (default <folder>/.winnow-uploads.json)")
+    u.add_argument("--no-progress", dest="progress", action="store_false")
+    u.add_argument("--json", metavar="FILE", help="also write the summary as JSON")
+    u.add_argument("--watch", action="store_true", help="keep uploading new files in a folder")
+    u.add_argument("--settle", type=float, default=2.0, help="--watch: seconds a file must rest")
+    u.add_argument("--max-uploads", type=int, help="--watch: stop after this many files")
+    u.add_argument("--stop-after", type=float, help="--watch: stop after this many seconds")
+    u.set_defaults(fn=cmd_upload)
+
+    m = sub.add_parser("mix", help="fetch a sample manifest")
+    m.add_argument("--strategy", default="temperature")
+    m.add_argument("-T", "--T", dest="T", default="0.5")
+    m.add_argument("-n", "--n", dest="n", type=int, default=1000)
+    m.add_argument("--seed", type=int, default=0)
+    m.add_argument("--datasets")
+    m.add_argument("--max-epochs", type=float)
+    m.add_argument("-o", "--out")
+    m.add_argument("--format", choices=["json", "ndjson"], default="json")
+    m.set_defaults(fn=cmd_mix)
+
+    f = sub.add_parser("flagged", help="list flagged episodes, worst quality first")
+    f.add_argument("--dataset")
+    f.add_argument("--reason")
+    f.add_argument("-o", "--out")
+    f.add_argument("--format", choices=["json", "ndjson"], default="json")
+    f.set_defaults(fn=cmd_flagged)
+
+    r = sub.add_parser("report", help="a dataset's quality report")
+    r.add_argument("dataset")
+    r.add_argument("--format", choices=["text", "json"], default="text")
+    r.add_argument("-o", "--out")
+    r.set_defaults(fn=cmd_report)
+
+    v = sub.add_parser("review", help="keep or drop an episode")
+    v.add_argument("episode_id")
+    v.add_argument("verdict", choices=["keep", "drop"])
+    v.add_argument("--note", default="")
+    v.set_defaults(fn=cmd_review)
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parser().parse_args(argv)
+    fn: Callable[[argparse.Namespace], int] = args.fn
+    try:
+        return fn(args)
+    except WinnowAPIError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,101 @@
+"""Typed shapes of the server's answers. `tests/test_client_contract.py` checks each against the
+server's OpenAPI schema, so a change on either side fails until the other follows."""
+
+from __future__ import annotations
+
+from typing import Any, TypedDict
+
+
+class Metric(TypedDict):
+    value: float | None
+    scorer: str
+    scorer_version: str
+
+
+class Flag(TypedDict):
+    reason: str
+    value: float | None
+    threshold: float | None
+    detail: str
+    scorer_version: str
+    relative: bool
+
+
+class ActionDim(TypedDict):
+    dim: int
+    min: float | None
+    max: float | None
+    mean: float | None
+    std: float | None
+    utilisation: float | None
+
+
+class Episode(TypedDict):
+    id: str
+    status: str
+    sha256: str
+    size_bytes: int
+    dataset: str
+    task: str
+    embodiment: str
+    success: bool | None
+    robot_id: str
+    operator: str | None
+    extra: dict[str, Any]
+    error: str | None
+    created_at: str
+    scored_at: str | None
+    metrics: dict[str, Metric]
+    flags: list[Flag]
+    verdict: str | None
+    links: dict[str, str]
+    actions: list[ActionDim] | None
+    nonfinite_steps: dict[str, list[int]] | None
+    keep_range: list[float] | None
+
+
+class Upload(Episode):
+    duplicate: bool
+
+
+class EpisodePage(TypedDict):
+    items: list[Episode]
+    next_cursor: str | None
+
+
+class Review(TypedDict):
+    id: int
+    episode_id: str
+    verdict: str
+    previous: str | None
+    note: str
+    reviewer: str
+    created_at: str
+
+
+class WhoAmI(TypedDict):
+    id: str
+    name: str
+    role: str
+    permissions: list[str]
+
+
+class DatasetSummary(TypedDict):
+    name: str
+    episodes: int
+    by_status: dict[str, int]
+    policy_version: int
+
+
+# The server schema each model mirrors (for the contract test).
+SCHEMAS: dict[str, type] = {
+    "MetricOut": Metric,
+    "FlagOut": Flag,
+    "ActionDimOut": ActionDim,
+    "EpisodeOut": Episode,
+    "UploadOut": Upload,
+    "EpisodePage": EpisodePage,
+    "ReviewOut": Review,
+    "WhoAmIOut": WhoAmI,
+    "DatasetSummary": DatasetSummary,
+}

@@ -1,0 +1,288 @@
+"""Every endpoint as data: what to send and how to read the answer. No I/O here, so the sync
+and the async client share one implementation of the request logic (building, retries,
+error mapping, parsing) and differ only in how they wait and send."""
+
+from __future__ import annotations
+
+import hashlib
+import random
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Generic, TypeVar
+
+import httpx
+
+from winnow_client.errors import error_for
+from winnow_client.models import DatasetSummary, Episode, EpisodePage, Review, Upload, WhoAmI
+
+T = TypeVar("T")
+PIECE = 1 << 20
+RETRY_STATUSES = frozenset({429, 500, 502, 503, 504})
+
+
+@dataclass
+class Op(Generic[T]):
+    method: str
+    path: str
+    parse: Callable[[httpx.Response], T]
+    params: dict[str, Any] = field(default_factory=dict)
+    json: Any = None
+    headers: dict[str, str] = field(default_factory=dict)
+    body: Callable[[], bytes | Iterator[bytes]] | None = None  # called afresh on each try
+    # Safe to send twice: GETs, and uploads (their Idempotency-Key makes a retry a no-op).
+    idempotent: bool = True
+
+
+@dataclass(frozen=True)
+class Retry:
+    """Exponential backoff with jitter, honouring Retry-After."""
+
+    attempts: int = 5
+    base_s: float = 0.25
+    cap_s: float = 8.0
+
+    def delay(self, attempt: int, response: httpx.Response | None) -> float:
+        if response is not None and (after := response.headers.get("Retry-After")):
+            try:
+                return min(self.cap_s * 4, float(after))
+            except ValueError:
+                pass
+        backoff: float = min(self.cap_s, self.base_s * 2.0**attempt)
+        return backoff * random.uniform(0.5, 1.0)
+
+    def should_retry(
+        self,
+        op: Op[Any],
+        attempt: int,
+        response: httpx.Response | None = None,
+        error: Exception | None = None,
+    ) -> bool:
+        if attempt + 1 >= self.attempts:
+            return False
+        if error is not None:
+            # Not connected: the request never left, so even a review may be sent again.
+            unsent = isinstance(error, httpx.ConnectError | httpx.ConnectTimeout)
+            return isinstance(error, httpx.TransportError) and (op.idempotent or unsent)
+        assert response is not None
+        return response.status_code in RETRY_STATUSES and (
+            op.idempotent or response.status_code == 429
+        )
+
+
+def raise_for(response: httpx.Response) -> None:
+    if response.is_success:
+        return
+    try:
+        err = response.json()["error"]
+        raise error_for(response.status_code, err["code"], err["message"], err.get("detail"))
+    except (ValueError, KeyError, TypeError):
+        raise error_for(response.status_code, "http_error", response.text[:500]) from None
+
+
+def _json(response: httpx.Response) -> Any:
+    raise_for(response)
+    return response.json()
+
+
+def _none(response: httpx.Response) -> None:
+    raise_for(response)
+
+
+def _params(values: dict[str, Any]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for k, v in values.items():
+        if v is None:
+            continue
+        if isinstance(v, bool):
+            out[k] = "true" if v else "false"
+        elif isinstance(v, list | tuple | set):
+            out[k] = ",".join(str(x) for x in v)
+        else:
+            out[k] = v
+    return out
+
+
+def sha256_file(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        while piece := f.read(PIECE):
+            h.update(piece)
+    return h.hexdigest()
+
+
+def _file_pieces(path: Path) -> Callable[[], Iterator[bytes]]:
+    def pieces() -> Iterator[bytes]:
+        with open(path, "rb") as f:
+            while piece := f.read(PIECE):
+                yield piece
+
+    return pieces
+
+
+def next_page(op: Op[EpisodePage], page: EpisodePage) -> Op[EpisodePage] | None:
+    """The request for the page after `page`, or None at the end."""
+    if not page["next_cursor"]:
+        return None
+    return Op(op.method, op.path, op.parse, params={**op.params, "cursor": page["next_cursor"]})
+
+
+# ---- episodes ----
+
+
+def upload(source: Path | bytes, **metadata: str | bool | None) -> Op[Upload]:
+    """One MCAP episode; the sha256 travels as checksum and as idempotency key."""
+    if isinstance(source, bytes):
+        data = source
+        sha, size = hashlib.sha256(data).hexdigest(), len(data)
+        body: Callable[[], bytes | Iterator[bytes]] = lambda: data  # noqa: E731
+    else:
+        sha, size = sha256_file(source), source.stat().st_size
+        body = _file_pieces(source)
+    return Op(
+        "POST",
+        "/episodes",
+        _json,
+        params=_params(metadata),
+        headers={
+            "Content-Type": "application/octet-stream",
+            "Content-Length": str(size),
+            "X-Content-SHA256": sha,
+            "Idempotency-Key": sha,
+        },
+        body=body,
+    )
+
+
+def episode(episode_id: str) -> Op[Episode]:
+    return Op("GET", f"/episodes/{episode_id}", _json)
+
+
+def episodes_page(cursor: str | None = None, **filters: Any) -> Op[EpisodePage]:
+    return Op("GET", "/episodes", _json, params=_params({**filters, "cursor": cursor}))
+
+
+def series(episode_id: str, points: int = 1000) -> Op[dict[str, Any]]:
+    return Op("GET", f"/episodes/{episode_id}/series", _json, params={"points": points})
+
+
+def review(episode_id: str, verdict: str, note: str = "") -> Op[Review]:
+    return Op(
+        "POST",
+        f"/episodes/{episode_id}/review",
+        _json,
+        json={"verdict": verdict, "note": note},
+        idempotent=False,
+    )
+
+
+def reviews(episode_id: str) -> Op[list[Review]]:
+    return Op("GET", f"/episodes/{episode_id}/reviews", _json)
+
+
+# ---- datasets, flags, curation ----
+
+
+def datasets() -> Op[list[DatasetSummary]]:
+    return Op("GET", "/datasets", _json)
+
+
+def report(name: str) -> Op[dict[str, Any]]:
+    return Op("GET", f"/datasets/{name}/report", _json)
+
+
+def report_text(name: str) -> Op[str]:
+    def text(r: httpx.Response) -> str:
+        raise_for(r)
+        return r.text
+
+    return Op("GET", f"/datasets/{name}/report", text, params={"format": "text"})
+
+
+def normalization(name: str) -> Op[dict[str, Any]]:
+    return Op("GET", f"/datasets/{name}/normalization", _json)
+
+
+def flags_summary() -> Op[dict[str, dict[str, int]]]:
+    return Op("GET", "/flags/summary", _json)
+
+
+def flag_reasons() -> Op[dict[str, str]]:
+    return Op("GET", "/flags/reasons", _json)
+
+
+def worst(name: str, fraction: float = 0.1, *, flag: bool = False) -> Op[dict[str, Any]]:
+    return Op(
+        "POST" if flag else "GET",
+        f"/datasets/{name}/worst",
+        _json,
+        params={"fraction": fraction},
+        idempotent=True,
+    )
+
+
+def spot_check(name: str, fraction: float = 0.05, seed: int = 0) -> Op[dict[str, Any]]:
+    return Op(
+        "POST",
+        f"/datasets/{name}/spot-checks",
+        _json,
+        json={"fraction": fraction, "seed": seed},
+        idempotent=False,
+    )
+
+
+def spot_check_status(check_id: int) -> Op[dict[str, Any]]:
+    return Op("GET", f"/spot-checks/{check_id}", _json)
+
+
+# ---- mixing ----
+
+
+def mix(**params: Any) -> Op[dict[str, Any]]:
+    return Op("GET", "/mix", _json, params=_params(params))
+
+
+def mix_weights(temperatures: list[float], **params: Any) -> Op[dict[str, Any]]:
+    return Op("GET", "/mix/weights", _json, params=_params({"T": temperatures, **params}))
+
+
+def store_mix(**params: Any) -> Op[dict[str, Any]]:
+    # The same parameters and eligible set give the same id: storing twice is harmless.
+    return Op("POST", "/mixes", _json, params=_params(params))
+
+
+def stored_mix(mix_id: str) -> Op[dict[str, Any]]:
+    return Op("GET", f"/mixes/{mix_id}", _json)
+
+
+# ---- system ----
+
+
+def whoami() -> Op[WhoAmI]:
+    return Op("GET", "/whoami", _json)
+
+
+def health() -> Op[dict[str, Any]]:
+    def parse(r: httpx.Response) -> dict[str, Any]:
+        if r.status_code not in (200, 503):
+            raise_for(r)
+        body: dict[str, Any] = r.json()
+        return body
+
+    return Op("GET", "/health", parse)
+
+
+def create_key(role: str, name: str = "") -> Op[dict[str, Any]]:
+    return Op("POST", "/keys", _json, json={"role": role, "name": name}, idempotent=False)
+
+
+def revoke_key(key_id: str) -> Op[dict[str, Any]]:
+    return Op("DELETE", f"/keys/{key_id}", _json)
+
+
+def download(episode_id: str) -> Op[bytes]:
+    def parse(r: httpx.Response) -> bytes:
+        raise_for(r)
+        return r.content
+
+    return Op("GET", f"/episodes/{episode_id}/mcap", parse)

@@ -1,0 +1,293 @@
+"""Resumable uploads of many files: tus against `/uploads`, a record on disk, skip by sha256.
+
+The record (JSON, written atomically after every step) maps each file's sha256 to where its
+upload stands: the tus URL while unfinished, the episode id once done. After a crash or a lost
+network the same command picks up there: finished files are skipped, unfinished ones resume
+from the offset the server reports (HEAD), and files the server already holds (by sha256,
+whoever uploaded them) are skipped without sending a byte.
+"""
+
+from __future__ import annotations
+
+import base64
+import hashlib
+import json
+import os
+import tempfile
+import threading
+import time
+from collections.abc import Callable, Iterable
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import httpx
+
+from winnow_client.client import WinnowClient
+from winnow_client.errors import WinnowAPIError
+from winnow_client.ops import raise_for, sha256_file
+
+TUS = {"Tus-Resumable": "1.0.0"}
+CHUNK = 8 << 20
+MAGIC = b"\x89MCAP0\r\n"
+
+
+class Record:
+    """sha256 → {"url": tus upload URL} or {"episode_id": ...}; thread-safe, saved atomically."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self._lock = threading.Lock()
+        self.entries: dict[str, dict[str, str]] = {}
+        if path.exists():
+            self.entries = json.loads(path.read_text() or "{}")
+
+    def get(self, sha: str) -> dict[str, str]:
+        with self._lock:
+            return dict(self.entries.get(sha, {}))
+
+    def set(self, sha: str, **values: str) -> None:
+        with self._lock:
+            self.entries[sha] = values
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            fd, tmp = tempfile.mkstemp(dir=self.path.parent, prefix=".winnow-record-")
+            with os.fdopen(fd, "w") as f:
+                json.dump(self.entries, f, indent=1, sort_keys=True)
+                f.flush()
+                os.fsync(f.fileno())
+            os.replace(tmp, self.path)
+
+
+@dataclass
+class Outcome:
+    path: Path
+    status: str  # uploaded | skipped | failed
+    episode_id: str | None = None
+    reason: str = ""
+
+
+@dataclass
+class Summary:
+    outcomes: list[Outcome] = field(default_factory=list)
+
+    def count(self, status: str) -> int:
+        return sum(1 for o in self.outcomes if o.status == status)
+
+    def lines(self) -> list[str]:
+        out = [
+            f"uploaded {self.count('uploaded')}, skipped {self.count('skipped')} "
+            f"(already on the server), failed {self.count('failed')}"
+        ]
+        out += [f"  failed: {o.path}: {o.reason}" for o in self.outcomes if o.status == "failed"]
+        return out
+
+
+def find_files(paths: Iterable[Path]) -> list[Path]:
+    """Files as given, and every *.mcap under the folders given, in a stable order."""
+    found: list[Path] = []
+    for p in paths:
+        if p.is_dir():
+            found += sorted(q for q in p.rglob("*.mcap") if q.is_file())
+        else:
+            found.append(p)
+    return found
+
+
+def looks_complete(path: Path) -> bool:
+    """An MCAP file being written does not end with the magic yet."""
+    try:
+        size = path.stat().st_size
+        if size < 2 * len(MAGIC):
+            return False
+        with open(path, "rb") as f:
+            f.seek(size - len(MAGIC))
+            return f.read() == MAGIC
+    except OSError:
+        return False
+
+
+def _metadata(values: dict[str, str]) -> str:
+    return ",".join(f"{k} {base64.b64encode(v.encode()).decode()}" for k, v in values.items() if v)
+
+
+class Uploader:
+    def __init__(
+        self,
+        client: WinnowClient,
+        record: Record,
+        *,
+        metadata: dict[str, str] | None = None,
+        chunk_size: int = CHUNK,
+        on_bytes: Callable[[int], None] = lambda n: None,
+    ) -> None:
+        self.client = client
+        self.record = record
+        self.metadata = {k: v for k, v in (metadata or {}).items() if v}
+        self.chunk_size = chunk_size
+        self.on_bytes = on_bytes
+
+    def already_stored(self, shas: list[str]) -> dict[str, str]:
+        """sha256 → episode id for the hashes the server already holds."""
+        found: dict[str, str] = {}
+        for i in range(0, len(shas), 50):
+            for ep in self.client.episodes(sha256=shas[i : i + 50], limit=1000):
+                found[ep["sha256"]] = ep["id"]
+        return found
+
+    def run(self, files: list[Path], concurrency: int = 4) -> Summary:
+        hashes = {p: sha256_file(p) for p in files}
+        todo = [h for h in hashes.values() if "episode_id" not in self.record.get(h)]
+        stored = self.already_stored(todo) if todo else {}
+        summary = Summary()
+
+        def one(path: Path) -> Outcome:
+            sha = hashes[path]
+            done = self.record.get(sha).get("episode_id") or stored.get(sha)
+            if done:
+                self.on_bytes(path.stat().st_size)
+                if "episode_id" not in self.record.get(sha):
+                    self.record.set(sha, episode_id=done)
+                return Outcome(path, "skipped", done)
+            try:
+                return Outcome(path, "uploaded", self.upload(path, sha))
+            except (WinnowAPIError, httpx.HTTPError, OSError) as exc:
+                return Outcome(path, "failed", reason=str(exc)[:300])
+
+        with ThreadPoolExecutor(max(1, concurrency)) as pool:
+            summary.outcomes = list(pool.map(one, files))
+        return summary
+
+    def upload(self, path: Path, sha: str) -> str:
+        """Send one file over tus, resuming a recorded upload; returns the episode id."""
+        size = path.stat().st_size
+        http = self.client.http
+        url = self.record.get(sha).get("url")
+        offset = 0
+        if url:
+            head = http.head(url, headers=TUS)
+            if head.status_code == 200:
+                offset = int(head.headers["Upload-Offset"])
+                if "Winnow-Episode-Id" in head.headers:
+                    eid = head.headers["Winnow-Episode-Id"]
+                    self.record.set(sha, episode_id=eid)
+                    return eid
+            else:
+                url = None  # expired or gone: start again
+        if not url:
+            r = http.post(
+                "/uploads",
+                headers={
+                    **TUS,
+                    "Upload-Length": str(size),
+                    "Upload-Metadata": _metadata({**self.metadata, "sha256": sha}),
+                },
+            )
+            raise_for(r)
+            url = r.headers["Location"]
+            self.record.set(sha, url=url)
+        self.on_bytes(offset)
+        with open(path, "rb") as f:
+            f.seek(offset)
+            while True:
+                piece = f.read(self.chunk_size) if offset < size else b""
+                digest = base64.b64encode(hashlib.sha256(piece).digest()).decode()
+                r = self._patch(url, offset, piece, digest)
+                if r.status_code == 409:  # the server has a different offset: ask and resume
+                    offset = int(http.head(url, headers=TUS).headers["Upload-Offset"])
+                    f.seek(offset)
+                    continue
+                raise_for(r)
+                offset = int(r.headers["Upload-Offset"])
+                self.on_bytes(len(piece))
+                if "Winnow-Episode-Id" in r.headers:
+                    eid = r.headers["Winnow-Episode-Id"]
+                    self.record.set(sha, episode_id=eid)
+                    return eid
+                if offset >= size:
+                    raise WinnowAPIError(500, "incomplete", "the server did not ingest the file")
+
+    def _patch(self, url: str, offset: int, piece: bytes, digest: str) -> httpx.Response:
+        """One chunk, retried with backoff on connection errors and 5xx/429."""
+        retry = self.client.retry
+        attempt = 0
+        while True:
+            try:
+                r = self.client.http.patch(
+                    url,
+                    content=piece,
+                    headers={
+                        **TUS,
+                        "Content-Type": "application/offset+octet-stream",
+                        "Upload-Offset": str(offset),
+                        "Upload-Checksum": f"sha256 {digest}",
+                    },
+                )
+            except httpx.TransportError:
+                if attempt + 1 >= retry.attempts:
+                    raise
+                time.sleep(retry.delay(attempt, None))
+            else:
+                if r.status_code not in (429, 500, 502, 503, 504) or attempt + 1 >= retry.attempts:
+                    return r
+                time.sleep(retry.delay(attempt, r))
+            attempt += 1
+
+
+def watch(
+    folder: Path,
+    uploader: Uploader,
+    *,
+    settle_s: float = 2.0,
+    poll_s: float = 1.0,
+    max_uploads: int | None = None,
+    stop_after_s: float | None = None,
+    report: Callable[[Outcome], None] = lambda o: None,
+) -> Summary:
+    """Upload each new *.mcap under `folder` once it is complete: ends with the MCAP magic and
+    has not changed for `settle_s`. Runs until stopped, `max_uploads` or `stop_after_s`."""
+    summary = Summary()
+    seen: dict[Path, tuple[int, float, float]] = {}  # size, mtime, since
+    handled: set[Path] = set()
+    deadline = None if stop_after_s is None else time.monotonic() + stop_after_s
+    while deadline is None or time.monotonic() < deadline:
+        now = time.monotonic()
+        for path in find_files([folder]):
+            if path in handled:
+                continue
+            try:
+                st = path.stat()
+            except OSError:
+                continue
+            sig = (st.st_size, st.st_mtime)
+            prev = seen.get(path)
+            if prev is None or prev[:2] != sig:
+                seen[path] = (*sig, now)
+                continue
+            if now - prev[2] < settle_s or not looks_complete(path):
+                continue
+            handled.add(path)
+            outcome = uploader.run([path], concurrency=1).outcomes[0]
+            summary.outcomes.append(outcome)
+            report(outcome)
+            if max_uploads is not None and len(summary.outcomes) >= max_uploads:
+                return summary
+        time.sleep(poll_s)
+    return summary
+
+
+def describe(o: Outcome) -> str:
+    tail = f" -> {o.episode_id}" if o.episode_id else f": {o.reason}"
+    return f"{o.status:8} {o.path}{tail}"
+
+
+def as_json(summary: Summary) -> dict[str, Any]:
+    return {
+        "uploaded": summary.count("uploaded"),
+        "skipped": summary.count("skipped"),
+        "failed": [
+            {"path": str(o.path), "reason": o.reason}
+            for o in summary.outcomes
+            if o.status == "failed"
+        ],
+    }

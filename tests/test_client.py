@@ -1,0 +1,229 @@
+"""The Python SDK and the `winnow-client` CLI against the real server on loopback."""
+
+from __future__ import annotations
+
+import asyncio
+import hashlib
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+import typing
+from pathlib import Path
+
+import httpx
+import pytest
+from winnow_client import AsyncWinnowClient, Forbidden, NotFound, Unprocessable, WinnowClient, ops
+from winnow_client.models import SCHEMAS
+
+from service.app import create_app
+from service.config import Settings
+from tests.conftest import ADMIN_KEY, DEADLINE_S, Live
+from tests.factory import episode_bytes
+
+ROOT = Path(__file__).resolve().parents[1]
+SQLITE = pytest.mark.parametrize("settings", ["sqlite"], indirect=True)
+
+
+def test_client_models_match_the_server_schema(tmp_path: Path) -> None:
+    schema = create_app(Settings(data_dir=tmp_path)).openapi()
+    components = schema["components"]["schemas"]
+    for name, model in SCHEMAS.items():
+        server = set(components[name]["properties"])
+        client = set(typing.get_type_hints(model))
+        assert client == server, f"{name}: client {client ^ server} differs"
+
+
+def test_every_client_operation_exists_on_the_server(tmp_path: Path) -> None:
+    paths = create_app(Settings(data_dir=tmp_path)).openapi()["paths"]
+    built = [
+        ops.upload(b"x"), ops.episode("e"), ops.episodes_page(), ops.series("e"),
+        ops.review("e", "keep"), ops.reviews("e"), ops.datasets(), ops.report("d"),
+        ops.report_text("d"), ops.normalization("d"), ops.flags_summary(), ops.flag_reasons(),
+        ops.worst("d"), ops.worst("d", flag=True), ops.spot_check("d"), ops.spot_check_status(1),
+        ops.mix(), ops.mix_weights([1.0]), ops.store_mix(), ops.stored_mix("m"), ops.whoami(),
+        ops.health(), ops.create_key("robot"), ops.revoke_key("k"), ops.download("e"),
+    ]  # fmt: skip
+    templates = {
+        "e": "{episode_id}", "d": "{name}", "1": "{check_id}", "m": "{mix_id}", "k": "{key_id}",
+    }  # fmt: skip
+    for op in built:
+        parts = [templates.get(p, p) for p in op.path.split("/")]
+        template = "/".join(parts)
+        assert template in paths and op.method.lower() in paths[template], (op.method, op.path)
+
+
+@SQLITE
+def test_sync_and_async_clients_share_endpoints_errors_and_results(live: Live) -> None:
+    data = episode_bytes(40)
+    with WinnowClient(live.url, ADMIN_KEY) as c:
+        up = c.upload(data, dataset="sdk", task="pick")
+        assert up["sha256"] == hashlib.sha256(data).hexdigest() and not up["duplicate"]
+        assert c.upload(data, dataset="sdk")["duplicate"]  # safe to retry
+        live.drain()
+        assert c.wait_until_scored(up["id"])["status"] == "scored"
+        assert [e["id"] for e in c.episodes(dataset="sdk", limit=1)] == [up["id"]]
+        with pytest.raises(NotFound, match="no episode"):
+            c.episode("nope")
+        with pytest.raises(Unprocessable):
+            c.upload(episode_bytes(10, metadata={"task": "no dataset"}))
+    with WinnowClient(live.url, live.key("trainer")) as trainer, pytest.raises(Forbidden) as exc:
+        trainer.review(up["id"], "keep")
+    assert exc.value.status == 403 and "trainer key cannot review" in exc.value.message
+
+    async def from_async() -> tuple[str, list[str]]:
+        async with AsyncWinnowClient(live.url, ADMIN_KEY) as a:
+            ep = await a.episode(up["id"])
+            ids = [e["id"] async for e in a.episodes(dataset="sdk")]
+            with pytest.raises(NotFound):
+                await a.episode("nope")
+            second = await a.upload(episode_bytes(41), dataset="sdk")
+            return ep["status"], [*ids, second["id"]]
+
+    status, ids = asyncio.run(from_async())
+    assert status == "scored" and ids[0] == up["id"] and len(ids) == 2
+
+
+@SQLITE
+def test_retries_back_off_on_connection_errors_and_429(live: Live) -> None:
+    attempts: list[str] = []
+    hooks = {"request": [lambda r: attempts.append(str(r.url))]}
+    dead = WinnowClient("http://127.0.0.1:9", ADMIN_KEY, retry=ops.Retry(attempts=3, base_s=0.01))
+    dead.http.event_hooks = hooks
+    with pytest.raises(httpx.ConnectError):
+        dead.whoami()
+    assert len(attempts) == 3
+    limiter = live.app.state.limiter
+    limiter.per_second, limiter.burst = 2.0, 1
+    try:
+        with WinnowClient(live.url, live.key("trainer"), retry=ops.Retry(attempts=6)) as c:
+            codes: list[int] = []
+            c.http.event_hooks = {"response": [lambda r: codes.append(r.status_code)]}
+            for _ in range(3):
+                c.datasets()
+        assert 429 in codes and codes[-1] == 200  # limited, waited Retry-After, went through
+    finally:
+        limiter.per_second, limiter.burst = live.settings.rate_limit_per_second, 200
+
+
+def _cli(live: Live, *args: str) -> subprocess.Popen[bytes]:
+    env = {**os.environ, "WINNOW_URL": live.url, "WINNOW_API_KEY": ADMIN_KEY}
+    return subprocess.Popen(
+        [sys.executable, "-m", "winnow_client", *args],
+        env=env,
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+    )
+
+
+def _run(live: Live, *args: str) -> str:
+    proc = _cli(live, *args)
+    out, _ = proc.communicate(timeout=120)
+    assert proc.returncode == 0, out.decode()
+    return out.decode()
+
+
+@SQLITE
+def test_cli_uploads_a_folder_skips_what_is_stored_and_reports(
+    live: Live, api: httpx.Client, tmp_path: Path
+) -> None:
+    logs = tmp_path / "robot_logs"
+    (logs / "day2").mkdir(parents=True)
+    for i in range(3):
+        (logs / f"ep{i}.mcap").write_bytes(episode_bytes(30 + i, seed=i))
+    (logs / "day2" / "copy.mcap").write_bytes((logs / "ep0.mcap").read_bytes())
+    (logs / "notes.txt").write_text("not an episode")
+    out = _run(live, "upload", str(logs), "--dataset", "fleet", "--no-progress", "--json",
+               str(tmp_path / "summary.json"))  # fmt: skip
+    assert "failed 0" in out
+    assert len(api.get("/episodes", params={"dataset": "fleet"}).json()["items"]) == 3
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["uploaded"] + summary["skipped"] == 4 and summary["failed"] == []
+    again = _run(live, "upload", str(logs), "--dataset", "fleet", "--no-progress")
+    assert "uploaded 0, skipped 4" in again
+    # Stored by someone else (no record here): still skipped by sha256.
+    fresh = _run(live, "upload", str(logs / "ep1.mcap"), "--dataset", "fleet", "--no-progress",
+                 "--record", str(tmp_path / "other.json"))  # fmt: skip
+    assert "uploaded 0, skipped 1" in fresh
+    live.drain()
+    flagged = _run(live, "flagged", "--dataset", "fleet")
+    assert "flagged" in flagged
+    report = _run(live, "report", "fleet")
+    assert "DATASET QUALITY REPORT: fleet" in report
+    mix = _run(live, "mix", "-T", "1", "-n", "9", "-o", str(tmp_path / "mix.ndjson"),
+               "--format", "ndjson")  # fmt: skip
+    lines = (tmp_path / "mix.ndjson").read_text().splitlines()
+    assert len(lines) == 10 and json.loads(lines[0])["n"] == 9 and mix == ""
+    eid = api.get("/episodes", params={"dataset": "fleet"}).json()["items"][0]["id"]
+    assert "drop" in _run(live, "review", eid, "drop", "--note", "blurry")
+    assert api.get(f"/episodes/{eid}").json()["verdict"] == "drop"
+
+
+def _wait(condition: typing.Callable[[], bool], what: str) -> None:
+    deadline = time.monotonic() + DEADLINE_S
+    while not condition():
+        assert time.monotonic() < deadline, f"timed out waiting for {what}"
+        time.sleep(0.05)
+
+
+@SQLITE
+def test_cli_killed_mid_upload_resumes_with_no_duplicate(
+    live: Live, api: httpx.Client, tmp_path: Path
+) -> None:
+    folder = tmp_path / "big"
+    folder.mkdir()
+    data = episode_bytes(60_000, compression="none")  # ~19 MB
+    (folder / "long.mcap").write_bytes(data)
+    record = folder / ".winnow-uploads.json"
+    proc = _cli(live, "upload", str(folder), "--dataset", "big", "--chunk-mib", "1",
+                "--no-progress")  # fmt: skip
+    state: dict[str, str] = {}
+
+    def partway() -> bool:
+        if not record.exists():
+            return False
+        entry = json.loads(record.read_text() or "{}").get(hashlib.sha256(data).hexdigest(), {})
+        if "url" not in entry:
+            return False
+        head = api.head(entry["url"], headers={"Tus-Resumable": "1.0.0"})
+        state.update(url=entry["url"], offset=head.headers.get("Upload-Offset", "0"))
+        return int(state["offset"]) >= 3 << 20
+
+    try:
+        _wait(partway, "the upload to be partway")
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(DEADLINE_S)
+    assert int(state["offset"]) < len(data)
+    out = _run(live, "upload", str(folder), "--dataset", "big", "--chunk-mib", "1",
+               "--no-progress")  # fmt: skip
+    assert "uploaded 1" in out
+    episodes = api.get("/episodes", params={"dataset": "big"}).json()["items"]
+    assert len(episodes) == 1 and episodes[0]["sha256"] == hashlib.sha256(data).hexdigest()
+    head = api.head(state["url"], headers={"Tus-Resumable": "1.0.0"})
+    assert head.headers["Winnow-Episode-Id"] == episodes[0]["id"]  # the same upload, resumed
+
+
+@SQLITE
+def test_cli_watch_uploads_a_new_file_once_it_is_complete(
+    live: Live, api: httpx.Client, tmp_path: Path
+) -> None:
+    folder = tmp_path / "incoming"
+    folder.mkdir()
+    proc = _cli(live, "upload", str(folder), "--watch", "--dataset", "watched", "--settle",
+                "0.3", "--max-uploads", "1", "--stop-after", "90")  # fmt: skip
+    data = episode_bytes(200)
+    target = folder / "new.mcap"
+    with open(target, "wb") as f:  # written in two steps, like a logger finishing a file
+        f.write(data[: len(data) // 2])
+        f.flush()
+        _wait(lambda: target.stat().st_size > 0, "the first half on disk")
+        f.write(data[len(data) // 2 :])
+    out, _ = proc.communicate(timeout=120)
+    assert proc.returncode == 0, out.decode()
+    assert "uploaded" in out.decode()
+    items = api.get("/episodes", params={"dataset": "watched"}).json()["items"]
+    assert len(items) == 1 and items[0]["sha256"] == hashlib.sha256(data).hexdigest()
