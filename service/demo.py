@@ -144,8 +144,8 @@ def run_demo(url: str, key: str, *, wait_s: float = 60.0) -> int:
         deadline = time.monotonic() + wait_s
         print("\nwaiting for the quality workers ...")
         for episode_id in accepted:
-            ep = client.wait_until_scored(episode_id, max(0.0, deadline - time.monotonic()))
-            print(f"  {episode_id}  {ep['status']:8} {_summary(ep)}")
+            done = client.wait_until_scored(episode_id, max(0.0, deadline - time.monotonic()))
+            print(f"  {episode_id}  {done['status']:8} {_summary(dict(done))}")
         for episode_id in scene:
             client.wait_until_scored(episode_id, max(0.0, deadline - time.monotonic()))
     print(

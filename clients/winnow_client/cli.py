@@ -206,6 +206,14 @@ def cmd_review(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_convert_lerobot(args: argparse.Namespace) -> int:
+    from winnow_client.lerobot import convert
+
+    files = convert(Path(args.root), Path(args.out), dataset=args.dataset)
+    print(f"wrote {len(files)} episodes to {args.out}; upload them with `winnow-client upload`")
+    return 0
+
+
 def parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="winnow-client", description=__doc__)
     ap.add_argument("--url", help="server (default WINNOW_URL or http://127.0.0.1:8000)")
@@ -256,6 +264,11 @@ def parser() -> argparse.ArgumentParser:
     v.add_argument("verdict", choices=["keep", "drop"])
     v.add_argument("--note", default="")
     v.set_defaults(fn=cmd_review)
+    c = sub.add_parser("convert-lerobot", help="LeRobot dataset on disk -> one MCAP per episode")
+    c.add_argument("root", help="the dataset folder (with meta/ and data/)")
+    c.add_argument("out", help="where to write the MCAP files")
+    c.add_argument("--dataset", help="Winnow dataset name (default: the folder's name)")
+    c.set_defaults(fn=cmd_convert_lerobot)
     return ap
 
 

@@ -36,6 +36,7 @@ class EpisodeRecorder:
         operator: str = "",
         success: bool | None = None,
         compression: str = "zstd",
+        extra: dict[str, str] | None = None,
     ) -> None:
         from mcap.writer import CompressionType, Writer
 
@@ -46,6 +47,7 @@ class EpisodeRecorder:
             "embodiment": embodiment,
             "robot_id": robot_id,
             "operator": operator,
+            **(extra or {}),
         }
         self.success = success
         self._tmp = self.path.with_name(self.path.name + ".part")
