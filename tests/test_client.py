@@ -36,7 +36,7 @@ def test_client_models_match_the_server_schema(tmp_path: Path) -> None:
         assert client == server, f"{name}: client {client ^ server} differs"
 
 
-def test_every_client_operation_exists_on_the_server(tmp_path: Path) -> None:
+def test_every_client_operation_exists_on_the_server_and_back(tmp_path: Path) -> None:
     paths = create_app(Settings(data_dir=tmp_path)).openapi()["paths"]
     built = [
         ops.upload(b"x"), ops.episode("e"), ops.episodes_page(), ops.series("e"),
@@ -45,14 +45,30 @@ def test_every_client_operation_exists_on_the_server(tmp_path: Path) -> None:
         ops.worst("d"), ops.worst("d", flag=True), ops.spot_check("d"), ops.spot_check_status(1),
         ops.mix(), ops.mix_weights([1.0]), ops.store_mix(), ops.stored_mix("m"), ops.whoami(),
         ops.health(), ops.create_key("robot"), ops.revoke_key("k"), ops.download("e"),
+        ops.dataset_config("d"), ops.set_dataset_config("d", {}), ops.policy("d"),
+        ops.set_policy("d", {}), ops.rescore("d"), ops.compare("a", "b"), ops.spot_checks("d"),
+        ops.keys(), ops.metrics(), ops.events(), ops.cancel_upload("u"),
     ]  # fmt: skip
     templates = {
         "e": "{episode_id}", "d": "{name}", "1": "{check_id}", "m": "{mix_id}", "k": "{key_id}",
+        "u": "{upload_id}",
     }  # fmt: skip
+    covered = set()
     for op in built:
-        parts = [templates.get(p, p) for p in op.path.split("/")]
-        template = "/".join(parts)
+        template = "/".join(templates.get(p, p) for p in op.path.split("/"))
         assert template in paths and op.method.lower() in paths[template], (op.method, op.path)
+        covered.add((op.method, template))
+    # The resumable-upload protocol is spoken by winnow_client.uploader.
+    covered |= {("POST", "/uploads"), ("HEAD", "/uploads/{upload_id}")}
+    covered |= {("PATCH", "/uploads/{upload_id}")}
+    server = {(m.upper(), p) for p, o in paths.items() for m in o}
+    assert server - covered == set(), "server operations the client does not cover"
+
+
+def test_server_sent_events_parse_as_the_server_writes_them() -> None:
+    stream = [": connected", "", "id: 7", "event: scored", 'data: {"episode_id": "e"}', "",
+              ": heartbeat", ""]  # fmt: skip
+    assert list(ops.parse_events(iter(stream))) == [{"id": 7, "kind": "scored", "episode_id": "e"}]
 
 
 @SQLITE
@@ -227,3 +243,19 @@ def test_cli_watch_uploads_a_new_file_once_it_is_complete(
     assert "uploaded" in out.decode()
     items = api.get("/episodes", params={"dataset": "watched"}).json()["items"]
     assert len(items) == 1 and items[0]["sha256"] == hashlib.sha256(data).hexdigest()
+
+
+@SQLITE
+def test_the_event_stream_through_the_client(live: Live) -> None:
+    with WinnowClient(live.url, ADMIN_KEY) as c:
+        up = c.upload(episode_bytes(30), dataset="ev")
+        first = next(iter(c.events(since=0)))
+    assert first["kind"] == "uploaded" and first["episode_id"] == up["id"]
+
+    async def one() -> dict[str, object]:
+        async with AsyncWinnowClient(live.url, ADMIN_KEY) as a:
+            async for event in a.events(since=0):
+                return event
+        raise AssertionError("no event")
+
+    assert asyncio.run(one())["episode_id"] == up["id"]

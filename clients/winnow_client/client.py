@@ -122,6 +122,16 @@ class WinnowClient:
     create_key = _sync(ops.create_key)
     revoke_key = _sync(ops.revoke_key)
     download_bytes = _sync(ops.download)
+    dataset_config = _sync(ops.dataset_config)
+    set_dataset_config = _sync(ops.set_dataset_config)
+    policy = _sync(ops.policy)
+    set_policy = _sync(ops.set_policy)
+    rescore = _sync(ops.rescore)
+    compare = _sync(ops.compare)
+    spot_checks = _sync(ops.spot_checks)
+    keys = _sync(ops.keys)
+    metrics = _sync(ops.metrics)
+    cancel_upload = _sync(ops.cancel_upload)
 
     def episodes(self, **filters: Any) -> Iterator[Episode]:
         """Every episode matching `filters`, across pages."""
@@ -130,6 +140,15 @@ class WinnowClient:
             page = self.call(op)
             yield from page["items"]
             op = ops.next_page(op, page)
+
+    def events(self, since: int | None = None) -> Iterator[dict[str, Any]]:
+        """Episode changes as they happen (uploaded, scored, flagged, failed, reviewed)."""
+        op = ops.events(since)
+        with self._http.stream("GET", op.path, params=op.params, timeout=None) as r:
+            if not r.is_success:
+                r.read()
+                ops.raise_for(r)
+            yield from ops.parse_events(r.iter_lines())
 
     def wait_until_scored(self, episode_id: str, timeout_s: float = 60.0) -> Episode:
         """Poll until the episode is scored or failed, or the deadline passes."""
@@ -215,6 +234,30 @@ class AsyncWinnowClient:
     create_key = _async(ops.create_key)
     revoke_key = _async(ops.revoke_key)
     download_bytes = _async(ops.download)
+    dataset_config = _async(ops.dataset_config)
+    set_dataset_config = _async(ops.set_dataset_config)
+    policy = _async(ops.policy)
+    set_policy = _async(ops.set_policy)
+    rescore = _async(ops.rescore)
+    compare = _async(ops.compare)
+    spot_checks = _async(ops.spot_checks)
+    keys = _async(ops.keys)
+    metrics = _async(ops.metrics)
+    cancel_upload = _async(ops.cancel_upload)
+
+    async def events(self, since: int | None = None) -> AsyncIterator[dict[str, Any]]:
+        op = ops.events(since)
+        async with self._http.stream("GET", op.path, params=op.params, timeout=None) as r:
+            if not r.is_success:
+                await r.aread()
+                ops.raise_for(r)
+            buffered: list[str] = []
+            async for line in r.aiter_lines():
+                buffered.append(line)
+                if line == "":
+                    for event in ops.parse_events(iter(buffered)):
+                        yield event
+                    buffered = []
 
     async def episodes(self, **filters: Any) -> AsyncIterator[Episode]:
         op: ops.Op[Any] | None = ops.episodes_page(**filters)

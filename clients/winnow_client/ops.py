@@ -286,3 +286,74 @@ def download(episode_id: str) -> Op[bytes]:
         return r.content
 
     return Op("GET", f"/episodes/{episode_id}/mcap", parse)
+
+
+# ---- dataset configuration and administration ----
+
+
+def dataset_config(name: str) -> Op[dict[str, Any]]:
+    return Op("GET", f"/datasets/{name}/config", _json)
+
+
+def set_dataset_config(name: str, config: dict[str, Any]) -> Op[dict[str, Any]]:
+    return Op("PUT", f"/datasets/{name}/config", _json, json=config)
+
+
+def policy(name: str) -> Op[dict[str, Any]]:
+    return Op("GET", f"/datasets/{name}/policy", _json)
+
+
+def set_policy(name: str, policy: dict[str, Any]) -> Op[dict[str, Any]]:
+    return Op("PUT", f"/datasets/{name}/policy", _json, json=policy)
+
+
+def rescore(name: str) -> Op[dict[str, Any]]:
+    return Op("POST", f"/datasets/{name}/rescore", _json)
+
+
+def compare(a: str, b: str, seed: int = 0) -> Op[dict[str, Any]]:
+    return Op("GET", "/datasets/compare", _json, params={"a": a, "b": b, "seed": seed})
+
+
+def spot_checks(name: str) -> Op[list[dict[str, Any]]]:
+    return Op("GET", f"/datasets/{name}/spot-checks", _json)
+
+
+def keys() -> Op[list[dict[str, Any]]]:
+    return Op("GET", "/keys", _json)
+
+
+def metrics() -> Op[str]:
+    def text(r: httpx.Response) -> str:
+        raise_for(r)
+        return r.text
+
+    return Op("GET", "/metrics", text)
+
+
+def events(since: int | None = None) -> Op[None]:
+    """The server-sent event stream; the clients read it with `events()` (a stream)."""
+    return Op("GET", "/events", _none, params=_params({"since": since}))
+
+
+def parse_events(lines: Iterator[str]) -> Iterator[dict[str, Any]]:
+    """Server-sent events → {"id", "kind", **data}; comments and heartbeats skipped."""
+    import json as _json_module
+
+    event: dict[str, Any] = {}
+    for line in lines:
+        if not line:
+            if "data" in event:
+                data = _json_module.loads(event.pop("data"))
+                yield {"id": int(event.get("id", 0)), "kind": event.get("event", "message"), **data}
+            event = {}
+        elif line.startswith(":"):
+            continue
+        else:
+            field, _, value = line.partition(":")
+            event[field] = value[1:] if value.startswith(" ") else value
+
+
+def cancel_upload(upload_id: str) -> Op[None]:
+    """Drop an unfinished resumable upload (tus termination); `uploader` does the rest."""
+    return Op("DELETE", f"/uploads/{upload_id}", _none, headers={"Tus-Resumable": "1.0.0"})
