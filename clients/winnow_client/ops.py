@@ -89,6 +89,11 @@ def _none(response: httpx.Response) -> None:
     raise_for(response)
 
 
+def _text(response: httpx.Response) -> str:
+    raise_for(response)
+    return response.text
+
+
 def _params(values: dict[str, Any]) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for k, v in values.items():
@@ -192,11 +197,7 @@ def report(name: str) -> Op[dict[str, Any]]:
 
 
 def report_text(name: str) -> Op[str]:
-    def text(r: httpx.Response) -> str:
-        raise_for(r)
-        return r.text
-
-    return Op("GET", f"/datasets/{name}/report", text, params={"format": "text"})
+    return Op("GET", f"/datasets/{name}/report", _text, params={"format": "text"})
 
 
 def normalization(name: str) -> Op[dict[str, Any]]:
@@ -324,11 +325,7 @@ def keys() -> Op[list[dict[str, Any]]]:
 
 
 def metrics() -> Op[str]:
-    def text(r: httpx.Response) -> str:
-        raise_for(r)
-        return r.text
-
-    return Op("GET", "/metrics", text)
+    return Op("GET", "/metrics", _text)
 
 
 def events(since: int | None = None) -> Op[None]:
