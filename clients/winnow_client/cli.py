@@ -50,11 +50,13 @@ class Progress:
                     self._last = pct
                     print(f"  {pct:3d}%  {self.sent / 2**20:.1f} MiB", file=sys.stderr)
 
-    def file_done(self) -> None:
+    def file_done(self, _outcome: object = None) -> None:
         with self._lock:
             self.done_files += 1
             if self._bar is not None:
                 self._bar.set_postfix_str(f"{self.done_files}/{self.files} files")
+            elif self.enabled:
+                print(f"  {self.done_files}/{self.files} files", file=sys.stderr)
 
     def close(self) -> None:
         if self._bar is not None:
@@ -117,6 +119,7 @@ def cmd_upload(args: argparse.Namespace) -> int:
                 metadata=meta,
                 chunk_size=args.chunk_mib << 20,
                 on_bytes=progress.add_bytes,
+                on_file=progress.file_done,
             )
             try:
                 summary = up.run(files, concurrency=args.concurrency)

@@ -120,12 +120,14 @@ class Uploader:
         metadata: dict[str, str] | None = None,
         chunk_size: int = CHUNK,
         on_bytes: Callable[[int], None] = lambda n: None,
+        on_file: Callable[[Outcome], None] = lambda o: None,
     ) -> None:
         self.client = client
         self.record = record
         self.metadata = {k: v for k, v in (metadata or {}).items() if v}
         self.chunk_size = chunk_size
         self.on_bytes = on_bytes
+        self.on_file = on_file
 
     def already_stored(self, shas: list[str]) -> dict[str, str]:
         """sha256 → episode id for the hashes the server already holds."""
@@ -142,6 +144,11 @@ class Uploader:
         summary = Summary()
 
         def one(path: Path) -> Outcome:
+            outcome = attempt(path)
+            self.on_file(outcome)
+            return outcome
+
+        def attempt(path: Path) -> Outcome:
             sha = hashes[path]
             done = self.record.get(sha).get("episode_id") or stored.get(sha)
             if done:
