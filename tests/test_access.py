@@ -27,6 +27,7 @@ NEEDS: dict[tuple[str, str], str] = {
     ("GET", "/health"): "public",
     ("GET", "/metrics"): "read",
     ("POST", "/episodes"): "upload",
+    ("POST", "/episodes/known"): "upload|read",
     ("GET", "/episodes"): "read",
     ("GET", "/episodes/{episode_id}"): "read",
     ("GET", "/episodes/{episode_id}/series"): "read",
@@ -109,7 +110,7 @@ def test_every_endpoint_by_every_role(live: Live) -> None:
                 assert status not in (401, 403), where
             elif role is None:
                 assert status == 401, where
-            elif need == "any" or need in GRANTS[role]:
+            elif need == "any" or set(need.split("|")) & GRANTS[role]:
                 assert status not in (401, 403), f"{where}: {status}"
             else:
                 assert status == 403, f"{where}: {status}"

@@ -47,7 +47,7 @@ def test_every_client_operation_exists_on_the_server_and_back(tmp_path: Path) ->
         ops.health(), ops.create_key("robot"), ops.revoke_key("k"), ops.download("e"),
         ops.dataset_config("d"), ops.set_dataset_config("d", {}), ops.policy("d"),
         ops.set_policy("d", {}), ops.rescore("d"), ops.compare("a", "b"), ops.spot_checks("d"),
-        ops.keys(), ops.metrics(), ops.events(), ops.cancel_upload("u"),
+        ops.keys(), ops.metrics(), ops.events(), ops.cancel_upload("u"), ops.known([]),
     ]  # fmt: skip
     templates = {
         "e": "{episode_id}", "d": "{name}", "1": "{check_id}", "m": "{mix_id}", "k": "{key_id}",
@@ -124,8 +124,8 @@ def test_retries_back_off_on_connection_errors_and_429(live: Live) -> None:
         limiter.per_second, limiter.burst = live.settings.rate_limit_per_second, 200
 
 
-def _cli(live: Live, *args: str) -> subprocess.Popen[bytes]:
-    env = {**os.environ, "WINNOW_URL": live.url, "WINNOW_API_KEY": ADMIN_KEY}
+def _cli(live: Live, *args: str, key: str = ADMIN_KEY) -> subprocess.Popen[bytes]:
+    env = {**os.environ, "WINNOW_URL": live.url, "WINNOW_API_KEY": key}
     return subprocess.Popen(
         [sys.executable, "-m", "winnow_client", *args],
         env=env,
@@ -135,8 +135,8 @@ def _cli(live: Live, *args: str) -> subprocess.Popen[bytes]:
     )
 
 
-def _run(live: Live, *args: str) -> str:
-    proc = _cli(live, *args)
+def _run(live: Live, *args: str, key: str = ADMIN_KEY) -> str:
+    proc = _cli(live, *args, key=key)
     out, _ = proc.communicate(timeout=120)
     assert proc.returncode == 0, out.decode()
     return out.decode()
@@ -152,17 +152,18 @@ def test_cli_uploads_a_folder_skips_what_is_stored_and_reports(
         (logs / f"ep{i}.mcap").write_bytes(episode_bytes(30 + i, seed=i))
     (logs / "day2" / "copy.mcap").write_bytes((logs / "ep0.mcap").read_bytes())
     (logs / "notes.txt").write_text("not an episode")
+    robot = live.key("robot")  # what robots use: it may upload, not read
     out = _run(live, "upload", str(logs), "--dataset", "fleet", "--no-progress", "--json",
-               str(tmp_path / "summary.json"))  # fmt: skip
+               str(tmp_path / "summary.json"), key=robot)  # fmt: skip
     assert "failed 0" in out
     assert len(api.get("/episodes", params={"dataset": "fleet"}).json()["items"]) == 3
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["uploaded"] + summary["skipped"] == 4 and summary["failed"] == []
-    again = _run(live, "upload", str(logs), "--dataset", "fleet", "--no-progress")
+    again = _run(live, "upload", str(logs), "--dataset", "fleet", "--no-progress", key=robot)
     assert "uploaded 0, skipped 4" in again
     # Stored by someone else (no record here): still skipped by sha256.
     fresh = _run(live, "upload", str(logs / "ep1.mcap"), "--dataset", "fleet", "--no-progress",
-                 "--record", str(tmp_path / "other.json"))  # fmt: skip
+                 "--record", str(tmp_path / "other.json"), key=robot)  # fmt: skip
     assert "uploaded 0, skipped 1" in fresh
     live.drain()
     flagged = _run(live, "flagged", "--dataset", "fleet")

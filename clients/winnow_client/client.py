@@ -100,6 +100,7 @@ class WinnowClient:
 
     upload = _sync(ops.upload)
     episode = _sync(ops.episode)
+    known = _sync(ops.known)
     episodes_page = _sync(ops.episodes_page)
     series = _sync(ops.series)
     review = _sync(ops.review)
@@ -212,6 +213,7 @@ class AsyncWinnowClient:
 
     upload = _async(ops.upload)
     episode = _async(ops.episode)
+    known = _async(ops.known)
     episodes_page = _async(ops.episodes_page)
     series = _async(ops.series)
     review = _async(ops.review)

@@ -159,6 +159,12 @@ def upload(source: Path | bytes, **metadata: str | bool | None) -> Op[Upload]:
     )
 
 
+def known(sha256: list[str]) -> Op[dict[str, str]]:
+    """Which of these file hashes the server already stores (sha256 → episode id); robot keys
+    may ask."""
+    return Op("POST", "/episodes/known", _json, json={"sha256": sha256})
+
+
 def episode(episode_id: str) -> Op[Episode]:
     return Op("GET", f"/episodes/{episode_id}", _json)
 

@@ -132,9 +132,8 @@ class Uploader:
     def already_stored(self, shas: list[str]) -> dict[str, str]:
         """sha256 → episode id for the hashes the server already holds."""
         found: dict[str, str] = {}
-        for i in range(0, len(shas), 50):
-            for ep in self.client.episodes(sha256=shas[i : i + 50], limit=1000):
-                found[ep["sha256"]] = ep["id"]
+        for i in range(0, len(shas), 1000):
+            found.update(self.client.known(shas[i : i + 1000]))
         return found
 
     def run(self, files: list[Path], concurrency: int = 4) -> Summary:

@@ -9,8 +9,11 @@ from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, Header, Query, Request
 from fastapi.responses import JSONResponse, StreamingResponse
+from pydantic import BaseModel, Field
+from sqlalchemy import select
 
-from service.api.deps import MetricsDep, Reader, RuntimeDep, Uploader
+from service.api.deps import Authenticated, MetricsDep, Reader, RuntimeDep, Uploader
+from service.auth import keys
 from service.datasets.repository import get_config, mapping_of
 from service.datasets.statistics import baselines, flag_condition
 from service.db.engine import reading
@@ -26,7 +29,14 @@ from service.episodes.schemas import (
     StreamSeriesOut,
     UploadOut,
 )
-from service.errors import BadRequest, NotFound, Unprocessable, UnsupportedMediaType, WinnowError
+from service.errors import (
+    BadRequest,
+    Forbidden,
+    NotFound,
+    Unprocessable,
+    UnsupportedMediaType,
+    WinnowError,
+)
 from service.ingest.metadata import parse_success
 from service.ingest.upload import SHA256_HEADER, UploadRequest, receive
 from service.mcapio.decode import DecodeError, decode_episode
@@ -111,6 +121,27 @@ async def upload(
         status_code=202 if result.created else 200,
         headers={"Location": f"/episodes/{result.episode.id}"},
     )
+
+
+class KnownIn(BaseModel):
+    sha256: list[str] = Field(max_length=1000, description="file hashes to look up")
+
+
+@router.post(
+    "/episodes/known",
+    response_model=dict[str, str],
+    summary="Which of these file hashes are already stored (sha256 → episode id)",
+)
+def known(rt: RuntimeDep, key: Authenticated, body: KnownIn) -> dict[str, str]:
+    """For uploaders deciding what to send: a robot key may ask, and learns only ids."""
+    if not (keys.allows(key.role, "upload") or keys.allows(key.role, "read")):
+        raise Forbidden(f"a {key.role} key can neither upload nor read")
+    hashes = sorted({h.strip().lower() for h in body.sha256 if is_sha256(h.strip().lower())})
+    if not hashes:
+        return {}
+    with reading(rt.factory) as s:
+        rows = s.execute(select(Episode.sha256, Episode.id).where(Episode.sha256.in_(hashes)))
+        return {sha: eid for sha, eid in rows}
 
 
 @router.get("/episodes", response_model=EpisodePage, summary="List episodes, newest last")
