@@ -48,7 +48,9 @@ class Progress:
                 pct = int(100 * self.sent / self.total)
                 if pct // 5 != self._last // 5:
                     self._last = pct
-                    print(f"  {pct:3d}%  {self.sent / 2**20:.1f} MiB", file=sys.stderr)
+                    print(
+                        f"  {pct:3d}%  {_size(self.sent)} of {_size(self.total)}", file=sys.stderr
+                    )
 
     def file_done(self, _outcome: object = None) -> None:
         with self._lock:
@@ -61,6 +63,14 @@ class Progress:
     def close(self) -> None:
         if self._bar is not None:
             self._bar.close()
+
+
+def _size(n: float) -> str:
+    for unit in ("B", "KiB", "MiB", "GiB"):
+        if n < 1024 or unit == "GiB":
+            return f"{n:.0f} {unit}" if unit == "B" else f"{n:.1f} {unit}"
+        n /= 1024
+    return f"{n:.1f} TiB"
 
 
 def _client(args: argparse.Namespace) -> WinnowClient:
