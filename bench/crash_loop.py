@@ -37,7 +37,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "bench"))
 
-from serving import KEY, free_port, wait_healthy  # noqa: E402
+from serving import KEY, free_port, server_env, wait_drained, wait_healthy  # noqa: E402
 
 from tests.factory import episode_bytes  # noqa: E402
 
@@ -45,16 +45,14 @@ HEADERS = {"Authorization": f"Bearer {KEY}", "Content-Type": "application/octet-
 
 
 def start(data: Path, port: int) -> subprocess.Popen[bytes]:
-    env = {
-        **os.environ,
-        "WINNOW_DATA_DIR": str(data),
-        "WINNOW_BOOTSTRAP_ADMIN_KEY": KEY,
-        "WINNOW_WORKERS": "1",
-        "WINNOW_LEASE_SECONDS": "2",
-        "WINNOW_POLL_SECONDS": "0.05",
-        "WINNOW_LOG_LEVEL": "error",
-        "WINNOW_RATE_LIMIT_PER_SECOND": "0",
-    }
+    env = server_env(
+        data,
+        workers="1",
+        lease_seconds="2",
+        poll_seconds="0.05",
+        log_level="error",
+        rate_limit_per_second="0",
+    )
     proc = subprocess.Popen(
         [sys.executable, "-m", "service", "serve", "--port", str(port)],
         env=env,
@@ -125,14 +123,10 @@ def main() -> int:
     problems: list[str] = []
     try:
         with httpx.Client(base_url=f"http://127.0.0.1:{port}", headers=HEADERS, timeout=60) as c:
-            deadline = time.monotonic() + 600
-            while c.get("/episodes", params={"status": "queued,scoring", "limit": 1}).json()[
-                "items"
-            ]:
-                if time.monotonic() > deadline:
-                    problems.append("the queue did not drain")
-                    break
-                time.sleep(0.2)
+            try:
+                wait_drained(c, 600)
+            except RuntimeError:
+                problems.append("the queue did not drain")
             stored: dict[str, dict[str, object]] = {}
             cursor = None
             while True:

@@ -31,7 +31,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "bench"))
 
-from serving import KEY, winnow_server  # noqa: E402
+from serving import KEY, wait_drained, winnow_server  # noqa: E402
 
 from service.mcapio.write import write_episode  # noqa: E402
 
@@ -101,14 +101,7 @@ def winnow_ingest(files: list[bytes], data_dir: Path, workers: int) -> float:
         with ThreadPoolExecutor(2) as pool:
             ids = list(pool.map(send, files))
         uploaded = time.perf_counter() - start
-        deadline = time.monotonic() + 600
-        # A light poll (one row), so the measuring does not compete with the work.
-        while client.get("/episodes", params={"status": "queued,scoring", "limit": 1}).json()[
-            "items"
-        ]:
-            if time.monotonic() > deadline:
-                raise RuntimeError("episodes not scored in time")
-            time.sleep(0.1)
+        wait_drained(client, 600)
         page = client.get("/episodes", params={"limit": 1000})
         # The clock stops at the last scored_at the server wrote, not when the poll noticed.
         items = page.json()["items"]

@@ -40,7 +40,7 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "bench"))
 
 from ingest_rate import standard_episode  # noqa: E402
-from serving import KEY, winnow_server  # noqa: E402
+from serving import KEY, wait_drained, winnow_server  # noqa: E402
 
 from service.db.engine import make_engine  # noqa: E402
 from service.mcapio.write import write_episode  # noqa: E402
@@ -69,13 +69,7 @@ def e2e(url: str, files: list[bytes]) -> float:
     start_wall = time.time()
     upload_all(url, files, 4)
     with httpx.Client(base_url=url, headers=HEADERS, timeout=120) as client:
-        deadline = time.monotonic() + 900
-        while client.get("/episodes", params={"status": "queued,scoring", "limit": 1}).json()[
-            "items"
-        ]:
-            if time.monotonic() > deadline:
-                raise RuntimeError("episodes not scored in time")
-            time.sleep(0.1)
+        wait_drained(client)
         items = client.get("/episodes", params={"limit": 1000}).json()["items"]
     failed = [e for e in items if e["status"] == "failed"]
     if failed:

@@ -38,10 +38,8 @@ def wait_healthy(url: str, proc: subprocess.Popen[bytes], timeout_s: float = 60)
     raise RuntimeError("server did not start")
 
 
-@contextmanager
-def winnow_server(data_dir: Path, **settings: str) -> Iterator[str]:
-    """Yields the base URL; `settings` become WINNOW_* variables."""
-    port = free_port()
+def server_env(data_dir: Path, **settings: str) -> dict[str, str]:
+    """The environment of a benchmark's `winnow serve`: `settings` become WINNOW_* variables."""
     env = {
         **os.environ,
         "WINNOW_DATA_DIR": str(data_dir),
@@ -49,6 +47,23 @@ def winnow_server(data_dir: Path, **settings: str) -> Iterator[str]:
         "WINNOW_LOG_LEVEL": "warning",
     }
     env.update({f"WINNOW_{k.upper()}": v for k, v in settings.items()})
+    return env
+
+
+def wait_drained(client: httpx.Client, timeout_s: float = 900) -> None:
+    """Until no episode is queued or scoring; a one-row poll, so measuring costs little."""
+    deadline = time.monotonic() + timeout_s
+    while client.get("/episodes", params={"status": "queued,scoring", "limit": 1}).json()["items"]:
+        if time.monotonic() > deadline:
+            raise RuntimeError("episodes not scored in time")
+        time.sleep(0.1)
+
+
+@contextmanager
+def winnow_server(data_dir: Path, **settings: str) -> Iterator[str]:
+    """Yields the base URL; `settings` become WINNOW_* variables."""
+    port = free_port()
+    env = server_env(data_dir, **settings)
     proc = subprocess.Popen(
         [sys.executable, "-m", "service", "serve", "--port", str(port)],
         env=env,
