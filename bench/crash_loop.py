@@ -22,6 +22,7 @@ import contextlib
 import hashlib
 import os
 import random
+import shutil
 import signal
 import sqlite3
 import subprocess
@@ -74,9 +75,20 @@ def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--cycles", type=int, default=100)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--keep", action="store_true", help="keep the data directory for a look")
     args = ap.parse_args()
-    rng = random.Random(args.seed)
     scratch = Path(tempfile.mkdtemp(prefix="winnow-bench-", dir=ROOT / "bench"))
+    try:
+        return run(args, scratch)
+    finally:
+        if args.keep:
+            print(f"data kept in {scratch}")
+        else:
+            shutil.rmtree(scratch, ignore_errors=True)
+
+
+def run(args: argparse.Namespace, scratch: Path) -> int:
+    rng = random.Random(args.seed)
     data = scratch / "data"
     acked: dict[str, str] = {}  # episode id -> sha256
     attempted: set[str] = set()
