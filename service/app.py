@@ -54,7 +54,8 @@ def warm_up() -> None:
 def create_app(settings: Settings, *, runtime: Runtime | None = None) -> FastAPI:
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
-        from service.mixing.cache import PoolCache
+        from service.mixing.cache import ResponseCache
+        from service.mixing.index import EligibilityIndex
         from service.observability.metrics import ApiMetrics
 
         rt = runtime or Runtime.open(settings)
@@ -62,7 +63,8 @@ def create_app(settings: Settings, *, runtime: Runtime | None = None) -> FastAPI
         warm_up()
         app.state.runtime = rt
         app.state.metrics = ApiMetrics(rt.factory)
-        app.state.pool_cache = PoolCache()
+        app.state.mix_index = EligibilityIndex()
+        app.state.mix_cache = ResponseCache()
         try:
             yield
         finally:

@@ -30,7 +30,7 @@ def add(session: Session, episode: Episode, verdict: str, note: str, reviewer: s
     )
     session.add(row)
     session.flush()
-    generation.bump(session)  # a verdict changes what mixes may draw
+    generation.bump(session, [episode.id])  # a verdict changes what mixes may draw
     emit(session, "reviewed", episode.id, episode.dataset, verdict=verdict, previous=previous)
     return row
 

@@ -83,6 +83,11 @@ def flag_worst(
     with transaction(rt.factory) as s:
         ranked = _ranked(s, name, fraction)
         in_dataset = select(Episode.id).where(Episode.dataset == name)
+        before = s.scalars(
+            select(EpisodeFlag.episode_id).where(
+                EpisodeFlag.reason == WORST, EpisodeFlag.episode_id.in_(in_dataset)
+            )
+        ).all()
         s.execute(
             delete(EpisodeFlag).where(
                 EpisodeFlag.reason == WORST, EpisodeFlag.episode_id.in_(in_dataset)
@@ -100,7 +105,7 @@ def flag_worst(
                     scorer_version="1",
                 )
             )
-        generation.bump(s)
+        generation.bump(s, {*before, *(eid for eid, _ in ranked)})
     return WorstOut(
         dataset=name,
         fraction=fraction,

@@ -1,26 +1,48 @@
 """The eligibility generation: one counter every writer that can change a mix's input bumps.
 
-Uploads, claims, finished or failed jobs, policy and mapping changes (and, later, reviews) bump
-it in their own transaction; readers compare it with the generation their cache was built at.
+Uploads, claims, finished or failed jobs, reviews, flags and policy or mapping changes bump it
+in their own transaction, and stamp the episodes they touched with the new value
+(`episodes.change_seq`). Readers compare it with the generation their index was built at and
+re-read only the episodes stamped above it.
+
+Why that is safe: the bump is an UPDATE of one row, so it holds that row's lock until commit.
+Writers therefore commit in generation order, and a reader that sees generation G also sees
+every episode stamped at or below G.
 """
 
 from __future__ import annotations
 
+from collections.abc import Iterable
+
 from sqlalchemy import select, update
 from sqlalchemy.orm import Session
 
-from service.db.models import Counter
+from service.db.models import Counter, Episode
 
 ELIGIBILITY = "eligibility"
 
 
-def bump(session: Session, name: str = ELIGIBILITY) -> None:
-    result = session.execute(
-        update(Counter).where(Counter.name == name).values(value=Counter.value + 1)
+def bump(session: Session, episodes: Iterable[str] = (), name: str = ELIGIBILITY) -> int:
+    """Move the counter on; stamp `episodes` with the new value. Returns it."""
+    value = session.scalar(
+        update(Counter)
+        .where(Counter.name == name)
+        .values(value=Counter.value + 1)
+        .returning(Counter.value)
     )
-    if not result.rowcount:  # type: ignore[attr-defined]
+    if value is None:
         session.add(Counter(name=name, value=1))
         session.flush()
+        value = 1
+    ids = list(episodes)
+    for lo in range(0, len(ids), 500):
+        session.execute(
+            update(Episode)
+            .where(Episode.id.in_(ids[lo : lo + 500]))
+            .values(change_seq=value)
+            .execution_options(synchronize_session=False)
+        )
+    return int(value)
 
 
 def current(session: Session, name: str = ELIGIBILITY) -> int:

@@ -69,10 +69,14 @@ class Episode(Base):
     uploaded_by: Mapped[str | None] = mapped_column(String(16), nullable=True)
     created_at: Mapped[dt.datetime] = mapped_column(UTCDateTime, default=utcnow)
     scored_at: Mapped[dt.datetime | None] = mapped_column(UTCDateTime, nullable=True)
+    # The eligibility generation of the last write that touched what a mix reads of this
+    # episode (service/db/generation.py): the mixing index re-reads only rows above its own.
+    change_seq: Mapped[int] = mapped_column(BigInteger, default=0, server_default="0")
 
     __table_args__ = (
         Index("ix_episodes_dataset_id", "dataset", "id"),
         Index("ix_episodes_status_id", "status", "id"),
+        Index("ix_episodes_change_seq", "change_seq"),
     )
 
 

@@ -167,7 +167,7 @@ def mark_scored(session: Session, episode_id: str) -> None:
         .where(Episode.id == episode_id)
         .values(status="scored", error=None, scored_at=utcnow())
     )
-    generation.bump(session)
+    generation.bump(session, [episode_id])
 
 
 @dataclass(frozen=True)

@@ -188,7 +188,7 @@ def _store(
             s.add(episode)
             s.flush()
             queue.enqueue(s, episode.id, max_attempts=rt.settings.max_attempts)
-            generation.bump(s)
+            generation.bump(s, [episode.id])
             emit(s, "uploaded", episode.id, episode.dataset, size_bytes=sink.size)
             _remember_key(s, req, sha, episode.id)
         return UploadResult(episode, created=True)

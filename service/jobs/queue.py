@@ -68,7 +68,7 @@ def claim(session: Session, worker: str, lease_s: float) -> Claimed | None:
     if row is None:
         return None
     session.execute(update(Episode).where(Episode.id == row.episode_id).values(status="scoring"))
-    generation.bump(session)
+    generation.bump(session, [row.episode_id])
     return Claimed(row.id, row.episode_id, row.attempts, row.max_attempts, now)
 
 
@@ -133,7 +133,7 @@ def fail(
         session.execute(
             update(Episode).where(Episode.id == claimed.episode_id).values(status="queued")
         )
-        generation.bump(session)
+        generation.bump(session, [claimed.episode_id])
         return "retry"
     if not _finish(
         session, claimed.id, worker, claimed.started_at, state="failed", last_error=error
@@ -142,7 +142,7 @@ def fail(
     session.execute(
         update(Episode).where(Episode.id == claimed.episode_id).values(status="failed", error=error)
     )
-    generation.bump(session)
+    generation.bump(session, [claimed.episode_id])
     return "failed"
 
 
@@ -168,7 +168,7 @@ def reap(session: Session) -> int:
             session.execute(
                 update(Episode).where(Episode.id == episode_id).values(status="failed", error=error)
             )
-            generation.bump(session)
+            generation.bump(session, [episode_id])
     return len(dead)
 
 

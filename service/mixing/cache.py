@@ -1,41 +1,46 @@
-"""Eligible pools kept in the API process between requests, keyed by the filters and the
-eligibility generation: a warm `/mix` reads one counter instead of 10^6 rows.
+"""Finished manifests kept in the API process, keyed by the request and the eligibility
+generation: the same `/mix` twice, with nothing written in between, is answered from memory.
 
-Any write that can change eligibility bumps the generation (service/db/generation.py), so a
-cached pool is never served after the data under it moved.
+A manifest is a pure function of its parameters and the data under them, and any write that
+can change that data bumps the generation (service/db/generation.py), so a cached answer is
+never served after the data moved. Bounded by entries and by bytes.
 """
 
 from __future__ import annotations
 
 import threading
 from collections import OrderedDict
+from collections.abc import Hashable
 
-from sqlalchemy.orm import Session
-
-from service.db import generation
-from service.mixing.eligibility import Filters, pools
-from service.mixing.manifest import Pool
-
-MAX_ENTRIES = 16
+MAX_ENTRIES = 8
+MAX_BYTES = 256 * 1024 * 1024
 
 
-class PoolCache:
-    def __init__(self, max_entries: int = MAX_ENTRIES) -> None:
-        self._max = max_entries
+class ResponseCache:
+    def __init__(self, max_entries: int = MAX_ENTRIES, max_bytes: int = MAX_BYTES) -> None:
+        self._max_entries = max_entries
+        self._max_bytes = max_bytes
         self._lock = threading.Lock()
-        self._items: OrderedDict[Filters, tuple[int, list[Pool]]] = OrderedDict()
+        self._items: OrderedDict[Hashable, bytes] = OrderedDict()
+        self._bytes = 0
+        self.hits = 0
 
-    def get(self, session: Session, filters: Filters) -> list[Pool]:
-        gen = generation.current(session)
+    def get(self, key: Hashable) -> bytes | None:
         with self._lock:
-            hit = self._items.get(filters)
-            if hit is not None and hit[0] == gen:
-                self._items.move_to_end(filters)
-                return hit[1]
-        fresh = pools(session, filters)
+            data = self._items.get(key)
+            if data is not None:
+                self._items.move_to_end(key)
+                self.hits += 1
+            return data
+
+    def put(self, key: Hashable, data: bytes) -> None:
+        if len(data) > self._max_bytes // 2:
+            return  # one huge manifest would push out everything else
         with self._lock:
-            self._items[filters] = (gen, fresh)
-            self._items.move_to_end(filters)
-            while len(self._items) > self._max:
-                self._items.popitem(last=False)
-        return fresh
+            old = self._items.pop(key, None)
+            self._bytes -= len(old) if old is not None else 0
+            self._items[key] = data
+            self._bytes += len(data)
+            while len(self._items) > self._max_entries or self._bytes > self._max_bytes:
+                _, dropped = self._items.popitem(last=False)
+                self._bytes -= len(dropped)

@@ -1,29 +1,40 @@
-"""Which episodes a mix may use, read from the database.
+"""Which episodes a mix may use: vectorised over the eligibility index (service/mixing/index.py).
 
-The rule (`decide`): a curator's verdict wins when there is one (keep / drop); otherwise an
-episode is eligible when it is scored and carries no flag that the request does not tolerate —
-stored flags and relative ones judged against the dataset now. Verdicts come from curators'
-reviews (service/curation); a review bumps the eligibility generation like any other change.
+The rule: a curator's verdict wins when there is one (keep / drop); otherwise an episode is
+eligible when it is scored and carries no flag that the request does not tolerate — stored flags
+and relative ones (length and jerk outliers) judged against the dataset now. An excluded episode
+is counted under the first of its blocking reasons by name, or `curator_drop`, or
+`not_scored:<status>`.
+
+Each dataset's pool is computed once per (segment version, filters, policy) and kept with the
+segment, so a mix after an upload to one dataset recomputes that dataset only.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import datetime as dt
 import math
-from collections.abc import Sequence
+import threading
+from collections import OrderedDict
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Any, TypeVar
 
 import numpy as np
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
-from service.datasets.repository import get_config, policy_of
-from service.datasets.statistics import DIVERSITY_SAMPLE, baselines, vectors
-from service.db.models import Episode, EpisodeFlag, EpisodeMetric
+from service.datasets.statistics import DIVERSITY_SAMPLE, vectors
+from service.db.models import EpisodeMetric
 from service.db.rows import fetch_tuples
+from service.mixing.index import FAILED, VERDICTS, Segment, Snapshot, micros_of
 from service.mixing.manifest import Pool
-from service.scoring.core import kept_failure
-from service.scoring.relative import Baseline
+from service.scoring.relative import Baseline, baseline_of_arrays
+
+MEMO_ENTRIES = 32  # derived results kept per segment (pools for distinct filters)
+_memo_lock = threading.Lock()
+T = TypeVar("T")
 
 
 @dataclass(frozen=True)
@@ -40,162 +51,181 @@ class Filters:
     trim: bool = False
 
 
-def verdicts(session: Session, dataset: str) -> dict[str, str]:
-    """Curators' current verdicts ("keep" / "drop") by episode."""
-    from service.curation.repository import current_verdicts
-
-    return current_verdicts(session, dataset)
-
-
-def decide(reasons: set[str], verdict: str | None, f: Filters) -> str | None:
-    """None when eligible, else the reason it is excluded."""
-    if verdict == "keep":
-        return None
-    if verdict == "drop":
-        return "curator_drop"
-    blocking = reasons - f.tolerate
-    if f.exclude_only is not None:
-        blocking &= f.exclude_only
-    return min(blocking) if blocking else None
-
-
-def pools(session: Session, f: Filters) -> list[Pool]:
-    q = select(Episode.id, Episode.dataset, Episode.task, Episode.sha256, Episode.status).order_by(
-        Episode.dataset, Episode.id
-    )
-    if f.datasets:
-        q = q.where(Episode.dataset.in_(f.datasets))
-    if f.embodiments:
-        q = q.where(Episode.embodiment.in_(f.embodiments))
-    if f.tasks:
-        q = q.where(Episode.task.in_(f.tasks))
-    if f.created_after is not None:
-        q = q.where(Episode.created_at >= f.created_after.astimezone(dt.UTC).replace(tzinfo=None))
-    if f.created_before is not None:
-        q = q.where(Episode.created_at < f.created_before.astimezone(dt.UTC).replace(tzinfo=None))
-    rows = fetch_tuples(session, q)
-    names = sorted({r[1] for r in rows} | set(f.datasets))
-    flags: dict[str, set[str]] = {}
-    for eid, reason in session.execute(
-        select(EpisodeFlag.episode_id, EpisodeFlag.reason)
-        .join(Episode, Episode.id == EpisodeFlag.episode_id)
-        .where(Episode.dataset.in_(names))
-    ):
-        flags.setdefault(eid, set()).add(reason)
-    bases = baselines(session, names)
-    out: dict[str, Pool] = {n: Pool(n, [], [], [], []) for n in names}
-    by_dataset: dict[str, list[tuple[str, str, str, str]]] = {}
-    for eid, dataset, task, sha, status in rows:
-        by_dataset.setdefault(dataset, []).append((eid, task, sha, status))
+def pools(session: Session, snap: Snapshot, f: Filters) -> list[Pool]:
+    """One pool per dataset, sorted by name: every dataset asked for, else every dataset with
+    an episode that passes the attribute filters."""
+    names = sorted(set(f.datasets)) if f.datasets else sorted(snap.segments)
+    per_dataset = dataclasses.replace(f, datasets=(), quality=False)
+    out: list[Pool] = []
     for name in names:
-        _fill(session, out[name], by_dataset.get(name, []), flags, bases[name], f)
+        seg = snap.segments.get(name)
+        if seg is None:
+            out.append(_empty(name, snap))
+            continue
+        policy = snap.policy(name)
+        pool = _memo(
+            seg,
+            ("pool", per_dataset, policy),
+            lambda seg=seg: _pool(session, snap, seg, per_dataset),  # type: ignore[misc]
+        )
+        if pool is None:
+            if f.datasets:
+                out.append(_empty(name, snap))
+            continue
         if f.quality:
-            _quality(session, out[name])
-    return [out[n] for n in names]
-
-
-def _fill(
-    session: Session,
-    pool: Pool,
-    items: list[tuple[str, str, str, str]],
-    flags: dict[str, set[str]],
-    base: Baseline,
-    f: Filters,
-) -> None:
-    """Sort one dataset's episodes into eligible and excluded-by-reason.
-
-    Only episodes with a reason or a verdict are judged one by one; the rest — most of a
-    healthy dataset — are taken in bulk.
-    """
-    length_ids, lengths = _metric_arrays(session, pool.dataset, "length")
-    jerk_ids, jerks = _metric_arrays(session, pool.dataset, "jerk")
-    keep_failed = (
-        f.keep_failed_fraction
-        if f.keep_failed_fraction is not None
-        else policy_of(get_config(session, pool.dataset)).keep_failed_fraction
-    )
-    scored = [i for i in items if i[3] == "scored"]
-    for _eid, _task, _sha, status in items:
-        if status != "scored":
-            key = f"not_scored:{status}"
-            pool.excluded[key] = pool.excluded.get(key, 0) + 1
-    reasons: dict[str, set[str]] = {}
-    for eid, _task, _sha, _status in scored:
-        if eid in flags:
-            reasons[eid] = set(flags[eid])
-    for eid in length_ids[base.length_mask(lengths)].tolist():
-        reasons.setdefault(eid, set()).add("length_outlier")
-    for eid in jerk_ids[base.jerk_mask(jerks)].tolist():
-        reasons.setdefault(eid, set()).add("jerk_outlier")
-    verdict_of = verdicts(session, pool.dataset)
-    excluded: set[str] = set()
-    for eid in set(reasons) | set(verdict_of):
-        why_set = reasons.get(eid, set())
-        if "failed_episode" in why_set and kept_failure(eid, keep_failed):
-            why_set.discard("failed_episode")
-        why = decide(why_set, verdict_of.get(eid), f)
-        if why is not None:
-            excluded.add(eid)
-            pool.excluded[why] = pool.excluded.get(why, 0) + 1
-    chosen = [i for i in scored if i[0] not in excluded] if excluded else scored
-    pool.ids = [i[0] for i in chosen]
-    pool.tasks = [i[1] for i in chosen]
-    pool.sha256 = [i[2] for i in chosen]
-    length_of = dict(zip(length_ids.tolist(), lengths.tolist(), strict=True))
-    pool.steps = [length_of.get(eid, 0.0) for eid in pool.ids]
-    if f.trim:
-        metric = _metrics(session, pool.dataset, ("keep_start", "keep_end"))
-        pool.keep = []
-        for eid in pool.ids:
-            m = metric.get(eid, {})
-            ks, ke = m.get("keep_start"), m.get("keep_end")
-            pool.keep.append((ks, ke) if ks is not None and ke is not None else None)
-
-
-def _metric_arrays(session: Session, dataset: str, name: str) -> tuple[np.ndarray, np.ndarray]:
-    rows = fetch_tuples(
-        session,
-        select(EpisodeMetric.episode_id, EpisodeMetric.value).where(
-            EpisodeMetric.dataset == dataset,
-            EpisodeMetric.name == name,
-            EpisodeMetric.value.is_not(None),
-        ),
-    )
-    ids = np.array([r[0] for r in rows], dtype=object)
-    return ids, np.fromiter((r[1] for r in rows), dtype=np.float64, count=len(rows))
-
-
-def _metrics(session: Session, dataset: str, names: Sequence[str]) -> dict[str, dict[str, float]]:
-    rows = fetch_tuples(
-        session,
-        select(EpisodeMetric.episode_id, EpisodeMetric.name, EpisodeMetric.value).where(
-            EpisodeMetric.dataset == dataset, EpisodeMetric.name.in_(names)
-        ),
-    )
-    out: dict[str, dict[str, float]] = {}
-    for eid, name, value in rows:
-        out.setdefault(eid, {})[name] = value
+            rate, diversity = _memo(
+                seg,
+                ("quality",),
+                lambda seg=seg: _quality(session, seg, snap),  # type: ignore[misc]
+            )
+            pool = dataclasses.replace(pool, success_rate=rate, diversity=diversity)
+        out.append(pool)
     return out
 
 
-def _quality(session: Session, pool: Pool) -> None:
-    """Success rate over known outcomes and mean fingerprint distance, of the eligible set."""
-    if not pool.ids:
-        return
-    known = fetch_tuples(
-        session,
-        select(Episode.success).where(
-            Episode.dataset == pool.dataset,
-            Episode.status == "scored",
-            Episode.success.is_not(None),
-        ),
+def _memo(seg: Segment, key: Any, make: Callable[[], T]) -> T:
+    with _memo_lock:
+        memo: OrderedDict[Any, Any] = seg.memo.setdefault("_lru", OrderedDict())
+        if key in memo:
+            memo.move_to_end(key)
+            return memo[key]  # type: ignore[no-any-return]
+    value = make()  # outside the lock: two threads may both compute it, both get the same
+    with _memo_lock:
+        memo[key] = value
+        while len(memo) > MEMO_ENTRIES:
+            memo.popitem(last=False)
+    return value
+
+
+def _empty(name: str, snap: Snapshot) -> Pool:
+    return Pool(
+        name,
+        np.empty(0, "S32"),
+        np.empty(0, np.int32),
+        np.empty(0, "S64"),
+        np.empty(0),
+        snap.tasks.names,
     )
-    if known:
-        pool.success_rate = float(np.mean([bool(k[0]) for k in known]))
-    fps, _ = vectors(session, pool.dataset, "fingerprint", sample=DIVERSITY_SAMPLE)
+
+
+def baseline_of(snap: Snapshot, seg: Segment) -> Baseline:
+    rule = snap.policy(seg.dataset).outlier_rule
+    return _memo(
+        seg,
+        ("baseline", rule),
+        lambda: baseline_of_arrays(seg.dataset, rule, seg.cols["length"], seg.cols["jerk"]),
+    )
+
+
+def _pool(session: Session, snap: Snapshot, seg: Segment, f: Filters) -> Pool | None:
+    """The dataset's eligible episodes under `f`; None when no episode passes the attribute
+    filters (embodiment, task, time)."""
+    c = seg.cols
+    sel = np.ones(len(seg), dtype=bool)
+    if f.embodiments:
+        sel &= np.isin(c["embodiment"], snap.embodiments.known(f.embodiments))
+    if f.tasks:
+        sel &= np.isin(c["task"], snap.tasks.known(f.tasks))
+    if f.created_after is not None:
+        sel &= c["created"] >= micros_of(f.created_after)
+    if f.created_before is not None:
+        sel &= c["created"] < micros_of(f.created_before)
+    if not sel.any():
+        return None
+    excluded: dict[str, int] = {}
+    scored = sel & np.isin(c["status"], snap.statuses.known(["scored"]))
+    others = c["status"][sel & ~scored]
+    for code, k in zip(*np.unique(others, return_counts=True), strict=True):
+        excluded[f"not_scored:{snap.statuses.names[int(code)]}"] = int(k)
+
+    reasons = snap.reasons
+    flags = c["flags"].copy()
+    base = baseline_of(snap, seg)
+    flags[base.length_mask(c["length"])] |= np.uint64(1 << reasons.code("length_outlier"))
+    flags[base.jerk_mask(c["jerk"])] |= np.uint64(1 << reasons.code("jerk_outlier"))
+    keep_failed = (
+        f.keep_failed_fraction
+        if f.keep_failed_fraction is not None
+        else snap.policy(seg.dataset).keep_failed_fraction
+    )
+    if keep_failed > 0:
+        failed = np.uint64(1 << reasons.code(FAILED))
+        kept = ((flags & failed) != 0) & (c["fail_u"] < keep_failed)
+        flags[kept] &= ~failed
+    blocking_names = [r for r in reasons.names if r not in f.tolerate]
+    if f.exclude_only is not None:
+        blocking_names = [r for r in blocking_names if r in f.exclude_only]
+    blocking = np.uint64(reasons.bits(blocking_names))
+    keep = c["verdict"] == VERDICTS["keep"]
+    drop = c["verdict"] == VERDICTS["drop"]
+    blocked = (flags & blocking) != 0
+    eligible = scored & (keep | (~drop & ~blocked))
+
+    dropped = scored & drop
+    if dropped.any():
+        excluded["curator_drop"] = int(dropped.sum())
+    rest = scored & blocked & ~keep & ~drop
+    for name in sorted(blocking_names):  # counted under the first blocking reason by name
+        if not rest.any():
+            break
+        hit = rest & ((flags & np.uint64(1 << reasons.code(name))) != 0)
+        if hit.any():
+            excluded[name] = int(hit.sum())
+            rest &= ~hit
+
+    rows = np.flatnonzero(eligible)
+    pool = Pool(
+        seg.dataset,
+        c["id"][rows],
+        c["task"][rows],
+        c["sha256"][rows],
+        np.nan_to_num(c["length"][rows], nan=0.0),
+        snap.tasks.names,
+        excluded,
+    )
+    if f.trim:
+        pool.keep = _keep_ranges(session, seg.dataset, pool)
+    return pool
+
+
+def _keep_ranges(session: Session, dataset: str, pool: Pool) -> np.ndarray:
+    """(len(pool), 2) keep ranges without idle head and tail; NaN where none is stored."""
+    out = np.full((len(pool), 2), math.nan)
+    for col, name in enumerate(("keep_start", "keep_end")):
+        rows = fetch_tuples(
+            session,
+            select(EpisodeMetric.episode_id, EpisodeMetric.value).where(
+                EpisodeMetric.dataset == dataset,
+                EpisodeMetric.name == name,
+                EpisodeMetric.value.is_not(None),
+            ),
+        )
+        if not rows or not len(pool):
+            continue
+        want = np.array([r[0] for r in rows], dtype="S32")
+        pos = np.searchsorted(pool.ids, want)
+        ok = pos < len(pool)
+        ok[ok] = pool.ids[pos[ok]] == want[ok]
+        values = np.array([r[1] for r in rows], dtype=np.float64)
+        out[pos[ok], col] = values[ok]
+    both = np.isfinite(out).all(axis=1)
+    out[~both] = math.nan
+    return out
+
+
+def _quality(session: Session, seg: Segment, snap: Snapshot) -> tuple[float, float]:
+    """Success rate over the scored episodes with a known outcome, and the mean fingerprint
+    distance of a sample of the dataset (NaN when unknown)."""
+    c = seg.cols
+    scored = np.isin(c["status"], snap.statuses.known(["scored"]))
+    known = scored & (c["success"] >= 0)
+    rate = float(np.mean(c["success"][known] == 1)) if known.any() else math.nan
+    fps, _ = vectors(session, seg.dataset, "fingerprint", sample=DIVERSITY_SAMPLE)
     widths = {v.size for v in fps}
+    diversity = math.nan
     if len(fps) >= 2 and len(widths) == 1:
         from scipy.spatial.distance import pdist
 
         d = pdist(np.stack(fps))
-        pool.diversity = float(d.mean()) if d.size and np.isfinite(d).all() else math.nan
+        diversity = float(d.mean()) if d.size and np.isfinite(d).all() else math.nan
+    return rate, diversity

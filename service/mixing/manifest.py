@@ -10,10 +10,12 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
 import numpy as np
+import numpy.typing as npt
 
 from service.mixing import sampling, weights
 
@@ -24,39 +26,65 @@ Strategy = Literal["uniform", "proportional", "temperature", "task-balanced", "q
 
 @dataclass
 class Pool:
-    """The eligible episodes of one dataset, sorted by id."""
+    """The eligible episodes of one dataset, sorted by id, as aligned arrays.
+
+    `tasks` holds codes into `task_names`; `keep` (with trim) holds each episode's keep range,
+    NaN where it has none.
+    """
 
     dataset: str
-    ids: list[str]
-    tasks: list[str]
-    sha256: list[str]
-    steps: list[float]
+    ids: npt.NDArray[Any]  # S32
+    tasks: npt.NDArray[np.int32]
+    sha256: npt.NDArray[Any]  # S64, hex
+    steps: npt.NDArray[np.float64]
+    task_names: Sequence[str] = ()
     excluded: dict[str, int] = field(default_factory=dict)
     success_rate: float = math.nan
     diversity: float = math.nan
-    keep: list[tuple[float, float] | None] | None = None
-    _fragments: list[bytes] | None = None
+    keep: npt.NDArray[np.float64] | None = None
+    _digest: bytes | None = None
 
-    def fragments(self) -> list[bytes]:
-        """Each episode's entry, JSON-encoded once per cached pool."""
-        if self._fragments is None:
-            # Ids and digests are hex; only names and tasks need JSON escaping (once each).
-            dataset = json.dumps(self.dataset)
-            task_json: dict[str, str] = {}
-            url_head, url_tail = MCAP_URL.split("{id}")
-            self._fragments = []
-            for eid, task, sha in zip(self.ids, self.tasks, self.sha256, strict=True):
-                t = task_json.get(task)
-                if t is None:
-                    t = task_json[task] = json.dumps(task)
-                self._fragments.append(
-                    f'{{"episode_id":"{eid}","dataset":{dataset},"task":{t},'
-                    f'"mcap_url":"{url_head}{eid}{url_tail}","sha256":"{sha}"}}'.encode()
-                )
-        return self._fragments
+    @classmethod
+    def of(
+        cls,
+        dataset: str,
+        ids: Sequence[str],
+        tasks: Sequence[str],
+        sha256: Sequence[str],
+        steps: Sequence[float],
+        **kw: Any,
+    ) -> Pool:
+        """A pool from plain lists (tests, benchmarks); sorted by id as the index keeps them."""
+        order = np.argsort(np.array(ids, dtype="S32"), kind="stable")
+        names = sorted(set(tasks))
+        code = {t: i for i, t in enumerate(names)}
+        return cls(
+            dataset,
+            np.array(ids, dtype="S32")[order],
+            np.array([code[t] for t in tasks], dtype=np.int32)[order],
+            np.array(sha256, dtype="S64")[order],
+            np.array(steps, dtype=np.float64)[order],
+            names,
+            **kw,
+        )
+
+    def __len__(self) -> int:
+        return int(self.ids.size)
 
     def size(self, size_by: str) -> float:
-        return float(sum(self.steps)) if size_by == "steps" else float(len(self.ids))
+        return float(self.steps.sum()) if size_by == "steps" else float(len(self))
+
+    def task_counts(self) -> dict[str, int]:
+        counts = np.bincount(self.tasks, minlength=0) if len(self) else np.empty(0, np.int64)
+        return {self.task_names[c]: int(k) for c, k in enumerate(counts.tolist()) if k}
+
+    def digest(self) -> bytes:
+        """sha256 of the eligible ids, once per pool."""
+        if self._digest is None:
+            h = hashlib.sha256(self.dataset.encode() + b"\0")
+            h.update(np.ascontiguousarray(self.ids).tobytes())
+            self._digest = h.digest()
+        return self._digest
 
 
 @dataclass(frozen=True)
@@ -95,13 +123,7 @@ def _weights(pools: list[Pool], p: MixParams) -> tuple[np.ndarray, list[str]]:
             )
         return weights.temperature_weights(sizes, t), notes
     if p.strategy == "task-balanced":
-        counts = []
-        for pool in pools:
-            c: dict[str, int] = {}
-            for task in pool.tasks:
-                c[task] = c.get(task, 0) + 1
-            counts.append(c)
-        return weights.task_balanced_weights(counts), notes
+        return weights.task_balanced_weights([pool.task_counts() for pool in pools]), notes
     success = np.array([pool.success_rate for pool in pools])
     diversity = np.array([pool.diversity for pool in pools])
     w, q_notes = weights.quality_weights(success, diversity, sizes)
@@ -121,14 +143,14 @@ class Plan:
 def plan(pools: list[Pool], p: MixParams) -> tuple[Plan, list[Pool]]:
     pools = sorted(pools, key=lambda x: x.dataset)
     warnings: list[str] = []
-    empty = [pool.dataset for pool in pools if not pool.ids]
+    empty = [pool.dataset for pool in pools if not len(pool)]
     if empty:
         warnings.append(f"no eligible episode in: {', '.join(empty)}")
     w, notes = _weights(pools, p)
     warnings += notes
     capped: list[int] = []
     if p.max_epochs is not None and w.sum() > 0:
-        sizes = np.array([len(pool.ids) for pool in pools], dtype=float)
+        sizes = np.array([len(pool) for pool in pools], dtype=float)
         w, capped = weights.cap_epochs(w, sizes, p.n, p.max_epochs)
         if capped:
             names = ", ".join(pools[i].dataset for i in capped)
@@ -148,17 +170,17 @@ def plan(pools: list[Pool], p: MixParams) -> tuple[Plan, list[Pool]]:
     for i, pool in enumerate(pools):
         k = int(counts[i])
         idx = sampling.draw(
-            len(pool.ids), k, sampling.dataset_rng(p.seed, pool.dataset), replacement=p.replacement
+            len(pool), k, sampling.dataset_rng(p.seed, pool.dataset), replacement=p.replacement
         )
         rep, most = sampling.repeats(idx)
         per[pool.dataset] = {
             "weight": float(w[i]),
             "count": k,
-            "eligible": len(pool.ids),
+            "eligible": len(pool),
             "excluded": dict(sorted(pool.excluded.items())),
             "repeats": rep,
             "max_uses": most,
-            "epochs": k / len(pool.ids) if pool.ids else 0.0,
+            "epochs": k / len(pool) if len(pool) else 0.0,
             "capped": i in capped,
         }
         if most > 3:
@@ -181,61 +203,49 @@ def plan(pools: list[Pool], p: MixParams) -> tuple[Plan, list[Pool]]:
     return Plan(head, pool_index[order], position[order]), pools
 
 
-def _entry(pool: Pool, j: int, trim: bool, mcap_url: str) -> dict[str, Any]:
-    eid = pool.ids[j]
-    entry: dict[str, Any] = {
-        "episode_id": eid,
-        "dataset": pool.dataset,
-        "task": pool.tasks[j],
-        "mcap_url": mcap_url.format(id=eid),
-        "sha256": pool.sha256[j],
+def columns(pl: Plan, pools: list[Pool]) -> dict[str, npt.NDArray[Any]]:
+    """The entries as aligned arrays in manifest order: episode_id (S32), sha256 (S64, hex),
+    dataset (index into the sorted pools), task (code into `task_table`), keep when trimmed."""
+    n = pl.pool_index.size
+    out: dict[str, npt.NDArray[Any]] = {
+        "episode_id": np.empty(n, dtype="S32"),
+        "sha256": np.empty(n, dtype="S64"),
+        "dataset": pl.pool_index.astype(np.uint32),
+        "task": np.empty(n, dtype=np.uint32),
     }
-    keep = pool.keep[j] if trim and pool.keep is not None else None
-    if keep is not None:
-        entry["keep"] = list(keep)
-    return entry
+    trim = any(pool.keep is not None for pool in pools)
+    if trim:
+        out["keep"] = np.full((n, 2), math.nan)
+    table = task_table(pools)
+    code = {t: i for i, t in enumerate(table)}
+    for i, pool in enumerate(pools):
+        sel = np.flatnonzero(pl.pool_index == i)
+        if not sel.size:
+            continue
+        at = pl.position[sel]
+        out["episode_id"][sel] = pool.ids[at]
+        out["sha256"][sel] = pool.sha256[at]
+        local = np.array([code.get(t, 0) for t in pool.task_names], dtype=np.uint32)
+        out["task"][sel] = local[pool.tasks[at]] if local.size else 0
+        if trim and pool.keep is not None:
+            out["keep"][sel] = pool.keep[at]
+    return out
 
 
-def build(pools: list[Pool], p: MixParams, mcap_url: str = MCAP_URL) -> dict[str, Any]:
-    """The manifest as a dict (entries materialised)."""
-    pl, pools = plan(pools, p)
-    return materialise(pl, pools, p, mcap_url)
-
-
-def materialise(
-    pl: Plan, pools: list[Pool], p: MixParams, mcap_url: str = MCAP_URL
-) -> dict[str, Any]:
-    entries = [
-        _entry(pools[i], j, p.trim, mcap_url)
-        for i, j in zip(pl.pool_index.tolist(), pl.position.tolist(), strict=True)
-    ]
-    return {**pl.head, "entries": entries}
-
-
-def encode(pl: Plan, pools: list[Pool], p: MixParams) -> bytes:
-    """The manifest as compact JSON bytes, joined from each episode's pre-encoded entry: the
-    same document `build` gives, without building 10^5 dicts per request."""
-    if p.trim:
-        entries = [
-            _entry(pools[i], j, True, MCAP_URL)
-            for i, j in zip(pl.pool_index.tolist(), pl.position.tolist(), strict=True)
-        ]
-        return json.dumps({**pl.head, "entries": entries}, separators=(",", ":")).encode()
-    offsets = np.cumsum([0] + [len(pool.ids) for pool in pools])
-    fragments: list[bytes] = []
+def task_table(pools: list[Pool]) -> list[str]:
+    """The task names the pools use, sorted: a manifest's task codes index this."""
+    used: set[str] = set()
     for pool in pools:
-        fragments += pool.fragments()
-    flat = (offsets[pl.pool_index] + pl.position).tolist()
-    head = json.dumps(pl.head, separators=(",", ":"), allow_nan=False).encode()
-    return head[:-1] + b',"entries":[' + b",".join([fragments[g] for g in flat]) + b"]}"
+        if len(pool):
+            used.update(pool.task_names[c] for c in np.unique(pool.tasks).tolist())
+    return sorted(used)
 
 
 def manifest_id(pools: list[Pool], p: MixParams) -> str:
     """Content address of (parameters, eligible set): same inputs, same id."""
     h = hashlib.sha256(json.dumps(p.canonical(), sort_keys=True).encode())
     for pool in sorted(pools, key=lambda x: x.dataset):
-        h.update(pool.dataset.encode() + b"\0")
-        h.update("\n".join(pool.ids).encode() + b"\1")
+        h.update(pool.digest())
     return "mix_" + h.hexdigest()[:24]
 
 
@@ -254,21 +264,14 @@ def weight_table(pools: list[Pool], temps: list[float], size_by: str) -> dict[st
     }
 
 
-def to_ndjson(manifest: dict[str, Any]) -> list[bytes]:
-    """Header line (everything but the entries), then one line per entry."""
-    head = {k: v for k, v in manifest.items() if k != "entries"}
-    return [json.dumps(head).encode() + b"\n"] + [
-        json.dumps(e).encode() + b"\n" for e in manifest["entries"]
-    ]
-
-
-def exports(manifest: dict[str, Any], pools: list[Pool]) -> dict[str, Any]:
+def exports(pl: Plan, pools: list[Pool], head: dict[str, Any]) -> dict[str, Any]:
     """The weights in the shapes trainers already use."""
-    index = {pool.dataset: {eid: i for i, eid in enumerate(pool.ids)} for pool in pools}
-    lerobot: dict[str, list[int]] = {}
-    for e in manifest["entries"]:
-        lerobot.setdefault(e["dataset"], []).append(index[e["dataset"]][e["episode_id"]])
+    lerobot = {
+        pool.dataset: np.sort(pl.position[pl.pool_index == i]).tolist()
+        for i, pool in enumerate(pools)
+        if np.any(pl.pool_index == i)
+    }
     return {
-        "octo": [[d, w] for d, w in manifest["weights"].items()],  # [(dataset, weight), ...]
-        "lerobot": {d: sorted(v) for d, v in lerobot.items()},  # episode indices per dataset
+        "octo": [[d, w] for d, w in head["weights"].items()],  # [(dataset, weight), ...]
+        "lerobot": lerobot,  # episode indices (positions in the eligible pool) per dataset
     }

@@ -22,7 +22,7 @@ QUANTILE_EPISODES = 2000
 
 
 def _stats_of(session: Session, pool: Pool) -> np.ndarray | None:
-    """(len(pool.ids), 1 + 4d) action_stats aligned to the pool, or None when widths differ."""
+    """(len(pool), 1 + 4d) action_stats aligned to the pool, or None when widths differ."""
     cached = getattr(pool, "_stats", None)
     if cached is not None:
         return cached if cached.size else None
@@ -32,8 +32,8 @@ def _stats_of(session: Session, pool: Pool) -> np.ndarray | None:
             EpisodeVector.dataset == pool.dataset, EpisodeVector.name == "action_stats"
         ),
     )
-    by_id = {eid: data for eid, data in rows}
-    blobs = [by_id.get(eid) for eid in pool.ids]
+    by_id = {eid.encode(): data for eid, data in rows}
+    blobs = [by_id.get(eid) for eid in pool.ids.tolist()]
     widths = {len(b) for b in blobs if b is not None}
     if len(widths) != 1 or any(b is None for b in blobs):
         pool._stats = np.empty(0)  # type: ignore[attr-defined]
@@ -64,7 +64,7 @@ def for_plan(session: Session, pl: Plan, pools: list[Pool]) -> dict[str, Any]:
         if pick.size > QUANTILE_EPISODES:
             rng = np.random.default_rng([pick.size, 0xA11])
             pick = np.sort(rng.choice(pick, QUANTILE_EPISODES, replace=False))
-        ids = [pool.ids[j] for j in pick.tolist()]
+        ids = [eid.decode() for eid in pool.ids[pick].tolist()]
         samples: list[np.ndarray] = []
         for k in range(0, len(ids), 500):
             rows = fetch_tuples(

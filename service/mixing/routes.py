@@ -5,19 +5,22 @@ from __future__ import annotations
 import datetime as dt
 import json
 import math
+from collections.abc import Iterator
 from typing import Annotated, Any, Literal
 
 import zstandard
 from fastapi import APIRouter, Depends, Query, Request
 from fastapi.responses import Response, StreamingResponse
+from sqlalchemy.orm import Session
 
 from service.api.deps import Reader, RuntimeDep
 from service.db.engine import reading, transaction
 from service.db.models import Mix
 from service.errors import NotFound, Unprocessable
-from service.mixing import manifest, normalise
-from service.mixing.cache import PoolCache
-from service.mixing.eligibility import Filters
+from service.mixing import formats, manifest, normalise
+from service.mixing.cache import ResponseCache
+from service.mixing.eligibility import Filters, pools
+from service.mixing.index import EligibilityIndex, Snapshot
 
 router = APIRouter(tags=["mixing"])
 
@@ -113,25 +116,48 @@ def _aware(t: dt.datetime | None) -> dt.datetime | None:
 MixDep = Annotated[MixQuery, Depends()]
 
 
-def _pools(request: Request, rt: Any, filters: Filters) -> list[manifest.Pool]:
-    cache: PoolCache = request.app.state.pool_cache
-    with reading(rt.factory) as s:
-        return cache.get(s, filters)
+def _state(request: Request) -> tuple[EligibilityIndex, ResponseCache]:
+    return request.app.state.mix_index, request.app.state.mix_cache
 
 
-def _plan(request: Request, rt: Any, q: MixQuery) -> tuple[manifest.Plan, list[manifest.Pool]]:
-    try:
-        pl, eligible = manifest.plan(_pools(request, rt, q.filters), q.params)
-    except ValueError as exc:
-        raise Unprocessable(str(exc)) from None
-    if q.params.stats:
-        with reading(rt.factory) as s:
-            pl.head["normalization"] = normalise.for_plan(s, pl, eligible)
-    return pl, eligible
+class Built:
+    """A planned manifest: its head, entry columns and the tables the columns index."""
+
+    def __init__(self, session: Session, snap: Snapshot, q: MixQuery, export: bool) -> None:
+        try:
+            pl, eligible = manifest.plan(pools(session, snap, q.filters), q.params)
+        except ValueError as exc:
+            raise Unprocessable(str(exc)) from None
+        if q.params.stats:
+            pl.head["normalization"] = normalise.for_plan(session, pl, eligible)
+        if export:
+            pl.head["exports"] = manifest.exports(pl, eligible, pl.head)
+        self.head = pl.head
+        self.cols = manifest.columns(pl, eligible)
+        self.datasets = [pool.dataset for pool in eligible]
+        self.tasks = manifest.task_table(eligible)
+
+    def json(self) -> bytes:
+        return formats.to_json(self.head, self.cols, self.datasets, self.tasks, manifest.MCAP_URL)
+
+    def ndjson(self) -> Iterator[bytes]:
+        return formats.to_ndjson(self.head, self.cols, self.datasets, self.tasks, manifest.MCAP_URL)
+
+    def columnar(self) -> bytes:
+        return formats.to_columnar(
+            self.head, self.cols, self.datasets, self.tasks, manifest.MCAP_URL
+        )
 
 
 def _json(body: dict[str, Any]) -> bytes:
     return json.dumps(body, separators=(",", ":"), allow_nan=False).encode()
+
+
+MEDIA = {
+    "json": "application/json",
+    "ndjson": "application/x-ndjson",
+    "columnar": formats.COLUMNAR_TYPE,
+}
 
 
 @router.get("/mix", summary="A reproducible, temperature-weighted sample manifest")
@@ -140,27 +166,49 @@ def get_mix(
     rt: RuntimeDep,
     _: Reader,
     q: MixDep,
-    format: Literal["json", "ndjson"] = "json",
+    format: Annotated[
+        Literal["json", "ndjson", "columnar"],
+        Query(
+            description="ndjson: streamed, the head then one entry per line; columnar: the "
+            "head as JSON then fixed-width entry arrays (docs/mixing.md), what the Python "
+            "client reads"
+        ),
+    ] = "json",
     export: Annotated[bool, Query(description="add octo/lerobot-shaped weights")] = False,
     urls: Annotated[
         Literal["api", "presigned"],
         Query(
             description="presigned: each entry's mcap_url downloads straight from the S3 store "
-            "(expiring; not for stored manifests)"
+            "(expiring; not for stored manifests; json and ndjson only)"
         ),
     ] = "api",
 ) -> Response:
-    pl, eligible = _plan(request, rt, q)
-    if format == "json" and not export and urls == "api":
-        return Response(manifest.encode(pl, eligible, q.params), media_type="application/json")
-    body = manifest.materialise(pl, eligible, q.params)
+    if urls == "presigned" and format == "columnar":
+        raise Unprocessable(
+            "urls=presigned gives each entry its own URL: use format=json or ndjson"
+        )
+    index, cache = _state(request)
+    with reading(rt.factory) as s:
+        snap = index.snapshot(s)
+        key = ("mix", q.params, q.filters, format, export, snap.generation)
+        if urls == "api" and format != "ndjson":
+            hit = cache.get(key)
+            if hit is not None:
+                return Response(hit, media_type=MEDIA[format])
+        built = Built(s, snap, q, export)
     if urls == "presigned":
+        body = json.loads(built.json())
         _presign(rt, body)
-    if export:
-        body["exports"] = manifest.exports(body, eligible)
+        if format == "ndjson":
+            head = {k: v for k, v in body.items() if k != "entries"}
+            lines = [_json(head)] + [_json(e) for e in body["entries"]]
+            return Response(b"\n".join(lines) + b"\n", media_type=MEDIA["ndjson"])
+        return Response(_json(body), media_type=MEDIA["json"])
     if format == "ndjson":
-        return StreamingResponse(iter(manifest.to_ndjson(body)), media_type="application/x-ndjson")
-    return Response(_json(body), media_type="application/json")
+        return StreamingResponse(built.ndjson(), media_type=MEDIA["ndjson"])
+    data = built.columnar() if format == "columnar" else built.json()
+    cache.put(key, data)
+    return Response(data, media_type=MEDIA[format])
 
 
 def _presign(rt: Any, body: dict[str, Any]) -> None:
@@ -196,7 +244,9 @@ def get_weights(
     if not temps or any(t is None or t < 0 for t in temps):
         raise Unprocessable("T must list temperatures >= 0, e.g. T=0.1,0.5,1,2,5")
     filters = Filters(datasets=_csv(datasets), tolerate=frozenset(_csv(tolerate)))
-    eligible = _pools(request, rt, filters)
+    index, _cache = _state(request)
+    with reading(rt.factory) as s:
+        eligible = pools(s, index.snapshot(s), filters)
     return manifest.weight_table(eligible, [t for t in temps if t is not None], size_by)
 
 
@@ -210,9 +260,11 @@ def post_mix(
         Literal["api"], Query(description="stored manifests always carry stable API URLs")
     ] = "api",
 ) -> Response:
-    pl, eligible = _plan(request, rt, q)
-    data = manifest.encode(pl, eligible, q.params)
-    body = pl.head
+    index, _cache = _state(request)
+    with reading(rt.factory) as s:
+        built = Built(s, index.snapshot(s), q, export=False)
+    data = built.json()
+    body = built.head
     with transaction(rt.factory) as s:
         if s.get(Mix, body["id"]) is None:
             s.add(

@@ -49,10 +49,14 @@ def _stream_metrics(prefix: str, s: Stream, out: dict[str, float | None]) -> Non
     )
 
 
+def failure_draw(episode_id: str) -> float:
+    """A stable uniform draw in [0, 1) per episode: the first 48 bits of sha256(id)."""
+    return int(hashlib.sha256(episode_id.encode()).hexdigest()[:12], 16) / float(1 << 48)
+
+
 def kept_failure(episode_id: str, fraction: float) -> bool:
     """A seeded, stable share of failures kept for recovery learning."""
-    u = int(hashlib.sha256(episode_id.encode()).hexdigest()[:12], 16) / float(1 << 48)
-    return u < fraction
+    return failure_draw(episode_id) < fraction
 
 
 def score(episode: DecodedEpisode, ctx: Context) -> ScoreResult:

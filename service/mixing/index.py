@@ -1,0 +1,334 @@
+"""The eligibility index: what a mix reads of every episode, as numpy columns per dataset.
+
+One index lives in each API process. The first mix loads it (one read of the episodes, their
+length and jerk, flags and verdicts); after that each request reads the eligibility generation
+and, when it moved, only the episodes stamped above the generation the index holds
+(`episodes.change_seq`, see service/db/generation.py). So a mix after an upload or a review reads
+a handful of rows, not 10^6.
+
+Segments are immutable: a refresh builds new ones for the datasets that changed and swaps the
+snapshot in one assignment, so a request that is reading the old snapshot never sees half an
+update. Episodes are never deleted, so there is nothing to remove.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import math
+import threading
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+from sqlalchemy import ColumnElement, select, true
+from sqlalchemy.orm import Session
+
+from service.db import generation
+from service.db.models import DatasetConfig, Episode, EpisodeFlag, EpisodeMetric, Review
+from service.db.rows import fetch_tuples
+from service.scoring.core import failure_draw
+from service.scoring.policy import Policy
+
+FAILED = "failed_episode"
+VERDICTS = {"keep": 1, "drop": 2}
+EPOCH = np.datetime64("1970-01-01T00:00:00", "us")
+
+# name -> (dtype, value when the database has none)
+COLUMNS: dict[str, tuple[Any, Any]] = {
+    "id": ("S32", b""),
+    "sha256": ("S64", b""),
+    "task": (np.int32, 0),
+    "embodiment": (np.int32, 0),
+    "status": (np.int8, 0),
+    "success": (np.int8, -1),  # -1 unknown, 0 failed, 1 succeeded
+    "created": (np.int64, 0),  # microseconds since the epoch, UTC
+    "length": (np.float64, math.nan),
+    "jerk": (np.float64, math.nan),
+    "flags": (np.uint64, 0),  # one bit per stored flag reason (Vocab.reasons)
+    "verdict": (np.int8, 0),  # 0 none, VERDICTS otherwise
+    "fail_u": (np.float64, math.nan),  # kept_failure's draw, for flagged failures only
+}
+
+Columns = dict[str, npt.NDArray[Any]]
+
+
+class Vocab:
+    """Append-only string tables: codes stay valid in every snapshot that used them."""
+
+    def __init__(self) -> None:
+        self.names: list[str] = []
+        self._codes: dict[str, int] = {}
+
+    def code(self, name: str) -> int:
+        c = self._codes.get(name)
+        if c is None:
+            c = self._codes[name] = len(self.names)
+            self.names.append(name)
+        return c
+
+    def codes(self, values: Iterable[str]) -> npt.NDArray[np.int32]:
+        get = self._codes.get
+        out = []
+        for v in values:
+            c = get(v)
+            out.append(self.code(v) if c is None else c)
+        return np.array(out, dtype=np.int32)
+
+    def known(self, names: Iterable[str]) -> list[int]:
+        return [self._codes[n] for n in names if n in self._codes]
+
+
+class Reasons(Vocab):
+    def code(self, name: str) -> int:
+        if name not in self._codes and len(self.names) >= 64:
+            raise RuntimeError("more than 64 distinct flag reasons: the index's bitmask is full")
+        return super().code(name)
+
+    def bits(self, names: Iterable[str]) -> int:
+        return sum(1 << c for c in self.known(names))
+
+
+@dataclass(frozen=True)
+class Segment:
+    """One dataset's episodes, sorted by id; every column has the same length."""
+
+    dataset: str
+    cols: Columns
+    version: int
+    # Derived results kept with the segment they came from (pools by filters, quality).
+    memo: dict[Any, Any] = field(default_factory=dict, compare=False, repr=False)
+
+    def __len__(self) -> int:
+        return int(self.cols["id"].size)
+
+
+@dataclass(frozen=True)
+class Snapshot:
+    generation: int
+    segments: dict[str, Segment]
+    policies: dict[str, Policy]
+    tasks: Vocab
+    embodiments: Vocab
+    statuses: Vocab
+    reasons: Reasons
+
+    def policy(self, dataset: str) -> Policy:
+        return self.policies.get(dataset) or Policy()
+
+
+class EligibilityIndex:
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._snapshot: Snapshot | None = None
+        self._versions = 0
+        self.tasks, self.embodiments, self.statuses = Vocab(), Vocab(), Vocab()
+        self.reasons = Reasons()
+        self.loads = 0  # full loads, for tests and metrics
+        self.refreshed_rows = 0  # rows re-read by incremental refreshes
+
+    def snapshot(self, session: Session) -> Snapshot:
+        """The index as of the generation now committed, refreshed when it moved."""
+        gen = generation.current(session)
+        current = self._snapshot
+        if current is not None and current.generation == gen:
+            return current
+        with self._lock:
+            current = self._snapshot
+            if current is not None and current.generation >= gen:
+                return current
+            since = None if current is None else current.generation
+            # Read at or after `gen`: rows stamped above it are read again next time.
+            batch = self._read(session, since)
+            segments = dict(current.segments) if current is not None else {}
+            for name, cols in batch.items():
+                old = segments.get(name)
+                self._versions += 1
+                merged = cols if old is None else _upsert(old.cols, cols)
+                segments[name] = Segment(name, merged, self._versions)
+            if since is None:
+                self.loads += 1
+            else:
+                self.refreshed_rows += sum(c["id"].size for c in batch.values())
+            self._snapshot = Snapshot(
+                gen,
+                segments,
+                _policies(session),
+                self.tasks,
+                self.embodiments,
+                self.statuses,
+                self.reasons,
+            )
+            return self._snapshot
+
+    # --- reading -------------------------------------------------------------------------
+
+    def _read(self, session: Session, since: int | None) -> dict[str, Columns]:
+        changed: ColumnElement[bool] = true() if since is None else Episode.change_seq > since
+        rows = fetch_tuples(
+            session,
+            select(
+                Episode.dataset,
+                Episode.id,
+                Episode.sha256,
+                Episode.task,
+                Episode.embodiment,
+                Episode.status,
+                Episode.success,
+                Episode.created_at,
+            )
+            .where(changed)
+            .order_by(Episode.dataset, Episode.id),
+        )
+        if not rows:
+            return {}
+        datasets, ids, shas, tasks, embodiments, statuses, success, created = zip(
+            *rows, strict=True
+        )
+        out: dict[str, Columns] = {}
+        bounds = _runs(datasets)
+        all_cols: Columns = {
+            "id": np.array(ids, dtype="S32"),
+            "sha256": np.array(shas, dtype="S64"),
+            "task": self.tasks.codes(tasks),
+            "embodiment": self.embodiments.codes(embodiments),
+            "status": self.statuses.codes(statuses).astype(np.int8),
+            "success": np.array([-1 if s is None else int(bool(s)) for s in success], np.int8),
+            "created": _micros(created),
+        }
+        n = len(rows)
+        for name, (dtype, fill) in COLUMNS.items():
+            if name not in all_cols:
+                all_cols[name] = np.full(n, fill, dtype=dtype)
+        for name, lo, hi in bounds:
+            out[name] = {k: v[lo:hi] for k, v in all_cols.items()}
+        self._metrics(session, out, since)
+        self._flags(session, out, since)
+        self._verdicts(session, out, since)
+        return out
+
+    def _metrics(self, session: Session, out: dict[str, Columns], since: int | None) -> None:
+        m = EpisodeMetric
+        for metric in ("length", "jerk"):
+            if since is None:  # one index range per dataset (ix_episode_metrics_dataset_name)
+                for name, cols in out.items():
+                    found = fetch_tuples(
+                        session,
+                        select(m.episode_id, m.value).where(
+                            m.dataset == name, m.name == metric, m.value.is_not(None)
+                        ),
+                    )
+                    _place(cols, metric, [(r[0], r[1]) for r in found])
+                continue
+            found = fetch_tuples(
+                session,
+                select(m.dataset, m.episode_id, m.value)
+                .join(Episode, Episode.id == m.episode_id)
+                .where(Episode.change_seq > since, m.name == metric, m.value.is_not(None)),
+            )
+            for name, pairs in _by_dataset(found).items():
+                if name in out:
+                    _place(out[name], metric, pairs)
+
+    def _flags(self, session: Session, out: dict[str, Columns], since: int | None) -> None:
+        q = select(Episode.dataset, EpisodeFlag.episode_id, EpisodeFlag.reason).join(
+            Episode, Episode.id == EpisodeFlag.episode_id
+        )
+        if since is not None:
+            q = q.where(Episode.change_seq > since)
+        failed_bit = np.uint64(1 << self.reasons.code(FAILED))
+        for name, pairs in _by_dataset(fetch_tuples(session, q)).items():
+            cols = out.get(name)
+            if cols is None:
+                continue
+            pos, ok = _positions(cols["id"], [p[0] for p in pairs])
+            bits = np.array([1 << self.reasons.code(p[1]) for p in pairs], dtype=np.uint64)
+            np.bitwise_or.at(cols["flags"], pos[ok], bits[ok])
+            failed = np.flatnonzero(cols["flags"] & failed_bit)
+            cols["fail_u"][failed] = [failure_draw(e.decode()) for e in cols["id"][failed]]
+
+    def _verdicts(self, session: Session, out: dict[str, Columns], since: int | None) -> None:
+        q = select(Review.dataset, Review.episode_id, Review.verdict).order_by(Review.id)
+        if since is not None:
+            q = q.join(Episode, Episode.id == Review.episode_id).where(Episode.change_seq > since)
+        for name, pairs in _by_dataset(fetch_tuples(session, q)).items():
+            cols = out.get(name)
+            if cols is None:
+                continue
+            latest = dict(pairs)  # in review order: the last verdict wins
+            pos, ok = _positions(cols["id"], list(latest))
+            codes = np.array([VERDICTS.get(v, 0) for v in latest.values()], dtype=np.int8)
+            cols["verdict"][pos[ok]] = codes[ok]
+
+
+def _runs(values: Sequence[str]) -> list[tuple[str, int, int]]:
+    """(value, start, end) of each run in a sorted sequence."""
+    out: list[tuple[str, int, int]] = []
+    start = 0
+    for i in range(1, len(values) + 1):
+        if i == len(values) or values[i] != values[start]:
+            out.append((values[start], start, i))
+            start = i
+    return out
+
+
+def _by_dataset(rows: Sequence[tuple[Any, ...]]) -> dict[str, list[tuple[Any, Any]]]:
+    out: dict[str, list[tuple[Any, Any]]] = {}
+    for dataset, eid, value in rows:
+        out.setdefault(dataset, []).append((eid, value))
+    return out
+
+
+def _positions(sorted_ids: npt.NDArray[Any], ids: Sequence[str]) -> tuple[Any, Any]:
+    """Where each id sits in `sorted_ids`, and whether it is there at all."""
+    want = np.array(ids, dtype="S32")
+    pos = np.searchsorted(sorted_ids, want)
+    ok = pos < sorted_ids.size
+    ok[ok] = sorted_ids[pos[ok]] == want[ok]
+    return np.where(ok, pos, 0), ok
+
+
+def _place(cols: Columns, metric: str, pairs: Sequence[tuple[str, float]]) -> None:
+    if not pairs:
+        return
+    pos, ok = _positions(cols["id"], [p[0] for p in pairs])
+    values = np.fromiter((p[1] for p in pairs), dtype=np.float64, count=len(pairs))
+    cols[metric][pos[ok]] = values[ok]
+
+
+def _micros(values: Sequence[Any]) -> npt.NDArray[np.int64]:
+    """Naive-UTC timestamps (str from SQLite, datetime from PostgreSQL) as epoch µs."""
+    if values and isinstance(values[0], str):
+        stamps = np.array([v.replace(" ", "T") for v in values], dtype="datetime64[us]")
+    else:
+        stamps = np.array(
+            [v.replace(tzinfo=None) if isinstance(v, dt.datetime) else v for v in values],
+            dtype="datetime64[us]",
+        )
+    return (stamps - EPOCH).astype(np.int64)
+
+
+def micros_of(t: dt.datetime) -> int:
+    naive = t.astimezone(dt.UTC).replace(tzinfo=None)
+    return int((np.datetime64(naive, "us") - EPOCH).astype(np.int64))
+
+
+def _upsert(old: Columns, new: Columns) -> Columns:
+    """`old` with `new`'s rows replacing those of the same id and the rest inserted in order."""
+    pos = np.searchsorted(old["id"], new["id"])
+    hit = pos < old["id"].size
+    hit[hit] = old["id"][pos[hit]] == new["id"][hit]
+    out: Columns = {}
+    for name, col in old.items():
+        col = col.copy()  # copy-on-write: readers of the old snapshot keep their arrays
+        col[pos[hit]] = new[name][hit]
+        if not hit.all():
+            col = np.insert(col, pos[~hit], new[name][~hit])
+        out[name] = col
+    return out
+
+
+def _policies(session: Session) -> dict[str, Policy]:
+    rows = session.execute(select(DatasetConfig.name, DatasetConfig.policy)).all()
+    return {name: Policy.model_validate(policy or {}) for name, policy in rows}
