@@ -5,7 +5,10 @@ in power-law datasets. Measured side by side:
 - the course's `DataMixer.sample_batch` (multinomial counts, `np.random.choice` without
   replacement, capped at the dataset size — it returns fewer than asked) on in-memory id lists;
 - the raw-driver read of the eligible ids (`sqlite3`, no SQLAlchemy);
-- `GET /mix?T=...&n=...` end to end over real HTTP (uvicorn), parsed by the client.
+- `GET /mix?T=...&n=...` end to end over real HTTP (uvicorn), parsed by the Python client
+  (`WinnowClient.mix`, which reads `format=columnar`): the first call after the server starts,
+  warm calls, calls with a new seed, `format=json` parsed by `json`, and cold calls right after
+  a review and right after an upload (both through the API).
 
     .venv/bin/python bench/mix_rate.py [--episodes 100000] [--datasets 20] [--n 100000]
 """
@@ -13,12 +16,15 @@ in power-law datasets. Measured side by side:
 from __future__ import annotations
 
 import argparse
+import io
 import shutil
 import sqlite3
+import statistics
 import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 import httpx
 import numpy as np
@@ -27,13 +33,16 @@ from sqlalchemy import insert
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "bench"))
+sys.path.insert(0, str(ROOT / "clients"))
 
 from serving import KEY, winnow_server  # noqa: E402
+from winnow_client import WinnowClient  # noqa: E402
 
 from service.app import prepare  # noqa: E402
 from service.config import Settings  # noqa: E402
 from service.db.engine import transaction  # noqa: E402
 from service.db.models import Episode, EpisodeFlag, EpisodeMetric  # noqa: E402
+from service.mcapio.write import write_episode  # noqa: E402
 from service.runtime import Runtime  # noqa: E402
 
 
@@ -96,6 +105,19 @@ def populate(rt: Runtime, sizes: list[int], flagged_share: float = 0.15) -> None
                     s.execute(insert(EpisodeFlag), flags)
 
 
+def tiny_episode(seed: int) -> bytes:
+    """A small real MCAP for the largest dataset: the write a cold /mix follows."""
+    rng = np.random.default_rng(1000 + seed)
+    buf = io.BytesIO()
+    write_episode(
+        buf,
+        actions=rng.normal(0, 0.1, (50, 7)),
+        times_ns=(np.arange(50) * 20_000_000).astype(np.int64),
+        metadata={"dataset": "ds00", "task": "task0", "embodiment": "e", "success": "true"},
+    )
+    return buf.getvalue()
+
+
 def course_sample(datasets: list[list[str]], weights: np.ndarray, n: int) -> list[str]:
     batch: list[str] = []
     counts = np.random.multinomial(n, weights)
@@ -149,29 +171,59 @@ def main() -> int:
 
         with (
             winnow_server(tmp, workers="0") as url,
-            httpx.Client(
-                base_url=url, headers={"Authorization": f"Bearer {KEY}"}, timeout=600
-            ) as c,
+            WinnowClient(url, KEY, timeout=600) as c,
+            httpx.Client(base_url=url, headers={"Authorization": f"Bearer {KEY}"}) as h,
         ):
-            times = []
-            for _ in range(3):
+            ask = {"T": args.T, "n": args.n, "seed": 7}
+
+            def timed(**extra: object) -> tuple[float, Any]:
                 t0 = time.perf_counter()
-                m = c.get("/mix", params={"T": args.T, "n": args.n, "seed": 7}).json()
-                times.append(time.perf_counter() - t0)
-        assert m["n"] == args.n, m.get("error")
+                m = c.mix(**{**ask, **extra})
+                return time.perf_counter() - t0, m
+
+            first, m = timed()  # waits for the index the server preloads at start
+            warm = [timed()[0] for _ in range(5)]
+            fresh_seed = [timed(seed=100 + i)[0] for i in range(3)]
+            as_json = []
+            for _ in range(2):
+                t0 = time.perf_counter()
+                doc = h.get("/mix", params=ask, timeout=600).json()
+                as_json.append(time.perf_counter() - t0)
+            assert doc["entries"] == m["entries"], "columnar and JSON manifests differ"
+            after_review, after_upload = [], []
+            victims = [e["episode_id"] for e in m["entries"] if e["dataset"] == "ds00"][:3]
+            for i, eid in enumerate(victims):
+                h.post(f"/episodes/{eid}/review", json={"verdict": "drop"}).raise_for_status()
+                after_review.append(timed()[0])
+                r = h.post(
+                    "/episodes",
+                    content=tiny_episode(i),
+                    headers={"Content-Type": "application/octet-stream"},
+                )
+                r.raise_for_status()
+                after_upload.append(timed()[0])
+        assert m["n"] == args.n
+        ms = [f"{t * 1000:.0f}" for t in (first, *warm)]
         print(
             f"course sampler in-process: {course_s * 1000:8.0f} ms, returned "
             f"{len(got):,} of {args.n:,} ({1 - len(got) / args.n:.1%} short)"
         )
         print(f"raw-driver eligible-id read: {raw_read * 1000:6.0f} ms ({len(rows):,} ids)")
+        print(f"winnow GET /mix, client-parsed (columnar), first then warm: {', '.join(ms)} ms")
         print(
-            "winnow GET /mix (first, then warm): "
-            + ", ".join(f"{t * 1000:.0f} ms" for t in times)
-            + f"; exactly {m['n']:,} entries"
+            "  new seed each time (nothing cached but the index): "
+            + ", ".join(f"{t * 1000:.0f}" for t in fresh_seed)
+            + " ms"
         )
+        print("  format=json parsed by json: " + ", ".join(f"{t * 1000:.0f}" for t in as_json))
+        print("  right after a review: " + ", ".join(f"{t * 1000:.0f}" for t in after_review))
+        print("  right after an upload: " + ", ".join(f"{t * 1000:.0f}" for t in after_upload))
+        cold = statistics.median(after_review + after_upload)
         print(
-            f"warm /mix / course sampler: {min(times[1:]) / course_s:.1f}x (target 0.5x); "
-            f"first /mix / raw read: {times[0] / raw_read:.1f}x (target 2x)"
+            f"warm /mix / course sampler: {min(warm) / course_s:.2f}x (target 0.5x); "
+            f"new-seed /mix / course sampler: {min(fresh_seed) / course_s:.2f}x; "
+            f"cold /mix (median after a write) / raw read: {cold / raw_read:.2f}x (target 2x); "
+            f"first /mix after start / raw read: {first / raw_read:.2f}x"
         )
     finally:
         shutil.rmtree(tmp, ignore_errors=True)

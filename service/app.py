@@ -65,9 +65,12 @@ def create_app(settings: Settings, *, runtime: Runtime | None = None) -> FastAPI
         app.state.metrics = ApiMetrics(rt.factory)
         app.state.mix_index = EligibilityIndex()
         app.state.mix_cache = ResponseCache()
+        # Load the mixing index now rather than in the first trainer's request.
+        preload = app.state.mix_index.preload(rt.factory)
         try:
             yield
         finally:
+            preload.join(timeout=60)
             if runtime is None:
                 rt.close()
 

@@ -9,6 +9,7 @@ import httpx
 import numpy as np
 
 from service.mcapio.write import ExtraTopic, write_episode
+from service.scoring.core import kept_failure
 from tests.conftest import Live
 
 OCTET = {"Content-Type": "application/octet-stream"}
@@ -177,7 +178,9 @@ def test_failure_policy_jerk_threshold_and_tracking(live: Live, api: httpx.Clien
     api.put("/datasets/f/policy", json={"success_only": True, "keep_failed_fraction": 0.5})
     live.drain()
     kept = [e for e in failed if "failed_episode" not in reasons(api, e)]
-    assert 0 < len(kept) < len(failed)  # a seeded share is kept for recovery learning
+    # A seeded share is kept for recovery learning: exactly those whose draw is under 0.5
+    # (ids are random, so asserting "some but not all" of six would fail 3 % of runs).
+    assert kept == [e for e in failed if kept_failure(e, 0.5)]
     api.put("/datasets/f/policy", json={"success_only": True, "keep_failed_fraction": 0.5})
     live.drain()
     assert kept == [e for e in failed if "failed_episode" not in reasons(api, e)]  # stable

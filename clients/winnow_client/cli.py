@@ -162,7 +162,11 @@ def cmd_mix(args: argparse.Namespace) -> int:
         m = c.mix(**params)
     if args.out or args.format == "ndjson":
         head = {k: v for k, v in m.items() if k != "entries"}
-        _write([head, *m["entries"]] if args.format == "ndjson" else m, args.out, args.format)
+        _write(
+            [head, *m["entries"]] if args.format == "ndjson" else m.to_dict(),
+            args.out,
+            args.format,
+        )
     if not args.out:
         print(f"{'dataset':24} {'weight':>8} {'entries':>8} {'eligible':>9} {'repeats':>8}")
         for name, d in m["datasets"].items():

@@ -13,6 +13,8 @@ from typing import Any, Generic, TypeVar
 
 import httpx
 
+from winnow_client import columnar
+from winnow_client.columnar import Manifest
 from winnow_client.errors import error_for
 from winnow_client.models import DatasetSummary, Episode, EpisodePage, Review, Upload, WhoAmI
 
@@ -245,8 +247,19 @@ def spot_check_status(check_id: int) -> Op[dict[str, Any]]:
 # ---- mixing ----
 
 
-def mix(**params: Any) -> Op[dict[str, Any]]:
-    return Op("GET", "/mix", _json, params=_params(params))
+def _manifest(response: httpx.Response) -> Manifest:
+    raise_for(response)
+    if response.headers.get("content-type", "").startswith(columnar.MEDIA_TYPE):
+        return columnar.parse(response.content)
+    return columnar.Manifest.from_json(response.json())
+
+
+def mix(**params: Any) -> Op[Manifest]:
+    """A manifest, read as columns (`format=columnar`); presigned URLs come as JSON, since each
+    entry carries its own."""
+    query = _params(params)
+    query.setdefault("format", "json" if query.get("urls") == "presigned" else "columnar")
+    return Op("GET", "/mix", _manifest, params=query)
 
 
 def mix_weights(temperatures: list[float], **params: Any) -> Op[dict[str, Any]]:

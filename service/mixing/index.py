@@ -14,6 +14,7 @@ update. Episodes are never deleted, so there is nothing to remove.
 from __future__ import annotations
 
 import datetime as dt
+import logging
 import math
 import threading
 from collections.abc import Iterable, Sequence
@@ -23,13 +24,16 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 from sqlalchemy import ColumnElement, select, true
-from sqlalchemy.orm import Session
+from sqlalchemy.orm import Session, sessionmaker
 
 from service.db import generation
+from service.db.engine import reading
 from service.db.models import DatasetConfig, Episode, EpisodeFlag, EpisodeMetric, Review
 from service.db.rows import fetch_tuples
 from service.scoring.core import failure_draw
 from service.scoring.policy import Policy
+
+log = logging.getLogger(__name__)
 
 FAILED = "failed_episode"
 VERDICTS = {"keep": 1, "drop": 2}
@@ -68,13 +72,9 @@ class Vocab:
             self.names.append(name)
         return c
 
-    def codes(self, values: Iterable[str]) -> npt.NDArray[np.int32]:
-        get = self._codes.get
-        out = []
-        for v in values:
-            c = get(v)
-            out.append(self.code(v) if c is None else c)
-        return np.array(out, dtype=np.int32)
+    def codes(self, values: Sequence[str]) -> npt.NDArray[np.int32]:
+        table = {v: self.code(v) for v in set(values)}  # few distinct values, many rows
+        return np.fromiter(map(table.__getitem__, values), dtype=np.int32, count=len(values))
 
     def known(self, names: Iterable[str]) -> list[int]:
         return [self._codes[n] for n in names if n in self._codes]
@@ -128,6 +128,20 @@ class EligibilityIndex:
         self.loads = 0  # full loads, for tests and metrics
         self.refreshed_rows = 0  # rows re-read by incremental refreshes
 
+    def preload(self, factory: sessionmaker[Session]) -> threading.Thread:
+        """Load in a background thread; a request that comes first waits for the load."""
+
+        def run() -> None:
+            try:
+                with reading(factory) as s:
+                    self.snapshot(s)
+            except Exception:  # the next request loads it and reports what is wrong
+                log.exception("preloading the mixing index failed")
+
+        thread = threading.Thread(target=run, name="mix-index-preload", daemon=True)
+        thread.start()
+        return thread
+
     def snapshot(self, session: Session) -> Snapshot:
         """The index as of the generation now committed, refreshed when it moved."""
         gen = generation.current(session)
@@ -166,42 +180,40 @@ class EligibilityIndex:
 
     def _read(self, session: Session, since: int | None) -> dict[str, Columns]:
         changed: ColumnElement[bool] = true() if since is None else Episode.change_seq > since
-        rows = fetch_tuples(
-            session,
-            select(
-                Episode.dataset,
-                Episode.id,
-                Episode.sha256,
-                Episode.task,
-                Episode.embodiment,
-                Episode.status,
-                Episode.success,
-                Episode.created_at,
-            )
-            .where(changed)
-            .order_by(Episode.dataset, Episode.id),
-        )
+        query = select(
+            Episode.dataset,
+            Episode.id,
+            Episode.sha256,
+            Episode.task,
+            Episode.embodiment,
+            Episode.status,
+            Episode.success,
+            Episode.created_at,
+        ).where(changed)
+        if since is None:
+            rows = fetch_tuples(session, query.order_by(Episode.dataset, Episode.id))
+        else:  # sorted here: ORDER BY would lead SQLite to scan (dataset, id), not change_seq
+            rows = sorted(fetch_tuples(session, query))
         if not rows:
             return {}
         datasets, ids, shas, tasks, embodiments, statuses, success, created = zip(
             *rows, strict=True
         )
         out: dict[str, Columns] = {}
-        bounds = _runs(datasets)
         all_cols: Columns = {
             "id": np.array(ids, dtype="S32"),
             "sha256": np.array(shas, dtype="S64"),
             "task": self.tasks.codes(tasks),
             "embodiment": self.embodiments.codes(embodiments),
             "status": self.statuses.codes(statuses).astype(np.int8),
-            "success": np.array([-1 if s is None else int(bool(s)) for s in success], np.int8),
+            "success": _outcomes(success),
             "created": _micros(created),
         }
         n = len(rows)
         for name, (dtype, fill) in COLUMNS.items():
             if name not in all_cols:
                 all_cols[name] = np.full(n, fill, dtype=dtype)
-        for name, lo, hi in bounds:
+        for name, lo, hi in _runs(datasets):
             out[name] = {k: v[lo:hi] for k, v in all_cols.items()}
         self._metrics(session, out, since)
         self._flags(session, out, since)
@@ -264,13 +276,18 @@ class EligibilityIndex:
 
 def _runs(values: Sequence[str]) -> list[tuple[str, int, int]]:
     """(value, start, end) of each run in a sorted sequence."""
-    out: list[tuple[str, int, int]] = []
-    start = 0
-    for i in range(1, len(values) + 1):
-        if i == len(values) or values[i] != values[start]:
-            out.append((values[start], start, i))
-            start = i
-    return out
+    names = sorted(set(values))
+    table = {v: i for i, v in enumerate(names)}
+    codes = np.fromiter(map(table.__getitem__, values), dtype=np.int32, count=len(values))
+    starts = np.searchsorted(codes, np.arange(len(names)), side="left").tolist()
+    ends = np.searchsorted(codes, np.arange(len(names)), side="right").tolist()
+    return list(zip(names, starts, ends, strict=True))
+
+
+def _outcomes(values: Sequence[Any]) -> npt.NDArray[np.int8]:
+    """success as -1 (unknown), 0 or 1; None becomes NaN on the way."""
+    as_float = np.array(values, dtype=np.float64)
+    return np.where(np.isnan(as_float), -1, as_float != 0).astype(np.int8)
 
 
 def _by_dataset(rows: Sequence[tuple[Any, ...]]) -> dict[str, list[tuple[Any, Any]]]:
@@ -299,8 +316,8 @@ def _place(cols: Columns, metric: str, pairs: Sequence[tuple[str, float]]) -> No
 
 def _micros(values: Sequence[Any]) -> npt.NDArray[np.int64]:
     """Naive-UTC timestamps (str from SQLite, datetime from PostgreSQL) as epoch µs."""
-    if values and isinstance(values[0], str):
-        stamps = np.array([v.replace(" ", "T") for v in values], dtype="datetime64[us]")
+    if values and isinstance(values[0], str):  # numpy reads "YYYY-MM-DD HH:MM:SS.ffffff"
+        stamps = np.array(values, dtype="datetime64[us]")
     else:
         stamps = np.array(
             [v.replace(tzinfo=None) if isinstance(v, dt.datetime) else v for v in values],

@@ -218,10 +218,7 @@ def columns(pl: Plan, pools: list[Pool]) -> dict[str, npt.NDArray[Any]]:
         out["keep"] = np.full((n, 2), math.nan)
     table = task_table(pools)
     code = {t: i for i, t in enumerate(table)}
-    for i, pool in enumerate(pools):
-        sel = np.flatnonzero(pl.pool_index == i)
-        if not sel.size:
-            continue
+    for _, pool, sel in _groups(pl, pools):
         at = pl.position[sel]
         out["episode_id"][sel] = pool.ids[at]
         out["sha256"][sel] = pool.sha256[at]
@@ -232,12 +229,33 @@ def columns(pl: Plan, pools: list[Pool]) -> dict[str, npt.NDArray[Any]]:
     return out
 
 
+def _groups(pl: Plan, pools: list[Pool]) -> list[tuple[int, Pool, npt.NDArray[np.int64]]]:
+    """(pool index, pool, the manifest positions of its entries) for pools with entries."""
+    order = np.argsort(pl.pool_index, kind="stable")
+    bounds = np.searchsorted(pl.pool_index[order], np.arange(len(pools) + 1)).tolist()
+    return [
+        (i, pool, order[bounds[i] : bounds[i + 1]])
+        for i, pool in enumerate(pools)
+        if bounds[i + 1] > bounds[i]
+    ]
+
+
+def chosen(pl: Plan, pools: list[Pool]) -> dict[int, npt.NDArray[np.int64]]:
+    """Per pool index, the sorted distinct positions its entries use."""
+    out = {}
+    for i, pool, sel in _groups(pl, pools):
+        used = np.bincount(pl.position[sel], minlength=len(pool))
+        out[i] = np.flatnonzero(used)
+    return out
+
+
 def task_table(pools: list[Pool]) -> list[str]:
     """The task names the pools use, sorted: a manifest's task codes index this."""
     used: set[str] = set()
     for pool in pools:
         if len(pool):
-            used.update(pool.task_names[c] for c in np.unique(pool.tasks).tolist())
+            present = np.flatnonzero(np.bincount(pool.tasks)).tolist()
+            used.update(pool.task_names[c] for c in present)
     return sorted(used)
 
 
@@ -267,9 +285,7 @@ def weight_table(pools: list[Pool], temps: list[float], size_by: str) -> dict[st
 def exports(pl: Plan, pools: list[Pool], head: dict[str, Any]) -> dict[str, Any]:
     """The weights in the shapes trainers already use."""
     lerobot = {
-        pool.dataset: np.sort(pl.position[pl.pool_index == i]).tolist()
-        for i, pool in enumerate(pools)
-        if np.any(pl.pool_index == i)
+        pool.dataset: np.sort(pl.position[sel]).tolist() for _, pool, sel in _groups(pl, pools)
     }
     return {
         "octo": [[d, w] for d, w in head["weights"].items()],  # [(dataset, weight), ...]

@@ -16,40 +16,45 @@ from sqlalchemy.orm import Session
 from service.datasets.compare import normalisation
 from service.db.models import EpisodeVector
 from service.db.rows import fetch_tuples
+from service.mixing import manifest
 from service.mixing.manifest import Plan, Pool
 
 QUANTILE_EPISODES = 2000
 
 
 def _stats_of(session: Session, pool: Pool) -> np.ndarray | None:
-    """(len(pool), 1 + 4d) action_stats aligned to the pool, or None when widths differ."""
+    """(len(pool), 1 + 4d) action_stats aligned to the pool, or None when widths differ or an
+    episode has none."""
     cached = getattr(pool, "_stats", None)
     if cached is not None:
         return cached if cached.size else None
+    pool._stats = np.empty(0)  # type: ignore[attr-defined]
     rows = fetch_tuples(
         session,
         select(EpisodeVector.episode_id, EpisodeVector.data).where(
             EpisodeVector.dataset == pool.dataset, EpisodeVector.name == "action_stats"
         ),
     )
-    by_id = {eid.encode(): data for eid, data in rows}
-    blobs = [by_id.get(eid) for eid in pool.ids.tolist()]
-    widths = {len(b) for b in blobs if b is not None}
-    if len(widths) != 1 or any(b is None for b in blobs):
-        pool._stats = np.empty(0)  # type: ignore[attr-defined]
+    if len(rows) < len(pool) or len({len(r[1]) for r in rows}) != 1:
         return None
-    width = widths.pop() // 8
-    stats = np.frombuffer(b"".join(blobs), dtype="<f8").reshape(len(blobs), width)  # type: ignore[arg-type]
+    ids = np.array([r[0] for r in rows], dtype="S32")
+    pos = np.searchsorted(pool.ids, ids)
+    ok = pos < len(pool)
+    ok[ok] = pool.ids[pos[ok]] == ids[ok]
+    if int(ok.sum()) != len(pool):
+        return None
+    width = len(rows[0][1]) // 8
+    found = np.frombuffer(b"".join(r[1] for r in rows), dtype="<f8").reshape(len(rows), width)
+    stats = np.empty((len(pool), width))
+    stats[pos[ok]] = found[ok]
     pool._stats = stats  # type: ignore[attr-defined]
     return stats
 
 
 def for_plan(session: Session, pl: Plan, pools: list[Pool]) -> dict[str, Any]:
     out: dict[str, Any] = {}
-    for i, pool in enumerate(pools):
-        chosen = np.unique(pl.position[pl.pool_index == i])
-        if chosen.size == 0:
-            continue
+    for i, chosen in manifest.chosen(pl, pools).items():
+        pool = pools[i]
         stats = _stats_of(session, pool)
         if stats is None:
             out[pool.dataset] = {
