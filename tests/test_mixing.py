@@ -7,8 +7,10 @@ import zlib
 
 import httpx
 import numpy as np
+import pytest
+from winnow_client import WinnowClient, columnar
 
-from tests.conftest import Live
+from tests.conftest import ADMIN_KEY, Live
 from tests.test_scoring_flow import smooth, upload
 
 
@@ -122,3 +124,33 @@ def test_stored_manifest_is_byte_identical_after_new_uploads(live: Live, api: ht
     fresh = api.get("/mix", params={"T": "1", "n": 40, "seed": 1}).json()
     assert fresh["id"] != mix_id  # the eligible set changed, so the address did
     assert api.get("/mixes/mix_nope").status_code == 404
+
+
+def test_columnar_manifest_reads_as_the_json_one(live: Live, api: httpx.Client) -> None:
+    _populate(live, api)
+    for params in (
+        {"T": "2", "n": 300, "seed": 4},
+        {"strategy": "task-balanced", "n": 31, "trim": "true", "export": "true"},
+    ):
+        whole = api.get("/mix", params=params).json()
+        r = api.get("/mix", params={**params, "format": "columnar"})
+        assert r.headers["content-type"] == columnar.MEDIA_TYPE
+        m = columnar.parse(r.content)
+        assert m.to_dict() == whole and dict(m) == whole
+        assert m.episode_ids == [e["episode_id"] for e in whole["entries"]]
+        assert [m.datasets[i] for i in m.dataset_of] == [e["dataset"] for e in whole["entries"]]
+    with WinnowClient(live.url, ADMIN_KEY) as c:
+        got = c.mix(T="2", n=300, seed=4)
+    assert isinstance(got, columnar.Manifest) and got["entries"] == whole_entries(api)
+    for broken in (r.content[:5], b"WMIXCOL2" + r.content[8:], r.content[: len(r.content) // 2]):
+        with pytest.raises(columnar.ManifestFormatError):
+            columnar.parse(broken)
+    bad = api.get("/mix", params={"format": "columnar", "urls": "presigned"})
+    assert bad.status_code == 422 and "presigned" in bad.json()["error"]["message"]
+
+
+def whole_entries(api: httpx.Client) -> list[dict[str, str]]:
+    entries: list[dict[str, str]] = api.get("/mix", params={"T": "2", "n": 300, "seed": 4}).json()[
+        "entries"
+    ]
+    return entries

@@ -1,0 +1,132 @@
+"""The mixing index: kept up to date from the change sequence, it equals one loaded afresh."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from typing import Any
+
+import httpx
+import numpy as np
+
+from service.db.engine import reading
+from service.mixing.eligibility import Filters, pools
+from service.mixing.index import EligibilityIndex, Snapshot
+from tests.conftest import Live
+from tests.test_mixing import _populate
+from tests.test_scoring_flow import smooth, upload
+
+
+def _decoded(snap: Snapshot) -> dict[str, dict[str, list[Any]]]:
+    """Every column with codes turned back into names (two indexes number them differently)."""
+    out: dict[str, dict[str, list[Any]]] = {}
+    for name, seg in snap.segments.items():
+        c = seg.cols
+        out[name] = {
+            "id": c["id"].tolist(),
+            "sha256": c["sha256"].tolist(),
+            "task": [snap.tasks.names[i] for i in c["task"].tolist()],
+            "embodiment": [snap.embodiments.names[i] for i in c["embodiment"].tolist()],
+            "status": [snap.statuses.names[i] for i in c["status"].tolist()],
+            "success": c["success"].tolist(),
+            "created": c["created"].tolist(),
+            "length": np.nan_to_num(c["length"], nan=-1.0).tolist(),
+            "jerk": np.nan_to_num(c["jerk"], nan=-1.0).tolist(),
+            "flags": [
+                sorted(r for i, r in enumerate(snap.reasons.names) if f & (1 << i))
+                for f in c["flags"].tolist()
+            ],
+            "verdict": c["verdict"].tolist(),
+            "fail_u": np.nan_to_num(c["fail_u"], nan=-1.0).tolist(),
+        }
+    return out
+
+
+def _pools(live: Live, snap: Snapshot, f: Filters) -> list[tuple[str, list[bytes], dict[str, int]]]:
+    with reading(live.runtime.factory) as s:
+        return [(p.dataset, p.ids.tolist(), p.excluded) for p in pools(s, snap, f)]
+
+
+def test_incremental_index_equals_a_full_load(live: Live, api: httpx.Client) -> None:
+    index: EligibilityIndex = live.app.state.mix_index
+
+    def served() -> Snapshot:
+        with reading(live.runtime.factory) as s:
+            return index.snapshot(s)
+
+    def fresh() -> Snapshot:
+        with reading(live.runtime.factory) as s:
+            return EligibilityIndex().snapshot(s)
+
+    ids = _populate(live, api)
+    served()
+    loads = index.loads
+    extra: list[str] = []
+
+    def review(eid: str, verdict: str) -> Callable[[], None]:
+        return lambda: api.post(
+            f"/episodes/{eid}/review", json={"verdict": verdict}
+        ).raise_for_status()
+
+    def add(dataset: str, success: str = "true") -> Callable[[], None]:
+        return lambda: extra.append(
+            upload(api, smooth(40, seed=100 + len(extra)), dataset=dataset, success=success)
+        )
+
+    def policy(dataset: str, **body: Any) -> Callable[[], None]:
+        return lambda: api.put(f"/datasets/{dataset}/policy", json=body).raise_for_status()
+
+    steps: list[Callable[[], Any]] = [
+        review(ids["big"][0], "drop"),
+        review(ids["bad"][0], "keep"),  # a verdict overrides the NaN flag
+        add("mid"),  # queued: not scored yet
+        live.drain,
+        add("newcomer"),  # a dataset the index has not seen
+        add("big", success="false"),
+        add("big", success="false"),
+        lambda: policy("big", success_only=True, keep_failed_fraction=0.5)(),
+        live.drain,
+        lambda: api.post("/datasets/big/worst", params={"fraction": 0.25}).raise_for_status(),
+        lambda: api.post("/datasets/big/worst", params={"fraction": 0.1}).raise_for_status(),
+        review(ids["big"][0], "keep"),  # the latest verdict wins
+        policy("mid", outlier_rule="mad"),
+    ]
+    filters = [
+        Filters(),
+        Filters(tolerate=frozenset({"nan_or_inf"})),
+        Filters(tasks=("pick",), keep_failed_fraction=1.0),
+        Filters(datasets=("big", "ghost"), exclude_only=frozenset({"worst_fraction"})),
+    ]
+    for step in steps:
+        step()
+        now, again = served(), fresh()
+        assert _decoded(now) == _decoded(again)
+        for f in filters:
+            assert _pools(live, now, f) == _pools(live, again, f)
+    assert index.loads == loads  # every change was read incrementally
+    assert set(_decoded(served())) == {"big", "mid", "tiny", "newcomer"}
+    big = _pools(live, served(), Filters(datasets=("big",)))[0]
+    assert ids["big"][0].encode() in big[1]  # kept by its latest verdict
+    assert big[2].get("worst_fraction", 0) + big[2].get("failed_episode", 0) >= 1
+
+
+def test_the_index_is_loaded_when_the_server_starts(live: Live) -> None:
+    index: EligibilityIndex = live.app.state.mix_index
+    deadline = time.monotonic() + 30
+    while index.loads == 0:  # the preload runs in a background thread
+        assert time.monotonic() < deadline, "the mixing index was not preloaded"
+        time.sleep(0.01)
+    assert index.loads == 1
+
+
+def test_a_mix_after_a_review_reflects_it(live: Live, api: httpx.Client) -> None:
+    ids = _populate(live, api)
+    params = {"strategy": "uniform", "n": 60, "seed": 2, "datasets": "tiny"}
+    before = api.get("/mix", params=params).json()
+    assert before["datasets"]["tiny"]["eligible"] == 2
+    assert api.get("/mix", params=params).content == api.get("/mix", params=params).content
+    api.post(f"/episodes/{ids['tiny'][0]}/review", json={"verdict": "drop"}).raise_for_status()
+    after = api.get("/mix", params=params).json()
+    assert after["datasets"]["tiny"]["eligible"] == 1
+    assert after["datasets"]["tiny"]["excluded"] == {"curator_drop": 1}
+    assert {e["episode_id"] for e in after["entries"]} == {ids["tiny"][1]}
