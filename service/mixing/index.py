@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 from sqlalchemy import ColumnElement, select, true
-from sqlalchemy.orm import Session, sessionmaker
+from sqlalchemy.orm import Session, aliased, sessionmaker
 
 from service.db import generation
 from service.db.engine import reading
@@ -180,23 +180,32 @@ class EligibilityIndex:
 
     def _read(self, session: Session, since: int | None) -> dict[str, Columns]:
         changed: ColumnElement[bool] = true() if since is None else Episode.change_seq > since
-        query = select(
-            Episode.dataset,
-            Episode.id,
-            Episode.sha256,
-            Episode.task,
-            Episode.embodiment,
-            Episode.status,
-            Episode.success,
-            Episode.created_at,
-        ).where(changed)
+        length, jerk = aliased(EpisodeMetric), aliased(EpisodeMetric)
+        query = (
+            select(
+                Episode.dataset,
+                Episode.id,
+                Episode.sha256,
+                Episode.task,
+                Episode.embodiment,
+                Episode.status,
+                Episode.success,
+                Episode.created_at,
+                length.value,
+                jerk.value,
+            )
+            # One row per episode: (episode_id, name) is the metrics' primary key.
+            .outerjoin(length, (length.episode_id == Episode.id) & (length.name == "length"))
+            .outerjoin(jerk, (jerk.episode_id == Episode.id) & (jerk.name == "jerk"))
+            .where(changed)
+        )
         if since is None:
             rows = fetch_tuples(session, query.order_by(Episode.dataset, Episode.id))
         else:  # sorted here: ORDER BY would lead SQLite to scan (dataset, id), not change_seq
             rows = sorted(fetch_tuples(session, query))
         if not rows:
             return {}
-        datasets, ids, shas, tasks, embodiments, statuses, success, created = zip(
+        datasets, ids, shas, tasks, embodiments, statuses, success, created, lengths, jerks = zip(
             *rows, strict=True
         )
         out: dict[str, Columns] = {}
@@ -208,6 +217,8 @@ class EligibilityIndex:
             "status": self.statuses.codes(statuses).astype(np.int8),
             "success": _outcomes(success),
             "created": _micros(created),
+            "length": np.array(lengths, dtype=np.float64),  # None (no metric) becomes NaN
+            "jerk": np.array(jerks, dtype=np.float64),
         }
         n = len(rows)
         for name, (dtype, fill) in COLUMNS.items():
@@ -215,33 +226,9 @@ class EligibilityIndex:
                 all_cols[name] = np.full(n, fill, dtype=dtype)
         for name, lo, hi in _runs(datasets):
             out[name] = {k: v[lo:hi] for k, v in all_cols.items()}
-        self._metrics(session, out, since)
         self._flags(session, out, since)
         self._verdicts(session, out, since)
         return out
-
-    def _metrics(self, session: Session, out: dict[str, Columns], since: int | None) -> None:
-        m = EpisodeMetric
-        for metric in ("length", "jerk"):
-            if since is None:  # one index range per dataset (ix_episode_metrics_dataset_name)
-                for name, cols in out.items():
-                    found = fetch_tuples(
-                        session,
-                        select(m.episode_id, m.value).where(
-                            m.dataset == name, m.name == metric, m.value.is_not(None)
-                        ),
-                    )
-                    _place(cols, metric, [(r[0], r[1]) for r in found])
-                continue
-            found = fetch_tuples(
-                session,
-                select(m.dataset, m.episode_id, m.value)
-                .join(Episode, Episode.id == m.episode_id)
-                .where(Episode.change_seq > since, m.name == metric, m.value.is_not(None)),
-            )
-            for name, pairs in _by_dataset(found).items():
-                if name in out:
-                    _place(out[name], metric, pairs)
 
     def _flags(self, session: Session, out: dict[str, Columns], since: int | None) -> None:
         q = select(Episode.dataset, EpisodeFlag.episode_id, EpisodeFlag.reason).join(
@@ -254,8 +241,10 @@ class EligibilityIndex:
             cols = out.get(name)
             if cols is None:
                 continue
-            pos, ok = _positions(cols["id"], [p[0] for p in pairs])
-            bits = np.array([1 << self.reasons.code(p[1]) for p in pairs], dtype=np.uint64)
+            eids, reasons = zip(*pairs, strict=True)
+            pos, ok = _positions(cols["id"], eids)
+            bit = {r: np.uint64(1 << self.reasons.code(r)) for r in set(reasons)}
+            bits = np.fromiter(map(bit.__getitem__, reasons), dtype=np.uint64, count=len(pairs))
             np.bitwise_or.at(cols["flags"], pos[ok], bits[ok])
             failed = np.flatnonzero(cols["flags"] & failed_bit)
             cols["fail_u"][failed] = [failure_draw(e.decode()) for e in cols["id"][failed]]
@@ -304,14 +293,6 @@ def _positions(sorted_ids: npt.NDArray[Any], ids: Sequence[str]) -> tuple[Any, A
     ok = pos < sorted_ids.size
     ok[ok] = sorted_ids[pos[ok]] == want[ok]
     return np.where(ok, pos, 0), ok
-
-
-def _place(cols: Columns, metric: str, pairs: Sequence[tuple[str, float]]) -> None:
-    if not pairs:
-        return
-    pos, ok = _positions(cols["id"], [p[0] for p in pairs])
-    values = np.fromiter((p[1] for p in pairs), dtype=np.float64, count=len(pairs))
-    cols[metric][pos[ok]] = values[ok]
 
 
 def _micros(values: Sequence[Any]) -> npt.NDArray[np.int64]:
