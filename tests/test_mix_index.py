@@ -90,6 +90,8 @@ def test_incremental_index_equals_a_full_load(live: Live, api: httpx.Client) -> 
         lambda: api.post("/datasets/big/worst", params={"fraction": 0.1}).raise_for_status(),
         review(ids["big"][0], "keep"),  # the latest verdict wins
         policy("mid", outlier_rule="mad"),
+        # Declared action bounds: a policy with lists in it still keys the pool cache.
+        policy("tiny", action_low=[-5.0, -5.0, -5.0], action_high=[5.0, 5.0, 5.0]),
     ]
     filters = [
         Filters(),

@@ -65,7 +65,8 @@ def pools(session: Session, snap: Snapshot, f: Filters) -> list[Pool]:
         policy = snap.policy(name)
         pool = _memo(
             seg,
-            ("pool", per_dataset, policy),
+            # The policy's parts a pool depends on (a Policy with bounds lists is unhashable).
+            ("pool", per_dataset, policy.outlier_rule, policy.keep_failed_fraction),
             lambda seg=seg: _pool(session, snap, seg, per_dataset),  # type: ignore[misc]
         )
         if pool is None:

@@ -32,6 +32,7 @@ from service.db.models import DatasetConfig, Episode, EpisodeFlag, EpisodeMetric
 from service.db.rows import fetch_tuples
 from service.scoring.core import failure_draw
 from service.scoring.policy import Policy
+from service.scoring.relative import RELATIVE_REASONS
 
 log = logging.getLogger(__name__)
 
@@ -61,16 +62,28 @@ Columns = dict[str, npt.NDArray[Any]]
 class Vocab:
     """Append-only string tables: codes stay valid in every snapshot that used them."""
 
-    def __init__(self) -> None:
+    def __init__(self, names: Iterable[str] = ()) -> None:
         self.names: list[str] = []
         self._codes: dict[str, int] = {}
+        self._lock = threading.Lock()  # requests and a refresh may meet a new name together
+        for name in names:
+            self.code(name)
 
     def code(self, name: str) -> int:
         c = self._codes.get(name)
-        if c is None:
-            c = self._codes[name] = len(self.names)
-            self.names.append(name)
+        if c is not None:
+            return c
+        with self._lock:
+            c = self._codes.get(name)
+            if c is None:
+                self._check_room()
+                c = len(self.names)
+                self.names.append(name)
+                self._codes[name] = c
         return c
+
+    def _check_room(self) -> None:
+        pass
 
     def codes(self, values: Sequence[str]) -> npt.NDArray[np.int32]:
         table = {v: self.code(v) for v in set(values)}  # few distinct values, many rows
@@ -81,10 +94,9 @@ class Vocab:
 
 
 class Reasons(Vocab):
-    def code(self, name: str) -> int:
-        if name not in self._codes and len(self.names) >= 64:
+    def _check_room(self) -> None:
+        if len(self.names) >= 64:
             raise RuntimeError("more than 64 distinct flag reasons: the index's bitmask is full")
-        return super().code(name)
 
     def bits(self, names: Iterable[str]) -> int:
         return sum(1 << c for c in self.known(names))
@@ -124,7 +136,7 @@ class EligibilityIndex:
         self._snapshot: Snapshot | None = None
         self._versions = 0
         self.tasks, self.embodiments, self.statuses = Vocab(), Vocab(), Vocab()
-        self.reasons = Reasons()
+        self.reasons = Reasons((FAILED, *RELATIVE_REASONS))
         self.loads = 0  # full loads, for tests and metrics
         self.refreshed_rows = 0  # rows re-read by incremental refreshes
 
