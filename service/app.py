@@ -65,6 +65,7 @@ def create_app(settings: Settings, *, runtime: Runtime | None = None) -> FastAPI
         app.state.metrics = ApiMetrics(rt.factory)
         app.state.mix_index = EligibilityIndex()
         app.state.mix_cache = ResponseCache()
+        app.state.metrics.watch_mixing(app.state.mix_index, app.state.mix_cache)
         # Load the mixing index now rather than in the first trainer's request.
         preload = app.state.mix_index.preload(rt.factory)
         try:

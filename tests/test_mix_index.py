@@ -132,3 +132,15 @@ def test_a_mix_after_a_review_reflects_it(live: Live, api: httpx.Client) -> None
     assert after["datasets"]["tiny"]["eligible"] == 1
     assert after["datasets"]["tiny"]["excluded"] == {"curator_drop": 1}
     assert {e["episode_id"] for e in after["entries"]} == {ids["tiny"][1]}
+
+
+def test_metrics_show_the_index_and_the_cache(live: Live, api: httpx.Client) -> None:
+    _populate(live, api)
+    params = {"n": 20, "seed": 1}
+    assert api.get("/mix", params=params).content == api.get("/mix", params=params).content
+    text = api.get("/metrics").text
+    assert "winnow_mix_index_episodes 21.0" in text  # 20 + the NaN episode
+    assert "winnow_mix_index_loads_total 1.0" in text
+    assert "winnow_mix_cache_hits_total 1.0" in text
+    refreshed = [ln for ln in text.splitlines() if ln.startswith("winnow_mix_index_refreshed_rows")]
+    assert refreshed and float(refreshed[0].split()[1]) > 0

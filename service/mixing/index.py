@@ -140,6 +140,15 @@ class EligibilityIndex:
         self.loads = 0  # full loads, for tests and metrics
         self.refreshed_rows = 0  # rows re-read by incremental refreshes
 
+    def size(self) -> tuple[int, int, int]:
+        """(episodes, bytes of columns, generation) of the current snapshot."""
+        snap = self._snapshot
+        if snap is None:
+            return 0, 0, 0
+        segs = snap.segments.values()
+        nbytes = sum(c.nbytes for seg in segs for c in seg.cols.values())
+        return sum(len(seg) for seg in segs), nbytes, snap.generation
+
     def preload(self, factory: sessionmaker[Session]) -> threading.Thread:
         """Load in a background thread; a request that comes first waits for the load."""
 

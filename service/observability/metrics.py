@@ -8,15 +8,25 @@ one place that sees all of them.
 from __future__ import annotations
 
 from collections.abc import Iterator
+from typing import TYPE_CHECKING
 
 from prometheus_client import CollectorRegistry, Counter, generate_latest
-from prometheus_client.core import GaugeMetricFamily, HistogramMetricFamily, Metric
+from prometheus_client.core import (
+    CounterMetricFamily,
+    GaugeMetricFamily,
+    HistogramMetricFamily,
+    Metric,
+)
 from prometheus_client.registry import Collector
 from sqlalchemy import case, func, select
 from sqlalchemy.orm import Session, sessionmaker
 
 from service.db.engine import reading
 from service.db.models import Episode, Job
+
+if TYPE_CHECKING:
+    from service.mixing.cache import ResponseCache
+    from service.mixing.index import EligibilityIndex
 
 SCORING_BUCKETS = (0.05, 0.1, 0.25, 0.5, 1.0, 2.5, 5.0, 10.0, 30.0, 60.0, 300.0)
 JOB_STATES = ("queued", "running", "done", "failed")
@@ -67,6 +77,36 @@ class _DatabaseCollector(Collector):
         yield h
 
 
+class _MixingCollector(Collector):
+    """The API process's mixing index and manifest cache (each replica has its own)."""
+
+    def __init__(self, index: EligibilityIndex, cache: ResponseCache) -> None:
+        self._index, self._cache = index, cache
+
+    def collect(self) -> Iterator[Metric]:
+        episodes, nbytes, gen = self._index.size()
+        yield GaugeMetricFamily(
+            "winnow_mix_index_episodes", "Episodes held by the mixing index.", value=episodes
+        )
+        yield GaugeMetricFamily(
+            "winnow_mix_index_bytes", "Bytes of the mixing index's columns.", value=nbytes
+        )
+        yield GaugeMetricFamily(
+            "winnow_mix_index_generation", "Eligibility generation the index is at.", value=gen
+        )
+        yield CounterMetricFamily(
+            "winnow_mix_index_loads", "Full loads of the mixing index.", value=self._index.loads
+        )
+        yield CounterMetricFamily(
+            "winnow_mix_index_refreshed_rows",
+            "Episodes re-read because a write stamped them.",
+            value=self._index.refreshed_rows,
+        )
+        yield CounterMetricFamily(
+            "winnow_mix_cache_hits", "Manifests answered from the cache.", value=self._cache.hits
+        )
+
+
 class ApiMetrics:
     def __init__(self, factory: sessionmaker[Session]) -> None:
         self.registry = CollectorRegistry()
@@ -80,6 +120,9 @@ class ApiMetrics:
             "winnow_upload_bytes", "Bytes received in upload bodies.", registry=self.registry
         )
         self.registry.register(_DatabaseCollector(factory))
+
+    def watch_mixing(self, index: EligibilityIndex, cache: ResponseCache) -> None:
+        self.registry.register(_MixingCollector(index, cache))
 
     def render(self) -> bytes:
         return generate_latest(self.registry)
