@@ -8,7 +8,9 @@ from typing import Any
 
 import httpx
 import numpy as np
+import pytest
 
+import service.mixing.index as index_module
 from service.db.engine import reading
 from service.mixing.eligibility import Filters, pools
 from service.mixing.index import EligibilityIndex, Snapshot
@@ -47,8 +49,12 @@ def _pools(live: Live, snap: Snapshot, f: Filters) -> list[tuple[str, list[bytes
         return [(p.dataset, p.ids.tolist(), p.excluded) for p in pools(s, snap, f)]
 
 
-def test_incremental_index_equals_a_full_load(live: Live, api: httpx.Client) -> None:
+def test_incremental_index_equals_a_full_load(
+    live: Live, api: httpx.Client, monkeypatch: pytest.MonkeyPatch
+) -> None:
     index: EligibilityIndex = live.app.state.mix_index
+    # Fresh loads read in batches of 4 rows, so datasets straddle batch boundaries.
+    monkeypatch.setattr(index_module, "LOAD_BATCH", 4)
 
     def served() -> Snapshot:
         with reading(live.runtime.factory) as s:

@@ -7,13 +7,14 @@ for columns whose Python value needs no type processing (numbers, strings, bytes
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from typing import Any
 
 from sqlalchemy import Select
 from sqlalchemy.orm import Session
 
 
-def fetch_tuples(session: Session, stmt: Select[*tuple[Any, ...]]) -> list[tuple[Any, ...]]:
+def _cursor(session: Session, stmt: Select[*tuple[Any, ...]]) -> Any:
     conn = session.connection()
     # render_postcompile expands IN (...) lists into plain parameters.
     compiled = stmt.compile(dialect=conn.dialect, compile_kwargs={"render_postcompile": True})
@@ -21,8 +22,25 @@ def fetch_tuples(session: Session, stmt: Select[*tuple[Any, ...]]) -> list[tuple
     if compiled.positional:
         params = tuple(compiled.params[name] for name in compiled.positiontup or ())
     cursor = conn.connection.dbapi_connection.cursor()  # type: ignore[union-attr]
+    cursor.execute(str(compiled), params)
+    return cursor
+
+
+def iter_tuples(
+    session: Session, stmt: Select[*tuple[Any, ...]], batch: int
+) -> Iterator[list[tuple[Any, ...]]]:
+    """The rows in lists of at most `batch`, so a large read never holds them all at once."""
+    cursor = _cursor(session, stmt)
     try:
-        cursor.execute(str(compiled), params)
+        while rows := cursor.fetchmany(batch):
+            yield list(rows)
+    finally:
+        cursor.close()
+
+
+def fetch_tuples(session: Session, stmt: Select[*tuple[Any, ...]]) -> list[tuple[Any, ...]]:
+    cursor = _cursor(session, stmt)
+    try:
         return list(cursor.fetchall())
     finally:
         cursor.close()

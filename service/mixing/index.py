@@ -29,7 +29,7 @@ from sqlalchemy.orm import Session, aliased, sessionmaker
 from service.db import generation
 from service.db.engine import reading
 from service.db.models import DatasetConfig, Episode, EpisodeFlag, EpisodeMetric, Review
-from service.db.rows import fetch_tuples
+from service.db.rows import fetch_tuples, iter_tuples
 from service.scoring.core import failure_draw
 from service.scoring.policy import Policy
 from service.scoring.relative import RELATIVE_REASONS
@@ -37,6 +37,7 @@ from service.scoring.relative import RELATIVE_REASONS
 log = logging.getLogger(__name__)
 
 FAILED = "failed_episode"
+LOAD_BATCH = 50_000
 VERDICTS = {"keep": 1, "drop": 2}
 EPOCH = np.datetime64("1970-01-01T00:00:00", "us")
 
@@ -220,17 +221,30 @@ class EligibilityIndex:
             .outerjoin(jerk, (jerk.episode_id == Episode.id) & (jerk.name == "jerk"))
             .where(changed)
         )
-        if since is None:
-            rows = fetch_tuples(session, query.order_by(Episode.dataset, Episode.id))
+        if since is None:  # in batches: 10^6 rows as Python tuples would take ~700 MB at once
+            batches = iter_tuples(session, query.order_by(Episode.dataset, Episode.id), LOAD_BATCH)
         else:  # sorted here: ORDER BY would lead SQLite to scan (dataset, id), not change_seq
-            rows = sorted(fetch_tuples(session, query))
-        if not rows:
+            batches = iter([sorted(fetch_tuples(session, query))])
+        names = Vocab()
+        parts = [self._columns(rows, names) for rows in batches if rows]
+        if not parts:
             return {}
+        cols = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+        codes = cols.pop("dataset")
+        cuts = (np.flatnonzero(np.diff(codes)) + 1).tolist()  # rows come sorted by dataset
+        out: dict[str, Columns] = {}
+        for lo, hi in zip([0, *cuts], [*cuts, codes.size], strict=True):
+            out[names.names[int(codes[lo])]] = {k: v[lo:hi] for k, v in cols.items()}
+        self._flags(session, out, since)
+        self._verdicts(session, out, since)
+        return out
+
+    def _columns(self, rows: Sequence[tuple[Any, ...]], names: Vocab) -> Columns:
         datasets, ids, shas, tasks, embodiments, statuses, success, created, lengths, jerks = zip(
             *rows, strict=True
         )
-        out: dict[str, Columns] = {}
-        all_cols: Columns = {
+        cols: Columns = {
+            "dataset": names.codes(datasets),
             "id": np.array(ids, dtype="S32"),
             "sha256": np.array(shas, dtype="S64"),
             "task": self.tasks.codes(tasks),
@@ -241,15 +255,10 @@ class EligibilityIndex:
             "length": np.array(lengths, dtype=np.float64),  # None (no metric) becomes NaN
             "jerk": np.array(jerks, dtype=np.float64),
         }
-        n = len(rows)
         for name, (dtype, fill) in COLUMNS.items():
-            if name not in all_cols:
-                all_cols[name] = np.full(n, fill, dtype=dtype)
-        for name, lo, hi in _runs(datasets):
-            out[name] = {k: v[lo:hi] for k, v in all_cols.items()}
-        self._flags(session, out, since)
-        self._verdicts(session, out, since)
-        return out
+            if name not in cols:
+                cols[name] = np.full(len(rows), fill, dtype=dtype)
+        return cols
 
     def _flags(self, session: Session, out: dict[str, Columns], since: int | None) -> None:
         q = select(Episode.dataset, EpisodeFlag.episode_id, EpisodeFlag.reason).join(
@@ -282,16 +291,6 @@ class EligibilityIndex:
             pos, ok = _positions(cols["id"], list(latest))
             codes = np.array([VERDICTS.get(v, 0) for v in latest.values()], dtype=np.int8)
             cols["verdict"][pos[ok]] = codes[ok]
-
-
-def _runs(values: Sequence[str]) -> list[tuple[str, int, int]]:
-    """(value, start, end) of each run in a sorted sequence."""
-    names = sorted(set(values))
-    table = {v: i for i, v in enumerate(names)}
-    codes = np.fromiter(map(table.__getitem__, values), dtype=np.int32, count=len(values))
-    starts = np.searchsorted(codes, np.arange(len(names)), side="left").tolist()
-    ends = np.searchsorted(codes, np.arange(len(names)), side="right").tolist()
-    return list(zip(names, starts, ends, strict=True))
 
 
 def _outcomes(values: Sequence[Any]) -> npt.NDArray[np.int8]:
