@@ -154,3 +154,27 @@ def whole_entries(api: httpx.Client) -> list[dict[str, str]]:
         "entries"
     ]
     return entries
+
+
+def test_large_manifests_stream_and_json_is_bounded(
+    live: Live, api: httpx.Client, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from service.mixing import formats, routes
+
+    _populate(live, api)
+    params = {"T": "1", "n": 200, "seed": 9, "trim": "true"}
+    whole = api.get("/mix", params=params).json()
+    # Pretend 200 entries are a lot: above MAX_WHOLE a manifest only streams, in chunks.
+    monkeypatch.setattr(routes, "MAX_WHOLE", 150)
+    monkeypatch.setattr(formats, "CHUNK", 7)
+    streamed = api.get("/mix", params={**params, "format": "columnar"})
+    assert streamed.headers.get("transfer-encoding") == "chunked"
+    assert columnar.parse(streamed.content).to_dict() == whole
+    lines = api.get("/mix", params={**params, "format": "ndjson"}).text.splitlines()
+    assert [json.loads(x) for x in lines[1:]] == whole["entries"]
+    for r in (
+        api.get("/mix", params=params),
+        api.get("/mix", params={**params, "format": "ndjson", "export": "true"}),
+        api.post("/mixes", params=params),
+    ):
+        assert r.status_code == 422 and "stream" in r.json()["error"]["message"], r.text

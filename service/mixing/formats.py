@@ -18,7 +18,7 @@ from __future__ import annotations
 import json
 import math
 import struct
-from collections.abc import Iterator
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from typing import Any
 
 import numpy as np
@@ -70,33 +70,42 @@ def to_json(
 
 
 def to_ndjson(
-    head: dict[str, Any], cols: Cols, datasets: list[str], tasks: list[str], mcap_url: str
+    head: dict[str, Any],
+    chunks: Iterable[Cols],
+    datasets: list[str],
+    tasks: list[str],
+    mcap_url: str,
 ) -> Iterator[bytes]:
+    """The head line, then each chunk's entries: memory stays one chunk, whatever n is."""
     yield _dumps(head) + b"\n"
-    entries = _entries(cols, datasets, tasks, mcap_url)
-    for lo in range(0, len(entries), CHUNK):
-        yield b"\n".join(entries[lo : lo + CHUNK]) + b"\n"
+    for cols in chunks:
+        entries = _entries(cols, datasets, tasks, mcap_url)
+        if entries:
+            yield b"\n".join(entries) + b"\n"
+
+
+DTYPES = {"episode_id": "S32", "dataset": "<u4", "task": "<u4", "sha256": "S64", "keep": "<f8"}
 
 
 def to_columnar(
-    head: dict[str, Any], cols: Cols, datasets: list[str], tasks: list[str], mcap_url: str
-) -> bytes:
-    arrays = [
-        ("episode_id", cols["episode_id"], "S32"),
-        ("dataset", cols["dataset"], "<u4"),
-        ("task", cols["task"], "<u4"),
-        ("sha256", cols["sha256"], "S64"),
-    ]
-    if "keep" in cols:
-        arrays.append(("keep", cols["keep"], "<f8"))
-    described, blobs, offset = [], [], 0
-    for name, array, dtype in arrays:
-        data = np.ascontiguousarray(array, dtype=dtype).tobytes()
-        described.append(
-            {"name": name, "dtype": dtype, "shape": list(array.shape), "offset": offset}
-        )
-        blobs.append(data + b"\0" * (-len(data) % 8))
-        offset += len(blobs[-1])
+    head: dict[str, Any],
+    n: int,
+    names: Sequence[str],
+    column: Callable[[str, int, int], npt.NDArray[Any]],
+    datasets: list[str],
+    tasks: list[str],
+    mcap_url: str,
+    chunk: int | None = None,
+) -> Iterator[bytes]:
+    """The columnar manifest in pieces: the header, then each column `chunk` rows at a time
+    (`column(name, lo, hi)` gives rows lo..hi), so a 10^7-entry manifest is never whole."""
+    step = chunk or CHUNK * 10
+    described, offset = [], 0
+    for name in names:
+        shape = [n, 2] if name == "keep" else [n]
+        size = math.prod(shape) * np.dtype(DTYPES[name]).itemsize
+        described.append({"name": name, "dtype": DTYPES[name], "shape": shape, "offset": offset})
+        offset += size + (-size % 8)
     header = _dumps(
         {
             **head,
@@ -106,4 +115,12 @@ def to_columnar(
         }
     )
     prefix = MAGIC + struct.pack("<I", len(header)) + header
-    return b"".join([prefix, b"\0" * (-len(prefix) % 8), *blobs])
+    yield prefix + b"\0" * (-len(prefix) % 8)
+    for name in names:
+        size = 0
+        for lo in range(0, n, step):
+            data = np.ascontiguousarray(column(name, lo, min(n, lo + step)), DTYPES[name])
+            size += data.nbytes
+            yield data.tobytes()
+        if size % 8:
+            yield b"\0" * (-size % 8)

@@ -139,6 +139,9 @@ class Plan:
     pool_index: np.ndarray
     position: np.ndarray
 
+    def slice(self, lo: int, hi: int) -> Plan:
+        return Plan(self.head, self.pool_index[lo:hi], self.position[lo:hi])
+
 
 def plan(pools: list[Pool], p: MixParams) -> tuple[Plan, list[Pool]]:
     pools = sorted(pools, key=lambda x: x.dataset)
@@ -203,28 +206,43 @@ def plan(pools: list[Pool], p: MixParams) -> tuple[Plan, list[Pool]]:
     return Plan(head, pool_index[order], position[order]), pools
 
 
-def columns(pl: Plan, pools: list[Pool]) -> dict[str, npt.NDArray[Any]]:
-    """The entries as aligned arrays in manifest order: episode_id (S32), sha256 (S64, hex),
-    dataset (index into the sorted pools), task (code into `task_table`), keep when trimmed."""
-    n = pl.pool_index.size
-    out: dict[str, npt.NDArray[Any]] = {
-        "episode_id": np.empty(n, dtype="S32"),
-        "sha256": np.empty(n, dtype="S64"),
-        "dataset": pl.pool_index.astype(np.uint32),
-        "task": np.empty(n, dtype=np.uint32),
-    }
+ENTRY_COLUMNS = ("episode_id", "dataset", "task", "sha256")
+
+
+def columns(
+    pl: Plan, pools: list[Pool], table: list[str], names: Sequence[str] | None = None
+) -> dict[str, npt.NDArray[Any]]:
+    """The entries as aligned arrays in manifest order: episode_id (S32), dataset (index into
+    the sorted pools), task (code into `table`, see task_table), sha256 (S64, hex) and keep
+    when trimmed. `names` limits it to those columns (a streamed manifest asks one at a time)."""
     trim = any(pool.keep is not None for pool in pools)
-    if trim:
+    wanted = set(names) if names is not None else {*ENTRY_COLUMNS, *(("keep",) if trim else ())}
+    n = pl.pool_index.size
+    shapes: dict[str, tuple[Any, Any]] = {
+        "episode_id": ("S32", b""),
+        "sha256": ("S64", b""),
+        "task": (np.uint32, 0),
+    }
+    out: dict[str, npt.NDArray[Any]] = {
+        name: np.full(n, fill, dtype=dtype)
+        for name, (dtype, fill) in shapes.items()
+        if name in wanted
+    }
+    if "dataset" in wanted:
+        out["dataset"] = pl.pool_index.astype(np.uint32)
+    if "keep" in wanted and trim:
         out["keep"] = np.full((n, 2), math.nan)
-    table = task_table(pools)
     code = {t: i for i, t in enumerate(table)}
     for _, pool, sel in _groups(pl, pools):
         at = pl.position[sel]
-        out["episode_id"][sel] = pool.ids[at]
-        out["sha256"][sel] = pool.sha256[at]
-        local = np.array([code.get(t, 0) for t in pool.task_names], dtype=np.uint32)
-        out["task"][sel] = local[pool.tasks[at]] if local.size else 0
-        if trim and pool.keep is not None:
+        if "episode_id" in out:
+            out["episode_id"][sel] = pool.ids[at]
+        if "sha256" in out:
+            out["sha256"][sel] = pool.sha256[at]
+        if "task" in out:
+            local = np.array([code.get(t, 0) for t in pool.task_names], dtype=np.uint32)
+            out["task"][sel] = local[pool.tasks[at]]
+        if "keep" in out and pool.keep is not None:
             out["keep"][sel] = pool.keep[at]
     return out
 

@@ -120,8 +120,11 @@ def _state(request: Request) -> tuple[EligibilityIndex, ResponseCache]:
     return request.app.state.mix_index, request.app.state.mix_cache
 
 
+MAX_WHOLE = 1_000_000  # entries: above this a manifest only streams (ndjson, columnar)
+
+
 class Built:
-    """A planned manifest: its head, entry columns and the tables the columns index."""
+    """A planned manifest: its head, plan and the tables its entry columns index."""
 
     def __init__(self, session: Session, snap: Snapshot, q: MixQuery, export: bool) -> None:
         try:
@@ -133,19 +136,54 @@ class Built:
         if export:
             pl.head["exports"] = manifest.exports(pl, eligible, pl.head)
         self.head = pl.head
-        self.cols = manifest.columns(pl, eligible)
+        self.pl = pl
+        self.pools = eligible
+        self.n = int(pl.pool_index.size)
         self.datasets = [pool.dataset for pool in eligible]
         self.tasks = manifest.task_table(eligible)
+        trim = any(pool.keep is not None for pool in eligible)
+        self.names = [*manifest.ENTRY_COLUMNS, *(("keep",) if trim else ())]
+
+    def cols(
+        self, lo: int = 0, hi: int | None = None, names: list[str] | None = None
+    ) -> dict[str, Any]:
+        pl = self.pl if lo == 0 and hi is None else self.pl.slice(lo, self.n if hi is None else hi)
+        return manifest.columns(pl, self.pools, self.tasks, names)
 
     def json(self) -> bytes:
-        return formats.to_json(self.head, self.cols, self.datasets, self.tasks, manifest.MCAP_URL)
+        return formats.to_json(self.head, self.cols(), self.datasets, self.tasks, manifest.MCAP_URL)
 
     def ndjson(self) -> Iterator[bytes]:
-        return formats.to_ndjson(self.head, self.cols, self.datasets, self.tasks, manifest.MCAP_URL)
+        chunks = (self.cols(lo, lo + formats.CHUNK) for lo in range(0, self.n, formats.CHUNK))
+        return formats.to_ndjson(self.head, chunks, self.datasets, self.tasks, manifest.MCAP_URL)
 
-    def columnar(self) -> bytes:
+    def columnar(self) -> Iterator[bytes]:
+        if self.n <= MAX_WHOLE:  # one pass over the plan for all columns
+            whole = self.cols()
+
+            def column(name: str, lo: int, hi: int) -> Any:
+                return whole[name][lo:hi]
+        else:  # one column of one chunk at a time: memory stays a chunk
+
+            def column(name: str, lo: int, hi: int) -> Any:
+                return self.cols(lo, hi, [name])[name]
+
         return formats.to_columnar(
-            self.head, self.cols, self.datasets, self.tasks, manifest.MCAP_URL
+            self.head,
+            self.n,
+            self.names,
+            column,
+            self.datasets,
+            self.tasks,
+            manifest.MCAP_URL,
+        )
+
+
+def _whole_only(n: int, what: str) -> None:
+    if n > MAX_WHOLE:
+        raise Unprocessable(
+            f"{what} is limited to n <= {MAX_WHOLE:,}; for {n:,} entries use format=ndjson or "
+            "format=columnar, which stream"
         )
 
 
@@ -187,6 +225,12 @@ def get_mix(
         raise Unprocessable(
             "urls=presigned gives each entry its own URL: use format=json or ndjson"
         )
+    if format == "json":
+        _whole_only(q.params.n, "format=json")
+    if export:
+        _whole_only(q.params.n, "export=true")
+    if urls == "presigned":
+        _whole_only(q.params.n, "urls=presigned")
     index, cache = _state(request)
     with reading(rt.factory) as s:
         snap = index.snapshot(s)
@@ -206,7 +250,9 @@ def get_mix(
         return Response(_json(body), media_type=MEDIA["json"])
     if format == "ndjson":
         return StreamingResponse(built.ndjson(), media_type=MEDIA["ndjson"])
-    data = built.columnar() if format == "columnar" else built.json()
+    if format == "columnar" and built.n > MAX_WHOLE:
+        return StreamingResponse(built.columnar(), media_type=MEDIA["columnar"])
+    data = b"".join(built.columnar()) if format == "columnar" else built.json()
     cache.put(key, data)
     return Response(data, media_type=MEDIA[format])
 
@@ -260,6 +306,7 @@ def post_mix(
         Literal["api"], Query(description="stored manifests always carry stable API URLs")
     ] = "api",
 ) -> Response:
+    _whole_only(q.params.n, "a stored manifest")
     index, _cache = _state(request)
     with reading(rt.factory) as s:
         built = Built(s, index.snapshot(s), q, export=False)
