@@ -4,13 +4,14 @@ Episodes are bulk-inserted into a temporary SQLite database (scored, a share of 
 in power-law datasets. Measured side by side:
 - the course's `DataMixer.sample_batch` (multinomial counts, `np.random.choice` without
   replacement, capped at the dataset size — it returns fewer than asked) on in-memory id lists;
-- the raw-driver read of the eligible ids (`sqlite3`, no SQLAlchemy);
+- the raw-driver read of the eligible ids (`sqlite3` or `psycopg`, no SQLAlchemy);
 - `GET /mix?T=...&n=...` end to end over real HTTP (uvicorn), parsed by the Python client
   (`WinnowClient.mix`, which reads `format=columnar`): the first call after the server starts,
   warm calls, calls with a new seed, `format=json` parsed by `json`, and cold calls right after
   a review and right after an upload (both through the API).
 
     .venv/bin/python bench/mix_rate.py [--episodes 100000] [--datasets 20] [--n 100000]
+        [--postgres]
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ import statistics
 import sys
 import tempfile
 import time
+from contextlib import ExitStack
 from pathlib import Path
 from typing import Any
 
@@ -44,6 +46,7 @@ from service.db.engine import transaction  # noqa: E402
 from service.db.models import Episode, EpisodeFlag, EpisodeMetric  # noqa: E402
 from service.mcapio.write import write_episode  # noqa: E402
 from service.runtime import Runtime  # noqa: E402
+from tests import postgres  # noqa: E402
 
 
 def sizes_power_law(total: int, k: int) -> list[int]:
@@ -135,10 +138,42 @@ def main() -> int:
     ap.add_argument("--datasets", type=int, default=20)
     ap.add_argument("--n", type=int, default=100_000)
     ap.add_argument("--T", type=float, default=2.0)
+    ap.add_argument(
+        "--postgres", action="store_true", help="a throwaway PostgreSQL 15 cluster, not SQLite"
+    )
     args = ap.parse_args()
     tmp = Path(tempfile.mkdtemp(prefix="winnow-bench-", dir=ROOT / "bench"))
+    with ExitStack() as stack:
+        database_url = None
+        if args.postgres:
+            cluster = stack.enter_context(postgres.cluster(fsync=True))
+            if cluster is None:
+                raise SystemExit("--postgres needs the PostgreSQL server binaries")
+            database_url = cluster.new_database()
+        return run(args, tmp, database_url)
+
+
+def raw_eligible_ids(tmp: Path, database_url: str | None) -> list[tuple[str, str]]:
+    sql = (
+        "SELECT e.id, e.dataset FROM episodes e WHERE e.status = 'scored' AND NOT EXISTS "
+        "(SELECT 1 FROM episode_flags f WHERE f.episode_id = e.id) ORDER BY e.dataset, e.id"
+    )
+    if database_url is None:
+        con = sqlite3.connect(tmp / "winnow.db")
+        try:
+            return con.execute(sql).fetchall()
+        finally:
+            con.close()
+    import psycopg
+
+    with psycopg.connect(database_url.replace("+psycopg", "")) as pg:
+        return pg.execute(sql).fetchall()
+
+
+def run(args: argparse.Namespace, tmp: Path, database_url: str | None) -> int:
+    backend = {} if database_url is None else {"database_url": database_url}
     try:
-        settings = Settings(data_dir=tmp, workers=0, bootstrap_admin_key=KEY)
+        settings = Settings(data_dir=tmp, workers=0, bootstrap_admin_key=KEY, **backend)
         rt = Runtime.open(settings)
         prepare(rt)
         sizes = sizes_power_law(args.episodes, args.datasets)
@@ -148,17 +183,13 @@ def main() -> int:
         print(
             f"{sum(sizes):,} episodes in {len(sizes)} power-law datasets "
             f"(largest {sizes[0]:,}, smallest {sizes[-1]:,}); populated in "
-            f"{time.perf_counter() - t0:.0f} s; n = {args.n:,}, T = {args.T}"
+            f"{time.perf_counter() - t0:.0f} s; n = {args.n:,}, T = {args.T}; "
+            f"{'PostgreSQL' if database_url else 'SQLite'}"
         )
 
         t0 = time.perf_counter()
-        con = sqlite3.connect(tmp / "winnow.db")
-        rows = con.execute(
-            "SELECT e.id, e.dataset FROM episodes e WHERE e.status = 'scored' AND NOT EXISTS "
-            "(SELECT 1 FROM episode_flags f WHERE f.episode_id = e.id) ORDER BY e.dataset, e.id"
-        ).fetchall()
+        rows = raw_eligible_ids(tmp, database_url)
         raw_read = time.perf_counter() - t0
-        con.close()
         by: dict[str, list[str]] = {}
         for eid, ds in rows:
             by.setdefault(ds, []).append(eid)
@@ -170,7 +201,7 @@ def main() -> int:
         course_s = time.perf_counter() - t0
 
         with (
-            winnow_server(tmp, workers="0") as url,
+            winnow_server(tmp, workers="0", **backend) as url,
             WinnowClient(url, KEY, timeout=600) as c,
             httpx.Client(base_url=url, headers={"Authorization": f"Bearer {KEY}"}) as h,
         ):

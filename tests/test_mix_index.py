@@ -118,6 +118,31 @@ def test_incremental_index_equals_a_full_load(
     assert big[2].get("worst_fraction", 0) + big[2].get("failed_episode", 0) >= 1
 
 
+def test_many_changes_load_the_index_afresh(
+    live: Live, api: httpx.Client, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    index: EligibilityIndex = live.app.state.mix_index
+    monkeypatch.setattr(index_module, "REFRESH_MAX", 3)
+    with reading(live.runtime.factory) as s:
+        index.snapshot(s)
+    loads = index.loads
+    ids = _populate(live, api)  # 21 uploads and their scoring: more than 3 changes
+    with reading(live.runtime.factory) as s:
+        now = index.snapshot(s)
+        again = EligibilityIndex().snapshot(s)
+    assert index.loads == loads + 1 and _decoded(now) == _decoded(again)
+    api.post(f"/episodes/{ids['big'][0]}/review", json={"verdict": "drop"}).raise_for_status()
+    with reading(live.runtime.factory) as s:
+        after = index.snapshot(s)
+    assert index.loads == loads + 1  # one change: read incrementally again
+    assert _decoded(after) == _decoded(fresh_snapshot(live))
+
+
+def fresh_snapshot(live: Live) -> Snapshot:
+    with reading(live.runtime.factory) as s:
+        return EligibilityIndex().snapshot(s)
+
+
 def test_the_index_is_loaded_when_the_server_starts(live: Live) -> None:
     index: EligibilityIndex = live.app.state.mix_index
     deadline = time.monotonic() + 30

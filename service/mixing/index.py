@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
-from sqlalchemy import ColumnElement, select, true
+from sqlalchemy import ColumnElement, Select, select
 from sqlalchemy.orm import Session, aliased, sessionmaker
 
 from service.db import generation
@@ -174,19 +174,19 @@ class EligibilityIndex:
             current = self._snapshot
             if current is not None and current.generation >= gen:
                 return current
-            since = None if current is None else current.generation
             # Read at or after `gen`: rows stamped above it are read again next time.
-            batch = self._read(session, since)
-            segments = dict(current.segments) if current is not None else {}
+            ids = None if current is None else _changed(session, current.generation)
+            batch = self._read(session, ids)
+            segments = dict(current.segments) if current is not None and ids is not None else {}
             for name, cols in batch.items():
                 old = segments.get(name)
                 self._versions += 1
                 merged = cols if old is None else _upsert(old.cols, cols)
                 segments[name] = Segment(name, merged, self._versions)
-            if since is None:
+            if ids is None:
                 self.loads += 1
             else:
-                self.refreshed_rows += sum(c["id"].size for c in batch.values())
+                self.refreshed_rows += len(ids)
             self._snapshot = Snapshot(
                 gen,
                 segments,
@@ -200,8 +200,8 @@ class EligibilityIndex:
 
     # --- reading -------------------------------------------------------------------------
 
-    def _read(self, session: Session, since: int | None) -> dict[str, Columns]:
-        changed: ColumnElement[bool] = true() if since is None else Episode.change_seq > since
+    def _read(self, session: Session, ids: list[str] | None) -> dict[str, Columns]:
+        """Every episode (ids None), or those in `ids`, by dataset, sorted by id."""
         length, jerk = aliased(EpisodeMetric), aliased(EpisodeMetric)
         query = (
             select(
@@ -219,12 +219,12 @@ class EligibilityIndex:
             # One row per episode: (episode_id, name) is the metrics' primary key.
             .outerjoin(length, (length.episode_id == Episode.id) & (length.name == "length"))
             .outerjoin(jerk, (jerk.episode_id == Episode.id) & (jerk.name == "jerk"))
-            .where(changed)
         )
-        if since is None:  # in batches: 10^6 rows as Python tuples would take ~700 MB at once
+        if ids is None:  # in batches: 10^6 rows as Python tuples would take ~700 MB at once
             batches = iter_tuples(session, query.order_by(Episode.dataset, Episode.id), LOAD_BATCH)
-        else:  # sorted here: ORDER BY would lead SQLite to scan (dataset, id), not change_seq
-            batches = iter([sorted(fetch_tuples(session, query))])
+        else:
+            rows = [r for chunk in _chunks(ids) for r in fetch_tuples(session, query.where(chunk))]
+            batches = iter([sorted(rows)])
         names = Vocab()
         parts = [self._columns(rows, names) for rows in batches if rows]
         if not parts:
@@ -235,8 +235,8 @@ class EligibilityIndex:
         out: dict[str, Columns] = {}
         for lo, hi in zip([0, *cuts], [*cuts, codes.size], strict=True):
             out[names.names[int(codes[lo])]] = {k: v[lo:hi] for k, v in cols.items()}
-        self._flags(session, out, since)
-        self._verdicts(session, out, since)
+        self._flags(session, out, ids)
+        self._verdicts(session, out, ids)
         return out
 
     def _columns(self, rows: Sequence[tuple[Any, ...]], names: Vocab) -> Columns:
@@ -260,14 +260,12 @@ class EligibilityIndex:
                 cols[name] = np.full(len(rows), fill, dtype=dtype)
         return cols
 
-    def _flags(self, session: Session, out: dict[str, Columns], since: int | None) -> None:
+    def _flags(self, session: Session, out: dict[str, Columns], ids: list[str] | None) -> None:
         q = select(Episode.dataset, EpisodeFlag.episode_id, EpisodeFlag.reason).join(
             Episode, Episode.id == EpisodeFlag.episode_id
         )
-        if since is not None:
-            q = q.where(Episode.change_seq > since)
         failed_bit = np.uint64(1 << self.reasons.code(FAILED))
-        for name, pairs in _by_dataset(fetch_tuples(session, q)).items():
+        for name, pairs in _by_dataset(_rows(session, q, EpisodeFlag.episode_id, ids)).items():
             cols = out.get(name)
             if cols is None:
                 continue
@@ -279,11 +277,10 @@ class EligibilityIndex:
             failed = np.flatnonzero(cols["flags"] & failed_bit)
             cols["fail_u"][failed] = [failure_draw(e.decode()) for e in cols["id"][failed]]
 
-    def _verdicts(self, session: Session, out: dict[str, Columns], since: int | None) -> None:
+    def _verdicts(self, session: Session, out: dict[str, Columns], ids: list[str] | None) -> None:
+        # In review order; an episode's reviews all fall in one chunk of ids.
         q = select(Review.dataset, Review.episode_id, Review.verdict).order_by(Review.id)
-        if since is not None:
-            q = q.join(Episode, Episode.id == Review.episode_id).where(Episode.change_seq > since)
-        for name, pairs in _by_dataset(fetch_tuples(session, q)).items():
+        for name, pairs in _by_dataset(_rows(session, q, Review.episode_id, ids)).items():
             cols = out.get(name)
             if cols is None:
                 continue
@@ -291,6 +288,44 @@ class EligibilityIndex:
             pos, ok = _positions(cols["id"], list(latest))
             codes = np.array([VERDICTS.get(v, 0) for v in latest.values()], dtype=np.int8)
             cols["verdict"][pos[ok]] = codes[ok]
+
+
+REFRESH_MAX = 50_000  # changed episodes beyond which loading afresh is cheaper
+CHUNK = 500  # ids per IN (...) list
+
+
+def _changed(session: Session, since: int) -> list[str] | None:
+    """Ids stamped above `since`, or None when there are so many that a full load is cheaper.
+
+    ORDER BY change_seq with a LIMIT makes every planner walk the change_seq index, even on a
+    PostgreSQL table that has not been analysed since a bulk load.
+    """
+    ids = list(
+        session.scalars(
+            select(Episode.id)
+            .where(Episode.change_seq > since)
+            .order_by(Episode.change_seq)
+            .limit(REFRESH_MAX + 1)
+        )
+    )
+    return None if len(ids) > REFRESH_MAX else ids
+
+
+def _chunks(ids: list[str]) -> list[ColumnElement[bool]]:
+    return [Episode.id.in_(ids[lo : lo + CHUNK]) for lo in range(0, len(ids), CHUNK)]
+
+
+def _rows(
+    session: Session, q: Select[*tuple[Any, ...]], key: Any, ids: list[str] | None
+) -> list[tuple[Any, ...]]:
+    """`q`'s rows, for every episode or only for `ids` (looked up by `key`, chunk by chunk)."""
+    if ids is None:
+        return fetch_tuples(session, q)
+    return [
+        row
+        for lo in range(0, len(ids), CHUNK)
+        for row in fetch_tuples(session, q.where(key.in_(ids[lo : lo + CHUNK])))
+    ]
 
 
 def _outcomes(values: Sequence[Any]) -> npt.NDArray[np.int8]:
