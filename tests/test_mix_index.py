@@ -175,3 +175,30 @@ def test_metrics_show_the_index_and_the_cache(live: Live, api: httpx.Client) -> 
     assert "winnow_mix_cache_hits_total 1.0" in text
     refreshed = [ln for ln in text.splitlines() if ln.startswith("winnow_mix_index_refreshed_rows")]
     assert refreshed and float(refreshed[0].split()[1]) > 0
+
+
+def test_mix_filters_by_embodiment_task_and_time(live: Live, api: httpx.Client) -> None:
+    early = [
+        upload(api, smooth(30, seed=i), dataset="f", embodiment="franka", task="pick")
+        for i in range(3)
+    ]
+    live.drain()
+    cut = api.get(f"/episodes/{early[-1]}").json()["created_at"]
+    late = [
+        upload(api, smooth(30, seed=10 + i), dataset="f", embodiment="ur5", task="place")
+        for i in range(2)
+    ]
+    live.drain()
+
+    def chosen(**params: str) -> set[str]:
+        m = api.get("/mix", params={"strategy": "uniform", "n": 40, **params}).json()
+        return {e["episode_id"] for e in m["entries"]}
+
+    assert chosen() == {*early, *late}
+    assert chosen(embodiments="ur5") == set(late)
+    assert chosen(tasks="pick,nothing") == set(early)
+    assert chosen(created_after=cut) == set(late) | {early[-1]}  # inclusive
+    assert chosen(created_before=cut) == set(early[:-1])  # exclusive
+    assert chosen(embodiments="franka", created_after=cut) == {early[-1]}
+    r = api.get("/mix", params={"n": 5, "embodiments": "spot"})
+    assert r.status_code == 422 and "no eligible" in r.json()["error"]["message"]

@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
-from sqlalchemy import ColumnElement, Select, select
+from sqlalchemy import BigInteger, ColumnElement, Select, cast, extract, func, select
 from sqlalchemy.orm import Session, aliased, sessionmaker
 
 from service.db import generation
@@ -212,7 +212,7 @@ class EligibilityIndex:
                 Episode.embodiment,
                 Episode.status,
                 Episode.success,
-                Episode.created_at,
+                _created(session),
                 length.value,
                 jerk.value,
             )
@@ -350,10 +350,21 @@ def _positions(sorted_ids: npt.NDArray[Any], ids: Sequence[str]) -> tuple[Any, A
     return np.where(ok, pos, 0), ok
 
 
+def _created(session: Session) -> Any:
+    """created_at as the driver hands it over cheapest: SQLite's text (numpy parses it in
+    bulk), PostgreSQL's epoch microseconds (building 10^6 datetime objects took seconds)."""
+    if session.get_bind().dialect.name == "postgresql":
+        micros = extract("epoch", Episode.created_at) * 1_000_000
+        return cast(func.round(micros), BigInteger)
+    return Episode.created_at
+
+
 def _micros(values: Sequence[Any]) -> npt.NDArray[np.int64]:
-    """Naive-UTC timestamps (str from SQLite, datetime from PostgreSQL) as epoch µs."""
+    """Naive-UTC timestamps (text, epoch µs or datetime) as epoch µs."""
     if values and isinstance(values[0], str):  # numpy reads "YYYY-MM-DD HH:MM:SS.ffffff"
         stamps = np.array(values, dtype="datetime64[us]")
+    elif values and isinstance(values[0], int):
+        return np.array(values, dtype=np.int64)
     else:
         stamps = np.array(
             [v.replace(tzinfo=None) if isinstance(v, dt.datetime) else v for v in values],
