@@ -83,3 +83,43 @@ def test_draws_cycle_permutations_and_are_seeded() -> None:
     other = sampling.draw(5, 12, sampling.dataset_rng(8, "tiny"), replacement=False)
     assert not np.array_equal(idx, other)
     assert len(sampling.draw(5, 3, rng, replacement=True)) == 3
+
+
+def test_plan_and_formats_on_a_power_law_mix() -> None:
+    """Pure core, 20,000 episodes: exactly n, reproducible, nothing short, formats agree."""
+    import json
+
+    from service.mixing import formats, manifest
+
+    sizes = [12_000, 5_000, 2_000, 700, 250, 50]
+    pools = []
+    for d, size in enumerate(sizes):
+        order = range(size - 1, -1, -1)  # given unsorted on purpose: pools sort by id
+        pools.append(
+            manifest.Pool.of(
+                f"ds{d}",
+                [f"{d:02d}{i:030x}" for i in order],
+                [f"task{i % 3}" for i in order],
+                [f"{d:02d}{i:062x}" for i in order],
+                [100.0] * size,
+            )
+        )
+    p = manifest.MixParams(strategy="uniform", n=30_000, seed=5)
+    pl, used = manifest.plan(pools, p)
+    assert pl.head["n"] == 30_000 and sum(pl.head["counts"].values()) == 30_000
+    assert pl.head["counts"]["ds5"] == 5_000 and pl.head["datasets"]["ds5"]["max_uses"] == 100
+    again, _ = manifest.plan(pools, p)
+    assert (again.position == pl.position).all() and again.head == pl.head
+    table = manifest.task_table(used)
+    cols = manifest.columns(pl, used, table)
+    names = [u.dataset for u in used]
+    doc = json.loads(formats.to_json(pl.head, cols, names, table, manifest.MCAP_URL))
+    assert len(doc["entries"]) == 30_000
+    for e in doc["entries"][:500]:
+        d, i = int(e["dataset"][2:]), int(e["episode_id"][2:], 16)
+        assert e["episode_id"][:2] == e["sha256"][:2] == f"{d:02d}"
+        assert int(e["sha256"][2:], 16) == i and e["task"] == f"task{i % 3}"
+    lines = b"".join(
+        formats.to_ndjson(pl.head, [cols], names, table, manifest.MCAP_URL)
+    ).splitlines()
+    assert [json.loads(x) for x in lines[1:]] == doc["entries"]
