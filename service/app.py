@@ -63,7 +63,7 @@ def create_app(settings: Settings, *, runtime: Runtime | None = None) -> FastAPI
         warm_up()
         app.state.runtime = rt
         app.state.metrics = ApiMetrics(rt.factory)
-        app.state.mix_index = EligibilityIndex()
+        app.state.mix_index = EligibilityIndex(save_dir=rt.settings.data_dir / "mix-index")
         app.state.mix_cache = ResponseCache()
         app.state.metrics.watch_mixing(app.state.mix_index, app.state.mix_cache)
         # Load the mixing index now rather than in the first trainer's request.
@@ -72,6 +72,7 @@ def create_app(settings: Settings, *, runtime: Runtime | None = None) -> FastAPI
             yield
         finally:
             preload.join(timeout=60)
+            app.state.mix_index.save()  # the next start reads this and the changes since
             if runtime is None:
                 rt.close()
 

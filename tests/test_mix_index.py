@@ -4,17 +4,23 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import httpx
 import numpy as np
 import pytest
+from sqlalchemy import update
 
 import service.mixing.index as index_module
-from service.db.engine import reading
+from service.app import create_app
+from service.db import generation
+from service.db.engine import reading, transaction
+from service.db.models import Counter
+from service.mixing import persist
 from service.mixing.eligibility import Filters, pools
 from service.mixing.index import EligibilityIndex, Snapshot
-from tests.conftest import Live
+from tests.conftest import Live, running
 from tests.test_mixing import _populate
 from tests.test_scoring_flow import smooth, upload
 
@@ -202,3 +208,75 @@ def test_mix_filters_by_embodiment_task_and_time(live: Live, api: httpx.Client) 
     assert chosen(embodiments="franka", created_after=cut) == {early[-1]}
     r = api.get("/mix", params={"n": 5, "embodiments": "spot"})
     assert r.status_code == 422 and "no eligible" in r.json()["error"]["message"]
+
+
+def test_a_restart_reads_the_saved_index_and_the_changes_since(
+    live: Live, api: httpx.Client, tmp_path: Path
+) -> None:
+    ids = _populate(live, api)
+    first = EligibilityIndex(save_dir=tmp_path)
+    with reading(live.runtime.factory) as s:
+        first.snapshot(s)
+    assert first.loads == 1 and first.save() == tmp_path / persist.FILENAME
+    api.post(f"/episodes/{ids['big'][1]}/review", json={"verdict": "drop"}).raise_for_status()
+    upload(api, smooth(30, seed=77), dataset="tiny")  # and one more episode, queued
+
+    restarted = EligibilityIndex(save_dir=tmp_path)
+    restarted.tasks.code("a task the first index never saw")  # codes differ from the file's
+    restarted.reasons.code("a reason the first index never saw")
+    with reading(live.runtime.factory) as s:
+        snap = restarted.snapshot(s)
+    assert restarted.restores == 1 and restarted.loads == 0 and restarted.refreshed_rows == 2
+    assert _decoded(snap) == _decoded(fresh_snapshot(live))
+    for f in (Filters(), Filters(tolerate=frozenset({"nan_or_inf"}))):
+        assert _pools(live, snap, f) == _pools(live, fresh_snapshot(live), f)
+
+
+def test_a_saved_index_that_does_not_fit_is_ignored(
+    live: Live, api: httpx.Client, tmp_path: Path
+) -> None:
+    _populate(live, api)
+    saver = EligibilityIndex(save_dir=tmp_path)
+    with reading(live.runtime.factory) as s:
+        saver.snapshot(s)
+    path = saver.save()
+    assert path is not None
+    good = path.read_bytes()
+
+    def restored() -> bool:
+        # No background save: it would write a good file while the test spoils this one.
+        index = EligibilityIndex(save_dir=tmp_path, autosave=False)
+        with reading(live.runtime.factory) as s:
+            snap = index.snapshot(s)
+        assert _decoded(snap) == _decoded(fresh_snapshot(live))  # right either way
+        return index.restores == 1
+
+    assert restored()
+    path.write_bytes(good[: len(good) // 2])  # cut short, as a crash mid-copy would
+    assert not restored()
+    path.write_bytes(b"not an npz at all")
+    assert not restored()
+    path.write_bytes(good)
+    with transaction(live.runtime.factory) as s:  # another database (or a reset one)
+        s.execute(
+            update(Counter).where(Counter.name == generation.DATABASE_TOKEN).values(value=12345)
+        )
+    assert not restored()
+    with transaction(live.runtime.factory) as s:  # and one whose history is behind the file
+        s.execute(update(Counter).where(Counter.name == generation.ELIGIBILITY).values(value=1))
+    assert not restored()
+
+
+def test_the_server_saves_its_index_on_the_way_out_and_reads_it_back(
+    live: Live, api: httpx.Client
+) -> None:
+    _populate(live, api)
+    params = {"strategy": "uniform", "n": 30, "seed": 4}
+    expected = api.get("/mix", params=params).json()
+    for _ in range(2):  # a second API process on the same data directory, started twice
+        app = create_app(live.settings)
+        with running(app) as url, httpx.Client(base_url=url, headers=api.headers) as other:
+            assert other.get("/mix", params=params).json() == expected
+            index: EligibilityIndex = app.state.mix_index
+            assert index.restores == 1 and index.loads == 0
+    assert (live.settings.data_dir / "mix-index" / persist.FILENAME).exists()

@@ -20,6 +20,7 @@ from sqlalchemy.orm import Session
 from service.db.models import Counter, Episode
 
 ELIGIBILITY = "eligibility"
+DATABASE_TOKEN = "database_token"  # random, set once per database by migration 0009
 
 
 def bump(session: Session, episodes: Iterable[str] = (), name: str = ELIGIBILITY) -> int:

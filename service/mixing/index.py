@@ -19,6 +19,7 @@ import math
 import threading
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -30,6 +31,7 @@ from service.db import generation
 from service.db.engine import reading
 from service.db.models import DatasetConfig, Episode, EpisodeFlag, EpisodeMetric, Review
 from service.db.rows import fetch_tuples, iter_tuples
+from service.mixing import persist
 from service.scoring.core import failure_draw
 from service.scoring.policy import Policy
 from service.scoring.relative import RELATIVE_REASONS
@@ -38,6 +40,7 @@ log = logging.getLogger(__name__)
 
 FAILED = "failed_episode"
 LOAD_BATCH = 50_000
+SAVE_AFTER = 25_000  # changes read since the last save that make it worth saving again
 VERDICTS = {"keep": 1, "drop": 2}
 EPOCH = np.datetime64("1970-01-01T00:00:00", "us")
 
@@ -132,14 +135,23 @@ class Snapshot:
 
 
 class EligibilityIndex:
-    def __init__(self) -> None:
+    def __init__(self, save_dir: Path | None = None, *, autosave: bool = True) -> None:
+        """`save_dir`: where the index is restored from on first use and saved to — by `save`
+        and, with `autosave`, in the background after a full load and every SAVE_AFTER
+        changes; None keeps it in memory only."""
         self._lock = threading.Lock()
         self._snapshot: Snapshot | None = None
         self._versions = 0
         self.tasks, self.embodiments, self.statuses = Vocab(), Vocab(), Vocab()
         self.reasons = Reasons((FAILED, *RELATIVE_REASONS))
         self.loads = 0  # full loads, for tests and metrics
+        self.restores = 0  # loads from the saved file
         self.refreshed_rows = 0  # rows re-read by incremental refreshes
+        self._save_dir = save_dir
+        self._token = 0  # the database's token; 0: unknown, never saved
+        self._unsaved = 0  # changes read since the file was written
+        self._saving = threading.Lock()
+        self._autosave = autosave
 
     def size(self) -> tuple[int, int, int]:
         """(episodes, bytes of columns, generation) of the current snapshot."""
@@ -174,6 +186,8 @@ class EligibilityIndex:
             current = self._snapshot
             if current is not None and current.generation >= gen:
                 return current
+            if current is None:
+                current = self._restore(session, gen)
             # Read at or after `gen`: rows stamped above it are read again next time.
             ids = None if current is None else _changed(session, current.generation)
             batch = self._read(session, ids)
@@ -185,8 +199,10 @@ class EligibilityIndex:
                 segments[name] = Segment(name, merged, self._versions)
             if ids is None:
                 self.loads += 1
+                self._unsaved = SAVE_AFTER  # a full load is worth keeping
             else:
                 self.refreshed_rows += len(ids)
+                self._unsaved += len(ids)
             self._snapshot = Snapshot(
                 gen,
                 segments,
@@ -196,7 +212,54 @@ class EligibilityIndex:
                 self.statuses,
                 self.reasons,
             )
-            return self._snapshot
+            snap = self._snapshot
+        if self._autosave and self._unsaved >= SAVE_AFTER and self._save_dir is not None:
+            threading.Thread(
+                target=self.save, args=(False,), name="mix-index-save", daemon=True
+            ).start()
+        return snap
+
+    # --- the file ------------------------------------------------------------------------
+
+    def _restore(self, session: Session, gen: int) -> Snapshot | None:
+        self._token = generation.current(session, generation.DATABASE_TOKEN)
+        if self._save_dir is None or not self._token:
+            return None
+        vocabs: dict[str, Vocab] = {
+            "tasks": self.tasks,
+            "embodiments": self.embodiments,
+            "statuses": self.statuses,
+            "reasons": self.reasons,
+        }
+        restored = persist.restore(self._save_dir, self._token, gen, vocabs)
+        if restored is None:
+            return None
+        at, by_dataset = restored
+        segments = {}
+        for name, cols in by_dataset.items():
+            self._versions += 1
+            segments[name] = Segment(name, cols, self._versions)
+        self.restores += 1
+        return Snapshot(at, segments, {}, self.tasks, self.embodiments, self.statuses, self.reasons)
+
+    def save(self, wait: bool = True) -> Path | None:
+        """Write the current snapshot to `save_dir`, one writer at a time: with `wait` after
+        the one in progress, else not at all while one is."""
+        if self._save_dir is None or not self._token:
+            return None
+        if not self._saving.acquire(blocking=wait):
+            return None
+        try:
+            snap = self._snapshot
+            if snap is None:
+                return None
+            self._unsaved = 0
+            return persist.save(self._save_dir, snap, self._token)
+        except OSError:
+            log.exception("saving the mixing index to %s failed", self._save_dir)
+            return None
+        finally:
+            self._saving.release()
 
     # --- reading -------------------------------------------------------------------------
 

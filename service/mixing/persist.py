@@ -1,0 +1,152 @@
+"""The mixing index on disk, so a restarted API process reads a file and the changes since,
+not 10^6 rows.
+
+One `.npz` per data directory: every segment's columns plus a JSON header with the format
+version, the eligibility generation it was taken at, the string tables its codes index, and
+the database's token (a random number migration 0009 stores in `counters`). A file is used only
+when all of these check out: same format, same database, a generation not ahead of the
+database's (a restored backup is older than the file: the file is ignored), and columns of the
+expected types and lengths, ids sorted. Anything else means a full load, never a wrong index.
+Written to a temporary name and renamed, so a crash mid-write leaves the old file or none.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import logging
+import os
+import tempfile
+import time
+import zipfile
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import numpy.typing as npt
+
+if TYPE_CHECKING:
+    from service.mixing.index import Columns, Snapshot, Vocab
+
+log = logging.getLogger(__name__)
+
+FORMAT = 1
+FILENAME = "mix-index.npz"
+
+
+def save(directory: Path, snap: Snapshot, token: int) -> Path:
+    from service.mixing.index import COLUMNS
+
+    directory.mkdir(parents=True, exist_ok=True)
+    names = sorted(snap.segments)
+    header = {
+        "format": FORMAT,
+        "token": token,
+        "generation": snap.generation,
+        "datasets": names,
+        "columns": list(COLUMNS),
+        "tasks": list(snap.tasks.names),
+        "embodiments": list(snap.embodiments.names),
+        "statuses": list(snap.statuses.names),
+        "reasons": list(snap.reasons.names),
+    }
+    arrays: dict[str, npt.NDArray[Any]] = {
+        "header": np.frombuffer(json.dumps(header).encode(), dtype=np.uint8)
+    }
+    for i, name in enumerate(names):
+        for col, values in snap.segments[name].cols.items():
+            arrays[f"{i}.{col}"] = values
+    target = directory / FILENAME
+    # A name of its own: two writers (threads or processes sharing the directory) never mix.
+    fd, tmp = tempfile.mkstemp(dir=directory, prefix=f".{FILENAME}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            np.savez(f, **arrays)  # type: ignore[arg-type]
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, target)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return target
+
+
+def sweep(directory: Path, older_than_s: float = 3600) -> None:
+    """Remove what writers that crashed mid-write left behind."""
+    cutoff = time.time() - older_than_s
+    for stale in directory.glob(f".{FILENAME}.*.tmp"):
+        with contextlib.suppress(OSError):
+            if stale.stat().st_mtime < cutoff:
+                stale.unlink()
+
+
+def restore(
+    directory: Path,
+    token: int,
+    generation_now: int,
+    vocabs: dict[str, Vocab],
+) -> tuple[int, dict[str, Columns]] | None:
+    """(generation, columns by dataset) with codes moved into `vocabs`, or None."""
+    path = directory / FILENAME
+    if not path.exists():
+        return None
+    sweep(directory)
+    try:
+        return _restore(path, token, generation_now, vocabs)
+    except (OSError, ValueError, KeyError, IndexError, zipfile.BadZipFile) as exc:
+        log.warning("ignoring the mixing index file %s: %s", path, exc)
+        return None
+
+
+def _restore(
+    path: Path, token: int, generation_now: int, vocabs: dict[str, Vocab]
+) -> tuple[int, dict[str, Columns]] | None:
+    from service.mixing.index import COLUMNS
+
+    with np.load(path, allow_pickle=False) as data:
+        header = json.loads(bytes(data["header"]))
+        if header["format"] != FORMAT or header["columns"] != list(COLUMNS):
+            raise ValueError("written by another version")
+        if header["token"] != token:
+            raise ValueError("written for another database")
+        if header["generation"] > generation_now:
+            raise ValueError(
+                f"ahead of the database (generation {header['generation']} > "
+                f"{generation_now}): restored from a backup?"
+            )
+        remap = {
+            kind: np.array([vocabs[kind].code(n) for n in header[kind]] or [0], dtype=np.int64)
+            for kind in ("tasks", "embodiments", "statuses")
+        }
+        bits = [vocabs["reasons"].code(n) for n in header["reasons"]]
+        out: dict[str, Columns] = {}
+        for i, name in enumerate(header["datasets"]):
+            cols = {col: data[f"{i}.{col}"] for col in COLUMNS}
+            _check(cols, name)
+            cols["task"] = remap["tasks"][cols["task"]].astype(np.int32)
+            cols["embodiment"] = remap["embodiments"][cols["embodiment"]].astype(np.int32)
+            cols["status"] = remap["statuses"][cols["status"]].astype(np.int8)
+            cols["flags"] = _move_bits(cols["flags"], bits)
+            out[name] = cols
+    return int(header["generation"]), out
+
+
+def _check(cols: Columns, name: str) -> None:
+    from service.mixing.index import COLUMNS
+
+    n = cols["id"].size
+    for col, (dtype, _) in COLUMNS.items():
+        if cols[col].dtype != np.dtype(dtype) or cols[col].shape != (n,):
+            raise ValueError(f"{name}.{col}: {cols[col].dtype}{cols[col].shape} is not {dtype}")
+    if n > 1 and not bool(np.all(cols["id"][1:] > cols["id"][:-1])):
+        raise ValueError(f"{name}: ids are not sorted")
+
+
+def _move_bits(flags: npt.NDArray[np.uint64], targets: list[int]) -> npt.NDArray[np.uint64]:
+    """Bit i of each mask becomes bit targets[i]."""
+    if targets == list(range(len(targets))):
+        return flags
+    out = np.zeros_like(flags)
+    for old, new in enumerate(targets):
+        out |= ((flags >> np.uint64(old)) & np.uint64(1)) << np.uint64(new)
+    return out
