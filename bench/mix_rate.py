@@ -233,6 +233,15 @@ def run(args: argparse.Namespace, tmp: Path, database_url: str | None) -> int:
                 )
                 r.raise_for_status()
                 after_upload.append(timed()[0])
+        # A restart: the server saved its index on the way out and reads it back.
+        with (
+            winnow_server(tmp, workers="0", **backend) as url,
+            WinnowClient(url, KEY, timeout=600) as c,
+        ):
+            t0 = time.perf_counter()
+            again = c.mix(**ask)
+            restart = time.perf_counter() - t0
+        assert again["n"] == args.n
         assert m["n"] == args.n
         ms = [f"{t * 1000:.0f}" for t in (first, *warm)]
         print(
@@ -249,12 +258,16 @@ def run(args: argparse.Namespace, tmp: Path, database_url: str | None) -> int:
         print("  format=json parsed by json: " + ", ".join(f"{t * 1000:.0f}" for t in as_json))
         print("  right after a review: " + ", ".join(f"{t * 1000:.0f}" for t in after_review))
         print("  right after an upload: " + ", ".join(f"{t * 1000:.0f}" for t in after_upload))
+        print(
+            f"  first after a restart (the saved index + the changes since): {restart * 1000:.0f}"
+        )
         cold = statistics.median(after_review + after_upload)
         print(
             f"warm /mix / course sampler: {min(warm) / course_s:.2f}x (target 0.5x); "
             f"new-seed /mix / course sampler: {min(fresh_seed) / course_s:.2f}x; "
             f"cold /mix (median after a write) / raw read: {cold / raw_read:.2f}x (target 2x); "
-            f"first /mix after start / raw read: {first / raw_read:.2f}x"
+            f"first /mix after start / raw read: {first / raw_read:.2f}x; "
+            f"after a restart: {restart / raw_read:.2f}x"
         )
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
