@@ -98,6 +98,11 @@ class _MixingCollector(Collector):
             "winnow_mix_index_loads", "Full loads of the mixing index.", value=self._index.loads
         )
         yield CounterMetricFamily(
+            "winnow_mix_index_restores",
+            "Loads of the mixing index from its saved file.",
+            value=self._index.restores,
+        )
+        yield CounterMetricFamily(
             "winnow_mix_index_refreshed_rows",
             "Episodes re-read because a write stamped them.",
             value=self._index.refreshed_rows,
