@@ -255,7 +255,7 @@ class EligibilityIndex:
                 return None
             self._unsaved = 0
             return persist.save(self._save_dir, snap, self._token)
-        except OSError:
+        except Exception:  # a failed save costs the next start a full load, nothing more
             log.exception("saving the mixing index to %s failed", self._save_dir)
             return None
         finally:
