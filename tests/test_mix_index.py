@@ -280,3 +280,12 @@ def test_the_server_saves_its_index_on_the_way_out_and_reads_it_back(
             index: EligibilityIndex = app.state.mix_index
             assert index.restores == 1 and index.loads == 0
     assert (live.settings.data_dir / "mix-index" / persist.FILENAME).exists()
+
+
+def test_a_save_that_fails_is_logged_not_raised(live: Live, tmp_path: Path) -> None:
+    blocked = tmp_path / "not-a-directory"
+    blocked.write_text("a file where the index directory should be")
+    index = EligibilityIndex(save_dir=blocked, autosave=False)
+    with reading(live.runtime.factory) as s:
+        index.snapshot(s)
+    assert index.save() is None and blocked.read_text().startswith("a file")
