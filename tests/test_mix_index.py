@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from sqlalchemy import update
 
-import service.mixing.index as index_module
+import service.mixing.reads as reads_module
 from service.app import create_app
 from service.db import generation
 from service.db.engine import reading, transaction
@@ -60,7 +60,7 @@ def test_incremental_index_equals_a_full_load(
 ) -> None:
     index: EligibilityIndex = live.app.state.mix_index
     # Fresh loads read in batches of 4 rows, so datasets straddle batch boundaries.
-    monkeypatch.setattr(index_module, "LOAD_BATCH", 4)
+    monkeypatch.setattr(reads_module, "LOAD_BATCH", 4)
 
     def served() -> Snapshot:
         with reading(live.runtime.factory) as s:
@@ -128,7 +128,7 @@ def test_many_changes_load_the_index_afresh(
     live: Live, api: httpx.Client, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     index: EligibilityIndex = live.app.state.mix_index
-    monkeypatch.setattr(index_module, "REFRESH_MAX", 3)
+    monkeypatch.setattr(reads_module, "REFRESH_MAX", 3)
     with reading(live.runtime.factory) as s:
         index.snapshot(s)
     loads = index.loads

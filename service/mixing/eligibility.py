@@ -28,8 +28,10 @@ from sqlalchemy.orm import Session
 from service.datasets.statistics import DIVERSITY_SAMPLE, vectors
 from service.db.models import EpisodeMetric
 from service.db.rows import fetch_tuples
-from service.mixing.index import FAILED, VERDICTS, Segment, Snapshot, micros_of
+from service.mixing.columns import FAILED, VERDICTS
+from service.mixing.index import Segment, Snapshot
 from service.mixing.manifest import Pool
+from service.mixing.reads import micros_of
 from service.scoring.relative import Baseline, baseline_of_arrays
 
 MEMO_ENTRIES = 32  # derived results kept per segment (pools for distinct filters)

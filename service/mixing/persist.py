@@ -25,8 +25,10 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import numpy.typing as npt
 
+from service.mixing.columns import COLUMNS, Columns, Vocab
+
 if TYPE_CHECKING:
-    from service.mixing.index import Columns, Snapshot, Vocab
+    from service.mixing.index import Snapshot
 
 log = logging.getLogger(__name__)
 
@@ -35,8 +37,6 @@ FILENAME = "mix-index.npz"
 
 
 def save(directory: Path, snap: Snapshot, token: int) -> Path:
-    from service.mixing.index import COLUMNS
-
     directory.mkdir(parents=True, exist_ok=True)
     names = sorted(snap.segments)
     header = {
@@ -101,8 +101,6 @@ def restore(
 def _restore(
     path: Path, token: int, generation_now: int, vocabs: dict[str, Vocab]
 ) -> tuple[int, dict[str, Columns]] | None:
-    from service.mixing.index import COLUMNS
-
     with np.load(path, allow_pickle=False) as data:
         header = json.loads(bytes(data["header"]))
         if header["format"] != FORMAT or header["columns"] != list(COLUMNS):
@@ -132,8 +130,6 @@ def _restore(
 
 
 def _check(cols: Columns, name: str) -> None:
-    from service.mixing.index import COLUMNS
-
     n = cols["id"].size
     for col, (dtype, _) in COLUMNS.items():
         if cols[col].dtype != np.dtype(dtype) or cols[col].shape != (n,):

@@ -1,0 +1,210 @@
+"""Reading the mixing index's columns from the database: everything, or the episodes a
+write stamped since the index last looked (`changed`). Only plain DB-API tuples, in batches, and
+timestamps in the form each driver hands over cheapest.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+from sqlalchemy import BigInteger, ColumnElement, Select, cast, extract, func, select
+from sqlalchemy.orm import Session, aliased
+
+from service.db.models import Episode, EpisodeFlag, EpisodeMetric, Review
+from service.db.rows import fetch_tuples, iter_tuples
+from service.mixing.columns import COLUMNS, FAILED, VERDICTS, Columns, Reasons, Vocab
+from service.scoring.core import failure_draw
+
+LOAD_BATCH = 50_000
+EPOCH = np.datetime64("1970-01-01T00:00:00", "us")
+
+
+class Reader:
+    """Turns rows into columns, coding strings with the index's vocabularies."""
+
+    def __init__(self, tasks: Vocab, embodiments: Vocab, statuses: Vocab, reasons: Reasons) -> None:
+        self.tasks = tasks
+        self.embodiments = embodiments
+        self.statuses = statuses
+        self.reasons = reasons
+
+    def read(self, session: Session, ids: list[str] | None) -> dict[str, Columns]:
+        """Every episode (ids None), or those in `ids`, by dataset, sorted by id."""
+        length, jerk = aliased(EpisodeMetric), aliased(EpisodeMetric)
+        query = (
+            select(
+                Episode.dataset,
+                Episode.id,
+                Episode.sha256,
+                Episode.task,
+                Episode.embodiment,
+                Episode.status,
+                Episode.success,
+                _created(session),
+                length.value,
+                jerk.value,
+            )
+            # One row per episode: (episode_id, name) is the metrics' primary key.
+            .outerjoin(length, (length.episode_id == Episode.id) & (length.name == "length"))
+            .outerjoin(jerk, (jerk.episode_id == Episode.id) & (jerk.name == "jerk"))
+        )
+        if ids is None:  # in batches: 10^6 rows as Python tuples would take ~700 MB at once
+            batches = iter_tuples(session, query.order_by(Episode.dataset, Episode.id), LOAD_BATCH)
+        else:
+            rows = [r for chunk in _chunks(ids) for r in fetch_tuples(session, query.where(chunk))]
+            batches = iter([sorted(rows)])
+        names = Vocab()
+        parts = [self._columns(rows, names) for rows in batches if rows]
+        if not parts:
+            return {}
+        cols = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+        codes = cols.pop("dataset")
+        cuts = (np.flatnonzero(np.diff(codes)) + 1).tolist()  # rows come sorted by dataset
+        out: dict[str, Columns] = {}
+        for lo, hi in zip([0, *cuts], [*cuts, codes.size], strict=True):
+            out[names.names[int(codes[lo])]] = {k: v[lo:hi] for k, v in cols.items()}
+        self._flags(session, out, ids)
+        self._verdicts(session, out, ids)
+        return out
+
+    def _columns(self, rows: Sequence[tuple[Any, ...]], names: Vocab) -> Columns:
+        datasets, ids, shas, tasks, embodiments, statuses, success, created, lengths, jerks = zip(
+            *rows, strict=True
+        )
+        cols: Columns = {
+            "dataset": names.codes(datasets),
+            "id": np.array(ids, dtype="S32"),
+            "sha256": np.array(shas, dtype="S64"),
+            "task": self.tasks.codes(tasks),
+            "embodiment": self.embodiments.codes(embodiments),
+            "status": self.statuses.codes(statuses).astype(np.int8),
+            "success": _outcomes(success),
+            "created": _micros(created),
+            "length": np.array(lengths, dtype=np.float64),  # None (no metric) becomes NaN
+            "jerk": np.array(jerks, dtype=np.float64),
+        }
+        for name, (dtype, fill) in COLUMNS.items():
+            if name not in cols:
+                cols[name] = np.full(len(rows), fill, dtype=dtype)
+        return cols
+
+    def _flags(self, session: Session, out: dict[str, Columns], ids: list[str] | None) -> None:
+        q = select(Episode.dataset, EpisodeFlag.episode_id, EpisodeFlag.reason).join(
+            Episode, Episode.id == EpisodeFlag.episode_id
+        )
+        failed_bit = np.uint64(1 << self.reasons.code(FAILED))
+        for name, pairs in _by_dataset(_rows(session, q, EpisodeFlag.episode_id, ids)).items():
+            cols = out.get(name)
+            if cols is None:
+                continue
+            eids, reasons = zip(*pairs, strict=True)
+            pos, ok = _positions(cols["id"], eids)
+            bit = {r: np.uint64(1 << self.reasons.code(r)) for r in set(reasons)}
+            bits = np.fromiter(map(bit.__getitem__, reasons), dtype=np.uint64, count=len(pairs))
+            np.bitwise_or.at(cols["flags"], pos[ok], bits[ok])
+            failed = np.flatnonzero(cols["flags"] & failed_bit)
+            cols["fail_u"][failed] = [failure_draw(e.decode()) for e in cols["id"][failed]]
+
+    def _verdicts(self, session: Session, out: dict[str, Columns], ids: list[str] | None) -> None:
+        # In review order; an episode's reviews all fall in one chunk of ids.
+        q = select(Review.dataset, Review.episode_id, Review.verdict).order_by(Review.id)
+        for name, pairs in _by_dataset(_rows(session, q, Review.episode_id, ids)).items():
+            cols = out.get(name)
+            if cols is None:
+                continue
+            latest = dict(pairs)  # in review order: the last verdict wins
+            pos, ok = _positions(cols["id"], list(latest))
+            codes = np.array([VERDICTS.get(v, 0) for v in latest.values()], dtype=np.int8)
+            cols["verdict"][pos[ok]] = codes[ok]
+
+
+REFRESH_MAX = 50_000  # changed episodes beyond which loading afresh is cheaper
+CHUNK = 500  # ids per IN (...) list
+
+
+def changed(session: Session, since: int) -> list[str] | None:
+    """Ids stamped above `since`, or None when there are so many that a full load is cheaper.
+
+    ORDER BY change_seq with a LIMIT makes every planner walk the change_seq index, even on a
+    PostgreSQL table that has not been analysed since a bulk load.
+    """
+    ids = list(
+        session.scalars(
+            select(Episode.id)
+            .where(Episode.change_seq > since)
+            .order_by(Episode.change_seq)
+            .limit(REFRESH_MAX + 1)
+        )
+    )
+    return None if len(ids) > REFRESH_MAX else ids
+
+
+def _chunks(ids: list[str]) -> list[ColumnElement[bool]]:
+    return [Episode.id.in_(ids[lo : lo + CHUNK]) for lo in range(0, len(ids), CHUNK)]
+
+
+def _rows(
+    session: Session, q: Select[*tuple[Any, ...]], key: Any, ids: list[str] | None
+) -> list[tuple[Any, ...]]:
+    """`q`'s rows, for every episode or only for `ids` (looked up by `key`, chunk by chunk)."""
+    if ids is None:
+        return fetch_tuples(session, q)
+    return [
+        row
+        for lo in range(0, len(ids), CHUNK)
+        for row in fetch_tuples(session, q.where(key.in_(ids[lo : lo + CHUNK])))
+    ]
+
+
+def _outcomes(values: Sequence[Any]) -> npt.NDArray[np.int8]:
+    """success as -1 (unknown), 0 or 1; None becomes NaN on the way."""
+    as_float = np.array(values, dtype=np.float64)
+    return np.where(np.isnan(as_float), -1, as_float != 0).astype(np.int8)
+
+
+def _by_dataset(rows: Sequence[tuple[Any, ...]]) -> dict[str, list[tuple[Any, Any]]]:
+    out: dict[str, list[tuple[Any, Any]]] = {}
+    for dataset, eid, value in rows:
+        out.setdefault(dataset, []).append((eid, value))
+    return out
+
+
+def _positions(sorted_ids: npt.NDArray[Any], ids: Sequence[str]) -> tuple[Any, Any]:
+    """Where each id sits in `sorted_ids`, and whether it is there at all."""
+    want = np.array(ids, dtype="S32")
+    pos = np.searchsorted(sorted_ids, want)
+    ok = pos < sorted_ids.size
+    ok[ok] = sorted_ids[pos[ok]] == want[ok]
+    return np.where(ok, pos, 0), ok
+
+
+def _created(session: Session) -> Any:
+    """created_at as the driver hands it over cheapest: SQLite's text (numpy parses it in
+    bulk), PostgreSQL's epoch microseconds (building 10^6 datetime objects took seconds)."""
+    if session.get_bind().dialect.name == "postgresql":
+        micros = extract("epoch", Episode.created_at) * 1_000_000
+        return cast(func.round(micros), BigInteger)
+    return Episode.created_at
+
+
+def _micros(values: Sequence[Any]) -> npt.NDArray[np.int64]:
+    """Naive-UTC timestamps (text, epoch µs or datetime) as epoch µs."""
+    if values and isinstance(values[0], str):  # numpy reads "YYYY-MM-DD HH:MM:SS.ffffff"
+        stamps = np.array(values, dtype="datetime64[us]")
+    elif values and isinstance(values[0], int):
+        return np.array(values, dtype=np.int64)
+    else:
+        stamps = np.array(
+            [v.replace(tzinfo=None) if isinstance(v, dt.datetime) else v for v in values],
+            dtype="datetime64[us]",
+        )
+    return (stamps - EPOCH).astype(np.int64)
+
+
+def micros_of(t: dt.datetime) -> int:
+    naive = t.astimezone(dt.UTC).replace(tzinfo=None)
+    return int((np.datetime64(naive, "us") - EPOCH).astype(np.int64))
