@@ -94,9 +94,11 @@ def test_ros2_joint_state_with_selector_float32_and_constant_fields(tmp_path: Pa
         mapping = {"observation": TopicMapping("/joint_states", field)}
         fast, generic = _both(path, mapping)
         _same(fast, generic)
-    # Without a selector the bool is a 0/1 value, which no float layout holds: generic it is,
-    # with identical results.
-    assert fast.decoders == {"observation": "generic"}  # type: ignore[attr-defined]
+    # Without a selector a JointState is its position (a well-known default), which the
+    # fixed-layout path reads as fast as an explicit selector.
+    assert fast.decoders == {"observation": "fast"}  # type: ignore[attr-defined]
+    assert fast.streams["observation"].values.shape[1] == 6  # type: ignore[attr-defined]
+    assert fast.streams["observation"].names == tuple(f"j{k}" for k in range(6))  # type: ignore[attr-defined]
     fast_pos, _ = _both(path, {"observation": TopicMapping("/joint_states", "position")})
     assert fast_pos.decoders == {"observation": "fast"}  # type: ignore[attr-defined]
 

@@ -7,6 +7,7 @@ import pytest
 
 from service.datasets.report import ReportInput, build_report
 from service.scoring import metrics as m
+from service.scoring.moments import DimMoments
 
 
 def course_smoothness(actions: np.ndarray) -> float:
@@ -131,10 +132,7 @@ def test_report_matches_the_course_dataset_report() -> None:
     rng = np.random.default_rng(5)
     episodes = [rng.normal(size=(int(n), 3)) for n in rng.integers(20, 60, size=25)]
     success = [bool(x) for x in rng.integers(0, 2, size=25)]
-    stats = []
-    for a in episodes:
-        s = m.dim_stats(a)
-        stats.append(np.concatenate(([s.count], s.sum, s.sumsq, s.min, s.max)))
+    stats = [DimMoments.of(a).encode() for a in episodes]
     lengths = np.array([len(a) for a in episodes], dtype=float)
     jerks = np.array([m.jerk_per_step(a) for a in episodes])
     rep = build_report(
@@ -147,12 +145,13 @@ def test_report_matches_the_course_dataset_report() -> None:
             success_known=25,
             lengths=lengths,
             jerks=jerks,
-            action_stats=np.stack(stats),
+            moments=np.array(stats),
             fingerprints=np.stack([np.concatenate([a[0], a[-1]]) for a in episodes]),
             fingerprint_population=25,
             action_low=None,
             action_high=None,
             flagged=0,
+            jerk_outliers=2,
         )
     )
     # The course's numbers, computed its way.
@@ -169,9 +168,8 @@ def test_report_matches_the_course_dataset_report() -> None:
         assert (dim["min"], dim["max"]) == (col.min(), col.max())
         assert dim["utilisation"] == pytest.approx(util)
     assert rep["jerk"]["mean"] == pytest.approx(np.mean(jerks))
-    assert rep["jerk"]["above_mean_plus_2sigma"] == sum(
-        1 for j in jerks if j > np.mean(jerks) + 2 * np.std(jerks)
-    )
+    # The count is the jerk_outlier rule's (time-normalised, leave-one-out), passed through.
+    assert rep["jerk"]["above_mean_plus_2sigma"] == 2
     from scipy.spatial.distance import pdist
 
     fps = np.stack([np.concatenate([a[0], a[-1]]) for a in episodes])

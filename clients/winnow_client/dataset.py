@@ -11,19 +11,21 @@ by least recent use. Entries whose `mcap_url` is absolute (presigned S3 URLs,
 `GET /mix?urls=presigned`) are fetched without the API key; API paths go through `client`.
 
 Decoding: JSON messages are read natively; ROS 2, ROS 1 and protobuf need the `mcap-*-support`
-decoder packages installed, as on the server. A message's numbers are its `data` field when it
-has one (the convention Winnow's recorder and converters write), else every numeric field in
-order, skipping a top-level `header`. `images=<topic>` adds that topic's `sensor_msgs/Image`
-frames as (H, W, C) uint8 arrays (ROS 2 or ROS 1 decoders needed).
+decoder packages installed, as on the server. Each dataset's topics and fields come from the
+manifest (`mappings`, what the server scored with) and messages become vectors by the same
+rules the server uses (`winnow_client.vectors`), so `normalize=True` lines up with the
+manifest's statistics. `images=<topic>` adds that topic's `sensor_msgs/Image` frames as
+(H, W, C) uint8 arrays (ROS 2 or ROS 1 decoders needed).
 """
 
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import hashlib
 import json
 import os
-from collections.abc import Callable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -34,6 +36,7 @@ import numpy.typing as npt
 
 from winnow_client.client import WinnowClient
 from winnow_client.ops import raise_for
+from winnow_client.vectors import vector
 
 F64 = npt.NDArray[np.float64]
 
@@ -47,33 +50,6 @@ class Episode:
     actions: F64
     observations: F64 | None
     images: list[npt.NDArray[np.uint8]] | None = None
-
-
-def _numbers(obj: Any, out: list[float], top: bool = True) -> None:
-    if isinstance(obj, bool | int | float) and not isinstance(obj, str):
-        out.append(float(obj))
-    elif isinstance(obj, str | bytes | bytearray):
-        return
-    elif isinstance(obj, Mapping):
-        if top and "data" in obj:
-            _numbers(obj["data"], out, False)
-            return
-        for k, v in obj.items():
-            if not (top and k == "header"):
-                _numbers(v, out, False)
-    elif isinstance(obj, Sequence | np.ndarray):
-        for v in obj:
-            _numbers(v, out, False)
-    else:
-        fields = getattr(type(obj), "__slots__", None) or [
-            f.name for f in getattr(getattr(obj, "DESCRIPTOR", None), "fields", [])
-        ]
-        if top and "data" in fields:
-            _numbers(getattr(obj, "data"), out, False)  # noqa: B009 - slots read dynamically
-            return
-        for name in fields:
-            if not name.startswith("_") and not (top and name == "header"):
-                _numbers(getattr(obj, name), out, False)
 
 
 def _decoders() -> list[Any]:
@@ -94,24 +70,54 @@ def _image(msg: Any) -> npt.NDArray[np.uint8]:
     )
 
 
+@dataclass(frozen=True)
+class TopicMap:
+    """Where a dataset's actions and observations live (a manifest's `mappings` entry)."""
+
+    action_topic: str = "/action"
+    action_field: str | None = None
+    observation_topic: str = "/observation/state"
+    observation_field: str | None = None
+
+    @classmethod
+    def of(cls, body: Mapping[str, Any] | None) -> TopicMap:
+        if not body:
+            return cls()
+        a, o = body.get("action") or {}, body.get("observation") or {}
+        return cls(
+            a.get("topic") or "/action",
+            a.get("field"),
+            o.get("topic") or "/observation/state",
+            o.get("field"),
+        )
+
+
 def decode(
     path: Path,
     action_topic: str = "/action",
     observation_topic: str = "/observation/state",
     image_topic: str | None = None,
+    *,
+    action_field: str | None = None,
+    observation_field: str | None = None,
 ) -> tuple[npt.NDArray[np.int64], F64, F64 | None, list[npt.NDArray[np.uint8]] | None]:
-    """(times of the actions, actions, observations, images) of one MCAP file."""
+    """(times of the actions, actions, observations, images) of one MCAP file.
+
+    Messages are taken in log-time order, as the server does.
+    """
     from mcap.reader import make_reader
 
-    rows: dict[str, list[list[float]]] = {action_topic: [], observation_topic: []}
-    times: list[int] = []
-    frames: list[npt.NDArray[np.uint8]] = []
+    fields = {action_topic: action_field, observation_topic: observation_field}
+    rows: dict[str, list[tuple[int, list[float]]]] = {action_topic: [], observation_topic: []}
+    frames: list[tuple[int, npt.NDArray[np.uint8]]] = []
     wanted = {action_topic, observation_topic} | ({image_topic} if image_topic else set())
     factories = _decoders()
     decoders: dict[int, Callable[[bytes], Any]] = {}
     with open(path, "rb") as f:
         reader = make_reader(f)
-        for schema, channel, message in reader.iter_messages(topics=sorted(wanted)):
+        for schema, channel, message in reader.iter_messages(
+            topics=sorted(wanted), log_time_order=False
+        ):
             if channel.message_encoding == "json":
                 decoded = json.loads(message.data)
             else:
@@ -130,20 +136,23 @@ def decode(
                     decoders[channel.id] = decoder
                 decoded = decoder(message.data)
             if channel.topic == image_topic:
-                frames.append(_image(decoded))
+                frames.append((message.log_time, _image(decoded)))
                 continue
-            out: list[float] = []
-            _numbers(decoded, out)
-            rows[channel.topic].append(out)
-            if channel.topic == action_topic:
-                times.append(message.log_time)
-    actions = np.asarray(rows[action_topic], dtype=np.float64)
-    obs = rows[observation_topic]
+            name = schema.name if schema is not None else ""
+            rows[channel.topic].append(
+                (message.log_time, vector(decoded, name, fields[channel.topic]))
+            )
+
+    def ordered(items: list[tuple[int, Any]]) -> list[tuple[int, Any]]:
+        return sorted(items, key=lambda item: item[0])  # stable: ties keep file order
+
+    acts = ordered(rows[action_topic])
+    obs = ordered(rows[observation_topic])
     return (
-        np.asarray(times, dtype=np.int64),
-        actions,
-        np.asarray(obs, dtype=np.float64) if obs else None,
-        frames if image_topic else None,
+        np.asarray([t for t, _ in acts], dtype=np.int64),
+        np.asarray([v for _, v in acts], dtype=np.float64),
+        np.asarray([v for _, v in obs], dtype=np.float64) if obs else None,
+        [fr for _, fr in ordered(frames)] if image_topic else None,
     )
 
 
@@ -198,10 +207,13 @@ class ManifestDataset:
         cache_dir: str | Path = "~/.cache/winnow",
         max_cache_bytes: int = 20 << 30,
         normalize: bool = False,
-        action_topic: str = "/action",
-        observation_topic: str = "/observation/state",
+        action_topic: str | None = None,
+        observation_topic: str | None = None,
         images: str | None = None,
     ) -> None:
+        """`action_topic` / `observation_topic` override every dataset's mapping; by default
+        each dataset's topics and fields come from the manifest (`mappings`), falling back to
+        the convention's `/action` and `/observation/state` for manifests without them."""
         body: Mapping[str, Any] = (
             manifest if isinstance(manifest, Mapping) else json.loads(Path(manifest).read_text())
         )
@@ -210,7 +222,9 @@ class ManifestDataset:
         self.client = client
         self.cache = Cache(Path(cache_dir).expanduser(), max_cache_bytes)
         self.normalize = normalize
-        self.topics = (action_topic, observation_topic, images)
+        self.overrides = (action_topic, observation_topic)
+        self.images = images
+        self.mappings = {name: TopicMap.of(m) for name, m in (body.get("mappings") or {}).items()}
         self._stats = {
             name: (
                 np.array([d["mean"] for d in s["per_dim"]], dtype=np.float64),
@@ -224,6 +238,15 @@ class ManifestDataset:
 
     def __len__(self) -> int:
         return len(self.entries)
+
+    def mapping(self, dataset: str) -> TopicMap:
+        m = self.mappings.get(dataset, TopicMap())
+        action, observation = self.overrides
+        if action is not None:
+            m = dataclasses.replace(m, action_topic=action, action_field=None)
+        if observation is not None:
+            m = dataclasses.replace(m, observation_topic=observation, observation_field=None)
+        return m
 
     def _fetch(self, url: str) -> Callable[[Path], None]:
         def fetch(dest: Path) -> None:
@@ -248,7 +271,15 @@ class ManifestDataset:
 
     def load(self, entry: Mapping[str, Any]) -> Episode:
         path = self.cache.get(entry["sha256"], self._fetch(entry["mcap_url"]))
-        times, actions, obs, frames = decode(path, *self.topics)
+        m = self.mapping(entry["dataset"])
+        times, actions, obs, frames = decode(
+            path,
+            m.action_topic,
+            m.observation_topic,
+            self.images,
+            action_field=m.action_field,
+            observation_field=m.observation_field,
+        )
         if self.normalize:
             stats = self._stats.get(entry["dataset"])
             if stats is None:

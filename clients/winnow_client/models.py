@@ -23,6 +23,7 @@ class Flag(TypedDict):
 
 class ActionDim(TypedDict):
     dim: int
+    name: str
     min: float | None
     max: float | None
     mean: float | None
@@ -42,6 +43,8 @@ class Episode(TypedDict):
     robot_id: str
     operator: str | None
     extra: dict[str, Any]
+    metadata_records: list[dict[str, Any]]
+    decoding: dict[str, Any] | None
     error: str | None
     created_at: str
     scored_at: str | None

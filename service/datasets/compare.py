@@ -6,12 +6,13 @@ uniform sample of episodes, so distributions and quantiles are estimates and say
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
-from service.datasets.report import combine_dims
+from service.scoring import moments
 
 F64 = npt.NDArray[np.float64]
 
@@ -19,28 +20,36 @@ KS_WARN = 0.5
 OVERLAP_WARN = 0.5
 
 
-def normalisation(stats: F64, sample: F64) -> dict[str, Any]:
-    """Per-dimension mean, std, min, max (exact) and q01, q99 (from the sample)."""
-    dims = combine_dims(stats)
+def _f(x: float) -> float | None:
+    return float(x) if np.isfinite(x) else None
+
+
+def normalisation(stats: F64, sample: F64, names: Sequence[str] = ()) -> dict[str, Any]:
+    """Per-dimension mean, std, min, max (exact, from encoded moments) and q01, q99 (from the
+    sample), each dimension with its name. Non-finite values are null, never NaN."""
+    dims = moments.combine(stats)
     if dims is None:
         return {"episodes": 0, "dims": 0, "per_dim": []}
+    d = dims.dims
     finite = sample[np.isfinite(sample).all(axis=1)] if sample.size else sample
-    q = np.quantile(finite, [0.01, 0.99], axis=0) if finite.size else None
+    q = np.quantile(finite, [0.01, 0.99], axis=0) if finite.size and finite.shape[1] == d else None
+    std = dims.std
     per = []
-    for i in range(dims["mean"].size):
+    for i in range(d):
         per.append(
             {
-                "mean": float(dims["mean"][i]),
-                "std": float(dims["std"][i]),
-                "min": float(dims["min"][i]),
-                "max": float(dims["max"][i]),
-                "q01": None if q is None else float(q[0, i]),
-                "q99": None if q is None else float(q[1, i]),
+                "name": names[i] if i < len(names) else f"[{i}]",
+                "mean": _f(dims.mean[i]),
+                "std": _f(std[i]),
+                "min": _f(dims.min[i]),
+                "max": _f(dims.max[i]),
+                "q01": None if q is None else _f(q[0, i]),
+                "q99": None if q is None else _f(q[1, i]),
             }
         )
     return {
         "episodes": int(stats.shape[0]),
-        "steps": int(dims["count"][0]),
+        "steps": int(dims.count.max()) if d else 0,
         "quantile_sample_rows": int(finite.shape[0]) if finite.size else 0,
         "dims": len(per),
         "per_dim": per,
@@ -67,21 +76,24 @@ def compare(a: F64, b: F64, name_a: str, name_b: str) -> dict[str, Any]:
         shared = 0
     for i in range(shared):
         x, y = a[:, i], b[:, i]
-        pooled = float(np.sqrt((x.var() + y.var()) / 2)) or 1e-12
-        lo, hi = max(x.min(), y.min()), min(x.max(), y.max())
-        union = max(x.max(), y.max()) - min(x.min(), y.min())
-        overlap = float(max(0.0, hi - lo) / union) if union > 0 else 1.0
-        per.append(
-            {
-                "dim": i,
-                "wasserstein": float(wasserstein_distance(x, y)),
-                "ks": float(ks_2samp(x, y).statistic),
-                "mean_shift_sigma": float((y.mean() - x.mean()) / pooled),
-                "std_ratio": float(y.std() / x.std()) if x.std() > 0 else None,
-                "range_overlap": overlap,
-            }
-        )
-    risky = [d["dim"] for d in per if d["ks"] > KS_WARN or d["range_overlap"] < OVERLAP_WARN]
+        with np.errstate(all="ignore"):  # absurd values overflow: reported as null
+            pooled = float(np.sqrt((x.var() + y.var()) / 2)) or 1e-12
+            lo, hi = max(x.min(), y.min()), min(x.max(), y.max())
+            union = max(x.max(), y.max()) - min(x.min(), y.min())
+            overlap = float(max(0.0, hi - lo) / union) if union > 0 else 1.0
+            per.append(
+                {
+                    "dim": i,
+                    "wasserstein": _f(float(wasserstein_distance(x, y))),
+                    "ks": float(ks_2samp(x, y).statistic),
+                    "mean_shift_sigma": _f(float((y.mean() - x.mean()) / pooled)),
+                    "std_ratio": _f(float(y.std() / x.std())) if x.std() > 0 else None,
+                    "range_overlap": _f(overlap),
+                }
+            )
+    risky = [
+        d["dim"] for d in per if d["ks"] > KS_WARN or (d["range_overlap"] or 0.0) < OVERLAP_WARN
+    ]
     if risky:
         warnings.append(
             f"dimensions {risky} barely overlap (KS > {KS_WARN} or range overlap < "

@@ -9,11 +9,13 @@ bounded sample. Success rate is over known outcomes only, with its coverage besi
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 import numpy.typing as npt
+
+from service.scoring import metrics, moments
 
 F64 = npt.NDArray[np.float64]
 
@@ -21,6 +23,7 @@ SUCCESS_MIN = 0.8
 LENGTH_CV_MAX = 0.5
 UTILISATION_MIN = 0.5
 CLUSTER_MIN_SHARE = 0.05
+SILHOUETTE_MIN = 0.25
 
 
 @dataclass(frozen=True)
@@ -33,67 +36,94 @@ class ReportInput:
     success_known: int
     lengths: F64
     jerks: F64
-    action_stats: F64  # (episodes, 1 + 4d): count, sum, sumsq, min, max
+    moments: F64  # (episodes, 5d): encoded DimMoments (service/scoring/moments.py)
     fingerprints: F64  # (sample, f): a bounded uniform sample
     fingerprint_population: int
     action_low: list[float] | None
     action_high: list[float] | None
     flagged: int
+    jerk_outliers: int = 0
+    length_outliers: int = 0
+    baseline: int = 0  # episodes the relative rules are computed over
+    dim_names: list[str] = field(default_factory=list)
 
 
 def _f(x: float) -> float | None:
     return float(x) if x is not None and math.isfinite(x) else None
 
 
-def combine_dims(stats: F64) -> dict[str, F64] | None:
-    """Exact dataset per-dimension mean/std/min/max from per-episode sums."""
-    if stats.size == 0:
-        return None
-    d = (stats.shape[1] - 1) // 4
-    count = stats[:, 0].sum()
-    if count == 0:
-        return None
-    total = np.nansum(stats[:, 1 : 1 + d], axis=0)
-    total_sq = np.nansum(stats[:, 1 + d : 1 + 2 * d], axis=0)
-    mean = total / count
-    std = np.sqrt(np.maximum(total_sq / count - mean * mean, 0.0))
-    return {
-        "count": np.array([count]),
-        "mean": mean,
-        "std": std,
-        "min": np.nanmin(stats[:, 1 + 2 * d : 1 + 3 * d], axis=0),
-        "max": np.nanmax(stats[:, 1 + 3 * d : 1 + 4 * d], axis=0),
-    }
+def success_rate(true: int, known: int) -> float | None:
+    """Share of successes among episodes with a known outcome (missing is unknown, not true)."""
+    return true / known if known else None
+
+
+def finite_rows(rows: F64) -> F64:
+    return rows[np.isfinite(rows).all(axis=1)] if rows.size else rows
+
+
+def silhouette(dist: F64, labels: npt.NDArray[np.int64]) -> float:
+    """Mean silhouette of a clustering, from the condensed distance vector."""
+    from scipy.spatial.distance import squareform
+
+    d = squareform(dist)
+    n = d.shape[0]
+    ks = np.unique(labels)
+    if ks.size < 2 or ks.size >= n:
+        return 0.0
+    member = labels[:, None] == ks[None, :]  # (n, k)
+    sums = d @ member.astype(np.float64)  # distance from each point to each cluster
+    sizes = member.sum(axis=0).astype(np.float64)
+    own = member.argmax(axis=1)
+    own_size = sizes[own]
+    with np.errstate(all="ignore"):
+        a = sums[np.arange(n), own] / np.maximum(own_size - 1, 1)
+        other = sums / sizes[None, :]
+        other[np.arange(n), own] = np.inf
+        b = other.min(axis=1)
+        s = np.where(own_size > 1, (b - a) / np.maximum(a, b), 0.0)
+    return float(np.nanmean(s))
 
 
 def diversity(fingerprints: F64) -> dict[str, Any]:
     """Mean and std of pairwise distances, and clusters, on the (already bounded) sample.
 
-    Clusters: average-linkage hierarchy cut at half the mean pairwise distance; a cluster
-    counts when it holds at least 5 % of the sample.
+    Rows holding NaN/Inf are left out (and `sample_size` says how many remained). Clusters:
+    average-linkage hierarchy cut at half the mean pairwise distance, counting clusters of at
+    least 5 % of the sample; the clustering only counts as structure when its mean silhouette
+    reaches 0.25 (Kaufman & Rousseeuw's "no substantial structure" line), so independent
+    noise reads as one cluster, not four. It tells apart distinct start/end configurations; it
+    cannot tell whether the motions between them differ.
     """
-    n = fingerprints.shape[0]
+    finite = finite_rows(fingerprints)
+    n = int(finite.shape[0])
+    out: dict[str, Any] = {
+        "mean": None,
+        "std": None,
+        "clusters": None,
+        "silhouette": None,
+        "sample_size": n,
+    }
     if n < 2:
-        return {"mean": None, "std": None, "clusters": None, "sample_size": n}
+        return out
     from scipy.cluster.hierarchy import fcluster, linkage
     from scipy.spatial.distance import pdist
 
-    finite = fingerprints[np.isfinite(fingerprints).all(axis=1)]
-    if finite.shape[0] < 2:
-        return {"mean": None, "std": None, "clusters": None, "sample_size": int(finite.shape[0])}
     dist = pdist(finite)
     mean = float(dist.mean())
-    clusters = 1
-    if mean > 0:
+    out.update(mean=mean, std=float(dist.std()), clusters=1)
+    if mean > 0 and n >= 4:
         labels = fcluster(linkage(dist, "average"), t=0.5 * mean, criterion="distance")
         sizes = np.bincount(labels)
-        clusters = int(np.count_nonzero(sizes >= max(2, CLUSTER_MIN_SHARE * finite.shape[0])))
-    return {
-        "mean": mean,
-        "std": float(dist.std()),
-        "clusters": max(1, clusters),
-        "sample_size": int(finite.shape[0]),
-    }
+        big = np.flatnonzero(sizes >= max(2, CLUSTER_MIN_SHARE * n))
+        if big.size > 1:
+            keep = np.isin(labels, big)
+            idx = np.flatnonzero(keep)
+            sub = pdist(finite[idx]) if idx.size < n else dist
+            score = silhouette(sub, labels[idx].astype(np.int64))
+            out["silhouette"] = score
+            if score >= SILHOUETTE_MIN:
+                out["clusters"] = int(big.size)
+    return out
 
 
 HISTOGRAM_BINS = 30
@@ -131,7 +161,7 @@ def _check(ok: bool | None, value: float | None, rule: str) -> dict[str, Any]:
 
 def build_report(r: ReportInput) -> dict[str, Any]:
     lengths, jerks = r.lengths, r.jerks
-    success_rate = r.success_true / r.success_known if r.success_known else None
+    rate = success_rate(r.success_true, r.success_known)
     length = None
     cv = None
     if lengths.size:
@@ -144,37 +174,43 @@ def build_report(r: ReportInput) -> dict[str, Any]:
             "max": float(lengths.max()),
             "cv": cv,
         }
-    dims = combine_dims(r.action_stats)
+    dims = moments.combine(r.moments)
     actions: list[dict[str, Any]] = []
     util_mean = None
     basis = "bounds" if r.action_low is not None else "course_formula"
     if dims is not None:
-        lo, hi = dims["min"], dims["max"]
+        lo, hi = dims.min, dims.max
         if r.action_low is not None and r.action_high is not None and len(r.action_low) == lo.size:
-            low, high = np.array(r.action_low), np.array(r.action_high)
-            util = np.clip((np.minimum(hi, high) - np.maximum(lo, low)) / (high - low), 0, 1)
+            util = metrics.utilisation_bounds(
+                lo, hi, np.array(r.action_low), np.array(r.action_high)
+            )
         else:
             basis = "course_formula"
-            util = (hi - lo) / (2 * np.maximum(np.abs(hi), np.abs(lo)) + 1e-8)
-        util_mean = float(np.nanmean(util))
+            util = metrics.utilisation_course(lo, hi)
+        finite_util = util[np.isfinite(util)]
+        util_mean = float(finite_util.mean()) if finite_util.size else None
+        dim_std = dims.std
         for i in range(lo.size):
             actions.append(
                 {
                     "dim": i,
-                    "mean": _f(dims["mean"][i]),
-                    "std": _f(dims["std"][i]),
+                    "name": r.dim_names[i] if i < len(r.dim_names) else f"[{i}]",
+                    "mean": _f(dims.mean[i]),
+                    "std": _f(dim_std[i]),
                     "min": _f(lo[i]),
                     "max": _f(hi[i]),
                     "utilisation": _f(util[i]),
                 }
             )
     jerk: dict[str, Any] | None = None
-    if jerks.size:
-        jm, js = float(jerks.mean()), float(jerks.std())
+    finite_jerks = jerks[np.isfinite(jerks)]
+    if finite_jerks.size:
         jerk = {
-            "mean": jm,
-            "max": float(jerks.max()),
-            "above_mean_plus_2sigma": int(np.count_nonzero(jerks > jm + 2 * js)),
+            "mean": _f(float(finite_jerks.mean())),
+            "max": _f(float(finite_jerks.max())),
+            # The jerk_outlier rule's count (time-normalised jerk, baseline without the judged
+            # episode), so the report and the flags agree.
+            "above_mean_plus_2sigma": r.jerk_outliers,
         }
     div = diversity(r.fingerprints)
     div["population"] = r.fingerprint_population
@@ -184,8 +220,13 @@ def build_report(r: ReportInput) -> dict[str, Any]:
         "scored": r.scored,
         "failed": r.failed,
         "flagged": r.flagged,
+        "relative": {
+            "baseline_episodes": r.baseline,
+            "length_outliers": r.length_outliers,
+            "jerk_outliers": r.jerk_outliers,
+        },
         "success": {
-            "rate": success_rate,
+            "rate": rate,
             "known": r.success_known,
             "coverage": r.success_known / r.episodes if r.episodes else None,
         },
@@ -197,8 +238,8 @@ def build_report(r: ReportInput) -> dict[str, Any]:
         "histograms": {"length": histogram(lengths, 3.0), "jerk": histogram(jerks, 2.0)},
         "checks": {
             "success_rate": _check(
-                None if success_rate is None else success_rate > SUCCESS_MIN,
-                success_rate,
+                None if rate is None else rate > SUCCESS_MIN,
+                rate,
                 "> 80 % of demos succeed",
             ),
             "length_cv": _check(None if cv is None else cv < LENGTH_CV_MAX, cv, "CV < 0.5"),
@@ -210,10 +251,14 @@ def build_report(r: ReportInput) -> dict[str, Any]:
             "diversity": _check(
                 None if div["clusters"] is None else div["clusters"] > 1,
                 div["clusters"],
-                "multiple clusters",
+                "multiple clusters (silhouette ≥ 0.25) among start/end fingerprints",
             ),
         },
     }
+
+
+def _num(x: float | None, places: int = 4) -> str:
+    return "n/a" if x is None else f"{x:.{places}f}"
 
 
 def _pct(x: float | None) -> str:
@@ -245,16 +290,16 @@ def render_text(rep: dict[str, Any]) -> str:
     ]
     for d in a["per_dim"]:
         lines.append(
-            f"  dim {d['dim']}: μ={d['mean']:.4f} σ={d['std']:.4f} "
-            f"range=[{d['min']:.4f}, {d['max']:.4f}] util={_pct(d['utilisation'])}"
+            f"  {d['name']}: μ={_num(d['mean'])} σ={_num(d['std'])} "
+            f"range=[{_num(d['min'])}, {_num(d['max'])}] util={_pct(d['utilisation'])}"
         )
     if rep["jerk"]:
         j = rep["jerk"]
         lines += [
             "",
             "Smoothness (jerk):",
-            f"  Mean: {j['mean']:.6f}",
-            f"  Max:  {j['max']:.6f}",
+            f"  Mean: {_num(j['mean'], 6)}",
+            f"  Max:  {_num(j['max'], 6)}",
             f"  Episodes with high jerk (>2σ): {j['above_mean_plus_2sigma']}",
         ]
     dv = rep["diversity"]

@@ -108,9 +108,8 @@ def compare_datasets(rt: RuntimeDep, _: Reader, a: str, b: str, seed: int = 0) -
 
 
 def _dims(s: Any, name: str) -> int:
-    stats, _ = statistics.vectors(s, name, "action_stats", sample=50)
-    stacked = statistics.stack_same_width(stats)
-    return (stacked.shape[1] - 1) // 4 if stacked.size else 0
+    stacked = statistics.moments_rows(s, name, sample=50)
+    return stacked.shape[1] // 5 if stacked.size else 0
 
 
 def _rows(rows: list[Any], dims: int) -> Any:
@@ -137,13 +136,13 @@ def normalization(rt: RuntimeDep, _: Reader, name: str) -> dict[str, Any]:
     """Mean/std/min/max (exact) and q01/q99 (sampled) over scored, unflagged episodes."""
     with reading(rt.factory) as s:
         _exists(s, name)
-        stats, _n = statistics.vectors(s, name, "action_stats", unflagged=True)
-        stacked = statistics.stack_same_width(stats)
-        dims = (stacked.shape[1] - 1) // 4 if stacked.size else 0
+        stacked = statistics.moments_rows(s, name, unflagged=True)
+        dims = stacked.shape[1] // 5 if stacked.size else 0
         rows, _n = statistics.vectors(
             s, name, "action_sample", unflagged=True, sample=statistics.SAMPLE_EPISODES
         )
-    return {"dataset": name, **normalisation(stacked, _rows(rows, dims))}
+        names = statistics.dimension_names(s, name).get("action", [])
+    return {"dataset": name, **normalisation(stacked, _rows(rows, dims), names)}
 
 
 @router.get("/datasets/{name}/config", response_model=DatasetConfigOut)

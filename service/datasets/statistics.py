@@ -3,21 +3,25 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 from sqlalchemy import ColumnElement, and_, case, exists, false, func, or_, select
-from sqlalchemy.orm import Session
+from sqlalchemy.orm import Session, aliased
 
 from service.datasets.report import ReportInput
 from service.datasets.repository import get_config, policy_of
 from service.db.models import Episode, EpisodeFlag, EpisodeMetric, EpisodeVector
 from service.db.rows import fetch_tuples
+from service.scoring import moments
 from service.scoring.relative import (
+    ABSOLUTE_REASONS,
+    JERK_METRIC,
     RELATIVE_REASONS,
-    Baseline,
-    Moments,
-    baseline,
-    baseline_of_arrays,
+    Judgement,
+    judge,
 )
 
 
@@ -25,41 +29,62 @@ def dataset_names(session: Session) -> list[str]:
     return list(session.scalars(select(Episode.dataset).distinct().order_by(Episode.dataset)))
 
 
-def _moments(session: Session, dataset: str, metric: str) -> Moments:
-    v = EpisodeMetric.value
-    count, total, total_sq = session.execute(
-        select(func.count(v), func.sum(v), func.sum(v * v))
-        .where(EpisodeMetric.dataset == dataset, EpisodeMetric.name == metric)
-        .where(v.is_not(None))
-    ).one()
-    return Moments.of(int(count or 0), float(total or 0.0), float(total_sq or 0.0))
+@dataclass(frozen=True)
+class Judged:
+    """A dataset's relative judgement with the episode ids it is aligned to (sorted)."""
+
+    ids: npt.NDArray[Any]  # S32
+    scored: npt.NDArray[np.bool_]
+    judgement: Judgement
+
+    def at(self, episode_id: str) -> int | None:
+        key = np.array([episode_id], dtype="S32")
+        i = int(np.searchsorted(self.ids, key)[0])
+        return i if i < self.ids.size and self.ids[i] == key[0] else None
+
+    def outliers(self, reason: str) -> list[str]:
+        mask = self.judgement.length_out if reason == "length_outlier" else self.judgement.jerk_out
+        return [e.decode() for e in self.ids[mask & self.scored].tolist()]
 
 
-def baselines(session: Session, datasets: Sequence[str] | None = None) -> dict[str, Baseline]:
+def judged(session: Session, dataset: str) -> Judged:
+    """Read what the relative rules need (one pass over the dataset's episodes and two
+    metrics, plus its absolute flags) and judge it."""
+    length, jerk = aliased(EpisodeMetric), aliased(EpisodeMetric)
+    rows = fetch_tuples(
+        session,
+        select(Episode.id, Episode.status, length.value, jerk.value)
+        .outerjoin(length, (length.episode_id == Episode.id) & (length.name == "length"))
+        .outerjoin(jerk, (jerk.episode_id == Episode.id) & (jerk.name == JERK_METRIC))
+        .where(Episode.dataset == dataset)
+        .order_by(Episode.id),
+    )
+    ids = np.array([r[0] for r in rows], dtype="S32")
+    scored = np.array([r[1] == "scored" for r in rows], dtype=bool)
+    lengths = np.array([r[2] for r in rows], dtype=np.float64)
+    jerks = np.array([r[3] for r in rows], dtype=np.float64)
+    absolute = fetch_tuples(
+        session,
+        select(EpisodeFlag.episode_id)
+        .join(Episode, Episode.id == EpisodeFlag.episode_id)
+        .where(Episode.dataset == dataset, EpisodeFlag.reason.in_(ABSOLUTE_REASONS)),
+    )
+    bad = np.zeros(ids.size, dtype=bool)
+    if absolute and ids.size:
+        want = np.array([r[0] for r in absolute], dtype="S32")
+        pos = np.clip(np.searchsorted(ids, want), 0, ids.size - 1)
+        bad[pos[ids[pos] == want]] = True
+    rule = policy_of(get_config(session, dataset)).outlier_rule
+    member = scored & ~bad & np.isfinite(lengths)
+    return Judged(ids, scored, judge(dataset, rule, lengths, jerks, member))
+
+
+def judgements(session: Session, datasets: Sequence[str] | None = None) -> dict[str, Judged]:
     names = list(datasets) if datasets else dataset_names(session)
-    out: dict[str, Baseline] = {}
-    for name in names:
-        rule = policy_of(get_config(session, name)).outlier_rule
-        lengths = _values(session, name, "length") if rule == "mad" else None
-        out[name] = baseline(
-            name, rule, _moments(session, name, "length"), _moments(session, name, "jerk"), lengths
-        )
-    return out
+    return {name: judged(session, name) for name in names}
 
 
-def _metric_outside(name: str, lo: float | None, hi: float | None) -> ColumnElement[bool]:
-    m = EpisodeMetric
-    bounds = []
-    if lo is not None:
-        bounds.append(m.value < lo)
-    if hi is not None:
-        bounds.append(m.value > hi)
-    if not bounds:
-        return false()
-    return exists().where(m.episode_id == Episode.id, m.name == name, or_(*bounds))
-
-
-def flag_condition(reasons: Sequence[str], bases: dict[str, Baseline]) -> ColumnElement[bool]:
+def flag_condition(reasons: Sequence[str], judged_: dict[str, Judged]) -> ColumnElement[bool]:
     """SQL that is true for episodes carrying any of `reasons` (all reasons when empty)."""
     stored = [r for r in reasons if r not in RELATIVE_REASONS]
     relative = [r for r in reasons if r in RELATIVE_REASONS] if reasons else list(RELATIVE_REASONS)
@@ -69,14 +94,10 @@ def flag_condition(reasons: Sequence[str], bases: dict[str, Baseline]) -> Column
         if stored:
             cond = and_(cond, EpisodeFlag.reason.in_(stored))
         parts.append(exists().where(cond))
-    for b in bases.values():
-        per: list[ColumnElement[bool]] = []
-        if "length_outlier" in relative and b.length_lo is not None:
-            per.append(_metric_outside("length", b.length_lo, b.length_hi))
-        if "jerk_outlier" in relative and b.jerk_hi is not None:
-            per.append(_metric_outside("jerk", None, b.jerk_hi))
-        if per:
-            parts.append(and_(Episode.dataset == b.dataset, Episode.status == "scored", or_(*per)))
+    # Relative outliers are few by construction: judged in numpy, matched by id.
+    ids = sorted({eid for j in judged_.values() for r in relative for eid in j.outliers(r)})
+    if ids:
+        parts.append(Episode.id.in_(ids))
     return or_(*parts) if parts else false()
 
 
@@ -90,7 +111,7 @@ DIVERSITY_SAMPLE = 1000
 def _scored_ids(session: Session, dataset: str, unflagged: bool) -> list[str]:
     q = select(Episode.id).where(Episode.dataset == dataset, Episode.status == "scored")
     if unflagged:
-        q = q.where(~flag_condition([], baselines(session, [dataset])))
+        q = q.where(~flag_condition([], judgements(session, [dataset])))
     return list(session.scalars(q.order_by(Episode.id)))
 
 
@@ -151,6 +172,16 @@ def stack_same_width(rows: list[np.ndarray]) -> np.ndarray:
     return np.stack([r for r in rows if r.size == common])
 
 
+def moments_rows(
+    session: Session, dataset: str, *, unflagged: bool = False, sample: int | None = None
+) -> np.ndarray:
+    """Per-episode action moments as one (k, 5d) array (service/scoring/moments.py), read
+    from `action_moments` and, for episodes not re-scored since, the legacy `action_stats`."""
+    rows, _ = vectors(session, dataset, moments.NAME, unflagged=unflagged, sample=sample)
+    legacy, _ = vectors(session, dataset, moments.LEGACY_NAME, unflagged=unflagged, sample=sample)
+    return moments.stacked(rows, legacy)
+
+
 def report_input(session: Session, dataset: str) -> ReportInput:
     counts = {
         k: int(n)
@@ -168,13 +199,10 @@ def report_input(session: Session, dataset: str) -> ReportInput:
     ).one()
     policy = policy_of(get_config(session, dataset))
     fps, population = vectors(session, dataset, "fingerprint", sample=DIVERSITY_SAMPLE)
-    stats, _ = vectors(session, dataset, "action_stats")
     lengths = _values(session, dataset, "length")
     jerks = _values(session, dataset, "jerk")
-    # Flagged = stored flags ∪ relative outliers, judged in numpy on the arrays just read
-    # rather than by a second pass of correlated SQL.
-    base = baseline_of_arrays(dataset, policy.outlier_rule, lengths, jerks)
-    by_reason = flagged_by_reason(session, dataset, base)
+    j = judged(session, dataset)
+    by_reason = flagged_by_reason(session, dataset, j)
     flagged_ids = set().union(*by_reason.values()) if by_reason else set()
     return ReportInput(
         dataset=dataset,
@@ -185,35 +213,55 @@ def report_input(session: Session, dataset: str) -> ReportInput:
         success_known=int(known or 0),
         lengths=lengths,
         jerks=jerks,
-        action_stats=stack_same_width(stats),
+        moments=moments_rows(session, dataset),
         fingerprints=stack_same_width(fps),
         fingerprint_population=population,
         action_low=policy.action_low,
         action_high=policy.action_high,
         flagged=len(flagged_ids),
+        jerk_outliers=len(by_reason.get("jerk_outlier", ())),
+        length_outliers=len(by_reason.get("length_outlier", ())),
+        baseline=j.judgement.members,
+        dim_names=dimension_names(session, dataset).get("action", []),
     )
 
 
 def flagged_by_reason(
-    session: Session, dataset: str, base: Baseline | None = None
+    session: Session, dataset: str, j: Judged | None = None
 ) -> dict[str, set[str]]:
-    """Episode ids per flag reason, stored and relative, for one dataset as it is now."""
-    if base is None:
-        base = baselines(session, [dataset])[dataset]
+    """Scored episode ids per flag reason, stored and relative, for one dataset as it is now."""
+    if j is None:
+        j = judged(session, dataset)
     out: dict[str, set[str]] = {}
     for eid, reason in session.execute(
         select(EpisodeFlag.episode_id, EpisodeFlag.reason)
         .join(Episode, Episode.id == EpisodeFlag.episode_id)
-        .where(Episode.dataset == dataset)
+        .where(Episode.dataset == dataset, Episode.status == "scored")
     ):
         out.setdefault(reason, set()).add(eid)
-    length = _ids_outside(session, dataset, "length", base.length_lo, base.length_hi)
-    jerk = _ids_outside(session, dataset, "jerk", None, base.jerk_hi)
-    if length:
-        out["length_outlier"] = length
-    if jerk:
-        out["jerk_outlier"] = jerk
+    for reason in RELATIVE_REASONS:
+        ids = j.outliers(reason)
+        if ids:
+            out[reason] = set(ids)
     return out
+
+
+def dimension_names(session: Session, dataset: str) -> dict[str, list[str]]:
+    """Per role, the dimension names of the dataset's most recently scored episode."""
+    decoding = session.scalar(
+        select(Episode.decoding)
+        .where(Episode.dataset == dataset, Episode.status == "scored")
+        .where(Episode.decoding.is_not(None))
+        .order_by(Episode.scored_at.desc(), Episode.id.desc())
+        .limit(1)
+    )
+    if not isinstance(decoding, dict):
+        return {}
+    return {
+        role: [str(n) for n in info.get("names") or []]
+        for role, info in decoding.items()
+        if isinstance(info, dict)
+    }
 
 
 def _values(session: Session, dataset: str, metric: str) -> np.ndarray:
@@ -227,23 +275,3 @@ def _values(session: Session, dataset: str, metric: str) -> np.ndarray:
         ),
     )
     return np.fromiter((r[0] for r in rows), dtype=np.float64, count=len(rows))
-
-
-def _ids_outside(
-    session: Session, dataset: str, metric: str, lo: float | None, hi: float | None
-) -> set[str]:
-    """Episodes whose metric lies outside [lo, hi]: two short index ranges."""
-    bounds = []
-    if lo is not None:
-        bounds.append(EpisodeMetric.value < lo)
-    if hi is not None:
-        bounds.append(EpisodeMetric.value > hi)
-    if not bounds:
-        return set()
-    rows = fetch_tuples(
-        session,
-        select(EpisodeMetric.episode_id).where(
-            EpisodeMetric.dataset == dataset, EpisodeMetric.name == metric, or_(*bounds)
-        ),
-    )
-    return {r[0] for r in rows}

@@ -37,7 +37,7 @@ NAMING = {
 
 class Base(DeclarativeBase):
     metadata = MetaData(naming_convention=NAMING)
-    type_annotation_map = {dict[str, Any]: JSON, list[str]: JSON}
+    type_annotation_map = {dict[str, Any]: JSON, list[str]: JSON, list[Any]: JSON}
 
 
 class ApiKey(Base):
@@ -72,6 +72,10 @@ class Episode(Base):
     # The eligibility generation of the last write that touched what a mix reads of this
     # episode (service/db/generation.py): the mixing index re-reads only rows above its own.
     change_seq: Mapped[int] = mapped_column(BigInteger, default=0, server_default="0")
+    # How the last scoring decoded it (per role: topic, field, rule, dimension names, skipped
+    # clock fields, notes), and every Metadata record of the file as [{name, metadata}].
+    decoding: Mapped[dict[str, Any] | None] = mapped_column(JSON, nullable=True)
+    metadata_records: Mapped[list[Any] | None] = mapped_column(JSON, nullable=True)
 
     __table_args__ = (
         Index("ix_episodes_dataset_id", "dataset", "id"),
@@ -180,6 +184,8 @@ class DatasetConfig(Base):
     observation_field: Mapped[str | None] = mapped_column(String(500), nullable=True)
     policy: Mapped[dict[str, Any]] = mapped_column(JSON, default=dict)
     policy_version: Mapped[int] = mapped_column(Integer, default=1)
+    # Where the recorder writes labels: {label: {"record": name, "key": key}} (docs/scoring.md).
+    labels: Mapped[dict[str, Any] | None] = mapped_column(JSON, nullable=True)
     updated_at: Mapped[dt.datetime] = mapped_column(UTCDateTime, default=utcnow)
 
 

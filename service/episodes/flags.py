@@ -2,14 +2,15 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 from sqlalchemy.orm import Session
 
-from service.datasets.statistics import baselines
+from service.datasets.statistics import Judged, judgements
 from service.db.models import Episode, EpisodeFlag, EpisodeMetric
 from service.episodes.schemas import FlagOut
-from service.scoring.relative import SIGMA_JERK, Baseline
+from service.scoring.relative import JERK_METRIC
 
 # Each built-in reason in plain words, for curators (the UI and `GET /flags/reasons`).
 REASON_TEXT: dict[str, str] = {
@@ -26,45 +27,57 @@ REASON_TEXT: dict[str, str] = {
     "sensor or a paused robot.",
     "bad_instruction": "The task instruction is empty, a placeholder or unreadable.",
     "missing_stream": "A mapped topic (action or observation) holds no message.",
+    "out_of_range": "A value is absurdly large though finite (beyond the policy's max_abs_value "
+    "or well outside the declared action bounds): an uninitialised buffer, a unit bug or a "
+    "runaway integrator. Left out of the dataset's statistics.",
+    "timing_gap": "A stream paused much longer than its usual interval (gap_factor × the "
+    "median, or max_gap_s): a dropout or a stalled logger.",
+    "clock_jump": "Some messages carry stamps far from the rest (a stale or reset clock); "
+    "duration and rate are measured without them.",
     "length_outlier": "The length is far from the dataset's other episodes (3σ, or the "
     "robust MAD rule), judged against the dataset as it is now.",
-    "jerk_outlier": "The jerk is above the dataset's mean + 2σ, judged against the dataset "
-    "as it is now: much less smooth than its peers.",
+    "jerk_outlier": "The time-normalised jerk is above the dataset's mean + 2σ, judged "
+    "against the dataset as it is now: much less smooth than its peers.",
     "worst_fraction": "A curator flagged the dataset's lowest-quality fraction in one step.",
 }
 BUILTIN_REASONS = frozenset(REASON_TEXT)
 
 
-def relative_flags(base: Baseline, metrics: dict[str, float | None]) -> list[FlagOut]:
+def relative_flags(j: Judged, episode_id: str, metrics: dict[str, float | None]) -> list[FlagOut]:
+    i = j.at(episode_id)
+    if i is None:
+        return []
+    g = j.judgement
     out: list[FlagOut] = []
-    length, jerk = metrics.get("length"), metrics.get("jerk")
-    if base.length_outlier(length):
-        rule = "3σ from the mean" if base.rule == "sigma" else "robust z > 3.5 (median/MAD)"
+    if g.length_out[i]:
+        length = metrics.get("length")
+        above = length is not None and length > g.length_hi[i]
         out.append(
             FlagOut(
                 reason="length_outlier",
                 value=length,
-                threshold=base.length_hi
-                if length and base.length_hi and length > base.length_hi
-                else base.length_lo,
-                detail=f"length beyond {rule} of {base.length.count} episodes "
-                f"(mean {base.length.mean:.1f}, σ {base.length.std:.1f})",
+                threshold=_num(g.length_hi[i] if above else g.length_lo[i]),
+                detail=f"length beyond {g.length_text()}",
                 scorer_version="relative",
                 relative=True,
             )
         )
-    if base.jerk_outlier(jerk):
+    if g.jerk_out[i]:
         out.append(
             FlagOut(
                 reason="jerk_outlier",
-                value=jerk,
-                threshold=base.jerk_hi,
-                detail=f"jerk above mean + {SIGMA_JERK:g}σ of {base.jerk.count} episodes",
+                value=metrics.get(JERK_METRIC),
+                threshold=_num(g.jerk_hi[i]),
+                detail=g.jerk_text(),
                 scorer_version="relative",
                 relative=True,
             )
         )
     return out
+
+
+def _num(x: float) -> float | None:
+    return float(x) if math.isfinite(x) else None
 
 
 def flags_for_page(
@@ -73,7 +86,7 @@ def flags_for_page(
     stored: dict[str, list[EpisodeFlag]],
     metrics: dict[str, list[EpisodeMetric]],
 ) -> dict[str, list[FlagOut]]:
-    bases = baselines(session, sorted({e.dataset for e in episodes})) if episodes else {}
+    judged = judgements(session, sorted({e.dataset for e in episodes})) if episodes else {}
     out: dict[str, list[FlagOut]] = {}
     for e in episodes:
         flags = [
@@ -88,6 +101,6 @@ def flags_for_page(
         ]
         if e.status == "scored":
             values = {m.name: m.value for m in metrics.get(e.id, [])}
-            flags += relative_flags(bases[e.dataset], values)
+            flags += relative_flags(judged[e.dataset], e.id, values)
         out[e.id] = flags
     return out

@@ -6,6 +6,7 @@ import datetime as dt
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from sqlalchemy import (
@@ -161,11 +162,11 @@ def _dedupe(flags: Sequence[Flag]) -> list[Flag]:
     return list(seen.values())
 
 
-def mark_scored(session: Session, episode_id: str) -> None:
+def mark_scored(session: Session, episode_id: str, decoding: dict[str, Any] | None = None) -> None:
     session.execute(
         update(Episode)
         .where(Episode.id == episode_id)
-        .values(status="scored", error=None, scored_at=utcnow())
+        .values(status="scored", error=None, scored_at=utcnow(), decoding=decoding)
     )
     generation.bump(session, [episode_id])
 

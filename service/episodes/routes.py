@@ -15,7 +15,7 @@ from sqlalchemy import select
 from service.api.deps import Authenticated, MetricsDep, Reader, RuntimeDep, Uploader
 from service.auth import keys
 from service.datasets.repository import get_config, mapping_of
-from service.datasets.statistics import baselines, flag_condition
+from service.datasets.statistics import flag_condition, judgements
 from service.db.engine import reading
 from service.db.models import Episode
 from service.episodes import repository, series
@@ -41,6 +41,7 @@ from service.ingest.metadata import parse_success
 from service.ingest.upload import SHA256_HEADER, UploadRequest, receive
 from service.mcapio.decode import DecodeError, decode_episode
 from service.mcapio.reader import Limits
+from service.scoring import moments
 from service.storage.blobs import is_sha256
 
 router = APIRouter(tags=["episodes"])
@@ -198,9 +199,9 @@ def list_episodes(
                     f"{', '.join(sorted(BUILTIN_REASONS | repository.known_reasons(s)))}"
                 )
         if reasons or flagged is not None:
-            bases = baselines(s, f.dataset or None)
+            judged = judgements(s, f.dataset or None)
             f = dataclasses.replace(
-                f, flags=flag_condition(reasons, bases), flagged=flagged is not False
+                f, flags=flag_condition(reasons, judged), flagged=flagged is not False
             )
         try:
             rows = repository.list_page(s, f, after=cursor, limit=limit + 1, sort=sort)
@@ -247,25 +248,27 @@ def get_episode(rt: RuntimeDep, _: Reader, episode_id: str) -> EpisodeOut:
 
 def detail(out: EpisodeOut, vectors: dict[str, Any]) -> EpisodeOut:
     """Add the per-dimension and position views that only the single-episode read carries."""
-    stats = vectors.get("action_stats")
-    if stats is not None and stats.size > 1:
-        d = (stats.size - 1) // 4
-        count = stats[0] or 1.0
+    dims = None
+    if moments.NAME in vectors:
+        dims = moments.DimMoments.decode(vectors[moments.NAME])
+    elif moments.LEGACY_NAME in vectors and vectors[moments.LEGACY_NAME].size > 1:
+        dims = moments.DimMoments.from_legacy(vectors[moments.LEGACY_NAME])
+    if dims is not None:
         util = vectors.get("action_utilisation")
-        out.actions = []
-        for i in range(d):
-            mean = stats[1 + i] / count
-            var = max(stats[1 + d + i] / count - mean * mean, 0.0)
-            out.actions.append(
-                ActionDimOut(
-                    dim=i,
-                    min=_num(stats[1 + 2 * d + i]),
-                    max=_num(stats[1 + 3 * d + i]),
-                    mean=_num(mean),
-                    std=_num(math.sqrt(var)),
-                    utilisation=_num(util[i]) if util is not None and i < util.size else None,
-                )
+        names = (out.decoding or {}).get("action", {}).get("names") or []
+        std = dims.std
+        out.actions = [
+            ActionDimOut(
+                dim=i,
+                name=str(names[i]) if i < len(names) else f"[{i}]",
+                min=_num(dims.min[i]),
+                max=_num(dims.max[i]),
+                mean=_num(dims.mean[i]),
+                std=_num(std[i]),
+                utilisation=_num(util[i]) if util is not None and i < util.size else None,
             )
+            for i in range(dims.dims)
+        ]
     steps = {
         role: [int(v) for v in vectors[f"{role}_nonfinite_steps"]]
         for role in ("action", "observation")

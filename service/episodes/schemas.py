@@ -27,6 +27,7 @@ class FlagOut(BaseModel):
 
 class ActionDimOut(BaseModel):
     dim: int
+    name: str = Field("", description="the dimension's name (a joint, `linear.x`, `data[3]`)")
     min: float | None
     max: float | None
     mean: float | None
@@ -46,6 +47,14 @@ class EpisodeOut(BaseModel):
     robot_id: str
     operator: str | None
     extra: dict[str, Any]
+    metadata_records: list[dict[str, Any]] = Field(
+        default_factory=list, description="every Metadata record of the file: {name, metadata}"
+    )
+    decoding: dict[str, Any] | None = Field(
+        None,
+        description="per role, what was scored: topic, field, schema, rule, dimension names, "
+        "clock fields left out, notes on ambiguous dimensions",
+    )
     error: str | None = Field(description="why scoring failed, when status is failed")
     created_at: dt.datetime
     scored_at: dt.datetime | None
@@ -85,6 +94,8 @@ class EpisodeOut(BaseModel):
             robot_id=e.robot_id,
             operator=e.operator,
             extra=e.extra or {},
+            metadata_records=e.metadata_records or [],
+            decoding=e.decoding,
             error=e.error,
             created_at=e.created_at,
             scored_at=e.scored_at,

@@ -198,7 +198,7 @@ class Worker:
                     version = f"{scorer.version}.p{policy_version}"
                     store_result(s, claimed.episode_id, dataset, scorer.name, version, result)
                     reasons += [f.reason for f in result.flags]
-                mark_scored(s, claimed.episode_id)
+                mark_scored(s, claimed.episode_id, decoded.decoding)
                 emit(s, "scored", claimed.episode_id, dataset, flags=sorted(set(reasons)))
                 if reasons:
                     emit(s, "flagged", claimed.episode_id, dataset, reasons=sorted(set(reasons)))

@@ -15,7 +15,7 @@ import numpy.typing as npt
 from service.mcapio.fastpath import fixed_layout, json_channel
 from service.mcapio.format import FormatError
 from service.mcapio.reader import Batch, ChannelInfo, Limits, SchemaInfo, read_messages
-from service.mcapio.values import to_floats
+from service.mcapio.values import describe_rule, explain, suspicious_dims, vector
 
 
 class DecodeError(Exception):
@@ -33,6 +33,8 @@ class Stream:
     topic: str
     log_time_ns: npt.NDArray[np.int64]  # sorted ascending
     values: npt.NDArray[np.float64]  # shape (n, d)
+    names: tuple[str, ...] = ()  # one per dimension
+    out_of_order: int = 0  # messages logged with an earlier time than the one before
 
     def __len__(self) -> int:
         return int(self.log_time_ns.shape[0])
@@ -44,6 +46,9 @@ class DecodedEpisode:
     read_path: str  # "indexed" or "stream"
     missing: list[str] = field(default_factory=list)  # roles whose topic had no messages
     decoders: dict[str, str] = field(default_factory=dict)  # role -> "fast" or "generic"
+    # role -> what was decoded and how: topic, field, schema, rule, dimension names, the clock
+    # fields left out and notes on ambiguous dimensions (shown in the episode detail).
+    decoding: dict[str, dict[str, Any]] = field(default_factory=dict)
 
 
 Decoder = Callable[[bytes], Any]
@@ -179,20 +184,46 @@ def _decoder(p: _Pending) -> Decoder:
         ) from None
 
 
-def _row_fn(topic: str, decoder: Decoder, selector: str | None) -> Callable[[bytes], list[float]]:
+def _message(topic: str, decoder: Decoder, payload: bytes) -> Any:
+    try:
+        return decoder(payload)
+    except Exception as exc:
+        raise DecodeError(
+            f"topic {topic!r}: a message does not decode: {type(exc).__name__}: {exc}"
+        ) from None
+
+
+def _row_fn(
+    topic: str, decoder: Decoder, schema: str, selector: str | None
+) -> Callable[[bytes], list[float]]:
     def row(payload: bytes) -> list[float]:
+        message = _message(topic, decoder, payload)
         try:
-            message = decoder(payload)
-        except Exception as exc:
-            raise DecodeError(
-                f"topic {topic!r}: a message does not decode: {type(exc).__name__}: {exc}"
-            ) from None
-        try:
-            return to_floats(message, selector)
+            return vector(message, schema, selector)
         except (KeyError, IndexError, TypeError) as exc:
             raise DecodeError(f"topic {topic!r}, field {selector!r}: {exc}") from None
 
     return row
+
+
+def _describe(p: _Pending, selector: str | None) -> dict[str, Any]:
+    """How the channel's messages became vectors, from its first message."""
+    schema = p.schema.name if p.schema else ""
+    first = p.batches[0]
+    payload = first.data[int(first.starts[0]) : int(first.stops[0])]
+    try:
+        walk = explain(_message(p.channel.topic, _decoder(p), payload), schema, selector)
+    except (KeyError, IndexError, TypeError) as exc:
+        raise DecodeError(f"topic {p.channel.topic!r}, field {selector!r}: {exc}") from None
+    return {
+        "topic": p.channel.topic,
+        "field": selector,
+        "schema": schema,
+        "encoding": p.channel.message_encoding,
+        "rule": describe_rule(schema, selector),
+        "names": walk.names or [],
+        "skipped": sorted(set(walk.skipped or [])),
+    }
 
 
 def _generic(topic: str, payloads: list[bytes], row: Callable[[bytes], list[float]]) -> F64:
@@ -208,7 +239,8 @@ def _generic(topic: str, payloads: list[bytes], row: Callable[[bytes], list[floa
 
 def _channel_values(p: _Pending, selector: str | None, fast: bool) -> tuple[F64, str]:
     topic = p.channel.topic
-    row = _row_fn(topic, _decoder(p), selector)
+    schema = p.schema.name if p.schema else ""
+    row = _row_fn(topic, _decoder(p), schema, selector)
     if fast:
         if p.channel.message_encoding == "json":
             payloads = p.payloads()
@@ -238,6 +270,7 @@ def decode_episode(
         streams: dict[str, Stream] = {}
         missing: list[str] = []
         paths: dict[str, str] = {}
+        decoding: dict[str, dict[str, Any]] = {}
         for role, m in mapping.items():
             parts = [p for p in collector.pending.values() if p.channel.topic == m.topic]
             times_parts, value_parts = [], []
@@ -250,14 +283,23 @@ def decode_episode(
                 raise DecodeError(f"topic {m.topic!r}: channels disagree on the vector width")
             times = np.concatenate(times_parts) if parts else np.empty(0, dtype=np.int64)
             values = np.concatenate(value_parts) if parts else np.empty((0, 0))
+            # Messages are taken in log-time order; how many arrived out of it is measured.
+            late = int(np.count_nonzero(np.diff(times) < 0)) if times.size > 1 else 0
             order = np.argsort(times, kind="stable")
-            streams[role] = Stream(m.topic, times[order], values[order])
-            if not parts:
+            info: dict[str, Any] = {"topic": m.topic, "field": m.field, "names": []}
+            if parts:
+                info = _describe(parts[0], m.field)
+                if len(info["names"]) != values.shape[1]:
+                    info["names"] = [f"[{i}]" for i in range(values.shape[1])]
+                info["notes"] = suspicious_dims(info["names"], values)
+            else:
                 missing.append(role)
+            decoding[role] = info
+            streams[role] = Stream(m.topic, times[order], values[order], tuple(info["names"]), late)
     except DecodeError:
         raise
     except FormatError as exc:
         raise DecodeError(f"malformed MCAP: {exc}") from None
     except Exception as exc:
         raise DecodeError(f"cannot read MCAP: {type(exc).__name__}: {exc}") from None
-    return DecodedEpisode(streams, read_path, missing, paths)
+    return DecodedEpisode(streams, read_path, missing, paths, decoding)

@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from service.mcapio.values import SKIP_TOP_LEVEL, select
+from service.mcapio.values import is_clock, select
 
 F64 = npt.NDArray[np.float64]
 Row = Callable[[bytes], list[float]]
@@ -99,7 +99,7 @@ def _fixed_layout(raw: npt.NDArray[np.uint8], row: Row) -> F64 | None:
 Path = tuple[Any, ...]
 
 
-def _plan(obj: Any, path: Path, top: bool, out: list[tuple[Path, bool]]) -> bool:
+def _plan(obj: Any, path: Path, out: list[tuple[Path, bool]]) -> bool:
     """Key paths to numeric leaves (is_list marks a list of numbers); False: no plan."""
     if obj is None or isinstance(obj, bool | int | float):
         out.append((path, False))
@@ -113,9 +113,9 @@ def _plan(obj: Any, path: Path, top: bool, out: list[tuple[Path, bool]]) -> bool
         return False  # lists of objects: leave it to the generic path
     if isinstance(obj, dict):
         for key, value in obj.items():
-            if top and key in SKIP_TOP_LEVEL:
+            if is_clock(key, value):  # the shared rules: a clock is never a dimension
                 continue
-            if not _plan(value, (*path, key), False, out):
+            if not _plan(value, (*path, key), out):
                 return False
         return True
     return False
@@ -141,7 +141,7 @@ def json_channel(payloads: Sequence[bytes], selector: str | None, row: Row) -> F
         except (KeyError, IndexError, TypeError):
             return None
     plan: list[tuple[Path, bool]] = []
-    if not _plan(messages[0], (), not selector, plan) or not plan:
+    if not _plan(messages[0], (), plan) or not plan:
         return None
     try:
         columns = []

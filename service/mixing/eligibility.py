@@ -25,14 +25,15 @@ import numpy as np
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
-from service.datasets.statistics import DIVERSITY_SAMPLE, vectors
+from service.datasets.report import diversity as diversity_of
+from service.datasets.statistics import DIVERSITY_SAMPLE, stack_same_width, vectors
 from service.db.models import EpisodeMetric
 from service.db.rows import fetch_tuples
 from service.mixing.columns import FAILED, VERDICTS
 from service.mixing.index import Segment, Snapshot
 from service.mixing.manifest import Pool
 from service.mixing.reads import micros_of
-from service.scoring.relative import Baseline, baseline_of_arrays
+from service.scoring.relative import ABSOLUTE_REASONS, Judgement, judge
 
 MEMO_ENTRIES = 32  # derived results kept per segment (pools for distinct filters)
 _memo_lock = threading.Lock()
@@ -111,13 +112,19 @@ def _empty(name: str, snap: Snapshot) -> Pool:
     )
 
 
-def baseline_of(snap: Snapshot, seg: Segment) -> Baseline:
+def judgement_of(snap: Snapshot, seg: Segment) -> Judgement:
+    """The relative rules on the index's columns, with the same baseline as every other path:
+    scored episodes without an absolute flag (service/scoring/relative.py)."""
     rule = snap.policy(seg.dataset).outlier_rule
-    return _memo(
-        seg,
-        ("baseline", rule),
-        lambda: baseline_of_arrays(seg.dataset, rule, seg.cols["length"], seg.cols["jerk"]),
-    )
+
+    def make() -> Judgement:
+        c = seg.cols
+        scored = np.isin(c["status"], snap.statuses.known(["scored"]))
+        absolute = np.uint64(snap.reasons.bits(ABSOLUTE_REASONS))
+        member = scored & ((c["flags"] & absolute) == 0) & np.isfinite(c["length"])
+        return judge(seg.dataset, rule, c["length"], c["jerk"], member)
+
+    return _memo(seg, ("judgement", rule), make)
 
 
 def _pool(session: Session, snap: Snapshot, seg: Segment, f: Filters) -> Pool | None:
@@ -143,9 +150,9 @@ def _pool(session: Session, snap: Snapshot, seg: Segment, f: Filters) -> Pool | 
 
     reasons = snap.reasons
     flags = c["flags"].copy()
-    base = baseline_of(snap, seg)
-    flags[base.length_mask(c["length"])] |= np.uint64(1 << reasons.code("length_outlier"))
-    flags[base.jerk_mask(c["jerk"])] |= np.uint64(1 << reasons.code("jerk_outlier"))
+    j = judgement_of(snap, seg)
+    flags[j.length_out] |= np.uint64(1 << reasons.code("length_outlier"))
+    flags[j.jerk_out] |= np.uint64(1 << reasons.code("jerk_outlier"))
     keep_failed = (
         f.keep_failed_fraction
         if f.keep_failed_fraction is not None
@@ -217,18 +224,12 @@ def _keep_ranges(session: Session, dataset: str, pool: Pool) -> np.ndarray:
 
 
 def _quality(session: Session, seg: Segment, snap: Snapshot) -> tuple[float, float]:
-    """Success rate over the scored episodes with a known outcome, and the mean fingerprint
-    distance of a sample of the dataset (NaN when unknown)."""
+    """Success rate and diversity with the dataset report's definitions: successes among the
+    episodes with a known outcome, and the mean pairwise distance of the finite fingerprints
+    of the same bounded sample (NaN when unknown)."""
     c = seg.cols
-    scored = np.isin(c["status"], snap.statuses.known(["scored"]))
-    known = scored & (c["success"] >= 0)
+    known = c["success"] >= 0
     rate = float(np.mean(c["success"][known] == 1)) if known.any() else math.nan
     fps, _ = vectors(session, seg.dataset, "fingerprint", sample=DIVERSITY_SAMPLE)
-    widths = {v.size for v in fps}
-    diversity = math.nan
-    if len(fps) >= 2 and len(widths) == 1:
-        from scipy.spatial.distance import pdist
-
-        d = pdist(np.stack(fps))
-        diversity = float(d.mean()) if d.size and np.isfinite(d).all() else math.nan
-    return rate, diversity
+    mean = diversity_of(stack_same_width(fps))["mean"]
+    return rate, math.nan if mean is None else float(mean)

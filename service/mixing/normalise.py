@@ -1,6 +1,6 @@
 """Per-dataset normalisation statistics of the episodes a manifest chose.
 
-Exact mean, std, min and max per action dimension come from the chosen episodes' stored sums
+Exact mean, std, min and max per action dimension come from the chosen episodes' stored moments
 (each episode counted once, however often it repeats); q01 and q99 come from the action
 samples of at most 2,000 of them. The per-episode sums are read once per cached pool.
 """
@@ -18,23 +18,37 @@ from service.db.models import EpisodeVector
 from service.db.rows import fetch_tuples
 from service.mixing import manifest
 from service.mixing.manifest import Plan, Pool
+from service.scoring import moments
 
 QUANTILE_EPISODES = 2000
 
 
+def _moment_rows(session: Session, dataset: str) -> list[tuple[Any, bytes]]:
+    """(episode id, encoded moments) of the dataset; legacy `action_stats` converted."""
+    rows = fetch_tuples(
+        session,
+        select(EpisodeVector.episode_id, EpisodeVector.name, EpisodeVector.data).where(
+            EpisodeVector.dataset == dataset,
+            EpisodeVector.name.in_((moments.NAME, moments.LEGACY_NAME)),
+        ),
+    )
+    out = []
+    for eid, name, data in rows:
+        if name == moments.LEGACY_NAME:
+            legacy = np.frombuffer(data, dtype="<f8")
+            data = np.asarray(moments.DimMoments.from_legacy(legacy).encode(), "<f8").tobytes()
+        out.append((eid, data))
+    return out
+
+
 def _stats_of(session: Session, pool: Pool) -> np.ndarray | None:
-    """(len(pool), 1 + 4d) action_stats aligned to the pool, or None when widths differ or an
+    """(len(pool), 5d) encoded moments aligned to the pool, or None when widths differ or an
     episode has none."""
     cached = getattr(pool, "_stats", None)
     if cached is not None:
         return cached if cached.size else None
     pool._stats = np.empty(0)  # type: ignore[attr-defined]
-    rows = fetch_tuples(
-        session,
-        select(EpisodeVector.episode_id, EpisodeVector.data).where(
-            EpisodeVector.dataset == pool.dataset, EpisodeVector.name == "action_stats"
-        ),
-    )
+    rows = _moment_rows(session, pool.dataset)
     if len(rows) < len(pool) or len({len(r[1]) for r in rows}) != 1:
         return None
     ids = np.array([r[0] for r in rows], dtype="S32")
@@ -51,7 +65,9 @@ def _stats_of(session: Session, pool: Pool) -> np.ndarray | None:
     return stats
 
 
-def for_plan(session: Session, pl: Plan, pools: list[Pool]) -> dict[str, Any]:
+def for_plan(
+    session: Session, pl: Plan, pools: list[Pool], names: dict[str, list[str]] | None = None
+) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for i, chosen in manifest.chosen(pl, pools).items():
         pool = pools[i]
@@ -64,7 +80,7 @@ def for_plan(session: Session, pl: Plan, pools: list[Pool]) -> dict[str, Any]:
                 "note": "action widths differ or statistics are missing",
             }
             continue
-        d = (stats.shape[1] - 1) // 4
+        d = stats.shape[1] // 5
         pick = chosen
         if pick.size > QUANTILE_EPISODES:
             rng = np.random.default_rng([pick.size, 0xA11])
@@ -83,5 +99,7 @@ def for_plan(session: Session, pl: Plan, pools: list[Pool]) -> dict[str, Any]:
             samples += [np.frombuffer(r[0], dtype="<f8") for r in rows]
         rows_ok = [s.reshape(-1, d) for s in samples if d and s.size % d == 0]
         sample = np.concatenate(rows_ok) if rows_ok else np.empty((0, d))
-        out[pool.dataset] = normalisation(stats[chosen], sample)
+        out[pool.dataset] = normalisation(
+            stats[chosen], sample, (names or {}).get(pool.dataset, [])
+        )
     return out

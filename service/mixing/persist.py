@@ -32,7 +32,7 @@ if TYPE_CHECKING:
 
 log = logging.getLogger(__name__)
 
-FORMAT = 1
+FORMAT = 2  # 2: the jerk column holds jerk_per_s3
 FILENAME = "mix-index.npz"
 
 

@@ -18,6 +18,7 @@ from service.db.models import Episode, EpisodeFlag, EpisodeMetric, Review
 from service.db.rows import fetch_tuples, iter_tuples
 from service.mixing.columns import COLUMNS, FAILED, VERDICTS, Columns, Reasons, Vocab
 from service.scoring.core import failure_draw
+from service.scoring.relative import JERK_METRIC
 
 LOAD_BATCH = 50_000
 EPOCH = np.datetime64("1970-01-01T00:00:00", "us")
@@ -50,7 +51,8 @@ class Reader:
             )
             # One row per episode: (episode_id, name) is the metrics' primary key.
             .outerjoin(length, (length.episode_id == Episode.id) & (length.name == "length"))
-            .outerjoin(jerk, (jerk.episode_id == Episode.id) & (jerk.name == "jerk"))
+            # The relative jerk rule judges the time-normalised jerk (service/scoring/relative.py).
+            .outerjoin(jerk, (jerk.episode_id == Episode.id) & (jerk.name == JERK_METRIC))
         )
         if ids is None:  # in batches: 10^6 rows as Python tuples would take ~700 MB at once
             batches = iter_tuples(session, query.order_by(Episode.dataset, Episode.id), LOAD_BATCH)

@@ -14,6 +14,8 @@ from fastapi.responses import Response, StreamingResponse
 from sqlalchemy.orm import Session
 
 from service.api.deps import Reader, RuntimeDep
+from service.datasets.repository import get_config, mapping_of
+from service.datasets.statistics import dimension_names
 from service.db.engine import reading, transaction
 from service.db.models import Mix
 from service.errors import NotFound, Unprocessable
@@ -131,8 +133,12 @@ class Built:
             pl, eligible = manifest.plan(pools(session, snap, q.filters), q.params)
         except ValueError as exc:
             raise Unprocessable(str(exc)) from None
+        # Each dataset's topic mapping and dimension names, so a trainer decodes exactly the
+        # vectors that were scored (winnow_client.ManifestDataset reads them).
+        pl.head["mappings"] = mappings(session, [pool.dataset for pool in eligible])
         if q.params.stats:
-            pl.head["normalization"] = normalise.for_plan(session, pl, eligible)
+            names = {d: m["action"]["names"] for d, m in pl.head["mappings"].items()}
+            pl.head["normalization"] = normalise.for_plan(session, pl, eligible, names)
         if export:
             pl.head["exports"] = manifest.exports(pl, eligible, pl.head)
         self.head = pl.head
@@ -177,6 +183,18 @@ class Built:
             self.tasks,
             manifest.MCAP_URL,
         )
+
+
+def mappings(session: Session, datasets: list[str]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for name in datasets:
+        cfg = get_config(session, name)
+        names = dimension_names(session, name)
+        out[name] = {
+            role: {"topic": m.topic, "field": m.field, "names": names.get(role, [])}
+            for role, m in mapping_of(cfg).items()
+        }
+    return out
 
 
 def _whole_only(n: int, what: str) -> None:

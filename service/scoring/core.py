@@ -19,15 +19,20 @@ import numpy as np
 
 from service.mcapio.decode import DecodedEpisode, Stream
 from service.scoring import metrics as m
+from service.scoring.moments import NAME as MOMENTS
+from service.scoring.moments import DimMoments
+from service.scoring.policy import Policy
 from service.scoring.registry import Context, Flag, Scorer, ScoreResult
 
-VERSION = "2"
+VERSION = "3"
 SAMPLE_ROWS = 32
 MAX_POSITIONS = 100
 
 
-def _stream_metrics(prefix: str, s: Stream, out: dict[str, float | None]) -> None:
-    t = m.timing(s.log_time_ns)
+def _stream_metrics(
+    prefix: str, s: Stream, out: dict[str, float | None], jump_s: float
+) -> m.Timing:
+    t = m.timing(s.log_time_ns, jump_s)
     bad = m.nonfinite(s.values)
     frozen_s, frozen_frac = m.longest_frozen_s(s.values, s.log_time_ns)
     out.update(
@@ -45,7 +50,57 @@ def _stream_metrics(prefix: str, s: Stream, out: dict[str, float | None]) -> Non
             f"{prefix}frozen_s": frozen_s,
             f"{prefix}frozen_fraction": frozen_frac,
             f"{prefix}dims": float(s.values.shape[1]) if s.values.ndim == 2 else 0.0,
+            f"{prefix}median_dt_s": t.median_dt_s,
+            f"{prefix}stray_stamps": float(t.stray_stamps),
+            f"{prefix}out_of_order_stamps": float(s.out_of_order),
         }
+    )
+    return t
+
+
+def _time_flags(role: str, s: Stream, t: m.Timing, p: Policy, flags: list[Flag]) -> None:
+    """Pauses and clock jumps, judged on the stream's own clock."""
+    if t.max_gap_s is not None and t.median_dt_s:
+        limit = p.max_gap_s if p.max_gap_s is not None else p.gap_factor * t.median_dt_s
+        if t.max_gap_s > limit:
+            basis = "" if p.max_gap_s is not None else f" ({p.gap_factor:g}× the median interval)"
+            flags.append(
+                Flag(
+                    "timing_gap",
+                    t.max_gap_s,
+                    limit,
+                    f"{role} {s.topic}: no message for {t.max_gap_s:.3g} s at "
+                    f"{t.max_gap_at_s:.3g} s{basis}",
+                )
+            )
+    if t.stray_stamps:
+        flags.append(
+            Flag(
+                "clock_jump",
+                t.clock_jump_s,
+                p.clock_jump_s,
+                f"{role} {s.topic}: {t.stray_stamps} message(s) stamped {t.clock_jump_s:.3g} s "
+                "away from the rest; duration and rate are measured without them",
+            )
+        )
+
+
+def _range_flag(role: str, s: Stream, p: Policy, flags: list[Flag]) -> None:
+    bounded = role == "action" and p.action_low is not None and p.action_high is not None
+    low = np.array(p.action_low) if bounded else None
+    high = np.array(p.action_high) if bounded else None
+    found = m.out_of_range(s.values, p.max_abs_value, low, high, p.bounds_margin)
+    if found is None:
+        return
+    name = s.names[found.dim] if found.dim < len(s.names) else f"[{found.dim}]"
+    flags.append(
+        Flag(
+            "out_of_range",
+            found.worst,
+            found.limit,
+            f"{role} {name}: {found.count} value(s) beyond {found.limit:.3g} "
+            f"(worst {found.worst:.3g})",
+        )
     )
 
 
@@ -60,6 +115,13 @@ def kept_failure(episode_id: str, fraction: float) -> bool:
 
 
 def score(episode: DecodedEpisode, ctx: Context) -> ScoreResult:
+    # Absurd values overflow intermediate results to inf; those metrics are stored as null
+    # and the values themselves are flagged out_of_range, so the warnings say nothing new.
+    with np.errstate(all="ignore"):
+        return _score(episode, ctx)
+
+
+def _score(episode: DecodedEpisode, ctx: Context) -> ScoreResult:
     p = ctx.policy
     out: dict[str, float | None] = {}
     flags: list[Flag] = []
@@ -69,7 +131,9 @@ def score(episode: DecodedEpisode, ctx: Context) -> ScoreResult:
     main = action if action is not None and len(action) else obs
     for role, s in (("action", action), ("observation", obs)):
         if s is not None and len(s):
-            _stream_metrics("" if role == "action" else "obs_", s, out)
+            tm = _stream_metrics("" if role == "action" else "obs_", s, out, p.clock_jump_s)
+            _time_flags(role, s, tm, p, flags)
+            _range_flag(role, s, p, flags)
             rows = np.flatnonzero(~np.isfinite(s.values).all(axis=1))
             if rows.size:  # where the NaN/Inf are, for "show me" (first 100 steps)
                 vectors[f"{role}_nonfinite_steps"] = rows[:MAX_POSITIONS].astype(float).tolist()
@@ -77,7 +141,8 @@ def score(episode: DecodedEpisode, ctx: Context) -> ScoreResult:
     # fingerprint and tracking metrics, and many datasets log no state topic at all.
     out["has_observation"] = 0.0 if "observation" in episode.missing else 1.0
     if "action" in episode.missing:
-        flags.append(Flag("missing_stream", 0.0, None, "no messages on the action topic"))
+        topic = action.topic if action is not None else "the action topic"
+        flags.append(Flag("missing_stream", 0.0, None, f"no messages on {topic}"))
     length = len(main) if main is not None else 0
     out["length"] = float(length)
     out.setdefault("duration_s", 0.0)
@@ -109,7 +174,7 @@ def score(episode: DecodedEpisode, ctx: Context) -> ScoreResult:
         out["jerk_per_s3"] = m.jerk_per_second(a, t)
         if p.jerk_threshold is not None and jerk > p.jerk_threshold:
             flags.append(Flag("high_jerk", jerk, p.jerk_threshold))
-        stats = m.dim_stats(a)
+        stats = DimMoments.of(a)
         if (
             p.action_low is not None
             and p.action_high is not None
@@ -122,15 +187,17 @@ def score(episode: DecodedEpisode, ctx: Context) -> ScoreResult:
         else:
             util = m.utilisation_course(stats.min, stats.max)
             out["utilisation_from_bounds"] = 0.0
-        out["range_utilisation"] = float(np.nanmean(util)) if util.size else None
-        # [count, sum(d), sumsq(d), min(d), max(d)]: combinable into dataset statistics.
-        vectors["action_stats"] = np.concatenate(
-            ([float(stats.count)], stats.sum, stats.sumsq, stats.min, stats.max)
-        ).tolist()
+        finite_util = util[np.isfinite(util)]
+        out["range_utilisation"] = float(finite_util.mean()) if finite_util.size else None
+        # Combinable into dataset statistics (service/scoring/moments.py).
+        vectors[MOMENTS] = stats.encode()
         vectors["action_utilisation"] = util.tolist()
         vectors["action_sample"] = m.sample_rows(a, SAMPLE_ROWS).ravel().tolist()
-        scale = float(np.nanmean(stats.std)) if stats.std.size else 0.0
-        smooth = 1.0 / (1.0 + jerk / (scale + 1e-8)) if np.isfinite(jerk) else 0.0
+        sd = stats.std[np.isfinite(stats.std)]
+        scale = float(sd.mean()) if sd.size else 0.0
+        smooth = (
+            1.0 / (1.0 + jerk / (scale + 1e-8)) if np.isfinite(jerk) and np.isfinite(scale) else 0.0
+        )
         if p.action_kind == "absolute" and obs is not None and len(obs):
             out["tracking_offset"] = m.tracking_offset(a, t, obs.values, obs.log_time_ns)
     if obs is not None and len(obs):
@@ -154,7 +221,9 @@ def score(episode: DecodedEpisode, ctx: Context) -> ScoreResult:
         1, length
     )
     components = {
-        "quality_finite": 0.0 if nonfinite else 1.0,
+        "quality_finite": 0.0
+        if nonfinite or any(f.reason == "out_of_range" for f in flags)
+        else 1.0,
         "quality_length": 0.0 if any(f.reason in ("too_short", "too_long") for f in flags) else 1.0,
         "quality_smooth": smooth,
         "quality_motion": max(0.0, 1.0 - max(frozen_frac, min(1.0, idle_frac))),

@@ -6,7 +6,7 @@ checked on hand-made inputs (tests/test_metrics.py) and reused by any scorer.
 
 from __future__ import annotations
 
-import warnings
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -19,32 +19,60 @@ I64 = npt.NDArray[np.int64]
 @dataclass(frozen=True)
 class Timing:
     length: int
-    duration_s: float
-    rate_hz: float | None  # (n - 1) / duration
+    duration_s: float  # of the clock's main run (stray stamps left out)
+    rate_hz: float | None  # (n - 1) / duration over the main run
     jitter: float | None  # std(dt) / mean(dt): 0 for a perfect clock
     max_gap_s: float | None
-    max_gap_at_s: float | None  # offset of the gap's start from the stream's first message
+    max_gap_at_s: float | None  # offset of the gap's start from the main run's first message
     duplicate_stamps: int
+    median_dt_s: float | None = None
+    stray_stamps: int = 0  # messages outside the main run (a clock that jumped)
+    clock_jump_s: float = 0.0  # the largest jump between the main run and a stray message
 
 
-def timing(t_ns: I64) -> Timing:
+def clock_run(t_ns: I64, jump_s: float) -> tuple[int, int]:
+    """[lo, hi) of the longest run of sorted stamps with no step above `jump_s`: the stream's
+    real clock when a stale or future stamp (t = 0, a clock reset) sits at either end."""
+    n = int(t_ns.shape[0])
+    if n < 2:
+        return 0, n
+    cuts = np.flatnonzero(np.diff(t_ns) > jump_s * 1e9) + 1
+    if cuts.size == 0:
+        return 0, n
+    edges = np.concatenate(([0], cuts, [n]))
+    k = int(np.argmax(np.diff(edges)))
+    return int(edges[k]), int(edges[k + 1])
+
+
+def timing(t_ns: I64, jump_s: float = math.inf) -> Timing:
     n = int(t_ns.shape[0])
     if n == 0:
         return Timing(0, 0.0, None, None, None, None, 0)
-    duration = float(t_ns[-1] - t_ns[0]) / 1e9
-    if n < 2:
-        return Timing(n, duration, None, None, None, None, 0)
-    dt = np.diff(t_ns).astype(np.float64) / 1e9
+    lo, hi = clock_run(t_ns, jump_s)
+    stray = n - (hi - lo)
+    jump = 0.0
+    if stray:
+        steps = np.diff(t_ns).astype(np.float64) / 1e9
+        jump = float(steps[steps > jump_s].max())
+    core = t_ns[lo:hi]
+    m = int(core.shape[0])
+    duration = float(core[-1] - core[0]) / 1e9
+    if m < 2:
+        return Timing(n, duration, None, None, None, None, 0, None, stray, jump)
+    dt = np.diff(core).astype(np.float64) / 1e9
     gap = int(np.argmax(dt))
     mean = float(dt.mean())
     return Timing(
         length=n,
         duration_s=duration,
-        rate_hz=(n - 1) / duration if duration > 0 else None,
+        rate_hz=(m - 1) / duration if duration > 0 else None,
         jitter=float(dt.std()) / mean if mean > 0 else None,
         max_gap_s=float(dt[gap]),
-        max_gap_at_s=float(t_ns[gap] - t_ns[0]) / 1e9,
+        max_gap_at_s=float(core[gap] - core[0]) / 1e9,
         duplicate_stamps=int(np.count_nonzero(dt == 0)),
+        median_dt_s=float(np.median(dt)),
+        stray_stamps=stray,
+        clock_jump_s=jump,
     )
 
 
@@ -65,7 +93,8 @@ def jerk_per_step(actions: F64) -> float:
     """The course's smoothness: mean |third difference| per step, 0 below 4 steps."""
     if actions.shape[0] < 4:
         return 0.0
-    return float(np.mean(np.abs(np.diff(actions, n=3, axis=0))))
+    with np.errstate(all="ignore"):  # absurd values overflow to inf: judged as out of range
+        return float(np.mean(np.abs(np.diff(actions, n=3, axis=0))))
 
 
 def jerk_per_second(actions: F64, t_ns: I64) -> float | None:
@@ -77,54 +106,71 @@ def jerk_per_second(actions: F64, t_ns: I64) -> float | None:
     if actions.shape[0] < 4:
         return None
     t = (t_ns - t_ns[0]).astype(np.float64) / 1e9
-    with np.errstate(divide="ignore", invalid="ignore"):
+    with np.errstate(all="ignore"):
         d1 = np.diff(actions, axis=0) / np.diff(t)[:, None]
         d2 = np.diff(d1, axis=0) / (t[2:] - t[:-2])[:, None]
         d3 = 6.0 * np.diff(d2, axis=0) / (t[3:] - t[:-3])[:, None]
     finite = np.isfinite(d3).all(axis=1)
     if not finite.any():
         return None
-    return float(np.mean(np.abs(d3[finite])))
+    with np.errstate(all="ignore"):
+        value = float(np.mean(np.abs(d3[finite])))
+    return value if math.isfinite(value) else None
 
 
 @dataclass(frozen=True)
-class DimStats:
-    count: int
-    min: F64
-    max: F64
-    mean: F64
-    std: F64
-    sum: F64
-    sumsq: F64
+class OutOfRange:
+    count: int  # values beyond the limit
+    worst: float  # the value furthest beyond it
+    dim: int  # its dimension
+    limit: float  # the limit it broke (|value| or the widened bound)
 
 
-def dim_stats(values: F64) -> DimStats:
-    """Per-dimension statistics over finite values (NaN/Inf are counted elsewhere)."""
-    v = np.where(np.isfinite(values), values, np.nan)
-    with warnings.catch_warnings():
-        # An all-NaN dimension gives NaN statistics; that is the answer, not a problem.
-        warnings.simplefilter("ignore", RuntimeWarning)
-        return DimStats(
-            count=int(values.shape[0]),
-            min=np.nanmin(v, axis=0),
-            max=np.nanmax(v, axis=0),
-            mean=np.nanmean(v, axis=0),
-            std=np.nanstd(v, axis=0),
-            sum=np.nansum(v, axis=0),
-            sumsq=np.nansum(v * v, axis=0),
-        )
+def out_of_range(
+    values: F64,
+    max_abs: float | None,
+    low: F64 | None = None,
+    high: F64 | None = None,
+    margin: float = 0.5,
+) -> OutOfRange | None:
+    """Finite values beyond `max_abs`, or beyond declared bounds widened by `margin` × range;
+    None when every value is within. NaN/Inf are the NaN check's business."""
+    if values.size == 0 or values.ndim != 2:
+        return None
+    v = np.where(np.isfinite(values), values, 0.0)
+    with np.errstate(all="ignore"):
+        excess = np.zeros_like(v)
+        limit = np.full(v.shape[1], np.inf)
+        if max_abs is not None:
+            excess = np.maximum(excess, np.abs(v) - max_abs)
+            limit[:] = max_abs
+        if low is not None and high is not None and low.size == v.shape[1]:
+            pad = margin * (high - low)
+            lo, hi = low - pad, high + pad
+            beyond = np.maximum(lo - v, v - hi)
+            use = beyond > excess
+            excess = np.where(use, beyond, excess)
+            limit = np.where(use.any(axis=0), np.maximum(np.abs(lo), np.abs(hi)), limit)
+    bad = excess > 0
+    if not bad.any():
+        return None
+    flat = int(np.argmax(excess))
+    row, dim = divmod(flat, v.shape[1])
+    return OutOfRange(int(bad.sum()), float(v[row, dim]), int(dim), float(limit[dim]))
 
 
 def utilisation_course(lo: F64, hi: F64) -> F64:
     """The course formula, for datasets that declare no bounds: (max-min) / (2·max(|max|,|min|))."""
-    return (hi - lo) / (2 * np.maximum(np.abs(hi), np.abs(lo)) + 1e-8)
+    with np.errstate(all="ignore"):
+        return (hi - lo) / (2 * np.maximum(np.abs(hi), np.abs(lo)) + 1e-8)
 
 
 def utilisation_bounds(lo: F64, hi: F64, low: F64, high: F64) -> F64:
     """Share of each declared action range the episode covers, clipped to [0, 1]."""
     span = np.where(high > low, high - low, np.nan)
-    covered = np.minimum(hi, high) - np.maximum(lo, low)
-    return np.clip(covered / span, 0.0, 1.0)
+    with np.errstate(all="ignore"):
+        covered = np.minimum(hi, high) - np.maximum(lo, low)
+        return np.clip(covered / span, 0.0, 1.0)
 
 
 def longest_frozen_s(values: F64, t_ns: I64) -> tuple[float, float]:

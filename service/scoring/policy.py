@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, FiniteFloat, model_validator
 
 
 class Policy(BaseModel):
@@ -19,10 +19,13 @@ class Policy(BaseModel):
         0.0, ge=0, le=1, description="with success_only, a seeded share of failures to keep"
     )
     jerk_threshold: float | None = Field(
-        None, gt=0, description="absolute per-step jerk above which `high_jerk` is set"
+        None,
+        gt=0,
+        allow_inf_nan=False,
+        description="absolute per-step jerk above which `high_jerk` is set",
     )
-    action_low: list[float] | None = Field(None, description="declared lower action bounds")
-    action_high: list[float] | None = Field(None, description="declared upper action bounds")
+    action_low: list[FiniteFloat] | None = Field(None, description="declared lower action bounds")
+    action_high: list[FiniteFloat] | None = Field(None, description="declared upper action bounds")
     action_kind: Literal["delta", "absolute"] = Field(
         "delta", description="`absolute`: actions are joint targets, compared with the state"
     )
@@ -30,7 +33,44 @@ class Policy(BaseModel):
         "sigma", description="length outliers: > 3σ from the mean (course) or > 3.5 robust z (MAD)"
     )
     frozen_seconds: float = Field(
-        2.0, gt=0, description="a stream unchanged longer than this: `frozen_stream`"
+        2.0,
+        gt=0,
+        allow_inf_nan=False,
+        description="a stream unchanged longer than this: `frozen_stream`",
+    )
+    max_abs_value: float | None = Field(
+        1e6,
+        gt=0,
+        allow_inf_nan=False,
+        description="any action or observation value of larger magnitude: `out_of_range` "
+        "(uninitialised buffers, unit bugs, runaway integrators); null disables",
+    )
+    bounds_margin: float = Field(
+        0.5,
+        ge=0,
+        allow_inf_nan=False,
+        description="with declared action bounds, an action beyond them by more than this "
+        "share of the range: `out_of_range`",
+    )
+    gap_factor: float = Field(
+        10.0,
+        gt=1,
+        allow_inf_nan=False,
+        description="a pause between two messages of a stream longer than this many median "
+        "intervals: `timing_gap`",
+    )
+    max_gap_s: float | None = Field(
+        None,
+        gt=0,
+        allow_inf_nan=False,
+        description="instead of gap_factor: a fixed longest allowed pause, in seconds",
+    )
+    clock_jump_s: float = Field(
+        60.0,
+        gt=0,
+        allow_inf_nan=False,
+        description="a jump in log time larger than this splits the clock: `clock_jump`, and "
+        "duration and rate are measured without the stray messages",
     )
 
     @model_validator(mode="after")

@@ -1,118 +1,165 @@
 """Relative rules: thresholds from the dataset as it is *now*, evaluated at query time.
 
-Nothing about them is stored per episode, so they cannot go stale while episodes stream in:
-every query computes the dataset's current statistics (one aggregate per dataset) and judges
-each episode against them.
+Nothing about them is stored per episode, so they cannot go stale while episodes stream in.
+As in the course's pipeline, the statistics are taken over the dataset's **baseline**: scored
+episodes that pass the absolute rules (no `nan_or_inf`, `too_short`, `failed_episode` or
+`out_of_range` flag), so twenty aborted 3-step uploads or one absurd value cannot widen the
+bounds. With the σ rules the judged episode is **left out of its own baseline** (an outlier
+inflates the σ it is judged by; with ≤ 10 episodes it could never reach 3σ otherwise).
 
 - `length_outlier`: |length − mean| > 3σ (the course rule), or with the `mad` rule a robust
-  z-score 0.6745·|length − median| / MAD > 3.5 (Iglewicz & Hoaglin).
-- `jerk_outlier`: jerk > mean + 2σ (the course report's "high jerk" count).
+  z-score 0.6745·|length − median| / MAD > 3.5 (Iglewicz & Hoaglin); when the MAD is 0 (a
+  fixed-length dataset) the mean absolute deviation stands in: |length − median| /
+  (1.2533·MeanAD) > 3.5. The robust statistics include the judged episode: one point cannot
+  move a median.
+- `jerk_outlier`: time-normalised jerk (`jerk_per_s3`, from the real timestamps) > mean + 2σ,
+  so a dataset that mixes 100 Hz and 10 Hz robots does not flag every slow one.
+
+A baseline of fewer than `MIN_BASELINE` other episodes judges nothing.
+
+Every path — the episode pages, flagged queries, the dataset report and the mixing index —
+calls `judge` on the same arrays, so they agree.
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
 
+F64 = npt.NDArray[np.float64]
+B = npt.NDArray[np.bool_]
+
 RELATIVE_REASONS = ("length_outlier", "jerk_outlier")
+# Episodes with these flags are outside the baseline the relative rules are computed over.
+ABSOLUTE_REASONS = ("nan_or_inf", "too_short", "failed_episode", "out_of_range")
+JERK_METRIC = "jerk_per_s3"
 SIGMA_LENGTH = 3.0
 SIGMA_JERK = 2.0
 MAD_Z = 3.5
 MAD_SCALE = 0.6745
+MEANAD_SCALE = 1.253314  # sqrt(pi/2): MeanAD of a normal is σ / 1.2533
+MIN_BASELINE = 5
 
 
 @dataclass(frozen=True)
-class Moments:
-    count: int
-    mean: float
-    std: float  # population σ, as numpy's default and the course use
-
-    @classmethod
-    def of(cls, count: int, total: float, total_sq: float) -> Moments:
-        if count == 0:
-            return cls(0, math.nan, math.nan)
-        mean = total / count
-        var = max(0.0, total_sq / count - mean * mean)
-        return cls(count, mean, math.sqrt(var))
-
-
-@dataclass(frozen=True)
-class Baseline:
-    """A dataset's relative thresholds; a bound is None when it cannot flag anything."""
+class Judgement:
+    """One dataset judged: per episode (aligned with the input arrays) whether it is an outlier
+    and the bounds it was judged by (NaN where nothing could be judged)."""
 
     dataset: str
     rule: str
-    length: Moments
-    jerk: Moments
-    length_lo: float | None
-    length_hi: float | None
-    jerk_hi: float | None
-    length_median: float | None = None
-    length_mad: float | None = None
+    members: int  # episodes in the baseline
+    length_out: B
+    length_lo: F64
+    length_hi: F64
+    jerk_out: B
+    jerk_hi: F64
+    length_mean: float
+    length_std: float
+    jerk_mean: float
+    jerk_std: float
 
-    def length_outlier(self, length: float | None) -> bool:
-        if length is None or self.length_lo is None or self.length_hi is None:
-            return False
-        return length < self.length_lo or length > self.length_hi
+    def length_text(self) -> str:
+        if self.rule == "mad":
+            return f"robust z > {MAD_Z:g} (median/MAD) of {self.members} baseline episodes"
+        return (
+            f"3σ from the mean of the {self.members} other baseline episodes "
+            f"(mean {self.length_mean:.1f}, σ {self.length_std:.1f} with all of them)"
+        )
 
-    def jerk_outlier(self, jerk: float | None) -> bool:
-        return jerk is not None and self.jerk_hi is not None and jerk > self.jerk_hi
-
-    def length_mask(self, lengths: npt.NDArray[np.float64]) -> npt.NDArray[np.bool_]:
-        if self.length_lo is None or self.length_hi is None:
-            return np.zeros(lengths.shape, dtype=bool)
-        return (lengths < self.length_lo) | (lengths > self.length_hi)
-
-    def jerk_mask(self, jerks: npt.NDArray[np.float64]) -> npt.NDArray[np.bool_]:
-        if self.jerk_hi is None:
-            return np.zeros(jerks.shape, dtype=bool)
-        return jerks > self.jerk_hi
-
-
-def sigma_bounds(m: Moments, k: float) -> tuple[float | None, float | None]:
-    if m.count < 2 or not m.std > 0:
-        return None, None
-    return m.mean - k * m.std, m.mean + k * m.std
+    def jerk_text(self) -> str:
+        return (
+            f"time-normalised jerk above mean + {SIGMA_JERK:g}σ of the other "
+            f"{self.members} baseline episodes"
+        )
 
 
-def mad_bounds(lengths: npt.NDArray[np.float64]) -> tuple[float | None, float | None, float, float]:
-    if lengths.size < 2:
-        return None, None, math.nan, math.nan
-    median = float(np.median(lengths))
-    mad = float(np.median(np.abs(lengths - median)))
-    if mad == 0:
-        return None, None, median, mad
-    half = MAD_Z * mad / MAD_SCALE
-    return median - half, median + half, median, mad
+def _mean_std(x: F64) -> tuple[float, float]:
+    if x.size == 0:
+        return float("nan"), float("nan")
+    return float(x.mean()), float(x.std())
 
 
-def moments_of(values: npt.NDArray[np.float64]) -> Moments:
-    v = values[np.isfinite(values)]
-    return Moments.of(int(v.size), float(v.sum()), float((v * v).sum()))
+def _leave_one_out(values: F64, member: B) -> tuple[F64, F64, F64]:
+    """(n', mean', σ') per episode over the finite member values, each member left out."""
+    ok = member & np.isfinite(values)
+    x = values[ok]
+    n = float(x.size)
+    size = values.shape[0]
+    if x.size == 0:
+        nan = np.full(size, np.nan)
+        return np.zeros(size), nan, nan
+    mean = float(x.mean())
+    m2 = float(((x - mean) ** 2).sum())  # two-pass: no Σx² − nμ² cancellation
+    v = np.where(ok, values, mean)
+    with np.errstate(all="ignore"):
+        n_out = np.where(ok, n - 1.0, n)
+        mean_out = np.where(ok, (mean * n - v) / np.maximum(n_out, 1.0), mean)
+        # Welford's removal: M2 without x = M2 − (x − mean)(x − mean').
+        m2_out = np.where(ok, m2 - (v - mean) * (v - mean_out), m2)
+        var = np.maximum(m2_out, 0.0) / np.maximum(n_out, 1.0)
+        # What is left of a σ of 0 after the subtraction is rounding, not spread.
+        var = np.where(var <= (1e-12 * np.abs(mean_out)) ** 2, 0.0, var)
+    return n_out, mean_out, np.sqrt(var)
 
 
-def baseline_of_arrays(
-    dataset: str, rule: str, lengths: npt.NDArray[np.float64], jerks: npt.NDArray[np.float64]
-) -> Baseline:
-    """The same thresholds as `baseline`, from arrays already in memory."""
-    finite = lengths[np.isfinite(lengths)]
-    return baseline(dataset, rule, moments_of(lengths), moments_of(jerks), finite)
+def _sigma(values: F64, member: B, k: float, two_sided: bool) -> tuple[B, F64, F64]:
+    n_out, mean, std = _leave_one_out(values, member)
+    with np.errstate(invalid="ignore"):
+        lo = np.where(n_out >= MIN_BASELINE, mean - k * std, np.nan)
+        hi = np.where(n_out >= MIN_BASELINE, mean + k * std, np.nan)
+        finite = np.isfinite(values) & np.isfinite(hi)
+        out = finite & (values > hi)
+        if two_sided:
+            out |= finite & (values < lo)
+    return out, lo, hi
 
 
-def baseline(
-    dataset: str,
-    rule: str,
-    length: Moments,
-    jerk: Moments,
-    lengths: npt.NDArray[np.float64] | None = None,
-) -> Baseline:
-    _, jerk_hi = sigma_bounds(jerk, SIGMA_JERK)
+def _robust(values: F64, member: B) -> tuple[B, F64, F64]:
+    x = values[member & np.isfinite(values)]
+    size = values.shape[0]
+    nan = np.full(size, np.nan)
+    if x.size < MIN_BASELINE + 1:
+        return np.zeros(size, dtype=bool), nan, nan
+    median = float(np.median(x))
+    mad = float(np.median(np.abs(x - median)))
+    if mad > 0:
+        half = MAD_Z * mad / MAD_SCALE
+    else:
+        half = MAD_Z * MEANAD_SCALE * float(np.mean(np.abs(x - median)))
+    lo, hi = np.full(size, median - half), np.full(size, median + half)
+    finite = np.isfinite(values)
+    with np.errstate(invalid="ignore"):
+        out = finite & ((values < lo) | (values > hi))
+    return out, lo, hi
+
+
+def judge(dataset: str, rule: str, lengths: F64, jerks: F64, member: B) -> Judgement:
+    """Judge every episode of a dataset. `member`: in the baseline (scored, no absolute flag);
+    non-members are judged against the whole baseline."""
+    lengths = np.asarray(lengths, dtype=np.float64)
+    jerks = np.asarray(jerks, dtype=np.float64)
+    member = np.asarray(member, dtype=bool)
     if rule == "mad":
-        assert lengths is not None, "the MAD rule needs the lengths"
-        lo, hi, median, mad = mad_bounds(lengths)
-        return Baseline(dataset, rule, length, jerk, lo, hi, jerk_hi, median, mad)
-    lo, hi = sigma_bounds(length, SIGMA_LENGTH)
-    return Baseline(dataset, rule, length, jerk, lo, hi, jerk_hi)
+        l_out, l_lo, l_hi = _robust(lengths, member)
+    else:
+        l_out, l_lo, l_hi = _sigma(lengths, member, SIGMA_LENGTH, two_sided=True)
+    j_out, _, j_hi = _sigma(jerks, member, SIGMA_JERK, two_sided=False)
+    lm, ls = _mean_std(lengths[member & np.isfinite(lengths)])
+    jm, js = _mean_std(jerks[member & np.isfinite(jerks)])
+    return Judgement(
+        dataset,
+        rule,
+        int(member.sum()),
+        l_out,
+        l_lo,
+        l_hi,
+        j_out,
+        j_hi,
+        lm,
+        ls,
+        jm,
+        js,
+    )

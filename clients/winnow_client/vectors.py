@@ -1,0 +1,273 @@
+"""How one decoded message becomes a float vector: the rules the Winnow server scores with and
+this client hands to trainers. Both import this module, so they cannot drift apart.
+
+The message is whatever a decoder produced: a dict (JSON), a ROS 1 / ROS 2 dynamic class, or
+a protobuf message. In order:
+
+1. **A field selector** (`position`, `pose.position`, `axes`) takes that field only.
+2. **Well-known types**, by schema name (ROS 1 and ROS 2 spellings alike), take what a user
+   means: a `*MultiArray` is its `data` (its layout is never a dimension); `JointState` its
+   `position` (`velocity` and `effort` by selector), named by the joint names; `Twist`,
+   `TwistStamped` linear and angular; `Pose`, `PoseStamped` position and orientation;
+   `Wrench`, `WrenchStamped` force and torque; `Joy` its axes (`buttons` by selector).
+3. **Everything else** flattens every numeric field in schema order, skipping clocks at any
+   depth: fields named like a stamp (`header`, `stamp`, `timestamp`, `seq`, …) and any
+   structure that is a seconds/nanoseconds pair. A clock is never a dimension.
+
+Booleans count as 0/1 (a gripper command is an action), a JSON null as NaN (the NaN check
+flags it and the width holds), strings and byte blobs are skipped. Every dimension has a name
+(`position.x`, a joint name, `data[3]`), kept end to end.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+# Field names that hold a clock or a counter, never a signal (compared case-insensitively).
+CLOCK_FIELDS = frozenset(
+    {
+        "header",
+        "stamp",
+        "timestamp",
+        "time_stamp",
+        "timestamp_ns",
+        "timestamp_us",
+        "timestamp_ms",
+        "stamp_ns",
+        "time",
+        "time_ns",
+        "log_time",
+        "publish_time",
+        "sec",
+        "secs",
+        "nsec",
+        "nsecs",
+        "nanosec",
+        "nanosecs",
+        "seconds",
+        "nanos",
+        "seq",
+        "sequence",
+        "sequence_number",
+        "frame_id",
+    }
+)
+# Structures made of these keys only are a time value (ROS Time/Duration, protobuf Timestamp).
+_CLOCK_PARTS = frozenset(
+    {"sec", "secs", "nsec", "nsecs", "nanosec", "nanosecs", "seconds", "nanos"}
+)
+
+
+@dataclass(frozen=True)
+class Default:
+    """A well-known type's default: (selector, name prefix) parts, and where names come from."""
+
+    parts: tuple[tuple[str, str], ...]
+    names_from: str | None = None  # a parallel list of names (JointState.name)
+    selectable: tuple[str, ...] = ()  # other fields a user may select, named the same way
+
+
+_JOINTS = ("position", "velocity", "effort")
+WELL_KNOWN: dict[str, Default] = {
+    "sensor_msgs/JointState": Default((("position", ""),), "name", _JOINTS),
+    "sensor_msgs/Joy": Default((("axes", "axes"),)),
+    "geometry_msgs/Twist": Default((("linear", "linear"), ("angular", "angular"))),
+    "geometry_msgs/TwistStamped": Default(
+        (("twist.linear", "linear"), ("twist.angular", "angular"))
+    ),
+    "geometry_msgs/Pose": Default((("position", "position"), ("orientation", "orientation"))),
+    "geometry_msgs/PoseStamped": Default(
+        (("pose.position", "position"), ("pose.orientation", "orientation"))
+    ),
+    "geometry_msgs/Wrench": Default((("force", "force"), ("torque", "torque"))),
+    "geometry_msgs/WrenchStamped": Default(
+        (("wrench.force", "force"), ("wrench.torque", "torque"))
+    ),
+}
+_MULTIARRAY = Default((("data", "data"),))
+
+
+def type_key(schema_name: str) -> str:
+    """`sensor_msgs/msg/JointState` and `sensor_msgs/JointState` name the same type."""
+    return schema_name.replace("/msg/", "/")
+
+
+def default_for(schema_name: str) -> Default | None:
+    key = type_key(schema_name)
+    if key.startswith("std_msgs/") and key.endswith("MultiArray"):
+        return _MULTIARRAY
+    return WELL_KNOWN.get(key)
+
+
+def describe_rule(schema_name: str, selector: str | None) -> str:
+    """In words, which rule turns this schema's messages into vectors."""
+    d = default_for(schema_name)
+    if selector:
+        return f"field {selector!r}"
+    if d is not None:
+        return f"{type_key(schema_name)}: " + ", ".join(p for p, _ in d.parts)
+    return "every numeric field, clocks skipped"
+
+
+def fields_of(obj: Any) -> list[tuple[str, Any]] | None:
+    """(name, value) of a structured message in schema order; None for anything else."""
+    if isinstance(obj, Mapping):
+        return list(obj.items())
+    descriptor = getattr(obj, "DESCRIPTOR", None)
+    if descriptor is not None and hasattr(descriptor, "fields"):  # protobuf message
+        return [(f.name, getattr(obj, f.name)) for f in descriptor.fields]
+    slots = getattr(type(obj), "__slots__", None) or ()
+    if isinstance(slots, str):
+        slots = (slots,)
+    names = [name for name in slots if not name.startswith("_")]
+    if names:  # ROS 1 (genpy) and ROS 2 (mcap_ros2) dynamic classes
+        return [(name, getattr(obj, name)) for name in names]
+    return None
+
+
+def _is_sequence(obj: Any) -> bool:
+    if isinstance(obj, list | tuple):
+        return True
+    # protobuf repeated fields and numpy arrays: sized, iterable, and not a message.
+    return (
+        hasattr(obj, "__len__")
+        and (hasattr(obj, "__iter__") or hasattr(obj, "__getitem__"))
+        and not isinstance(obj, Mapping | str | bytes | bytearray | memoryview)
+        and fields_of(obj) is None
+    )
+
+
+def is_clock(name: str, value: Any) -> bool:
+    """A field that holds a clock or a counter: by its name, or by being a time structure."""
+    if name.lower() in CLOCK_FIELDS:
+        return True
+    parts = fields_of(value) if not isinstance(value, int | float | str | bytes) else None
+    return bool(parts) and {n.lower() for n, _ in parts} <= _CLOCK_PARTS  # type: ignore[union-attr]
+
+
+@dataclass
+class Walk:
+    """What one flattening found: values, and (when asked) names and skipped clock fields."""
+
+    values: list[float] = field(default_factory=list)
+    names: list[str] | None = None
+    skipped: list[str] | None = None
+
+
+def _walk(obj: Any, path: str, w: Walk) -> None:
+    if isinstance(obj, bool):
+        w.values.append(1.0 if obj else 0.0)
+    elif isinstance(obj, int | float):
+        w.values.append(float(obj))
+    elif obj is None:
+        w.values.append(math.nan)
+    elif isinstance(obj, str | bytes | bytearray | memoryview):
+        return
+    elif _is_sequence(obj):
+        for i, item in enumerate(obj):
+            _walk(item, f"{path}[{i}]" if w.names is not None else path, w)
+        return
+    else:
+        parts = fields_of(obj)
+        if parts is None:
+            return
+        for name, value in parts:
+            sub = f"{path}.{name}" if path else name
+            if is_clock(name, value):
+                if w.skipped is not None and not isinstance(value, str):
+                    w.skipped.append(sub)
+                continue
+            _walk(value, sub, w)
+        return
+    if w.names is not None:
+        w.names.append(path)
+
+
+def select(obj: Any, path: str) -> Any:
+    """The value at a dotted path (`pose.position`, `data.3`); KeyError names what exists."""
+    for part in path.split("."):
+        if isinstance(obj, Mapping):
+            if part not in obj:
+                raise KeyError(f"no field {part!r} (have: {', '.join(map(str, obj))})")
+            obj = obj[part]
+        elif part.isdigit() and _is_sequence(obj):
+            obj = obj[int(part)]
+        else:
+            if not hasattr(obj, part):
+                names = [n for n, _ in (fields_of(obj) or [])]
+                raise KeyError(f"no field {part!r} (have: {', '.join(names)})")
+            obj = getattr(obj, part)
+    return obj
+
+
+def _parts(schema_name: str, selector: str | None) -> tuple[list[tuple[str, str]], Default | None]:
+    d = default_for(schema_name)
+    if selector:
+        return [(selector, selector)], d
+    if d is not None:
+        return list(d.parts), d
+    return [("", "")], None
+
+
+def _flatten(message: Any, schema_name: str, selector: str | None, w: Walk) -> None:
+    parts, _ = _parts(schema_name, selector)
+    for sel, prefix in parts:
+        _walk(select(message, sel) if sel else message, prefix, w)
+
+
+def vector(message: Any, schema_name: str = "", selector: str | None = None) -> list[float]:
+    """The message's float vector under the rules above."""
+    w = Walk()
+    _flatten(message, schema_name, selector, w)
+    return w.values
+
+
+def explain(message: Any, schema_name: str = "", selector: str | None = None) -> Walk:
+    """The vector with each dimension's name and the clock fields left out."""
+    w = Walk(names=[], skipped=[])
+    _flatten(message, schema_name, selector, w)
+    assert w.names is not None
+    d = default_for(schema_name)
+    sel = selector or (d.parts[0][0] if d is not None and len(d.parts) == 1 else None)
+    if d is not None and d.names_from and sel in (d.parts[0][0], *d.selectable):
+        # JointState: dimensions are named by the joints when the lists line up.
+        try:
+            labels = [str(x) for x in select(message, d.names_from)]
+        except (KeyError, TypeError):
+            labels = []
+        if len(labels) == len(w.values) and all(labels):
+            w.names = labels
+    w.names = [n or f"[{i}]" for i, n in enumerate(w.names)]
+    return w
+
+
+# Epoch clocks in seconds, milliseconds, microseconds and nanoseconds: 2001-09-09 .. 2100.
+_EPOCH_RANGES = tuple((1e9 * k, 4.1e9 * k) for k in (1.0, 1e3, 1e6, 1e9))
+
+
+def suspicious_dims(names: Sequence[str], values: npt.NDArray[np.float64]) -> list[str]:
+    """Notes on dimensions of a (steps, dims) stream that look like a clock or a counter
+    although their names do not say so: they stay dimensions (it is ambiguous), but the
+    episode says which."""
+    notes: list[str] = []
+    if values.ndim != 2 or values.shape[0] < 3:
+        return notes
+    for k, name in enumerate(names[: values.shape[1]]):
+        col = values[:, k]
+        col = col[np.isfinite(col)]
+        if col.size < 3:
+            continue
+        lo, hi = float(col.min()), float(col.max())
+        if any(a <= lo and hi <= b for a, b in _EPOCH_RANGES):
+            notes.append(
+                f"{name} looks like a clock (values ≈ {lo:.4g}); select a field to skip it"
+            )
+        elif np.all(col == np.round(col)) and np.all(np.diff(col) == 1):
+            notes.append(f"{name} counts up by one each message (a sequence counter?)")
+    return notes
