@@ -99,23 +99,47 @@ class BodyLimit:
         await self.app(scope, replay, send)
 
     async def _refuse(self, send: Any) -> None:
-        payload = json.dumps(
-            {
-                "error": {
-                    "code": "payload_too_large",
-                    "message": f"request bodies here are limited to {self.max_bytes} bytes "
-                    "(WINNOW_MAX_JSON_BYTES); upload episodes with POST /episodes or /uploads",
-                }
-            }
-        ).encode()
-        await send(
-            {
-                "type": "http.response.start",
-                "status": 413,
-                "headers": [
-                    (b"content-type", b"application/json"),
-                    (b"content-length", str(len(payload)).encode()),
-                ],
-            }
+        await _error(
+            send,
+            413,
+            "payload_too_large",
+            f"request bodies here are limited to {self.max_bytes} bytes "
+            "(WINNOW_MAX_JSON_BYTES); upload episodes with POST /episodes or /uploads",
         )
-        await send({"type": "http.response.body", "body": payload})
+
+
+class RejectNul:
+    """422 for a NUL character in the path or query string: no name or value in Winnow holds
+    one, PostgreSQL refuses them in text, and one in a filter must not become a 500."""
+
+    def __init__(self, app: Any) -> None:
+        self.app = app
+
+    async def __call__(self, scope: Scope, receive: Any, send: Any) -> None:
+        if scope["type"] == "http":
+            raw = bytes(scope.get("query_string") or b"").lower()
+            path = str(scope.get("path", ""))
+            if b"%00" in raw or b"\x00" in raw or "\x00" in path:
+                await _error(
+                    send,
+                    422,
+                    "unprocessable",
+                    "the path or query string holds a NUL character (%00)",
+                )
+                return
+        await self.app(scope, receive, send)
+
+
+async def _error(send: Any, status: int, code: str, message: str) -> None:
+    payload = json.dumps({"error": {"code": code, "message": message}}).encode()
+    await send(
+        {
+            "type": "http.response.start",
+            "status": status,
+            "headers": [
+                (b"content-type", b"application/json"),
+                (b"content-length", str(len(payload)).encode()),
+            ],
+        }
+    )
+    await send({"type": "http.response.body", "body": payload})

@@ -102,7 +102,11 @@ class MixParams:
     stats: bool = True  # per-dataset normalisation statistics of the chosen episodes
 
     def canonical(self) -> dict[str, Any]:
-        return {k: v for k, v in self.__dict__.items()}
+        """The parameters as JSON can hold them: T = inf is echoed as the string "inf"."""
+        return {
+            k: ("inf" if isinstance(v, float) and math.isinf(v) else v)
+            for k, v in self.__dict__.items()
+        }
 
 
 def _weights(pools: list[Pool], p: MixParams) -> tuple[np.ndarray, list[str]]:

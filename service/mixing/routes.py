@@ -27,19 +27,26 @@ from service.mixing.index import EligibilityIndex, Snapshot
 router = APIRouter(tags=["mixing"])
 
 
-def _csv(value: str | None) -> tuple[str, ...]:
-    return tuple(v.strip() for v in value.split(",") if v.strip()) if value else ()
+def _csv(value: str | None, name: str = "") -> tuple[str, ...]:
+    """Comma-separated names; a parameter that is given but names nothing is a 422 (an empty
+    list would otherwise silently mean "all")."""
+    names = tuple(v.strip() for v in value.split(",") if v.strip()) if value else ()
+    if name and value is not None and not names:
+        raise Unprocessable(f"{name} lists no name (got {value!r}); leave it out for all")
+    return names
 
 
 def _float(name: str, value: str | None) -> float | None:
-    if value is None or value == "":
+    """A temperature: a number >= 0, or inf (uniform). NaN and negatives are a 422."""
+    if value is None or value.strip() == "":
         return None
-    if value.lower() in ("inf", "infinity"):
-        return math.inf
     try:
-        return float(value)
+        number = float(value)
     except ValueError:
-        raise Unprocessable(f"{name} must be a number or inf, got {value!r}") from None
+        raise Unprocessable(f"{name} must be a number >= 0 or inf, got {value!r}") from None
+    if math.isnan(number) or number < 0:
+        raise Unprocessable(f"{name} must be a number >= 0 or inf, got {value!r}")
+    return number
 
 
 class MixQuery:
@@ -53,9 +60,12 @@ class MixQuery:
         T: Annotated[
             str | None, Query(description="temperature; p ∝ n^(1/T); inf: uniform")
         ] = None,
-        alpha: Annotated[float | None, Query(description="exponent instead of T (1/T)")] = None,
+        alpha: Annotated[
+            float | None,
+            Query(description="exponent instead of T (1/T); finite", allow_inf_nan=False),
+        ] = None,
         n: Annotated[int, Query(ge=1, le=10_000_000)] = 1000,
-        seed: int = 0,
+        seed: Annotated[int, Query(ge=0, le=2**63 - 1)] = 0,
         datasets: Annotated[str | None, Query(description="comma-separated")] = None,
         embodiments: Annotated[str | None, Query(description="comma-separated")] = None,
         tasks: Annotated[str | None, Query(description="comma-separated")] = None,
@@ -67,9 +77,11 @@ class MixQuery:
         exclude: Annotated[
             str | None, Query(description="only these flag reasons exclude (default: all)")
         ] = None,
-        keep_failed_fraction: Annotated[float | None, Query(ge=0, le=1)] = None,
+        keep_failed_fraction: Annotated[
+            float | None, Query(ge=0, le=1, allow_inf_nan=False)
+        ] = None,
         size_by: Literal["episodes", "steps"] = "episodes",
-        max_epochs: Annotated[float | None, Query(gt=0)] = None,
+        max_epochs: Annotated[float | None, Query(gt=0, allow_inf_nan=False)] = None,
         allocation: Literal["exact", "multinomial"] = "exact",
         replacement: bool = False,
         trim: Annotated[bool, Query(description="add keep ranges without idle head/tail")] = False,
@@ -78,8 +90,6 @@ class MixQuery:
         ] = True,
     ) -> None:
         temperature = _float("T", T)
-        if temperature is not None and temperature < 0:
-            raise Unprocessable("T must be >= 0")
         if temperature is not None and alpha is not None:
             raise Unprocessable("give T or alpha, not both")
         if strategy != "temperature" and (temperature is not None or alpha is not None):
@@ -98,13 +108,13 @@ class MixQuery:
             stats=stats,
         )
         self.filters = Filters(
-            datasets=_csv(datasets),
-            embodiments=_csv(embodiments),
-            tasks=_csv(tasks),
+            datasets=_csv(datasets, "datasets"),
+            embodiments=_csv(embodiments, "embodiments"),
+            tasks=_csv(tasks, "tasks"),
             created_after=_aware(created_after),
             created_before=_aware(created_before),
             tolerate=frozenset(_csv(tolerate)),
-            exclude_only=frozenset(_csv(exclude)) if exclude else None,
+            exclude_only=frozenset(_csv(exclude, "exclude")) if exclude is not None else None,
             keep_failed_fraction=keep_failed_fraction,
             quality=strategy == "quality-weighted",
             trim=trim,
@@ -305,9 +315,11 @@ def get_weights(
     size_by: Literal["episodes", "steps"] = "episodes",
 ) -> dict[str, Any]:
     temps = [_float("T", t) for t in _csv(temperatures)]
-    if not temps or any(t is None or t < 0 for t in temps):
+    if not temps or any(t is None for t in temps):
         raise Unprocessable("T must list temperatures >= 0, e.g. T=0.1,0.5,1,2,5")
-    filters = Filters(datasets=_csv(datasets), tolerate=frozenset(_csv(tolerate)))
+    if len(temps) > 100:
+        raise Unprocessable("T lists at most 100 temperatures")
+    filters = Filters(datasets=_csv(datasets, "datasets"), tolerate=frozenset(_csv(tolerate)))
     index, _cache = _state(request)
     with reading(rt.factory) as s:
         eligible = pools(s, index.snapshot(s), filters)

@@ -28,8 +28,12 @@ def exponent_weights(sizes: F64, exponent: float) -> F64:
         top = n == n[live].max()
         p[top] = 1.0 / top.sum()
         return p
-    logits = exponent * np.log(n[live])
-    logits -= logits.max()
+    # Relative to the dataset that gets the most weight, so a huge exponent (a tiny T) gives
+    # 0 · ∞ nowhere: the others' logits go to −∞ and their weights to 0, the T → 0 limit.
+    logs = np.log(n[live])
+    ref = logs.max() if exponent > 0 else logs.min()
+    with np.errstate(over="ignore"):
+        logits = exponent * (logs - ref)
     w = np.exp(logits)
     p[live] = w / w.sum()
     return p
