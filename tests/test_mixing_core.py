@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from service.mixing import sampling, weights
+from service.mixing.manifest import MixParams, Pool, plan
 
 COURSE_SIZES = np.array([100000, 5000, 1000, 500], dtype=float)
 
@@ -123,3 +124,32 @@ def test_plan_and_formats_on_a_power_law_mix() -> None:
         formats.to_ndjson(pl.head, [cols], names, table, manifest.MCAP_URL)
     ).splitlines()
     assert [json.loads(x) for x in lines[1:]] == doc["entries"]
+
+
+def _task_pool(name: str, tasks: dict[str, int]) -> Pool:
+    labels = [t for t, k in tasks.items() for _ in range(k)]
+    ids = [f"{name}{i:030d}" for i in range(len(labels))]
+    return Pool.of(name, ids, labels, ["0" * 64] * len(labels), [100.0] * len(labels))
+
+
+def test_task_balanced_realises_equal_task_shares() -> None:
+    # The example: four tasks over three datasets of very different task makeup.
+    pools = [
+        _task_pool("A", {"drawer": 90, "wipe": 10}),
+        _task_pool("B", {"cups": 100}),
+        _task_pool("C", {"drawer": 20, "towel": 5}),
+    ]
+    pl, ordered = plan(pools, MixParams(strategy="task-balanced", n=4000, seed=3))
+    tasks = [
+        ordered[int(i)].task_names[int(ordered[int(i)].tasks[int(pos)])]
+        for i, pos in zip(pl.pool_index, pl.position, strict=True)
+    ]
+    shares = {t: tasks.count(t) / len(tasks) for t in set(tasks)}
+    assert shares == {"drawer": 0.25, "wipe": 0.25, "cups": 0.25, "towel": 0.25}
+    assert pl.head["tasks"] == {"cups": 1000, "drawer": 1000, "towel": 1000, "wipe": 1000}
+    # drawer's quarter is split 90:20 between A and C, by their eligible drawer episodes.
+    assert pl.head["datasets"]["A"]["tasks"] == {"drawer": 818, "wipe": 1000}
+    assert pl.head["datasets"]["C"]["tasks"] == {"drawer": 182, "towel": 1000}
+    assert sum(pl.head["counts"].values()) == 4000
+    again, _ = plan(pools, MixParams(strategy="task-balanced", n=4000, seed=3))
+    assert np.array_equal(again.position, pl.position)

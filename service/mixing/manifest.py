@@ -147,25 +147,65 @@ class Plan:
         return Plan(self.head, self.pool_index[lo:hi], self.position[lo:hi])
 
 
+@dataclass
+class _Cells:
+    """What a mix apportions over: one cell per dataset, or per (dataset, task) when the
+    strategy balances tasks. `members[j]` holds the pool positions cell j draws from."""
+
+    pool: list[int]
+    task: list[str | None]
+    members: list[np.ndarray | None]  # None: the whole pool
+    weights: np.ndarray
+    sizes: np.ndarray  # eligible episodes per cell (for max_epochs)
+
+    def rng(self, j: int, seed: int, dataset: str) -> np.random.Generator:
+        task = self.task[j]
+        return sampling.dataset_rng(seed, dataset if task is None else f"{dataset}\0{task}")
+
+
+def _cells(pools: list[Pool], p: MixParams) -> tuple[_Cells, list[str]]:
+    if p.strategy != "task-balanced":
+        w, notes = _weights(pools, p)
+        sizes = np.array([len(pool) for pool in pools], dtype=float)
+        n = len(pools)
+        return _Cells(list(range(n)), [None] * n, [None] * n, w, sizes), notes
+    # Equal weight per task, each task's share split over the datasets by their eligible
+    # episodes of it, and drawn within (dataset, task): the realised task shares are equal.
+    pool_ix: list[int] = []
+    tasks: list[str | None] = []
+    members: list[np.ndarray | None] = []
+    for i, pool in enumerate(pools):
+        for code in np.unique(pool.tasks).tolist() if len(pool) else []:
+            pool_ix.append(i)
+            tasks.append(pool.task_names[code])
+            members.append(np.flatnonzero(pool.tasks == code))
+    sizes = np.array([m.size for m in members if m is not None], dtype=float)
+    totals: dict[str | None, float] = {}
+    for t, k in zip(tasks, sizes.tolist(), strict=True):
+        totals[t] = totals.get(t, 0.0) + k
+    w = np.array([k / totals[t] / len(totals) for t, k in zip(tasks, sizes.tolist(), strict=True)])
+    return _Cells(pool_ix, tasks, members, w, sizes), []
+
+
 def plan(pools: list[Pool], p: MixParams) -> tuple[Plan, list[Pool]]:
     pools = sorted(pools, key=lambda x: x.dataset)
     warnings: list[str] = []
     empty = [pool.dataset for pool in pools if not len(pool)]
     if empty:
         warnings.append(f"no eligible episode in: {', '.join(empty)}")
-    w, notes = _weights(pools, p)
+    cells, notes = _cells(pools, p)
     warnings += notes
+    w = cells.weights
     capped: list[int] = []
     if p.max_epochs is not None and w.sum() > 0:
-        sizes = np.array([len(pool) for pool in pools], dtype=float)
-        w, capped = weights.cap_epochs(w, sizes, p.n, p.max_epochs)
+        w, capped = weights.cap_epochs(w, cells.sizes, p.n, p.max_epochs)
         if capped:
-            names = ", ".join(pools[i].dataset for i in capped)
+            names = ", ".join(sorted({pools[cells.pool[j]].dataset for j in capped}))
             warnings.append(
                 f"capped at {p.max_epochs:g} epochs: {names}; their excess weight went to the "
                 "other datasets"
             )
-    if w.sum() <= 0:
+    if w.size == 0 or w.sum() <= 0:
         raise ValueError("no eligible episodes in any dataset")
     counts = (
         sampling.apportion(w, p.n)
@@ -173,27 +213,40 @@ def plan(pools: list[Pool], p: MixParams) -> tuple[Plan, list[Pool]]:
         else sampling.multinomial(w, p.n, p.seed)
     )
     per: dict[str, dict[str, Any]] = {}
+    picks: list[list[np.ndarray]] = [[] for _ in pools]
+    task_counts: list[dict[str, int]] = [{} for _ in pools]
+    for j, i in enumerate(cells.pool):
+        pool, k = pools[i], int(counts[j])
+        members = cells.members[j]
+        size = len(pool) if members is None else members.size
+        idx = sampling.draw(size, k, cells.rng(j, p.seed, pool.dataset), replacement=p.replacement)
+        picks[i].append(idx if members is None else members[idx])
+        task = cells.task[j]
+        if task is not None:
+            task_counts[i][task] = k
     pool_parts, pos_parts = [], []
+    capped_pools = {cells.pool[j] for j in capped}
     for i, pool in enumerate(pools):
-        k = int(counts[i])
-        idx = sampling.draw(
-            len(pool), k, sampling.dataset_rng(p.seed, pool.dataset), replacement=p.replacement
-        )
+        idx = np.concatenate(picks[i]) if picks[i] else np.empty(0, dtype=np.int64)
+        k = int(idx.size)
+        weight = float(sum(w[j] for j, pi in enumerate(cells.pool) if pi == i))
         rep, most = sampling.repeats(idx)
         per[pool.dataset] = {
-            "weight": float(w[i]),
+            "weight": weight,
             "count": k,
             "eligible": len(pool),
             "excluded": dict(sorted(pool.excluded.items())),
             "repeats": rep,
             "max_uses": most,
             "epochs": k / len(pool) if len(pool) else 0.0,
-            "capped": i in capped,
+            "capped": i in capped_pools,
         }
+        if p.strategy == "task-balanced":
+            per[pool.dataset]["tasks"] = dict(sorted(task_counts[i].items()))
         if most > 3:
             warnings.append(f"{pool.dataset}: one episode is used {most} times (heavy repetition)")
         pool_parts.append(np.full(idx.size, i, dtype=np.int64))
-        pos_parts.append(idx)
+        pos_parts.append(idx.astype(np.int64))
     pool_index = np.concatenate(pool_parts) if pool_parts else np.empty(0, dtype=np.int64)
     position = np.concatenate(pos_parts) if pos_parts else np.empty(0, dtype=np.int64)
     # Interleave datasets reproducibly, so a trainer reading a prefix gets the mix.
@@ -207,6 +260,12 @@ def plan(pools: list[Pool], p: MixParams) -> tuple[Plan, list[Pool]]:
         "warnings": warnings,
         "n": int(pool_index.size),
     }
+    if p.strategy == "task-balanced":
+        shares: dict[str, int] = {}
+        for tc in task_counts:
+            for t, k in tc.items():
+                shares[t] = shares.get(t, 0) + k
+        head["tasks"] = dict(sorted(shares.items()))
     return Plan(head, pool_index[order], position[order]), pools
 
 
