@@ -224,15 +224,15 @@ def flipped(seed: int) -> bytes:
 def corpus() -> list[Case]:
     valid = episode_bytes(40, metadata=META)
     return [
-        Case("zstd bomb, declared size lies", zstd_bomb(), "failed", "limit"),
-        Case("lz4 bomb", lz4_bomb(), "failed", "limit"),
-        Case("declared 2^62 uncompressed bytes", declared_huge(), "failed", "limit"),
+        Case("zstd bomb, declared size lies", zstd_bomb(), "refused", "decompression bomb"),
+        Case("lz4 bomb", lz4_bomb(), "refused", "decompression bomb"),
+        Case("declared 2^62 uncompressed bytes", declared_huge(), "refused", "limit"),
         Case("record length near 2^63", record_length_near_2_63(), "refused"),
-        Case("chunk CRC wrong", bad_crc(), "failed", "CRC"),
+        Case("chunk CRC wrong", bad_crc(), "refused", "CRC"),
         Case("chunk CRC absent (0)", no_crc(), "scored"),
-        Case("unknown compression", unknown_compression(), "failed", "spec defines"),
+        Case("unknown compression", unknown_compression(), "refused", "spec defines"),
         Case("two channels share an id", conflicting_channels(), "failed", "channel"),
-        Case("message on an undeclared channel", undeclared_channel(), "failed", "channel"),
+        Case("message on an undeclared channel", undeclared_channel(), "refused", "Channel"),
         Case("unknown message encoding", unknown_encoding(), "failed", "encoding"),
         Case("truncated", valid[: len(valid) // 2], "refused"),
         Case("trailing garbage", valid + b"garbage!" * 4, "refused"),

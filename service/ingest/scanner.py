@@ -1,33 +1,48 @@
-"""An incremental check of MCAP framing over bytes as they arrive, in constant memory.
+"""An incremental check of an MCAP file over bytes as they arrive, in bounded memory.
 
-It sees the upload once, front to back, and refuses non-MCAP at the first bad byte: wrong
+It sees the upload once, front to back, and refuses a bad file at the first bad byte: wrong
 magic, a first record that is not a Header, an invalid opcode, a body that ends before the
-footer and closing magic, bytes after the closing magic. On the way it keeps the Header's
-profile and the `episode` Metadata record. Chunk contents are checked later, by the decoder.
+footer and closing magic, bytes after the closing magic — and, inside every chunk whatever
+topics it holds, a wrong CRC, a declared size its data does not match, or records that do not
+parse (service/mcapio/verify.py). The error names the offset. On the way it keeps the Header's
+profile and every Metadata record (the `episode` one is the convention's labels).
+
+Memory: one record prefix, the small records it parses (Schema, Channel, Metadata, each
+bounded by its limit) and one piece of a chunk's decompressed data; message payloads and
+attachments are never held.
 """
 
 from __future__ import annotations
 
+import struct
 from dataclasses import dataclass, field
 
 from service.mcapio.format import (
     FOOTER_LEN,
     MAGIC,
+    OP_CHANNEL,
+    OP_CHUNK,
     OP_FOOTER,
     OP_HEADER,
+    OP_MESSAGE,
     OP_METADATA,
+    OP_SCHEMA,
     RECORD_PREFIX,
     FormatError,
     parse_header,
     parse_metadata,
     read_string,
 )
+from service.mcapio.verify import MESSAGE_HEAD, ChunkCheck, References
 
 EPISODE_METADATA = "episode"
 # Enough of an oversized Metadata record to read its name and say which one was too big.
 _NAME_PEEK = 4 + 256
 
 _MAGIC, _PREFIX, _CAPTURE, _SKIP, _TRAILER, _DONE = range(6)
+_CHUNK_HEAD, _CHUNK_COMPRESSION, _CHUNK_RECORDS_LEN, _CHUNK_DATA = range(6, 10)
+_CHUNK_FIXED = struct.Struct("<QQQII")  # start, end, uncompressed size, crc, compression len
+MAX_METADATA_RECORDS = 100  # kept whole; beyond that only their names
 
 
 @dataclass
@@ -37,7 +52,10 @@ class ScanResult:
     episode: dict[str, str] | None = None
     records: int = 0
     bytes_seen: int = 0
+    chunks: int = 0
     metadata_names: list[str] = field(default_factory=list)
+    # Every Metadata record, in file order: {"name": ..., "metadata": {key: value}}.
+    metadata: list[dict[str, object]] = field(default_factory=list)
 
 
 # What people send instead of MCAP, by its first bytes, and what to do about it.
@@ -70,8 +88,19 @@ def what_it_is(head: bytes) -> str:
 
 
 class McapScanner:
-    def __init__(self, *, max_metadata_bytes: int) -> None:
+    def __init__(
+        self,
+        *,
+        max_metadata_bytes: int,
+        max_chunk_bytes: int = 256 << 20,
+        max_record_bytes: int = 64 << 20,
+    ) -> None:
         self._max_meta = max_metadata_bytes
+        self._max_chunk = max_chunk_bytes
+        self._refs = References(max_record_bytes)
+        self._chunk: ChunkCheck | None = None
+        self._chunk_at = 0
+        self._chunk_head: tuple[int, int, int, int] = (0, 0, 0, 0)
         self._state = _MAGIC
         self._need = len(MAGIC)
         self._buf = bytearray()
@@ -90,7 +119,10 @@ class McapScanner:
                     f"{self.result.bytes_seen}"
                 )
             take = min(self._need, end - pos)
-            if self._state != _SKIP:
+            if self._state == _CHUNK_DATA:
+                assert self._chunk is not None
+                self._chunk.feed(bytes(view[pos : pos + take]))
+            elif self._state != _SKIP:
                 self._buf += view[pos : pos + take]
             pos += take
             self._need -= take
@@ -129,6 +161,8 @@ class McapScanner:
                 self._on_body(buf)
             elif state == _SKIP:
                 self._expect_prefix()
+            elif state in (_CHUNK_HEAD, _CHUNK_COMPRESSION, _CHUNK_RECORDS_LEN, _CHUNK_DATA):
+                self._on_chunk(state, buf)
             elif state == _TRAILER:
                 if buf != MAGIC:
                     raise FormatError("the Footer is not followed by the closing MCAP magic")
@@ -154,15 +188,80 @@ class McapScanner:
             capture = length if length <= self._max_meta else min(length, _NAME_PEEK)
             self._skip_after_capture = length - capture
             self._state, self._need = _CAPTURE, capture
+        elif opcode == OP_CHUNK:
+            if length < _CHUNK_FIXED.size + 8:
+                raise FormatError(f"chunk at offset {at}: a Chunk record of {length} bytes")
+            self._chunk_at = at
+            self._state, self._need = _CHUNK_HEAD, _CHUNK_FIXED.size
+        elif opcode in (OP_SCHEMA, OP_CHANNEL):
+            if length > self._refs.max_record_bytes:
+                raise FormatError(
+                    f"record at offset {at} is {length} bytes; the limit is "
+                    f"{self._refs.max_record_bytes} (WINNOW_MAX_RECORD_BYTES)"
+                )
+            self._skip_after_capture = 0
+            self._state, self._need = _CAPTURE, length
+        elif opcode == OP_MESSAGE:
+            if length < MESSAGE_HEAD:
+                raise FormatError(f"Message record at offset {at} has {length} bytes")
+            self._skip_after_capture = length - MESSAGE_HEAD
+            self._state, self._need = _CAPTURE, MESSAGE_HEAD
         else:
             self._state, self._need = _SKIP, length
 
+    def _on_chunk(self, state: int, buf: bytes) -> None:
+        at = self._chunk_at
+        where = f"chunk at offset {at}"
+        if state == _CHUNK_HEAD:
+            _start, _end, size, crc, name_len = _CHUNK_FIXED.unpack(buf)
+            if _CHUNK_FIXED.size + name_len + 8 > self._length or name_len > 64:
+                raise FormatError(f"{where}: its compression name runs past the record")
+            self._chunk_head = (size, crc, name_len, 0)
+            self._state, self._need = _CHUNK_COMPRESSION, name_len
+        elif state == _CHUNK_COMPRESSION:
+            size, crc, name_len, _ = self._chunk_head
+            try:
+                compression = buf.decode("utf-8")
+            except UnicodeDecodeError:
+                raise FormatError(f"{where}: its compression name is not UTF-8") from None
+            self._chunk = ChunkCheck(
+                offset=at,
+                compression=compression,
+                uncompressed_size=size,
+                uncompressed_crc=crc,
+                limit=self._max_chunk,
+                refs=self._refs,
+            )
+            self._state, self._need = _CHUNK_RECORDS_LEN, 8
+        elif state == _CHUNK_RECORDS_LEN:
+            (records_len,) = struct.unpack("<Q", buf)
+            name_len = self._chunk_head[2]
+            if _CHUNK_FIXED.size + name_len + 8 + records_len != self._length:
+                raise FormatError(
+                    f"{where}: its records field says {records_len} bytes, which does not "
+                    f"fit its record length of {self._length}"
+                )
+            self._state, self._need = _CHUNK_DATA, records_len
+        else:  # the chunk's data has all arrived
+            assert self._chunk is not None
+            self._chunk.finish()
+            self._chunk = None
+            self.result.chunks += 1
+            self._expect_prefix()
+
     def _on_body(self, buf: bytes) -> None:
         op, oversized = self._opcode, self._skip_after_capture > 0
+        where = f"record at offset {self.result.bytes_seen - len(buf) - RECORD_PREFIX.size}"
         if op == OP_HEADER and not oversized:
             self.result.profile, self.result.library = parse_header(buf)
         elif op == OP_METADATA:
             self._on_metadata(buf, oversized)
+        elif op == OP_SCHEMA:
+            self._refs.schema(buf, where)
+        elif op == OP_CHANNEL:
+            self._refs.channel(buf, where)
+        elif op == OP_MESSAGE:
+            self._refs.message(buf, where)
         if op == OP_FOOTER:
             self._state, self._need = _TRAILER, len(MAGIC)
         elif oversized:
@@ -186,6 +285,8 @@ class McapScanner:
             return
         name, values = parse_metadata(buf)
         self.result.metadata_names.append(name)
+        if len(self.result.metadata) < MAX_METADATA_RECORDS:
+            self.result.metadata.append({"name": name, "metadata": values})
         if name == EPISODE_METADATA:
             if self.result.episode is not None:
                 raise FormatError(f"more than one '{EPISODE_METADATA}' Metadata record")

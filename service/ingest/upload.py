@@ -64,7 +64,11 @@ class _Sink:
 
     def __init__(self, rt: Runtime) -> None:
         self.hasher = hashlib.sha256()
-        self.scanner = McapScanner(max_metadata_bytes=rt.settings.max_metadata_bytes)
+        self.scanner = McapScanner(
+            max_metadata_bytes=rt.settings.max_metadata_bytes,
+            max_chunk_bytes=rt.settings.max_chunk_bytes,
+            max_record_bytes=rt.settings.max_record_bytes,
+        )
         self.staged: StagedBlob = rt.blobs.stage()
         self.size = 0
 

@@ -1,0 +1,235 @@
+"""Streaming integrity checks of an MCAP file's records, for the upload scanner.
+
+Every chunk is checked as its bytes arrive, whatever topics it holds: it is decompressed
+incrementally (never more than its declared size, in pieces, so a decompression bomb costs no
+memory), its CRC is compared when the writer set one (many write 0), its declared size is
+compared with what its data holds, and the records inside are parsed — lengths, opcodes,
+UTF-8 strings, and that every Channel names a known Schema and every Message a known Channel.
+A chunk without a CRC is protected by that parse alone.
+
+Message payloads are never held: only their 22-byte head is read.
+"""
+
+from __future__ import annotations
+
+import struct
+import zlib
+from collections.abc import Callable
+
+import lz4.frame
+import zstandard
+
+from service.mcapio.format import (
+    COMPRESSIONS,
+    OP_CHANNEL,
+    OP_MESSAGE,
+    OP_SCHEMA,
+    RECORD_PREFIX,
+    FormatError,
+)
+from service.mcapio.reader import parse_channel, parse_schema
+
+MESSAGE_HEAD = 22  # channel_id u16, sequence u32, log_time u64, publish_time u64
+_PIECE = 1 << 18  # decompressed bytes handed on at a time
+
+
+class References:
+    """Schema and channel ids seen so far in the file, and the checks against them."""
+
+    def __init__(self, max_record_bytes: int) -> None:
+        self.max_record_bytes = max_record_bytes
+        self.schemas: set[int] = set()
+        self.channels: set[int] = set()
+
+    def schema(self, body: bytes, where: str) -> None:
+        try:
+            info = parse_schema(memoryview(body))
+        except (FormatError, struct.error) as exc:
+            raise FormatError(f"{where}: Schema record does not parse: {exc}") from None
+        self.schemas.add(info.id)
+
+    def channel(self, body: bytes, where: str) -> None:
+        try:
+            info = parse_channel(memoryview(body))
+        except (FormatError, struct.error) as exc:
+            raise FormatError(f"{where}: Channel record does not parse: {exc}") from None
+        if info.schema_id != 0 and info.schema_id not in self.schemas:
+            raise FormatError(
+                f"{where}: Channel {info.id} ({info.topic!r}) names Schema {info.schema_id}, "
+                "which no earlier record defines"
+            )
+        self.channels.add(info.id)
+
+    def message(self, head: bytes, where: str) -> None:
+        (channel,) = struct.unpack_from("<H", head, 0)
+        if channel not in self.channels:
+            raise FormatError(
+                f"{where}: a Message names Channel {channel}, which no earlier record defines"
+            )
+
+
+class RecordStream:
+    """Parses the records of a chunk's (decompressed) data as it arrives, in bounded memory."""
+
+    def __init__(self, refs: References, where: str) -> None:
+        self.refs = refs
+        self.where = where
+        self._buf = bytearray()
+        self._need = RECORD_PREFIX.size
+        self._state = "prefix"  # prefix | body | head | skip
+        self._opcode = 0
+        self._rest = 0  # bytes of a message payload still to skip
+
+    def feed(self, data: bytes | memoryview) -> None:
+        view = memoryview(data)
+        pos, end = 0, len(view)
+        while pos < end:
+            if self._state == "skip":
+                take = min(self._rest, end - pos)
+                pos += take
+                self._rest -= take
+                if self._rest == 0:
+                    self._expect_prefix()
+                continue
+            take = min(self._need - len(self._buf), end - pos)
+            self._buf += view[pos : pos + take]
+            pos += take
+            if len(self._buf) == self._need:
+                self._complete()
+
+    def finish(self) -> None:
+        if self._state != "prefix" or self._buf:
+            raise FormatError(f"{self.where}: the chunk's records end inside a record")
+
+    def _expect_prefix(self) -> None:
+        self._state, self._need = "prefix", RECORD_PREFIX.size
+        self._buf.clear()
+
+    def _complete(self) -> None:
+        buf = bytes(self._buf)
+        self._buf.clear()
+        if self._state == "prefix":
+            opcode, length = RECORD_PREFIX.unpack(buf)
+            self._opcode = opcode
+            if opcode == OP_MESSAGE:
+                if length < MESSAGE_HEAD:
+                    raise FormatError(f"{self.where}: a Message record of {length} bytes")
+                self._state, self._need, self._rest = "head", MESSAGE_HEAD, length - MESSAGE_HEAD
+            elif opcode in (OP_SCHEMA, OP_CHANNEL):
+                if length > self.refs.max_record_bytes:
+                    raise FormatError(
+                        f"{self.where}: a record of {length} bytes; the limit is "
+                        f"{self.refs.max_record_bytes} (WINNOW_MAX_RECORD_BYTES)"
+                    )
+                self._state, self._need = "body", length
+                if length == 0:
+                    self._complete()
+            else:
+                raise FormatError(
+                    f"{self.where}: opcode {opcode:#04x} inside a chunk (only Schema, "
+                    "Channel and Message records belong there)"
+                )
+        elif self._state == "head":
+            self.refs.message(buf, self.where)
+            if self._rest:
+                self._state = "skip"
+            else:
+                self._expect_prefix()
+        else:  # a whole Schema or Channel record
+            if self._opcode == OP_SCHEMA:
+                self.refs.schema(buf, self.where)
+            else:
+                self.refs.channel(buf, self.where)
+            self._expect_prefix()
+
+
+class ChunkCheck:
+    """One chunk's data, fed compressed as it arrives; `finish` when the chunk record ends."""
+
+    def __init__(
+        self,
+        *,
+        offset: int,
+        compression: str,
+        uncompressed_size: int,
+        uncompressed_crc: int,
+        limit: int,
+        refs: References,
+    ) -> None:
+        self.where = f"chunk at offset {offset}"
+        if compression not in COMPRESSIONS:
+            raise FormatError(
+                f"{self.where}: compression {compression!r} is not one the MCAP spec defines"
+            )
+        if uncompressed_size > limit:
+            raise FormatError(
+                f"{self.where} declares {uncompressed_size} uncompressed bytes; the limit is "
+                f"{limit} (WINNOW_MAX_CHUNK_BYTES)"
+            )
+        self.declared = uncompressed_size
+        self.declared_crc = uncompressed_crc
+        self.records = RecordStream(refs, self.where)
+        self.crc = 0
+        self.size = 0
+        self._feed: Callable[[bytes], None]
+        if compression == "zstd":
+            self._writer = zstandard.ZstdDecompressor().stream_writer(
+                _Sink(self._out), write_size=_PIECE, write_return_read=True
+            )
+            self._feed = self._zstd
+        elif compression == "lz4":
+            self._lz4 = lz4.frame.LZ4FrameDecompressor()
+            self._feed = self._lz4_feed
+        else:
+            self._feed = self._out
+
+    def feed(self, data: bytes) -> None:
+        self._feed(data)
+
+    def finish(self) -> None:
+        if self.size != self.declared:
+            raise FormatError(
+                f"{self.where}: its records are {self.size} bytes but it declares {self.declared}"
+            )
+        if self.declared_crc != 0 and self.crc != self.declared_crc:
+            raise FormatError(f"{self.where}: CRC mismatch, the records are corrupt")
+        self.records.finish()
+
+    def _out(self, data: bytes) -> None:
+        self.size += len(data)
+        if self.size > self.declared:
+            raise FormatError(
+                f"{self.where} holds more than its declared {self.declared} uncompressed bytes "
+                "(a decompression bomb or a corrupt chunk)"
+            )
+        self.crc = zlib.crc32(data, self.crc)
+        self.records.feed(data)
+
+    def _zstd(self, data: bytes) -> None:
+        try:
+            self._writer.write(data)
+        except zstandard.ZstdError as exc:
+            raise FormatError(f"{self.where}: zstd data does not decompress: {exc}") from None
+
+    def _lz4_feed(self, data: bytes) -> None:
+        try:
+            out = self._lz4.decompress(data, max_length=_PIECE)
+            self._out(out)
+            while not self._lz4.needs_input and not self._lz4.eof:
+                out = self._lz4.decompress(b"", max_length=_PIECE)
+                if not out:
+                    break
+                self._out(out)
+        except RuntimeError as exc:
+            raise FormatError(f"{self.where}: lz4 data does not decompress: {exc}") from None
+
+
+class _Sink:
+    """The file-like object zstandard's stream writer writes decompressed pieces to."""
+
+    def __init__(self, out: Callable[[bytes], None]) -> None:
+        self._out = out
+
+    def write(self, data: bytes) -> int:
+        self._out(bytes(data))
+        return len(data)

@@ -1,0 +1,168 @@
+"""Whole-file integrity at upload: a corrupt chunk is refused even when it holds only topics no
+dataset maps (a camera), with the chunk's offset, and nothing is stored."""
+
+from __future__ import annotations
+
+import io
+import json
+import struct
+import zlib
+from collections.abc import Callable
+
+import httpx
+import numpy as np
+import pytest
+import zstandard
+
+from service.db.engine import reading
+from service.db.models import Episode
+from service.mcapio.write import ExtraTopic
+from tests import hostile
+from tests.conftest import Live
+
+OCTET = {"Content-Type": "application/octet-stream"}
+CAMERA = ExtraTopic(
+    topic="/camera/wrist",
+    schema_name="sensor_msgs/msg/CompressedImage",
+    schema_encoding="ros2msg",
+    schema_data=b"std_msgs/Header header\nstring format\nuint8[] data\n",
+    message_encoding="cdr",
+    payload=b"\x00\x01\x00\x00" + bytes(3000),
+    every=1,
+)
+
+
+def _with_camera(compression: str) -> bytes:
+    """An episode whose camera frames come first, each in a chunk of its own (small chunks,
+    big frames), as a recorder that buffers cameras separately writes them."""
+    from mcap.writer import CompressionType, Writer
+
+    buf = io.BytesIO()
+    kind = {"none": CompressionType.NONE, "zstd": CompressionType.ZSTD}[compression]
+    w = Writer(buf, chunk_size=2048, compression=kind)
+    w.start(profile="", library="test")
+    cam_schema = w.register_schema(CAMERA.schema_name, "ros2msg", CAMERA.schema_data)
+    cam = w.register_channel(CAMERA.topic, "cdr", cam_schema)
+    act_schema = w.register_schema("winnow.Vector", "jsonschema", b"{}")
+    act = w.register_channel("/action", "json", act_schema)
+    for i in range(6):
+        w.add_message(cam, i * 100_000_000, CAMERA.payload, i * 100_000_000, sequence=i)
+    rng = np.random.default_rng(0)
+    for i, row in enumerate(rng.normal(size=(60, 7))):
+        payload = json.dumps({"data": row.tolist()}).encode()
+        w.add_message(act, i * 100_000_000, payload, i * 100_000_000, sequence=i)
+    w.add_metadata("episode", {"dataset": "cam", "task": "pick up the cup"})
+    w.finish()
+    return buf.getvalue()
+
+
+def _camera_only_chunk(data: bytes) -> int:
+    """Index (in hostile.records) of a chunk whose messages are all on the camera channel."""
+    from mcap.reader import make_reader
+
+    reader = make_reader(io.BytesIO(data))
+    summary = reader.get_summary()
+    assert summary is not None
+    camera = next(c.id for c in summary.channels.values() if c.topic == CAMERA.topic)
+    starts = {
+        ci.chunk_start_offset
+        for ci in summary.chunk_indexes
+        if set(ci.message_index_offsets) == {camera}
+    }
+    for i, (op, start, _end) in enumerate(hostile.records(data)):
+        if op == 0x06 and start in starts:
+            return i
+    raise AssertionError("no camera-only chunk")
+
+
+def _mutate(data: bytes, index: int, change: Callable[[bytes, str, bytes], bytes]) -> bytes:
+    body = hostile.body_of(data, index)
+    head, compression, payload = hostile.chunk_parts(body)
+    return hostile.replace_record(data, index, 0x06, change(head, compression, payload))
+
+
+def _wrong_crc(head: bytes, compression: str, payload: bytes) -> bytes:
+    (crc,) = struct.unpack_from("<I", head, 24)
+    return hostile.chunk(head[:24] + struct.pack("<I", crc ^ 0xFFFF), compression, payload)
+
+
+def _flipped_payload_byte(head: bytes, compression: str, payload: bytes) -> bytes:
+    raw = (
+        bytearray(zstandard.ZstdDecompressor().decompress(payload))
+        if compression == "zstd"
+        else bytearray(payload)
+    )
+    raw[len(raw) // 2] ^= 0x40  # inside a frame: only the CRC can tell
+    out = zstandard.ZstdCompressor().compress(bytes(raw)) if compression == "zstd" else bytes(raw)
+    return hostile.chunk(head, compression, out)
+
+
+def _size_disagrees(head: bytes, compression: str, payload: bytes) -> bytes:
+    (size,) = struct.unpack_from("<Q", head, 16)
+    return hostile.chunk(hostile._declared(head, size + 7, 0), compression, payload)
+
+
+def _bad_opcode_no_crc(head: bytes, compression: str, payload: bytes) -> bytes:
+    raw = bytearray(payload)
+    raw[0] = 0x42  # the first record inside the chunk; without a CRC only the parse sees it
+    return hostile.chunk(hostile._declared(head, len(raw), 0), compression, bytes(raw))
+
+
+def _record_overruns_no_crc(head: bytes, compression: str, payload: bytes) -> bytes:
+    raw = bytearray(payload)
+    (length,) = struct.unpack_from("<Q", raw, 1)
+    struct.pack_into("<Q", raw, 1, length + 10_000)
+    return hostile.chunk(hostile._declared(head, len(raw), 0), compression, bytes(raw))
+
+
+def _episodes(live: Live) -> int:
+    with reading(live.runtime.factory) as s:
+        return s.query(Episode).count()
+
+
+@pytest.mark.parametrize(
+    ("compression", "change", "why"),
+    [
+        ("zstd", _wrong_crc, "CRC mismatch"),
+        ("none", _wrong_crc, "CRC mismatch"),
+        ("zstd", _flipped_payload_byte, "CRC mismatch"),
+        ("none", _flipped_payload_byte, "CRC mismatch"),
+        ("none", _size_disagrees, "declares"),
+        ("none", _bad_opcode_no_crc, "opcode 0x42"),
+        ("none", _record_overruns_no_crc, "end inside a record"),
+    ],
+)
+def test_a_corrupt_unmapped_chunk_is_refused_with_its_offset(
+    live: Live,
+    api: httpx.Client,
+    compression: str,
+    change: Callable[[bytes, str, bytes], bytes],
+    why: str,
+) -> None:
+    good = _with_camera(compression)
+    index = _camera_only_chunk(good)
+    offset = hostile.records(good)[index][1]
+    bad = _mutate(good, index, change)
+    r = api.post("/episodes", content=bad, headers=OCTET)
+    assert r.status_code == 400, r.text
+    message = r.json()["error"]["message"]
+    assert why in message and f"offset {offset}" in message, message
+    assert _episodes(live) == 0
+    # The intact file is accepted and scored: the camera chunks pass the same checks.
+    r = api.post("/episodes", content=good, headers=OCTET)
+    assert r.status_code == 202, r.text
+    live.drain()
+    assert api.get(f"/episodes/{r.json()['id']}").json()["status"] == "scored"
+
+
+def test_crc_zero_chunks_are_accepted(live: Live, api: httpx.Client) -> None:
+    good = _with_camera("none")
+    index = _camera_only_chunk(good)
+
+    def no_crc(head: bytes, compression: str, payload: bytes) -> bytes:
+        return hostile.chunk(hostile._declared(head, len(payload), 0), compression, payload)
+
+    data = _mutate(good, index, no_crc)
+    assert zlib.crc32(data) != zlib.crc32(good)
+    r = api.post("/episodes", content=data, headers=OCTET)
+    assert r.status_code == 202, r.text
