@@ -23,7 +23,7 @@ SUCCESS_MIN = 0.8
 LENGTH_CV_MAX = 0.5
 UTILISATION_MIN = 0.5
 CLUSTER_MIN_SHARE = 0.05
-SILHOUETTE_MIN = 0.25
+SILHOUETTE_MIN = 0.5
 
 
 @dataclass(frozen=True)
@@ -89,9 +89,9 @@ def diversity(fingerprints: F64) -> dict[str, Any]:
 
     Rows holding NaN/Inf are left out (and `sample_size` says how many remained). Clusters:
     average-linkage hierarchy cut at half the mean pairwise distance, counting clusters of at
-    least 5 % of the sample; the clustering only counts as structure when its mean silhouette
-    reaches 0.25 (Kaufman & Rousseeuw's "no substantial structure" line), so independent
-    noise reads as one cluster, not four. It tells apart distinct start/end configurations; it
+    least 5 % of the sample; the clustering only counts as structure when the mean silhouette
+    of every sampled point reaches 0.5 (Kaufman & Rousseeuw: below that, structure is weak and
+    could be artificial), so independent Gaussian noise reads as one cluster, not four. It tells apart distinct start/end configurations; it
     cannot tell whether the motions between them differ.
     """
     finite = finite_rows(fingerprints)
@@ -115,14 +115,10 @@ def diversity(fingerprints: F64) -> dict[str, Any]:
         labels = fcluster(linkage(dist, "average"), t=0.5 * mean, criterion="distance")
         sizes = np.bincount(labels)
         big = np.flatnonzero(sizes >= max(2, CLUSTER_MIN_SHARE * n))
-        if big.size > 1:
-            keep = np.isin(labels, big)
-            idx = np.flatnonzero(keep)
-            sub = pdist(finite[idx]) if idx.size < n else dist
-            score = silhouette(sub, labels[idx].astype(np.int64))
-            out["silhouette"] = score
-            if score >= SILHOUETTE_MIN:
-                out["clusters"] = int(big.size)
+        score = silhouette(dist, labels.astype(np.int64))  # every point, singletons count 0
+        out["silhouette"] = score
+        if big.size > 1 and score >= SILHOUETTE_MIN:
+            out["clusters"] = int(big.size)
     return out
 
 
@@ -251,7 +247,7 @@ def build_report(r: ReportInput) -> dict[str, Any]:
             "diversity": _check(
                 None if div["clusters"] is None else div["clusters"] > 1,
                 div["clusters"],
-                "multiple clusters (silhouette ≥ 0.25) among start/end fingerprints",
+                "multiple clusters (silhouette ≥ 0.5) among start/end fingerprints",
             ),
         },
     }

@@ -37,6 +37,7 @@ def put_config(
     action_field: str | None,
     observation_topic: str,
     observation_field: str | None,
+    labels: dict[str, dict[str, str]] | None = None,
 ) -> DatasetConfig:
     row = session.get(DatasetConfig, name)
     if row is None:
@@ -46,6 +47,7 @@ def put_config(
     row.action_field = action_field
     row.observation_topic = observation_topic
     row.observation_field = observation_field
+    row.labels = labels
     row.updated_at = utcnow()
     session.flush()
     generation.bump(session)

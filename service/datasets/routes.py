@@ -22,6 +22,14 @@ from service.scoring.policy import Policy
 router = APIRouter(tags=["datasets"])
 
 
+class LabelRef(BaseModel):
+    record: str = Field(min_length=1, max_length=200, description="a Metadata record's name")
+    key: str = Field(min_length=1, max_length=200, description="the key inside it")
+
+
+Label = Literal["task", "success", "embodiment", "robot_id", "operator"]
+
+
 class DatasetConfigIn(BaseModel):
     action_topic: str = Field(repository.DEFAULT_ACTION_TOPIC, min_length=1, max_length=500)
     action_field: str | None = Field(
@@ -31,6 +39,12 @@ class DatasetConfigIn(BaseModel):
         repository.DEFAULT_OBSERVATION_TOPIC, min_length=1, max_length=500
     )
     observation_field: str | None = Field(None, max_length=500)
+    labels: dict[Label, LabelRef] | None = Field(
+        None,
+        description="where the recorder writes labels the `episode` record does not hold, "
+        'e.g. {"success": {"record": "final_metadata", "key": "success"}}; applied at '
+        "upload and on rescore (query parameters still win)",
+    )
 
 
 class DatasetConfigOut(DatasetConfigIn):
@@ -44,6 +58,7 @@ class DatasetConfigOut(DatasetConfigIn):
             action_field=row.action_field,
             observation_topic=row.observation_topic,
             observation_field=row.observation_field,
+            labels={k: LabelRef(**v) for k, v in row.labels.items()} if row.labels else None,
         )
 
 
@@ -163,6 +178,7 @@ def put_config(rt: RuntimeDep, _: Admin, name: str, body: DatasetConfigIn) -> Da
             action_field=body.action_field or None,
             observation_topic=body.observation_topic,
             observation_field=body.observation_field or None,
+            labels={k: v.model_dump() for k, v in body.labels.items()} if body.labels else None,
         )
         enqueue_rescore(s, max_attempts=rt.settings.max_attempts, dataset=name)
         return DatasetConfigOut.of(row)

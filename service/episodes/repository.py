@@ -162,6 +162,24 @@ def _dedupe(flags: Sequence[Flag]) -> list[Flag]:
     return list(seen.values())
 
 
+def relabel(session: Session, episode_id: str, labels: dict[str, Any]) -> None:
+    """Apply labels re-derived on rescore (task, success, embodiment, robot id, operator) and
+    say where they came from; eligibility follows through the mark_scored bump."""
+    episode = session.get(Episode, episode_id)
+    if episode is None:
+        return
+    for name in ("task", "success", "embodiment", "robot_id", "operator"):
+        setattr(episode, name, labels[name])
+    extra = dict(episode.extra or {})
+    extra["label_sources"] = labels["sources"]
+    if labels["notes"]:
+        extra["label_notes"] = labels["notes"]
+    else:
+        extra.pop("label_notes", None)
+    episode.extra = extra
+    session.flush()
+
+
 def mark_scored(session: Session, episode_id: str, decoding: dict[str, Any] | None = None) -> None:
     session.execute(
         update(Episode)

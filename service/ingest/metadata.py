@@ -1,13 +1,24 @@
-"""Episode metadata: the MCAP `episode` record merged with query-parameter overrides."""
+"""Episode metadata: labels from the file's Metadata records, merged with upload overrides.
+
+Precedence, per label: a query parameter (or tus Upload-Metadata) given with the upload, then
+the record and key the dataset's config names for it (`labels`, for recorders that write
+their own records, e.g. `final_metadata.success = "True"`), then the convention's `episode`
+record. Where each label came from is kept in the episode's `extra.label_sources`, so a
+rescore can re-derive the file-based ones after the config changes.
+"""
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 from service.errors import Unprocessable
 
 KNOWN = ("dataset", "task", "embodiment", "success", "robot_id", "operator")
+LABELS = ("task", "success", "embodiment", "robot_id", "operator")  # a config may map these
+QUERY = "query"  # label source: given with the upload
+EPISODE_RECORD = "episode"
 _TRUE = {"true", "1", "yes", "y", "t"}
 _FALSE = {"false", "0", "no", "n", "f"}
 _MAX_NAME = 200
@@ -22,6 +33,8 @@ class EpisodeMeta:
     robot_id: str = ""
     operator: str | None = None
     extra: dict[str, str] = field(default_factory=dict)
+    sources: dict[str, str] = field(default_factory=dict)  # label -> query | record.key
+    notes: list[str] = field(default_factory=list)
 
 
 def parse_success(value: str | None) -> bool | None:
@@ -36,9 +49,57 @@ def parse_success(value: str | None) -> bool | None:
     raise Unprocessable(f"success must be true or false, got {value!r}")
 
 
-def merge(from_file: Mapping[str, str] | None, overrides: Mapping[str, str | None]) -> EpisodeMeta:
+Records = Sequence[Mapping[str, Any]]  # [{"name": ..., "metadata": {key: value}}]
+
+
+def _record(records: Records, name: str) -> Mapping[str, str] | None:
+    for r in records:
+        if r.get("name") == name and isinstance(r.get("metadata"), Mapping):
+            return r["metadata"]  # type: ignore[no-any-return]
+    return None
+
+
+def mapped_labels(
+    records: Records, labels: Mapping[str, Mapping[str, str]] | None
+) -> tuple[dict[str, str], dict[str, str]]:
+    """(label -> value, label -> "record.key") for the labels a dataset config maps."""
+    values: dict[str, str] = {}
+    sources: dict[str, str] = {}
+    for label, where in (labels or {}).items():
+        rec = _record(records, where.get("record", ""))
+        key = where.get("key", "")
+        if rec is not None and key in rec:
+            values[label] = rec[key]
+            sources[label] = f"{where['record']}.{key}"
+    return values, sources
+
+
+def merge(
+    from_file: Mapping[str, str] | None,
+    overrides: Mapping[str, str | None],
+    *,
+    records: Records = (),
+    labels: Mapping[str, Mapping[str, str]] | None = None,
+) -> EpisodeMeta:
     values = dict(from_file or {})
-    values.update({k: v for k, v in overrides.items() if v is not None})
+    sources = {k: EPISODE_RECORD for k in values if k in LABELS}
+    mapped, mapped_from = mapped_labels(records, labels)
+    values.update(mapped)
+    sources.update(mapped_from)
+    given = {k: v for k, v in overrides.items() if v is not None}
+    values.update(given)
+    sources.update({k: QUERY for k in given if k in LABELS})
+    notes: list[str] = []
+    if "success" in mapped_from and sources.get("success") != QUERY:
+        try:
+            parse_success(values.get("success"))
+        except Unprocessable:
+            # A recorder's own value that reads as neither: unknown, and the episode says so.
+            notes.append(
+                f"success from {mapped_from['success']} is {values['success']!r}: "
+                "neither true nor false, so unknown"
+            )
+            values["success"] = ""
     dataset = (values.get("dataset") or "").strip()
     if not dataset:
         raise Unprocessable(
@@ -56,4 +117,24 @@ def merge(from_file: Mapping[str, str] | None, overrides: Mapping[str, str | Non
         robot_id=values.get("robot_id", ""),
         operator=values.get("operator") or None,
         extra={k: v for k, v in values.items() if k not in KNOWN},
+        sources=sources,
+        notes=notes,
+    )
+
+
+def rederive(
+    records: Records,
+    dataset: str,
+    current: Mapping[str, str | None],
+    sources: Mapping[str, str],
+    labels: Mapping[str, Mapping[str, str]] | None,
+) -> EpisodeMeta:
+    """The labels a stored episode's records give under the dataset's config now; labels
+    that were given with the upload (source `query`) stay as they are."""
+    kept = {k: current.get(k) for k, src in sources.items() if src == QUERY}
+    return merge(
+        _record(records, EPISODE_RECORD),
+        {**kept, "dataset": dataset},
+        records=records,
+        labels=labels,
     )

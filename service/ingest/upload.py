@@ -12,11 +12,13 @@ import secrets
 import time
 from collections.abc import AsyncIterator
 from dataclasses import dataclass
+from typing import Any
 
 import anyio.to_thread
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
+from service.datasets.repository import get_config
 from service.db import generation
 from service.db.engine import reading, transaction
 from service.db.models import Episode, IdempotencyRecord
@@ -160,8 +162,11 @@ def _store(
     """
     with reading(rt.factory) as s:
         earlier = _earlier(s, req, sha)
+        labels = get_config(s, meta.dataset).labels
     if earlier is not None:
         return UploadResult(earlier, created=False)
+    if labels:  # the dataset says where its recorder writes labels
+        meta = merge(scan.episode, req.overrides, records=scan.metadata, labels=labels)
     with storage_errors("publishing the upload"):
         if not rt.blobs.exists(sha):
             sink.staged.commit(sha)
@@ -170,11 +175,15 @@ def _store(
             earlier = _earlier(s, req, sha)
             if earlier is not None:
                 return UploadResult(earlier, created=False)
-            extra = dict(meta.extra)
+            extra: dict[str, Any] = dict(meta.extra)
             if scan.profile:
                 extra["mcap_profile"] = scan.profile
             if scan.library:
                 extra["mcap_library"] = scan.library
+            if meta.sources:
+                extra["label_sources"] = meta.sources
+            if meta.notes:
+                extra["label_notes"] = meta.notes
             episode = Episode(
                 id=new_episode_id(),
                 sha256=sha,
@@ -186,6 +195,7 @@ def _store(
                 robot_id=meta.robot_id,
                 operator=meta.operator,
                 extra=extra,
+                metadata_records=scan.metadata,
                 status="queued",
                 uploaded_by=req.api_key_id,
             )

@@ -17,6 +17,7 @@ import traceback
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
+from typing import Any
 
 from sqlalchemy.orm import Session, sessionmaker
 
@@ -24,8 +25,10 @@ from service.config import Settings
 from service.datasets.repository import get_config, mapping_of, policy_of
 from service.db.engine import reading, transaction
 from service.db.models import Episode
-from service.episodes.repository import clear_results, mark_scored, store_result
+from service.episodes.repository import clear_results, mark_scored, relabel, store_result
+from service.errors import Unprocessable
 from service.events.repository import emit
+from service.ingest.metadata import rederive
 from service.jobs import queue
 from service.mcapio.decode import DecodeError, decode_episode
 from service.mcapio.reader import Limits
@@ -38,6 +41,37 @@ log = logging.getLogger("winnow.worker")
 
 class JobTimeout(Exception):
     pass
+
+
+def _relabel(episode: Episode, labels: dict[str, Any] | None) -> dict[str, Any] | None:
+    """The episode's labels re-derived from its stored Metadata records under the dataset's
+    label config; None when nothing would change (or the episode predates stored records)."""
+    extra = episode.extra or {}
+    sources = extra.get("label_sources") or {}
+    if episode.metadata_records is None or not (labels or sources):
+        return None
+    current = {
+        "task": episode.task,
+        "success": None if episode.success is None else str(episode.success).lower(),
+        "embodiment": episode.embodiment,
+        "robot_id": episode.robot_id,
+        "operator": episode.operator,
+    }
+    try:
+        meta = rederive(episode.metadata_records, episode.dataset, current, sources, labels)
+    except Unprocessable:
+        return None
+    new = {
+        "task": meta.task,
+        "success": meta.success,
+        "embodiment": meta.embodiment,
+        "robot_id": meta.robot_id,
+        "operator": meta.operator,
+    }
+    old = {**current, "success": episode.success}
+    if new == old and meta.sources == sources and meta.notes == extra.get("label_notes", []):
+        return None
+    return {**new, "sources": meta.sources, "notes": meta.notes}
 
 
 @contextmanager
@@ -173,7 +207,10 @@ class Worker:
                 sha, dataset = episode.sha256, episode.dataset
                 cfg = get_config(s, dataset)
                 mapping = mapping_of(cfg)
-                ctx = Context(episode.id, episode.task, episode.success, policy_of(cfg))
+                labels = _relabel(episode, cfg.labels)
+                task = labels["task"] if labels else episode.task
+                success = labels["success"] if labels else episode.success
+                ctx = Context(episode.id, task, success, policy_of(cfg))
                 policy_version = cfg.policy_version or 1
             with time_limit(self.settings.job_timeout_seconds):
                 with self.blobs.local_file(sha) as path:
@@ -198,6 +235,8 @@ class Worker:
                     version = f"{scorer.version}.p{policy_version}"
                     store_result(s, claimed.episode_id, dataset, scorer.name, version, result)
                     reasons += [f.reason for f in result.flags]
+                if labels:
+                    relabel(s, claimed.episode_id, labels)
                 mark_scored(s, claimed.episode_id, decoded.decoding)
                 emit(s, "scored", claimed.episode_id, dataset, flags=sorted(set(reasons)))
                 if reasons:

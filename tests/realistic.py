@@ -1,0 +1,223 @@
+"""Episode files shaped like real recorders' output: ROS 2 messages written by mcap_ros2 with the
+message definitions `ros2 bag record` stores (dependencies appended), ROS 1 messages serialised
+as rosbag does, and a teleop recorder's JSON with its own metadata records."""
+
+from __future__ import annotations
+
+import io
+import json
+import struct
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import numpy as np
+
+SEP = "=" * 80 + "\n"
+TIME = "MSG: builtin_interfaces/Time\nint32 sec\nuint32 nanosec\n"
+HEADER = "MSG: std_msgs/Header\nbuiltin_interfaces/Time stamp\nstring frame_id\n" + SEP + TIME
+VECTOR3 = "MSG: geometry_msgs/Vector3\nfloat64 x\nfloat64 y\nfloat64 z\n"
+POINT = "MSG: geometry_msgs/Point\nfloat64 x\nfloat64 y\nfloat64 z\n"
+QUAT = "MSG: geometry_msgs/Quaternion\nfloat64 x 0\nfloat64 y 0\nfloat64 z 0\nfloat64 w 1\n"
+
+MSGDEFS: dict[str, str] = {
+    "std_msgs/msg/Float64MultiArray": (
+        "MultiArrayLayout  layout\nfloat64[]         data\n"
+        + SEP
+        + "MSG: std_msgs/MultiArrayLayout\nMultiArrayDimension[] dim\nuint32 data_offset\n"
+        + SEP
+        + "MSG: std_msgs/MultiArrayDimension\nstring label\nuint32 size\nuint32 stride\n"
+    ),
+    "sensor_msgs/msg/JointState": (
+        "std_msgs/Header header\nstring[] name\nfloat64[] position\nfloat64[] velocity\n"
+        "float64[] effort\n" + SEP + HEADER
+    ),
+    "geometry_msgs/msg/TwistStamped": (
+        "std_msgs/Header header\nTwist twist\n"
+        + SEP
+        + HEADER
+        + SEP
+        + "MSG: geometry_msgs/Twist\nVector3  linear\nVector3  angular\n"
+        + SEP
+        + VECTOR3
+    ),
+    "geometry_msgs/msg/PoseStamped": (
+        "std_msgs/Header header\nPose pose\n"
+        + SEP
+        + HEADER
+        + SEP
+        + "MSG: geometry_msgs/Pose\nPoint position\nQuaternion orientation\n"
+        + SEP
+        + POINT
+        + SEP
+        + QUAT
+    ),
+    "geometry_msgs/msg/WrenchStamped": (
+        "std_msgs/Header header\nWrench wrench\n"
+        + SEP
+        + HEADER
+        + SEP
+        + "MSG: geometry_msgs/Wrench\nVector3  force\nVector3  torque\n"
+        + SEP
+        + VECTOR3
+    ),
+    "sensor_msgs/msg/Joy": "std_msgs/Header header\nfloat32[] axes\nint32[] buttons\n"
+    + SEP
+    + HEADER,
+}
+JOINTS = ["shoulder_pan", "shoulder_lift", "elbow", "wrist_1", "wrist_2", "wrist_3", "gripper"]
+T0 = 1_718_000_000 * 10**9  # a 2024 recording
+DT = 20_000_000  # 50 Hz
+
+
+def _stamp(i: int) -> dict[str, Any]:
+    t = T0 + i * DT
+    return {"stamp": {"sec": t // 10**9, "nanosec": t % 10**9}, "frame_id": "base_link"}
+
+
+def ros2_message(schema: str, row: np.ndarray, i: int) -> dict[str, Any]:
+    """A message of a well-known type carrying `row` the way a real publisher fills it."""
+    v = [float(x) for x in row]
+    if schema == "std_msgs/msg/Float64MultiArray":
+        dim = [{"label": "joints", "size": len(v), "stride": len(v)}]
+        return {"layout": {"dim": dim, "data_offset": 0}, "data": v}
+    if schema == "sensor_msgs/msg/JointState":
+        n = len(v)
+        return {
+            "header": _stamp(i),
+            "name": JOINTS[:n],
+            "position": v,
+            "velocity": [x * 0.5 for x in v],
+            "effort": [0.0] * n,
+        }
+    if schema == "geometry_msgs/msg/TwistStamped":
+        return {
+            "header": _stamp(i),
+            "twist": {
+                "linear": dict(zip("xyz", v[:3], strict=True)),
+                "angular": dict(zip("xyz", v[3:6], strict=True)),
+            },
+        }
+    if schema == "geometry_msgs/msg/PoseStamped":
+        return {
+            "header": _stamp(i),
+            "pose": {
+                "position": dict(zip("xyz", v[:3], strict=True)),
+                "orientation": dict(zip("xyzw", v[3:7], strict=True)),
+            },
+        }
+    if schema == "geometry_msgs/msg/WrenchStamped":
+        return {
+            "header": _stamp(i),
+            "wrench": {
+                "force": dict(zip("xyz", v[:3], strict=True)),
+                "torque": dict(zip("xyz", v[3:6], strict=True)),
+            },
+        }
+    if schema == "sensor_msgs/msg/Joy":
+        axes = np.float32(v).tolist()
+        return {"header": _stamp(i), "axes": axes, "buttons": [1, 0]}
+    raise ValueError(schema)
+
+
+def ros2_episode(
+    streams: Sequence[tuple[str, str, np.ndarray]],
+    metadata: dict[str, str] | None = None,
+    times: Callable[[int], int] | None = None,
+) -> bytes:
+    """streams: (topic, schema name, rows). Written with mcap_ros2's writer, as ros2 bag does."""
+    from mcap_ros2.writer import Writer
+
+    buf = io.BytesIO()
+    w = Writer(buf)
+    schemas = {name: w.register_msgdef(name, MSGDEFS[name]) for _, name, _ in streams}
+    n = max(len(rows) for _, _, rows in streams)
+    for i in range(n):
+        t = times(i) if times else T0 + i * DT
+        for topic, name, rows in streams:
+            if i < len(rows):
+                w.write_message(
+                    topic, schemas[name], ros2_message(name, rows[i], i), log_time=t, publish_time=t
+                )
+    if metadata is not None:
+        w.add_metadata("episode", metadata)
+    w.finish()
+    return buf.getvalue()
+
+
+ROS1_JOINT_STATE = (
+    "Header header\nstring[] name\nfloat64[] position\nfloat64[] velocity\nfloat64[] effort\n"
+    + SEP
+    + "MSG: std_msgs/Header\nuint32 seq\ntime stamp\nstring frame_id\n"
+)
+
+
+def _ros1_string(s: str) -> bytes:
+    b = s.encode()
+    return struct.pack("<I", len(b)) + b
+
+
+def ros1_joint_state(row: np.ndarray, i: int) -> bytes:
+    """rosbag's serialisation of sensor_msgs/JointState (little endian, length-prefixed)."""
+    t = T0 + i * DT
+    n = len(row)
+    out = struct.pack("<III", i, t // 10**9, t % 10**9) + _ros1_string("base_link")
+    out += struct.pack("<I", n) + b"".join(_ros1_string(j) for j in JOINTS[:n])
+    for values in (row, row * 0.5, np.zeros(n)):
+        out += struct.pack(f"<I{n}d", n, *values)
+    return out
+
+
+def ros1_episode(rows: np.ndarray, topic: str = "/joint_states") -> bytes:
+    from mcap.writer import Writer
+
+    buf = io.BytesIO()
+    w = Writer(buf)
+    w.start(profile="ros1", library="rosbag2mcap")
+    sid = w.register_schema("sensor_msgs/JointState", "ros1msg", ROS1_JOINT_STATE.encode())
+    cid = w.register_channel(topic, "ros1", sid)
+    for i, row in enumerate(rows):
+        t = T0 + i * DT
+        w.add_message(cid, t, ros1_joint_state(row, i), t, sequence=i)
+    w.finish()
+    return buf.getvalue()
+
+
+def teleop_episode(
+    actions: np.ndarray, *, success: str = "True", task: str = "fold the towel"
+) -> bytes:
+    """A teleop recorder's file: JSON actions with a timestamp object, and its own metadata
+    records (recording_metadata, robot_model, final_metadata) instead of `episode`."""
+    from mcap.writer import Writer
+
+    buf = io.BytesIO()
+    w = Writer(buf)
+    w.start(profile="", library="teleop-recorder 2.3")
+    schema = json.dumps(
+        {
+            "type": "object",
+            "properties": {
+                "timestamp": {
+                    "type": "object",
+                    "properties": {"sec": {"type": "integer"}, "nsec": {"type": "integer"}},
+                },
+                "data": {"type": "array", "items": {"type": "number"}},
+            },
+        }
+    ).encode()
+    sid = w.register_schema("teleop.ActionCommand", "jsonschema", schema)
+    cid = w.register_channel("/action", "json", sid)
+    w.add_metadata(
+        "recording_metadata",
+        {"task_name": task, "operator": "alice", "start_time": "2024-06-10T09:00:00Z"},
+    )
+    w.add_metadata("robot_model", {"name": "so100", "dof": str(actions.shape[1])})
+    for i, row in enumerate(actions):
+        t = T0 + i * DT
+        payload = {
+            "timestamp": {"sec": t // 10**9, "nsec": t % 10**9},
+            "data": [float(x) for x in row],
+        }
+        w.add_message(cid, t, json.dumps(payload).encode(), t, sequence=i)
+    w.add_metadata("final_metadata", {"success": success, "duration_s": "12.0"})
+    w.finish()
+    return buf.getvalue()

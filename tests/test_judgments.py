@@ -1,0 +1,133 @@
+"""The statistics and rules behind every judgment, on hand-made arrays: overflow-safe and
+finite-only moments, the relative rules' baseline, the time-normalised jerk, clusters that
+mean something, and clocks judged on their own stamps."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from service.datasets.report import diversity
+from service.scoring import metrics as m
+from service.scoring import moments
+from service.scoring.moments import DimMoments
+from service.scoring.relative import judge
+
+
+def test_moments_count_finite_values_per_dimension() -> None:
+    a = np.ones((8, 2))
+    a[:4, 1] = np.nan  # half a dimension NaN
+    d = DimMoments.of(a)
+    assert d.count.tolist() == [8.0, 4.0]
+    assert d.mean.tolist() == [1.0, 1.0]  # not 0.5 from counting NaN rows as zeros
+    combined = moments.combine(np.array([d.encode(), DimMoments.of(np.full((4, 2), 3.0)).encode()]))
+    assert combined is not None
+    np.testing.assert_allclose(combined.mean, [(8 + 12) / 12, (4 + 12) / 8], rtol=1e-15)
+
+
+def test_moments_keep_a_tiny_sigma_that_sumsq_loses() -> None:
+    rng = np.random.default_rng(0)
+    parts = [0.05 + 1e-9 * rng.standard_normal((50, 1)) for _ in range(40)]
+    rows = np.array([DimMoments.of(p).encode() for p in parts])
+    combined = moments.combine(rows)
+    assert combined is not None
+    truth = np.concatenate(parts).std()
+    assert abs(combined.std[0] - truth) / truth < 1e-6
+    naive = np.sqrt(
+        max(0.0, (np.concatenate(parts) ** 2).mean() - np.concatenate(parts).mean() ** 2)
+    )
+    assert abs(naive - truth) / truth > 0.01  # what Σx² − nμ² gave
+
+
+def test_moments_of_absurd_values_do_not_overflow_to_nan() -> None:
+    a = np.full((1500, 3), np.finfo(np.float32).max, dtype=np.float64)
+    a[::2] *= -1
+    d = DimMoments.of(a)
+    assert np.isfinite(d.mean).all() and np.isfinite(d.std).all()
+    huge = np.full((10, 1), 1e300)
+    assert np.isfinite(DimMoments.of(huge).mean).all()
+    found = m.out_of_range(a, 1e6)
+    assert found is not None and found.count == a.size
+
+
+def test_declared_bounds_with_a_margin_catch_a_unit_bug() -> None:
+    a = np.zeros((10, 2))
+    a[4, 1] = 57.3  # degrees logged into a radians dimension bounded by ±3.14
+    low, high = np.array([-1.0, -3.14]), np.array([1.0, 3.14])
+    found = m.out_of_range(a, None, low, high, margin=0.5)
+    assert found is not None and found.dim == 1 and found.worst == 57.3
+    assert m.out_of_range(a * 0.05, None, low, high, margin=0.5) is None
+
+
+def _lengths_with_aborts() -> tuple[np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(2)
+    real = rng.normal(200, 15, 60).round()
+    lengths = np.concatenate([real, np.full(20, 3.0), [330.0]])
+    member = lengths > 10  # the aborted ones fail too_short, outside the baseline
+    return lengths, member
+
+
+def test_aborted_uploads_do_not_widen_the_length_bounds() -> None:
+    lengths, member = _lengths_with_aborts()
+    j = judge("d", "sigma", lengths, np.zeros_like(lengths), member)
+    assert j.length_out[-1]  # the 330-step outlier is caught
+    everyone = judge("d", "sigma", lengths, np.zeros_like(lengths), np.ones_like(member))
+    assert not everyone.length_out[-1]  # what a baseline over every episode missed
+
+
+def test_the_judged_episode_is_left_out_of_its_own_baseline() -> None:
+    lengths = np.array([100, 101, 99, 100, 102, 98, 100, 101, 99, 150.0])
+    j = judge("d", "sigma", lengths, np.zeros(10), np.ones(10, dtype=bool))
+    assert j.length_out.tolist() == [False] * 9 + [True]
+    # With itself in its baseline, a point among n = 10 can never be 3σ out.
+    z = abs(150 - lengths.mean()) / lengths.std()
+    assert z < 3
+
+
+def test_mad_rule_falls_back_to_mean_absolute_deviation_when_mad_is_zero() -> None:
+    lengths = np.array([100.0] * 20 + [105.0])
+    j = judge("d", "mad", lengths, np.zeros(21), np.ones(21, dtype=bool))
+    assert j.length_out.tolist() == [False] * 20 + [True]
+
+
+def test_mixed_control_rates_are_judged_on_time_normalised_jerk() -> None:
+    def episode(hz: float, amplitude: float) -> tuple[np.ndarray, np.ndarray]:
+        t = np.arange(0, 2 * np.pi, 1 / hz)  # the same motion, one period, at either rate
+        return amplitude * np.sin(t)[:, None], (t * 1e9).astype(np.int64)
+
+    amplitudes = np.linspace(0.9, 1.1, 25)
+    eps = [episode(10 if i % 8 == 2 else 100, a) for i, a in enumerate(amplitudes)]
+    slow = np.array([i % 8 == 2 for i in range(25)])
+    per_step = np.array([m.jerk_per_step(a) for a, _ in eps])
+    per_s3 = np.array([m.jerk_per_second(a, t) for a, t in eps], dtype=float)
+    member = np.ones(len(eps), dtype=bool)
+    lengths = np.full(len(eps), 500.0)
+    assert judge("d", "sigma", lengths, per_step, member).jerk_out[slow].all()  # per-step: all
+    assert not judge("d", "sigma", lengths, per_s3, member).jerk_out.any()
+
+
+def test_noise_is_one_cluster_and_separate_strategies_are_several() -> None:
+    rng = np.random.default_rng(4)
+    noise = rng.standard_normal((40, 6))
+    assert diversity(noise)["clusters"] == 1
+    blobs = np.concatenate([rng.normal(0, 0.1, (20, 6)), rng.normal(5, 0.1, (20, 6))])
+    d = diversity(blobs)
+    assert d["clusters"] == 2 and d["silhouette"] > 0.8
+
+
+def test_one_nan_fingerprint_costs_its_row_only() -> None:
+    rng = np.random.default_rng(5)
+    fps = rng.standard_normal((10, 4))
+    fps[3, 0] = np.nan
+    d = diversity(fps)
+    assert d["sample_size"] == 9 and d["mean"] is not None
+
+
+def test_a_dropout_and_a_stale_stamp_are_measured_on_the_streams_own_clock() -> None:
+    t = np.arange(0, 500) * 20_000_000 + 1_718_000_000 * 10**9  # 50 Hz, 2024
+    gap = np.concatenate([t[:200], t[250:]])  # 50 messages missing: a 1 s dropout
+    timing = m.timing(gap, jump_s=60)
+    assert abs(timing.max_gap_s - 1.02) < 1e-9 and timing.median_dt_s == 0.02
+    stale = np.concatenate([[0], t])  # one message stamped t = 0
+    timing = m.timing(stale, jump_s=60)
+    assert timing.stray_stamps == 1 and abs(timing.duration_s - 9.98) < 1e-9
+    assert timing.clock_jump_s > 1e9  # the 55 years, reported, not measured as duration

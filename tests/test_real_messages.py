@@ -1,0 +1,173 @@
+"""Real messages decode to the values a user means, on the server and in the client alike.
+
+Files are shaped like real recorders' (tests/realistic.py): ROS 2 well-known types written by
+mcap_ros2 with full message definitions, rosbag-serialised ROS 1, and a teleop recorder's JSON.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from winnow_client.dataset import decode as client_decode
+
+from service.mcapio.decode import TopicMapping, decode_episode
+from service.mcapio.reader import Limits
+from tests import realistic
+from tests.factory import episode_bytes
+
+LIMITS = Limits(256 << 20, 64 << 20)
+RNG = np.random.default_rng(11)
+
+
+def _decode(tmp_path: Path, data: bytes, topic: str, field: str | None = None, *, fast=True):  # type: ignore[no-untyped-def]
+    path = tmp_path / "e.mcap"
+    path.write_bytes(data)
+    return decode_episode(path, {"action": TopicMapping(topic, field)}, LIMITS, fast=fast)
+
+
+@pytest.mark.parametrize(
+    ("schema", "width", "names"),
+    [
+        ("std_msgs/msg/Float64MultiArray", 7, [f"data[{i}]" for i in range(7)]),
+        ("sensor_msgs/msg/JointState", 7, realistic.JOINTS),
+        (
+            "geometry_msgs/msg/TwistStamped",
+            6,
+            ["linear.x", "linear.y", "linear.z", "angular.x", "angular.y", "angular.z"],
+        ),
+        (
+            "geometry_msgs/msg/PoseStamped",
+            7,
+            [
+                "position.x",
+                "position.y",
+                "position.z",
+                "orientation.x",
+                "orientation.y",
+                "orientation.z",
+                "orientation.w",
+            ],
+        ),
+        (
+            "geometry_msgs/msg/WrenchStamped",
+            6,
+            ["force.x", "force.y", "force.z", "torque.x", "torque.y", "torque.z"],
+        ),
+        ("sensor_msgs/msg/Joy", 4, [f"axes[{i}]" for i in range(4)]),
+    ],
+)
+def test_well_known_ros2_types_decode_to_what_the_user_means(
+    tmp_path: Path, schema: str, width: int, names: list[str]
+) -> None:
+    rows = RNG.normal(size=(120, width))
+    data = realistic.ros2_episode([("/cmd", schema, rows)])
+    for fast in (True, False):
+        ep = _decode(tmp_path, data, "/cmd", fast=fast)
+        action = ep.streams["action"]
+        # A MultiArray's layout and every header stamp are never dimensions.
+        assert action.values.shape == (120, width)
+        expected = np.float32(rows).astype(np.float64) if schema.endswith("Joy") else rows
+        np.testing.assert_array_equal(action.values, expected)
+        assert list(action.names) == names
+    info = ep.decoding["action"]
+    assert info["names"] == names and info["schema"] == schema
+    assert schema.replace("/msg/", "/") in info["rule"], info  # the well-known default
+
+
+def test_joint_state_velocity_is_selectable_and_named_by_joint(tmp_path: Path) -> None:
+    rows = RNG.normal(size=(50, 7))
+    data = realistic.ros2_episode([("/joint_states", "sensor_msgs/msg/JointState", rows)])
+    ep = _decode(tmp_path, data, "/joint_states", "velocity")
+    np.testing.assert_array_equal(ep.streams["action"].values, rows * 0.5)
+    assert list(ep.streams["action"].names) == realistic.JOINTS
+
+
+def test_ros1_joint_state_defaults_to_position(tmp_path: Path) -> None:
+    rows = RNG.normal(size=(80, 6))
+    ep = _decode(tmp_path, realistic.ros1_episode(rows), "/joint_states")
+    np.testing.assert_array_equal(ep.streams["action"].values, rows)
+    assert list(ep.streams["action"].names) == realistic.JOINTS[:6]
+
+
+def test_a_teleop_timestamp_is_not_an_action_dimension(tmp_path: Path) -> None:
+    data = realistic.teleop_episode(np.zeros((200, 7)))
+    for fast in (True, False):
+        ep = _decode(tmp_path, data, "/action", fast=fast)
+        values = ep.streams["action"].values
+        assert values.shape == (200, 7) and not values.any()  # not 9, no 1.7e9 column
+    assert ep.decoding["action"]["skipped"] == ["timestamp"]
+    assert ep.decoding["action"]["names"] == [f"data[{i}]" for i in range(7)]
+
+
+def test_an_ambiguous_clock_is_kept_and_named_in_the_notes(tmp_path: Path) -> None:
+    import io
+    import json
+
+    from mcap.writer import Writer
+
+    buf = io.BytesIO()
+    w = Writer(buf)
+    w.start(profile="", library="x")
+    cid = w.register_channel("/action", "json", w.register_schema("x", "jsonschema", b"{}"))
+    for i in range(30):
+        t = realistic.T0 + i * realistic.DT
+        msg = {"t_wall": t / 1e9, "counter": i, "cmd": [0.1 * i, 0.2]}
+        w.add_message(cid, t, json.dumps(msg).encode(), t)
+    w.finish()
+    ep = _decode(tmp_path, buf.getvalue(), "/action")
+    assert ep.streams["action"].values.shape == (30, 4)
+    notes = " ".join(ep.decoding["action"]["notes"])
+    assert "t_wall looks like a clock" in notes and "counter counts up by one" in notes
+
+
+CASES = [
+    ("json", "/action", None, lambda: episode_bytes(60, encoding="json")),
+    ("cdr", "/action", None, lambda: episode_bytes(60, encoding="ros2")),
+    ("protobuf", "/action", None, lambda: episode_bytes(60, encoding="protobuf")),
+    ("ros1", "/action", None, lambda: episode_bytes(60, encoding="ros1")),
+    (
+        "cdr-multiarray",
+        "/cmd",
+        None,
+        lambda: realistic.ros2_episode(
+            [("/cmd", "std_msgs/msg/Float64MultiArray", RNG.normal(size=(60, 7)))]
+        ),
+    ),
+    (
+        "cdr-jointstate-velocity",
+        "/joint_states",
+        "velocity",
+        lambda: realistic.ros2_episode(
+            [("/joint_states", "sensor_msgs/msg/JointState", RNG.normal(size=(60, 7)))]
+        ),
+    ),
+    (
+        "cdr-twist-selector",
+        "/twist",
+        "twist.angular",
+        lambda: realistic.ros2_episode(
+            [("/twist", "geometry_msgs/msg/TwistStamped", RNG.normal(size=(60, 6)))]
+        ),
+    ),
+    (
+        "ros1-jointstate",
+        "/joint_states",
+        None,
+        lambda: realistic.ros1_episode(RNG.normal(size=(60, 6))),
+    ),
+    ("json-teleop", "/action", None, lambda: realistic.teleop_episode(RNG.normal(size=(60, 7)))),
+]
+
+
+@pytest.mark.parametrize(("name", "topic", "field", "make"), CASES, ids=[c[0] for c in CASES])
+def test_the_client_reads_the_arrays_the_server_scored(
+    tmp_path: Path, name: str, topic: str, field: str | None, make
+) -> None:  # type: ignore[no-untyped-def]
+    data = make()
+    ep = _decode(tmp_path, data, topic, field)
+    _times, actions, _obs, _ = client_decode(
+        tmp_path / "e.mcap", topic, "/none", action_field=field
+    )
+    np.testing.assert_array_equal(actions, ep.streams["action"].values)
