@@ -91,8 +91,9 @@ def diversity(fingerprints: F64) -> dict[str, Any]:
     average-linkage hierarchy cut at half the mean pairwise distance, counting clusters of at
     least 5 % of the sample; the clustering only counts as structure when the mean silhouette
     of every sampled point reaches 0.5 (Kaufman & Rousseeuw: below that, structure is weak and
-    could be artificial), so independent Gaussian noise reads as one cluster, not four. It tells apart distinct start/end configurations; it
-    cannot tell whether the motions between them differ.
+    could be artificial), so independent Gaussian noise reads as one cluster, not four. It
+    tells apart distinct start/end configurations; it cannot tell whether the motions between
+    them differ.
     """
     finite = finite_rows(fingerprints)
     n = int(finite.shape[0])
