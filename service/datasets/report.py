@@ -135,10 +135,13 @@ def histogram(values: F64, sigmas: float, bins: int = HISTOGRAM_BINS) -> dict[st
     v = values[np.isfinite(values)]
     if v.size == 0:
         return None
-    mean, std = float(v.mean()), float(v.std())
+    with np.errstate(all="ignore"):  # absurd values: no σ lines, and no bins past overflow
+        mean, std = float(v.mean()), float(v.std())
     lo, hi = float(v.min()), float(v.max())
     if hi == lo:
         lo, hi = lo - 0.5, hi + 0.5
+    if not (math.isfinite(hi - lo) and math.isfinite(mean) and math.isfinite(std)):
+        return None
     counts, edges = np.histogram(v, bins=bins, range=(lo, hi))
     return {
         "edges": [float(e) for e in edges],

@@ -137,8 +137,9 @@ def _robust(values: F64, member: B) -> tuple[B, F64, F64]:
 
 
 def judge(dataset: str, rule: str, lengths: F64, jerks: F64, member: B) -> Judgement:
-    """Judge every episode of a dataset. `member`: in the baseline (scored, no absolute flag);
-    non-members are judged against the whole baseline."""
+    """Judge every episode of a dataset. `member`: in the baseline (scored, no absolute flag).
+    Only members are judged: the course's pipeline applies the relative rules to what passed
+    the absolute ones, and an aborted 3-step upload is `too_short`, not also an outlier."""
     lengths = np.asarray(lengths, dtype=np.float64)
     jerks = np.asarray(jerks, dtype=np.float64)
     member = np.asarray(member, dtype=bool)
@@ -147,6 +148,8 @@ def judge(dataset: str, rule: str, lengths: F64, jerks: F64, member: B) -> Judge
     else:
         l_out, l_lo, l_hi = _sigma(lengths, member, SIGMA_LENGTH, two_sided=True)
     j_out, _, j_hi = _sigma(jerks, member, SIGMA_JERK, two_sided=False)
+    l_out &= member
+    j_out &= member
     lm, ls = _mean_std(lengths[member & np.isfinite(lengths)])
     jm, js = _mean_std(jerks[member & np.isfinite(jerks)])
     return Judgement(

@@ -1,0 +1,182 @@
+"""Judgments through the real service on real-shaped files: absurd values, relative rules over
+the right baseline, time on the streams' own clocks, labels from a recorder's own records, and
+a trainer reading exactly what was scored."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import httpx
+import numpy as np
+from winnow_client import WinnowClient
+from winnow_client.dataset import ManifestDataset
+
+from tests import realistic
+from tests.conftest import ADMIN_KEY, Live
+from tests.test_scoring_flow import reasons, smooth, upload
+
+OCTET = {"Content-Type": "application/octet-stream"}
+
+
+def test_an_absurd_value_is_flagged_and_breaks_no_response(live: Live, api: httpx.Client) -> None:
+    ids = [upload(api, smooth(60 + i, seed=i), dataset="arm") for i in range(12)]
+    garbage = smooth(60, seed=99)
+    garbage[20:25] = np.finfo(np.float32).max  # an uninitialised float32 buffer
+    bad = upload(api, garbage, dataset="arm")
+    worse = smooth(61, seed=98)
+    worse[30, 0] = 1e300
+    worst = upload(api, worse, dataset="arm")
+    jerky = smooth(62, seed=97) + np.random.default_rng(5).normal(0, 0.5, (62, 3))
+    jerky_id = upload(api, jerky, dataset="arm")
+    live.drain()
+    for eid in (bad, worst):
+        ep = api.get(f"/episodes/{eid}").json()
+        flag = reasons(api, eid)["out_of_range"]
+        assert flag["threshold"] == 1e6 and "value(s) beyond" in str(flag["detail"])
+        assert ep["metrics"]["quality"]["value"] == 0.0
+    assert "out_of_range" not in reasons(api, ids[0])
+    # The dataset's jerk rule still works: the absurd episodes are outside its baseline.
+    assert "jerk_outlier" in reasons(api, jerky_id)
+    for path, params in (
+        ("/mix", {"datasets": "arm", "n": 50}),
+        ("/mix", {"datasets": "arm", "n": 50, "tolerate": "out_of_range"}),
+        ("/datasets/arm/report", {}),
+        ("/datasets/arm/normalization", {}),
+        ("/episodes", {"dataset": "arm", "flagged": "true"}),
+        (f"/episodes/{worst}", {}),
+        ("/datasets/compare", {"a": "arm", "b": "arm"}),
+    ):
+        r = api.get(path, params=params)
+        assert r.status_code == 200, (path, r.status_code, r.text[:300])
+        json.loads(r.content)  # strict JSON: no NaN, no Infinity
+    mix = api.get("/mix", params={"datasets": "arm", "n": 50}).json()
+    assert mix["datasets"]["arm"]["eligible"] == 12  # the 13 good ones but the jerky one
+    page = api.get("/episodes", params={"dataset": "arm", "reason": "out_of_range"}).json()
+    assert sorted(e["id"] for e in page["items"]) == sorted([bad, worst])
+
+
+def test_aborted_uploads_do_not_hide_a_length_outlier(live: Live, api: httpx.Client) -> None:
+    rng = np.random.default_rng(3)
+    for i, n in enumerate(rng.normal(200, 12, 30).round().astype(int)):
+        upload(api, smooth(int(n), seed=i), dataset="len")
+    for i in range(20):
+        upload(api, smooth(3, seed=100 + i), dataset="len")  # aborted recordings: too_short
+    long = upload(api, smooth(330, seed=7), dataset="len")
+    live.drain()
+    flag = reasons(api, long)["length_outlier"]
+    assert flag["relative"] and "baseline" in str(flag["detail"])
+    page = api.get("/episodes", params={"dataset": "len", "reason": "length_outlier"}).json()
+    assert [e["id"] for e in page["items"]] == [long]
+    report = api.get("/datasets/len/report").json()
+    assert report["relative"]["baseline_episodes"] == 31  # the aborted 20 are left out
+    assert report["relative"]["length_outliers"] == 1
+    mix = api.get("/mix", params={"datasets": "len", "n": 10}).json()
+    assert mix["datasets"]["len"]["excluded"]["length_outlier"] == 1
+
+
+def test_a_dropout_and_a_stale_stamp_are_flagged(live: Live, api: httpx.Client) -> None:
+    t = np.arange(500, dtype=np.int64) * 20_000_000 + realistic.T0  # 50 Hz
+    dropout = np.concatenate([t[:200], t[250:]])
+    a = smooth(dropout.size)
+    gap = upload(api, a, times=dropout, dataset="clock")
+    stale_t = t.copy()
+    stale_t[0] = 0  # one message stamped t = 0 before a 2024 recording
+    stale = upload(api, smooth(500, seed=3), times=stale_t, dataset="clock")
+    live.drain()
+    flag = reasons(api, gap)["timing_gap"]
+    assert abs(float(flag["value"]) - 1.02) < 1e-6 and abs(float(flag["threshold"]) - 0.2) < 1e-9
+    ep = api.get(f"/episodes/{stale}").json()
+    assert "clock_jump" in reasons(api, stale)
+    assert abs(ep["metrics"]["duration_s"]["value"] - 9.96) < 1e-6  # not 55 years
+    assert ep["metrics"]["stray_stamps"]["value"] == 1
+
+
+def test_labels_come_from_a_recorders_own_records(live: Live, api: httpx.Client) -> None:
+    data = realistic.teleop_episode(np.zeros((200, 7)))
+    first = api.post("/episodes", content=data, headers=OCTET, params={"dataset": "teleop"})
+    assert first.status_code == 202, first.text
+    eid = first.json()["id"]
+    live.drain()
+    ep = api.get(f"/episodes/{eid}").json()
+    assert ep["success"] is None  # no `episode` record: unknown, not dropped records
+    assert [r["name"] for r in ep["metadata_records"]] == [
+        "recording_metadata",
+        "robot_model",
+        "final_metadata",
+    ]
+    # The JSON action's timestamp object is no dimension: 7 zeros, jerk 0, frozen.
+    assert ep["metrics"]["dims"]["value"] == 7 and ep["metrics"]["jerk"]["value"] == 0
+    assert "frozen_stream" in reasons(api, eid)
+    assert ep["decoding"]["action"]["skipped"] == ["timestamp"]
+    config = {
+        "labels": {
+            "success": {"record": "final_metadata", "key": "success"},
+            "task": {"record": "recording_metadata", "key": "task_name"},
+            "operator": {"record": "recording_metadata", "key": "operator"},
+            "embodiment": {"record": "robot_model", "key": "name"},
+        }
+    }
+    r = api.put("/datasets/teleop/config", json=config)
+    assert r.status_code == 200 and r.json()["labels"]["success"]["record"] == "final_metadata"
+    live.drain()  # the rescore re-derives the labels
+    ep = api.get(f"/episodes/{eid}").json()
+    assert (ep["success"], ep["task"], ep["operator"], ep["embodiment"]) == (
+        True,
+        "fold the towel",
+        "alice",
+        "so100",
+    )
+    assert ep["extra"]["label_sources"]["success"] == "final_metadata.success"
+    # At upload the mapping applies at once; a query parameter still wins.
+    failed = realistic.teleop_episode(np.ones((50, 7)), success="False", task="wipe")
+    r = api.post("/episodes", content=failed, headers=OCTET, params={"dataset": "teleop"})
+    assert r.json()["success"] is False and r.json()["task"] == "wipe"
+    other = realistic.teleop_episode(np.ones((51, 7)), success="True")
+    r = api.post(
+        "/episodes", content=other, headers=OCTET, params={"dataset": "teleop", "success": "false"}
+    )
+    assert r.json()["success"] is False
+    assert r.json()["extra"]["label_sources"]["success"] == "query"
+    odd = realistic.teleop_episode(np.ones((52, 7)), success="maybe")
+    r = api.post("/episodes", content=odd, headers=OCTET, params={"dataset": "teleop"})
+    assert r.json()["success"] is None and "maybe" in r.json()["extra"]["label_notes"][0]
+
+
+def test_a_trainer_reads_the_mapped_vectors_with_their_names(live: Live, tmp_path: Path) -> None:
+    rng = np.random.default_rng(8)
+    truth: dict[str, np.ndarray] = {}
+    with WinnowClient(live.url, ADMIN_KEY) as c:
+        c.http.put(
+            "/datasets/arm7/config",
+            json={"action_topic": "/joint_states", "observation_topic": "/cmd"},
+        ).raise_for_status()
+        for i in range(4):
+            rows = rng.normal(size=(80 + i, 7))
+            cmd = rng.normal(size=(80 + i, 7))
+            data = realistic.ros2_episode(
+                [
+                    ("/joint_states", "sensor_msgs/msg/JointState", rows),
+                    ("/cmd", "std_msgs/msg/Float64MultiArray", cmd),
+                ],
+                metadata={"dataset": "arm7", "task": "stack the blocks"},
+            )
+            truth[c.upload(data)["id"]] = rows
+        live.drain()
+        ep = c.http.get(f"/episodes/{next(iter(truth))}").json()
+        assert [d["name"] for d in ep["actions"]] == realistic.JOINTS
+        norm = c.http.get("/datasets/arm7/normalization").json()
+        assert [d["name"] for d in norm["per_dim"]] == realistic.JOINTS
+        report = c.http.get("/datasets/arm7/report").json()
+        assert [d["name"] for d in report["actions"]["per_dim"]] == realistic.JOINTS
+        manifest = c.mix(datasets=["arm7"], n=8, seed=1)
+        mapping = manifest["mappings"]["arm7"]
+        assert mapping["action"]["topic"] == "/joint_states"
+        assert mapping["action"]["names"] == realistic.JOINTS
+        assert mapping["observation"]["names"] == [f"data[{i}]" for i in range(7)]
+        data = ManifestDataset(manifest, c, cache_dir=tmp_path / "cache", normalize=True)
+        raw = ManifestDataset(manifest, c, cache_dir=tmp_path / "cache")
+        for norm_ep, raw_ep in zip(data, raw, strict=True):
+            assert norm_ep.actions.shape[1] == 7 and raw_ep.observations is not None
+            np.testing.assert_array_equal(raw_ep.actions, truth[raw_ep.episode_id])
+            assert raw_ep.observations.shape[1] == 7
