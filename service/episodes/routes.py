@@ -308,6 +308,7 @@ def get_series(
     streams = {
         role: StreamSeriesOut(
             topic=st.topic,
+            names=list(st.names),
             **dataclasses.asdict(
                 series.series(st.log_time_ns, st.values, points, actions=role == "action")
             ),

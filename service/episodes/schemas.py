@@ -120,6 +120,7 @@ class EpisodePage(BaseModel):
 
 class StreamSeriesOut(BaseModel):
     topic: str
+    names: list[str] = Field(default_factory=list, description="one per dimension")
     steps: int = Field(description="messages at full resolution")
     downsampled: bool = Field(description="true: each bucket's min and max per dimension")
     t: list[float] = Field(description="seconds from the stream's first message")

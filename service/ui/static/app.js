@@ -219,10 +219,10 @@ async function datasetPage(name) {
   const lengthChart = h("div", { class: "chart", id: "hist-length" });
   const jerkChart = h("div", { class: "chart", id: "hist-jerk" });
   const normRows = (norm.per_dim || []).map((d, i) => h("tr", {},
-    h("td", {}, `dim ${i}`), ...["mean", "std", "min", "max", "q01", "q99"].map((k) =>
+    h("td", {}, d.name || `dim ${i}`), ...["mean", "std", "min", "max", "q01", "q99"].map((k) =>
       h("td", { class: "num" }, fmt(d[k])))));
   const dimRows = rep.actions.per_dim.map((d) => h("tr", {},
-    h("td", {}, `dim ${d.dim}`), h("td", { class: "num" }, fmt(d.mean)), h("td", { class: "num" }, fmt(d.std)),
+    h("td", {}, d.name || `dim ${d.dim}`), h("td", { class: "num" }, fmt(d.mean)), h("td", { class: "num" }, fmt(d.std)),
     h("td", { class: "num" }, fmt(d.min)), h("td", { class: "num" }, fmt(d.max)),
     h("td", { class: "num" }, pct(d.utilisation))));
   const out = [
@@ -462,7 +462,7 @@ async function episodePage(id) {
       ["Keep range", ep.keep_range ? `steps ${ep.keep_range[0]}–${ep.keep_range[1]}` : "—"],
       ...Object.entries(ep.extra || {}).map(([k, v]) => [k, typeof v === "string" ? v : JSON.stringify(v)])]
       .map(([k, v]) => [h("dt", {}, k), h("dd", {}, v)]));
-  const dims = (ep.actions || []).map((d) => h("tr", {}, h("td", {}, `dim ${d.dim}`),
+  const dims = (ep.actions || []).map((d) => h("tr", {}, h("td", {}, d.name || `dim ${d.dim}`),
     ...["min", "max", "mean", "std"].map((k) => h("td", { class: "num" }, fmt(d[k]))),
     h("td", { class: "num" }, pct(d.utilisation))));
   onKeys((e) => {

@@ -75,7 +75,7 @@ function seriesChart(el, stream, title) {
   const dims = stream.values.length;
   const series = [{ label: "t (s)" }];
   for (let i = 0; i < dims; i++) {
-    series.push({ label: `dim ${i}`, stroke: PALETTE[i % PALETTE.length], width: 1.2,
+    series.push({ label: (stream.names && stream.names[i]) || `dim ${i}`, stroke: PALETTE[i % PALETTE.length], width: 1.2,
       spanGaps: false, points: { show: false } });
   }
   const opts = {
