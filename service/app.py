@@ -7,6 +7,7 @@ from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 
 from fastapi import FastAPI
+from fastapi_offline import FastAPIOffline
 
 from service import __version__
 from service.api.safejson import SafeJSONResponse
@@ -77,7 +78,10 @@ def create_app(settings: Settings, *, runtime: Runtime | None = None) -> FastAPI
             if runtime is None:
                 rt.close()
 
-    app = FastAPI(
+    # Swagger UI and ReDoc assets served from the pinned fastapi-offline package, not a CDN:
+    # /docs and /redoc work on a lab network with no internet.
+    app = FastAPIOffline(
+        redoc_url=None,  # service/api/docs.py serves it, without its one CDN image
         title="Winnow",
         version=__version__,
         description=DESCRIPTION,
@@ -130,4 +134,7 @@ def create_app(settings: Settings, *, runtime: Runtime | None = None) -> FastAPI
     for router in routers:
         app.include_router(router, responses=ERROR_RESPONSES)
     app.include_router(ui)
+    from service.api.docs import router as docs
+
+    app.include_router(docs)
     return app

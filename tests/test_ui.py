@@ -296,3 +296,22 @@ def test_ui_assets_are_local_and_guarded(live: Live) -> None:
             assert r.status_code == 404, bad
         # The page is public; the data behind it is not.
         assert c.get("/datasets").status_code == 401
+
+
+@pytest.mark.parametrize("path", ["/docs", "/redoc"])
+def test_api_docs_render_with_no_request_leaving_the_origin(
+    ui: UI, live: Live, path: str
+) -> None:
+    # On a lab network without internet the docs must still render: every asset is served by
+    # the service itself.
+    ui.page.goto(f"{live.url}{path}")
+    if path == "/docs":
+        ui.page.wait_for_selector(".opblock-summary-path", state="attached")
+        paths = ui.page.locator(".opblock-summary-path").all_inner_texts()
+        assert "/mix" in paths and "/episodes" in paths
+    else:
+        ui.page.wait_for_selector("[data-section-id]", state="attached")
+        assert ui.page.locator("[data-section-id^='tag/mixing']").count() > 0
+    ui.shot(path.strip("/"))
+    assert ui.foreign == [], f"requests left the service's origin: {ui.foreign}"
+    ui.check_clean()
