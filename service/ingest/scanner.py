@@ -121,7 +121,7 @@ class McapScanner:
             take = min(self._need, end - pos)
             if self._state == _CHUNK_DATA:
                 assert self._chunk is not None
-                self._chunk.feed(bytes(view[pos : pos + take]))
+                self._chunk.feed(view[pos : pos + take])  # no copy: crc32 and parse read it
             elif self._state != _SKIP:
                 self._buf += view[pos : pos + take]
             pos += take

@@ -171,7 +171,7 @@ class ChunkCheck:
         self.records = RecordStream(refs, self.where)
         self.crc = 0
         self.size = 0
-        self._feed: Callable[[bytes], None]
+        self._feed: Callable[[bytes | memoryview], None]
         if compression == "zstd":
             self._writer = zstandard.ZstdDecompressor().stream_writer(
                 _Sink(self._out), write_size=_PIECE, write_return_read=True
@@ -183,7 +183,7 @@ class ChunkCheck:
         else:
             self._feed = self._out
 
-    def feed(self, data: bytes) -> None:
+    def feed(self, data: bytes | memoryview) -> None:
         self._feed(data)
 
     def finish(self) -> None:
@@ -195,7 +195,7 @@ class ChunkCheck:
             raise FormatError(f"{self.where}: CRC mismatch, the records are corrupt")
         self.records.finish()
 
-    def _out(self, data: bytes) -> None:
+    def _out(self, data: bytes | memoryview) -> None:
         self.size += len(data)
         if self.size > self.declared:
             raise FormatError(
@@ -205,13 +205,13 @@ class ChunkCheck:
         self.crc = zlib.crc32(data, self.crc)
         self.records.feed(data)
 
-    def _zstd(self, data: bytes) -> None:
+    def _zstd(self, data: bytes | memoryview) -> None:
         try:
             self._writer.write(data)
         except zstandard.ZstdError as exc:
             raise FormatError(f"{self.where}: zstd data does not decompress: {exc}") from None
 
-    def _lz4_feed(self, data: bytes) -> None:
+    def _lz4_feed(self, data: bytes | memoryview) -> None:
         try:
             out = self._lz4.decompress(data, max_length=_PIECE)
             self._out(out)
@@ -227,9 +227,9 @@ class ChunkCheck:
 class _Sink:
     """The file-like object zstandard's stream writer writes decompressed pieces to."""
 
-    def __init__(self, out: Callable[[bytes], None]) -> None:
+    def __init__(self, out: Callable[[bytes | memoryview], None]) -> None:
         self._out = out
 
     def write(self, data: bytes) -> int:
-        self._out(bytes(data))
+        self._out(data)
         return len(data)
