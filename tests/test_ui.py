@@ -299,9 +299,7 @@ def test_ui_assets_are_local_and_guarded(live: Live) -> None:
 
 
 @pytest.mark.parametrize("path", ["/docs", "/redoc"])
-def test_api_docs_render_with_no_request_leaving_the_origin(
-    ui: UI, live: Live, path: str
-) -> None:
+def test_api_docs_render_with_no_request_leaving_the_origin(ui: UI, live: Live, path: str) -> None:
     # On a lab network without internet the docs must still render: every asset is served by
     # the service itself.
     ui.page.goto(f"{live.url}{path}")

@@ -170,7 +170,13 @@ def _walk(obj: Any, path: str, w: Walk) -> None:
     elif isinstance(obj, str | bytes | bytearray | memoryview):
         return
     elif _is_sequence(obj):
-        for i, item in enumerate(obj):
+        items = list(obj)
+        if all(type(x) is float or type(x) is int for x in items):  # the common case, flat
+            w.values.extend(map(float, items))
+            if w.names is not None:
+                w.names.extend(f"{path}[{i}]" for i in range(len(items)))
+            return
+        for i, item in enumerate(items):
             _walk(item, f"{path}[{i}]" if w.names is not None else path, w)
         return
     else:
@@ -254,20 +260,22 @@ _EPOCH_RANGES = tuple((1e9 * k, 4.1e9 * k) for k in (1.0, 1e3, 1e6, 1e9))
 def suspicious_dims(names: Sequence[str], values: npt.NDArray[np.float64]) -> list[str]:
     """Notes on dimensions of a (steps, dims) stream that look like a clock or a counter
     although their names do not say so: they stay dimensions (it is ambiguous), but the
-    episode says which."""
+    episode says which. Vectorised over dimensions: it runs on every decoded stream."""
+    if values.ndim != 2 or values.shape[0] < 3 or values.shape[1] == 0:
+        return []
+    with np.errstate(all="ignore"):
+        finite = np.isfinite(values).all(axis=0)
+        lo, hi = values.min(axis=0), values.max(axis=0)
+        clock = np.zeros(values.shape[1], dtype=bool)
+        for a, b in _EPOCH_RANGES:
+            clock |= (lo >= a) & (hi <= b)
+        steps = np.diff(values, axis=0)
+        counter = (steps == 1).all(axis=0) & (values == np.round(values)).all(axis=0)
     notes: list[str] = []
-    if values.ndim != 2 or values.shape[0] < 3:
-        return notes
-    for k, name in enumerate(names[: values.shape[1]]):
-        col = values[:, k]
-        col = col[np.isfinite(col)]
-        if col.size < 3:
-            continue
-        lo, hi = float(col.min()), float(col.max())
-        if any(a <= lo and hi <= b for a, b in _EPOCH_RANGES):
-            notes.append(
-                f"{name} looks like a clock (values ≈ {lo:.4g}); select a field to skip it"
-            )
-        elif np.all(col == np.round(col)) and np.all(np.diff(col) == 1):
+    for k in np.flatnonzero(finite & (clock | counter)).tolist():
+        name = names[k] if k < len(names) else f"[{k}]"
+        if clock[k]:
+            notes.append(f"{name} looks like a clock (≈ {lo[k]:.4g}); select a field to skip it")
+        else:
             notes.append(f"{name} counts up by one each message (a sequence counter?)")
     return notes

@@ -30,6 +30,7 @@ from service.mcapio.format import (
 from service.mcapio.reader import parse_channel, parse_schema
 
 MESSAGE_HEAD = 22  # channel_id u16, sequence u32, log_time u64, publish_time u64
+_MESSAGE_START = struct.Struct("<BQH")
 _PIECE = 1 << 18  # decompressed bytes handed on at a time
 
 
@@ -84,6 +85,10 @@ class RecordStream:
         view = memoryview(data)
         pos, end = 0, len(view)
         while pos < end:
+            if self._state == "prefix" and not self._buf:
+                pos = self._whole_messages(view, pos, end)
+                if pos >= end:
+                    break
             if self._state == "skip":
                 take = min(self._rest, end - pos)
                 pos += take
@@ -96,6 +101,23 @@ class RecordStream:
             pos += take
             if len(self._buf) == self._need:
                 self._complete()
+
+    def _whole_messages(self, view: memoryview, pos: int, end: int) -> int:
+        """Step over complete Message records straight from the buffer (most of a chunk);
+        return where the first record that needs the general path starts."""
+        unpack = _MESSAGE_START.unpack_from  # opcode, length and channel id in one call
+        channels = self.refs.channels
+        prefix = RECORD_PREFIX.size
+        last = end - prefix - MESSAGE_HEAD
+        while pos <= last:
+            opcode, length, channel = unpack(view, pos)
+            stop = pos + prefix + length
+            if opcode != OP_MESSAGE or length < MESSAGE_HEAD or stop > end:
+                break
+            if channel not in channels:
+                break  # the general path names the error
+            pos = stop
+        return pos
 
     def finish(self) -> None:
         if self._state != "prefix" or self._buf:
