@@ -34,8 +34,8 @@ class ReportInput:
     failed: int
     success_true: int
     success_known: int
-    lengths: F64
-    jerks: F64
+    lengths: F64  # every scored episode
+    jerks: F64  # per-step (the course's), baseline episodes
     moments: F64  # (episodes, 5d): encoded DimMoments (service/scoring/moments.py)
     fingerprints: F64  # (sample, f): a bounded uniform sample
     fingerprint_population: int
@@ -46,6 +46,7 @@ class ReportInput:
     length_outliers: int = 0
     baseline: int = 0  # episodes the relative rules are computed over
     dim_names: list[str] = field(default_factory=list)
+    jerks_per_s3: F64 = field(default_factory=lambda: np.empty(0))  # what jerk_outlier judges
 
 
 def _f(x: float) -> float | None:
@@ -232,10 +233,20 @@ def build_report(r: ReportInput) -> dict[str, Any]:
         },
         "length": length,
         "total_transitions": int(lengths.sum()) if lengths.size else 0,
-        "actions": {"dims": len(actions), "utilisation_basis": basis, "per_dim": actions},
+        "actions": {
+            "dims": len(actions),
+            "utilisation_basis": basis,
+            "episodes": int(r.moments.shape[0]),  # the baseline: absolute-rule failures out
+            "per_dim": actions,
+        },
         "jerk": jerk,
         "diversity": div,
-        "histograms": {"length": histogram(lengths, 3.0), "jerk": histogram(jerks, 2.0)},
+        # The jerk histogram shows what the jerk_outlier rule judges: time-normalised jerk of
+        # the baseline episodes, with its mean + 2σ line.
+        "histograms": {
+            "length": histogram(lengths, 3.0),
+            "jerk": histogram(r.jerks_per_s3, 2.0),
+        },
         "checks": {
             "success_rate": _check(
                 None if rate is None else rate > SUCCESS_MIN,

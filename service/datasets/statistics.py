@@ -36,6 +36,11 @@ class Judged:
     ids: npt.NDArray[Any]  # S32
     scored: npt.NDArray[np.bool_]
     judgement: Judgement
+    member: npt.NDArray[np.bool_]  # in the baseline: scored and no absolute flag
+    jerks: npt.NDArray[np.float64]  # time-normalised, aligned with ids
+
+    def member_ids(self) -> list[str]:
+        return [e.decode() for e in self.ids[self.member].tolist()]
 
     def at(self, episode_id: str) -> int | None:
         key = np.array([episode_id], dtype="S32")
@@ -76,7 +81,7 @@ def judged(session: Session, dataset: str) -> Judged:
         bad[pos[ids[pos] == want]] = True
     rule = policy_of(get_config(session, dataset)).outlier_rule
     member = scored & ~bad & np.isfinite(lengths)
-    return Judged(ids, scored, judge(dataset, rule, lengths, jerks, member))
+    return Judged(ids, scored, judge(dataset, rule, lengths, jerks, member), member, jerks)
 
 
 def judgements(session: Session, datasets: Sequence[str] | None = None) -> dict[str, Judged]:
@@ -123,13 +128,17 @@ def vectors(
     unflagged: bool = False,
     sample: int | None = None,
     seed: int = 0,
+    only: Sequence[str] | None = None,
 ) -> tuple[list[np.ndarray], int]:
-    """Per-episode float vectors of one name, optionally a seeded uniform sample of episodes.
+    """Per-episode float vectors of one name, optionally a seeded uniform sample of episodes
+    (of the scored unflagged ones, or of the ids in `only`).
 
     Returns (vectors, population): the population is how many episodes were eligible.
     """
     ids: list[str] | None = None
-    if unflagged:
+    if only is not None:
+        ids = list(only)
+    elif unflagged:
         ids = _scored_ids(session, dataset, unflagged)
     elif sample is not None:
         ids = [
@@ -173,12 +182,18 @@ def stack_same_width(rows: list[np.ndarray]) -> np.ndarray:
 
 
 def moments_rows(
-    session: Session, dataset: str, *, unflagged: bool = False, sample: int | None = None
+    session: Session,
+    dataset: str,
+    *,
+    unflagged: bool = False,
+    sample: int | None = None,
+    only: Sequence[str] | None = None,
 ) -> np.ndarray:
     """Per-episode action moments as one (k, 5d) array (service/scoring/moments.py), read
     from `action_moments` and, for episodes not re-scored since, the legacy `action_stats`."""
-    rows, _ = vectors(session, dataset, moments.NAME, unflagged=unflagged, sample=sample)
-    legacy, _ = vectors(session, dataset, moments.LEGACY_NAME, unflagged=unflagged, sample=sample)
+    kw: dict[str, Any] = {"unflagged": unflagged, "sample": sample, "only": only}
+    rows, _ = vectors(session, dataset, moments.NAME, **kw)
+    legacy, _ = vectors(session, dataset, moments.LEGACY_NAME, **kw)
     return moments.stacked(rows, legacy)
 
 
@@ -200,8 +215,11 @@ def report_input(session: Session, dataset: str) -> ReportInput:
     policy = policy_of(get_config(session, dataset))
     fps, population = vectors(session, dataset, "fingerprint", sample=DIVERSITY_SAMPLE)
     lengths = _values(session, dataset, "length")
-    jerks = _values(session, dataset, "jerk")
     j = judged(session, dataset)
+    # Action and jerk statistics over the baseline (episodes that pass the absolute rules):
+    # one float32-max buffer must not become the dataset's mean.
+    baseline_ids = j.member_ids()
+    jerks = _values(session, dataset, "jerk", only=set(baseline_ids))
     by_reason = flagged_by_reason(session, dataset, j)
     flagged_ids = set().union(*by_reason.values()) if by_reason else set()
     return ReportInput(
@@ -213,7 +231,8 @@ def report_input(session: Session, dataset: str) -> ReportInput:
         success_known=int(known or 0),
         lengths=lengths,
         jerks=jerks,
-        moments=moments_rows(session, dataset),
+        moments=moments_rows(session, dataset, only=baseline_ids),
+        jerks_per_s3=j.jerks[j.member & np.isfinite(j.jerks)],
         fingerprints=stack_same_width(fps),
         fingerprint_population=population,
         action_low=policy.action_low,
@@ -264,14 +283,18 @@ def dimension_names(session: Session, dataset: str) -> dict[str, list[str]]:
     }
 
 
-def _values(session: Session, dataset: str, metric: str) -> np.ndarray:
-    """One metric over the dataset, from one covering-index scan."""
+def _values(
+    session: Session, dataset: str, metric: str, only: set[str] | None = None
+) -> np.ndarray:
+    """One metric over the dataset (or the episodes in `only`), from one covering-index scan."""
     rows = fetch_tuples(
         session,
-        select(EpisodeMetric.value).where(
+        select(EpisodeMetric.value, EpisodeMetric.episode_id).where(
             EpisodeMetric.dataset == dataset,
             EpisodeMetric.name == metric,
             EpisodeMetric.value.is_not(None),
         ),
     )
+    if only is not None:
+        rows = [r for r in rows if r[1] in only]
     return np.fromiter((r[0] for r in rows), dtype=np.float64, count=len(rows))

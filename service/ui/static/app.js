@@ -26,7 +26,7 @@ function h(tag, attrs, ...children) {
 function fmt(x, digits = 3) {
   if (x === null || x === undefined) return "—";
   if (typeof x !== "number") return String(x);
-  if (Number.isInteger(x)) return x.toLocaleString("en-US");
+  if (Number.isInteger(x) && Math.abs(x) < 1e15) return x.toLocaleString("en-US");
   const a = Math.abs(x);
   if (a !== 0 && (a < 1e-3 || a >= 1e6)) return x.toExponential(2);
   return x.toFixed(digits);
@@ -235,10 +235,10 @@ async function datasetPage(name) {
     h("div", { class: "grid" },
       h("div", { class: "card" }, h("div", { class: "title" }, "Episode length (steps)"), lengthChart,
         h("div", { class: "legend-note" }, "Dashed red: mean ± 3σ, where length outliers are flagged.")),
-      h("div", { class: "card" }, h("div", { class: "title" }, "Jerk (mean |third difference|)"), jerkChart,
-        h("div", { class: "legend-note" }, "Dashed red: mean ± 2σ; episodes beyond +2σ are jerk outliers."))),
+      h("div", { class: "card" }, h("div", { class: "title" }, "Jerk (time-normalised, per s³; baseline episodes)"), jerkChart,
+        h("div", { class: "legend-note" }, "Dashed red: mean ± 2σ; episodes beyond +2σ (each judged without itself) are jerk outliers."))),
     h("div", { class: "grid" },
-      h("div", { class: "card" }, h("h2", {}, `Actions (${rep.actions.dims} dims, utilisation: ${rep.actions.utilisation_basis})`),
+      h("div", { class: "card" }, h("h2", {}, `Actions (${rep.actions.dims} dims over ${rep.actions.episodes} baseline episodes, utilisation: ${rep.actions.utilisation_basis})`),
         table(["", { label: "μ", num: 1 }, { label: "σ", num: 1 }, { label: "min", num: 1 },
           { label: "max", num: 1 }, { label: "utilisation", num: 1 }], dimRows)),
       h("div", { class: "card" }, h("h2", {}, "Normalisation statistics (scored, unflagged)"),
@@ -486,7 +486,22 @@ async function episodePage(id) {
     series && series.missing.length ? h("p", { class: "muted" }, `Mapped but empty: ${series.missing.join(", ")}`) : null,
     dims.length ? h("div", { class: "card" }, h("h2", {}, "Action dimensions"),
       table(["", ...["min", "max", "mean", "std", "utilisation"].map((l) => ({ label: l, num: 1 }))], dims)) : null,
+    decodingCard(ep.decoding),
   ];
+}
+
+// What was scored: per role, the topic and field, the rule that made vectors of its messages,
+// the clock fields left out and notes on dimensions that look like clocks or counters.
+function decodingCard(decoding) {
+  const roles = Object.entries(decoding || {});
+  if (!roles.length) return null;
+  const rows = roles.map(([role, d]) => h("tr", {},
+    h("td", {}, role), h("td", {}, h("code", {}, d.topic || "—"), d.field ? ` · ${d.field}` : ""),
+    h("td", {}, d.rule || "—"), h("td", {}, (d.names || []).length ? `${d.names.length}` : "—"),
+    h("td", {}, (d.skipped || []).join(", ") || "—"),
+    h("td", {}, (d.notes || []).join("; ") || "—")));
+  return h("div", { class: "card", id: "decoding" }, h("h2", {}, "What was scored"),
+    table(["Role", "Topic", "Rule", "Dims", "Clock fields left out", "Notes"], rows));
 }
 
 async function spotCheckPage(id, params) {
