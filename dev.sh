@@ -80,7 +80,7 @@ case "${1:-}" in
         export WINNOW_REQUIRE_BROWSER=1 WINNOW_REQUIRE_BACKENDS=1
         "$VENV/bin/ruff" check .
         "$VENV/bin/ruff" format --check .
-        "$VENV/bin/mypy" service clients/winnow_client
+        "$VENV/bin/mypy" service clients/winnow_client tests
         exec "$VENV/bin/pytest" "$@"
         ;;
     *)

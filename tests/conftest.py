@@ -30,6 +30,34 @@ from tests.s3 import S3
 ADMIN_KEY = "test-admin-key-0123456789abcdef"
 DEADLINE_S = 30.0
 
+# A test that asks for one of these needs a database, a blob store, a server or a browser: it
+# is a service test. Every other test is a pure unit test (`pytest -m unit`: seconds, nothing
+# started). Modules that start such things without these fixtures are listed by name.
+SERVICE_FIXTURES = frozenset(
+    {"settings", "runtime", "live", "api", "pg_cluster", "s3_server", "browser", "ui"}
+)
+SERVICE_MODULES = frozenset(
+    {
+        "test_access",
+        "test_cli",
+        "test_migrations",
+        "test_openapi_fuzz",
+        "test_s3",
+        "test_scale_out",
+        "test_storage",
+        "test_worker_kill",
+    }
+)
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    for item in items:
+        fixtures = set(getattr(item, "fixturenames", ()))
+        owner = getattr(item, "module", None)
+        module = owner.__name__.rpartition(".")[2] if owner is not None else ""
+        service = bool(fixtures & SERVICE_FIXTURES) or module in SERVICE_MODULES
+        item.add_marker(pytest.mark.service if service else pytest.mark.unit)
+
 
 @pytest.fixture(scope="session")
 def pg_cluster() -> Iterator[Cluster | None]:

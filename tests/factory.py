@@ -1,13 +1,19 @@
-"""Episode files for tests, written with the real mcap writers."""
+"""Shared test helpers: episode files written with the real mcap writers, and uploads through
+the real API. Test modules import helpers from here, never from each other."""
 
 from __future__ import annotations
 
 import io
+import zlib
 from typing import Any
 
+import httpx
 import numpy as np
 
 from service.mcapio.write import ExtraTopic, write_episode
+from tests.conftest import Live
+
+OCTET = {"Content-Type": "application/octet-stream"}
 
 UNPARSEABLE_CAMERA = ExtraTopic(
     topic="/camera/rgb",
@@ -42,3 +48,76 @@ def episode_bytes(
         **kw,
     )
     return buf.getvalue()
+
+
+def upload(
+    api: httpx.Client,
+    actions: np.ndarray,
+    *,
+    obs: np.ndarray | None = None,
+    times: np.ndarray | None = None,
+    extra: list[ExtraTopic] | None = None,
+    **meta: str,
+) -> str:
+    buf = io.BytesIO()
+    metadata = {"dataset": "d", "task": "pick up the cup", "success": "true", **meta}
+    write_episode(
+        buf,
+        actions=actions,
+        observations=obs,
+        times_ns=times,
+        metadata=metadata,
+        extra_topics=extra or [],
+    )
+    r = api.post("/episodes", content=buf.getvalue(), headers=OCTET)
+    assert r.status_code == 202, r.text
+    episode_id: str = r.json()["id"]
+    return episode_id
+
+
+def smooth(n: int, dims: int = 3, seed: int = 0) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    t = np.linspace(0, 1, n)[:, None]
+    return np.sin(2 * np.pi * t * rng.uniform(0.5, 1.5, dims)) + rng.normal(0, 1e-3, (n, dims))
+
+
+def reasons(api: httpx.Client, episode_id: str) -> dict[str, dict[str, Any]]:
+    return {f["reason"]: f for f in api.get(f"/episodes/{episode_id}").json()["flags"]}
+
+
+def populate_mix(live: Live, api: httpx.Client) -> dict[str, list[str]]:
+    ids: dict[str, list[str]] = {"big": [], "mid": [], "tiny": []}
+    for name, count in (("big", 12), ("mid", 6), ("tiny", 2)):
+        for i in range(count):
+            task = "pick" if i % 2 else "place"
+            ids[name].append(
+                upload(
+                    api,
+                    smooth(30, seed=zlib.crc32(f"{name}{i}".encode()) % 1000),
+                    dataset=name,
+                    task=task,
+                )
+            )
+    bad = smooth(30)
+    bad[2, 0] = np.nan
+    ids["bad"] = [upload(api, bad, dataset="mid")]
+    live.drain()
+    return ids
+
+
+def stored_blobs(live: Live) -> list[str]:
+    """Everything the blob store holds, staged or committed, on either backend: local files
+    under the blob root, or S3 objects and unfinished multipart uploads under the prefix."""
+    from service.storage.local import LocalBlobStore
+    from service.storage.s3 import S3BlobStore
+
+    store = live.runtime.blobs
+    if isinstance(store, LocalBlobStore):
+        return sorted(str(p) for p in store.root.rglob("*") if p.is_file())
+    assert isinstance(store, S3BlobStore), type(store)
+    objects = store.client.list_objects_v2(Bucket=store.bucket, Prefix=store.prefix)
+    uploads = store.client.list_multipart_uploads(Bucket=store.bucket, Prefix=store.prefix)
+    return sorted(
+        [o["Key"] for o in objects.get("Contents", [])]
+        + [f"multipart:{u['Key']}" for u in uploads.get("Uploads", [])]
+    )

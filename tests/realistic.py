@@ -114,7 +114,7 @@ def ros2_message(schema: str, row: np.ndarray, i: int) -> dict[str, Any]:
             },
         }
     if schema == "sensor_msgs/msg/Joy":
-        axes = np.float32(v).tolist()
+        axes = np.asarray(v, dtype=np.float32).astype(float).tolist()
         return {"header": _stamp(i), "axes": axes, "buttons": [1, 0]}
     raise ValueError(schema)
 

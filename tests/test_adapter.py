@@ -5,7 +5,9 @@ from __future__ import annotations
 import io
 import json
 import struct
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -69,7 +71,7 @@ def test_summary_without_channel_copies_falls_back_to_streaming(tmp_path: Path) 
 @pytest.mark.parametrize(
     "options", [{"use_chunking": False}, {"use_summary_offsets": False, "use_statistics": False}]
 )
-def test_unchunked_and_minimal_summary_files(tmp_path: Path, options: dict[str, bool]) -> None:
+def test_unchunked_and_minimal_summary_files(tmp_path: Path, options: dict[str, Any]) -> None:
     data = episode_bytes(15, encoding="json", **options)
     decoded = decode_episode(_file(tmp_path, data), DEFAULT, LIMITS)
     assert len(decoded.streams["action"]) == 15
@@ -107,14 +109,14 @@ def test_missing_topic_is_reported_not_fatal(tmp_path: Path) -> None:
     assert decoded.missing == ["action"] and len(decoded.streams["action"]) == 0
 
 
-def _rewrite_first_chunk(data: bytes, mutate: object) -> bytes:
+def _rewrite_first_chunk(data: bytes, mutate: Callable[[bytes], bytes]) -> bytes:
     """Find the first Chunk record and let `mutate` rebuild its body."""
     pos = len(MAGIC)
     while True:
         op, length = struct.unpack_from("<BQ", data, pos)
         if op == 0x06:
             body = data[pos + 9 : pos + 9 + length]
-            new = mutate(body)  # type: ignore[operator]
+            new = mutate(body)
             return data[:pos] + struct.pack("<BQ", op, len(new)) + new + data[pos + 9 + length :]
         pos += 9 + length
 

@@ -38,7 +38,7 @@ def test_client_models_match_the_server_schema(tmp_path: Path) -> None:
 
 def test_every_client_operation_exists_on_the_server_and_back(tmp_path: Path) -> None:
     paths = create_app(Settings(data_dir=tmp_path)).openapi()["paths"]
-    built = [
+    built: list[ops.Op[typing.Any]] = [
         ops.upload(b"x"), ops.episode("e"), ops.episodes_page(), ops.series("e"),
         ops.review("e", "keep"), ops.reviews("e"), ops.datasets(), ops.report("d"),
         ops.report_text("d"), ops.normalization("d"), ops.flags_summary(), ops.flag_reasons(),

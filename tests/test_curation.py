@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import httpx
 import numpy as np
 
 from tests.conftest import Live
-from tests.test_scoring_flow import smooth, upload
+from tests.factory import smooth, upload
 
 
 def test_review_audit_trail_and_roles(live: Live, api: httpx.Client) -> None:
@@ -85,7 +87,7 @@ def test_sorted_pages_stay_stable_while_episodes_arrive(live: Live, api: httpx.C
     live.drain()
     pages, cursor = [], None
     while True:
-        params = {
+        params: dict[str, Any] = {
             "dataset": "s",
             "sort": "length",
             "limit": 4,

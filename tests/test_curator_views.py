@@ -7,7 +7,7 @@ import numpy as np
 
 from service.episodes.flags import BUILTIN_REASONS
 from tests.conftest import Live
-from tests.test_scoring_flow import smooth, upload
+from tests.factory import smooth, upload
 
 
 def test_whoami_answers_every_valid_key_with_its_permissions(live: Live) -> None:

@@ -9,7 +9,7 @@ import httpx
 import numpy as np
 
 from tests.conftest import DEADLINE_S, Live
-from tests.test_scoring_flow import smooth, upload
+from tests.factory import smooth, upload
 
 
 def read_events(client: httpx.Client, want: int, **kwargs: object) -> list[dict[str, object]]:

@@ -103,7 +103,7 @@ def test_ros2_joint_state_with_selector_float32_and_constant_fields(tmp_path: Pa
     assert fast_pos.decoders == {"observation": "fast"}  # type: ignore[attr-defined]
 
 
-def test_varying_message_sizes_fall_back_to_generic(tmp_path: Path) -> None:
+def test_varying_message_sizes_are_refused_with_the_message_named(tmp_path: Path) -> None:
     path = tmp_path / "ragged.mcap"
     _joint_states(path, 40, ragged=True)
     mapping = {"observation": TopicMapping("/joint_states", "position")}

@@ -17,7 +17,7 @@ from service.jobs.worker import Worker
 from service.scoring.registry import load_scorers
 from tests import hostile
 from tests.conftest import Live
-from tests.factory import episode_bytes
+from tests.factory import episode_bytes, stored_blobs
 
 OCTET = {"Content-Type": "application/octet-stream"}
 CORPUS = Path(__file__).parent / "corpus"
@@ -49,8 +49,10 @@ def test_every_hostile_file_is_refused_or_quarantined_with_its_reason(
     failed = api.get("/episodes", params={"status": "failed", "dataset": "hostile,pick"}).json()
     assert len(failed["items"]) == sum(c.expect == "failed" for c in hostile.corpus())
     assert all(e["error"] for e in failed["items"])
-    # Nothing refused left a blob behind.
-    assert not list((live.settings.data_dir / "blobs" / ".staging").glob("*"))
+    # Nothing refused left a blob behind: only the accepted episodes' files are stored.
+    with live.client() as c:
+        kept = {e["sha256"] for e in c.get("/episodes", params={"limit": 1000}).json()["items"]}
+    assert {Path(b).name for b in stored_blobs(live)} == kept
 
 
 @SQLITE

@@ -126,7 +126,8 @@ def test_a_dropout_and_a_stale_stamp_are_measured_on_the_streams_own_clock() -> 
     t = np.arange(0, 500) * 20_000_000 + 1_718_000_000 * 10**9  # 50 Hz, 2024
     gap = np.concatenate([t[:200], t[250:]])  # 50 messages missing: a 1 s dropout
     timing = m.timing(gap, jump_s=60)
-    assert abs(timing.max_gap_s - 1.02) < 1e-9 and timing.median_dt_s == 0.02
+    assert timing.max_gap_s is not None and abs(timing.max_gap_s - 1.02) < 1e-9
+    assert timing.median_dt_s == 0.02
     stale = np.concatenate([[0], t])  # one message stamped t = 0
     timing = m.timing(stale, jump_s=60)
     assert timing.stray_stamps == 1 and abs(timing.duration_s - 9.98) < 1e-9

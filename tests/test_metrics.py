@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import numpy.typing as npt
 import pytest
 
 from service.datasets.report import ReportInput, build_report
@@ -20,7 +21,7 @@ def course_smoothness(actions: np.ndarray) -> float:
     return float(np.mean(np.abs(jerk)))
 
 
-def ns(seconds: np.ndarray) -> np.ndarray:
+def ns(seconds: npt.ArrayLike) -> np.ndarray:
     return np.round(np.asarray(seconds) * 1e9).astype(np.int64)
 
 
@@ -90,7 +91,8 @@ def test_frozen_streams() -> None:
     stuck[3:8] = 3.0  # rows 3..7 equal: 2 s frozen out of 4.5
     longest, fraction = m.longest_frozen_s(stuck, t)
     assert longest == pytest.approx(2.0) and fraction == pytest.approx(2.0 / 4.5)
-    assert m.longest_frozen_s(np.ones((10, 2)), t) == (pytest.approx(4.5), 1.0)
+    frozen_s, fraction = m.longest_frozen_s(np.ones((10, 2)), t)
+    assert frozen_s == pytest.approx(4.5) and fraction == 1.0
 
 
 def test_idle_head_and_tail_give_keep_range() -> None:

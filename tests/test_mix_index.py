@@ -21,8 +21,7 @@ from service.mixing import persist
 from service.mixing.eligibility import Filters, pools
 from service.mixing.index import EligibilityIndex, Snapshot
 from tests.conftest import Live, running
-from tests.test_mixing import _populate
-from tests.test_scoring_flow import smooth, upload
+from tests.factory import populate_mix, smooth, upload
 
 
 def _decoded(snap: Snapshot) -> dict[str, dict[str, list[Any]]]:
@@ -70,12 +69,12 @@ def test_incremental_index_equals_a_full_load(
         with reading(live.runtime.factory) as s:
             return EligibilityIndex().snapshot(s)
 
-    ids = _populate(live, api)
+    ids = populate_mix(live, api)
     served()
     loads = index.loads
     extra: list[str] = []
 
-    def review(eid: str, verdict: str) -> Callable[[], None]:
+    def review(eid: str, verdict: str) -> Callable[[], object]:
         return lambda: api.post(
             f"/episodes/{eid}/review", json={"verdict": verdict}
         ).raise_for_status()
@@ -85,7 +84,7 @@ def test_incremental_index_equals_a_full_load(
             upload(api, smooth(40, seed=100 + len(extra)), dataset=dataset, success=success)
         )
 
-    def policy(dataset: str, **body: Any) -> Callable[[], None]:
+    def policy(dataset: str, **body: Any) -> Callable[[], object]:
         return lambda: api.put(f"/datasets/{dataset}/policy", json=body).raise_for_status()
 
     steps: list[Callable[[], Any]] = [
@@ -132,7 +131,7 @@ def test_many_changes_load_the_index_afresh(
     with reading(live.runtime.factory) as s:
         index.snapshot(s)
     loads = index.loads
-    ids = _populate(live, api)  # 21 uploads and their scoring: more than 3 changes
+    ids = populate_mix(live, api)  # 21 uploads and their scoring: more than 3 changes
     with reading(live.runtime.factory) as s:
         now = index.snapshot(s)
         again = EligibilityIndex().snapshot(s)
@@ -159,8 +158,8 @@ def test_the_index_is_loaded_when_the_server_starts(live: Live) -> None:
 
 
 def test_a_mix_after_a_review_reflects_it(live: Live, api: httpx.Client) -> None:
-    ids = _populate(live, api)
-    params = {"strategy": "uniform", "n": 60, "seed": 2, "datasets": "tiny"}
+    ids = populate_mix(live, api)
+    params: dict[str, Any] = {"strategy": "uniform", "n": 60, "seed": 2, "datasets": "tiny"}
     before = api.get("/mix", params=params).json()
     assert before["datasets"]["tiny"]["eligible"] == 2
     assert api.get("/mix", params=params).content == api.get("/mix", params=params).content
@@ -172,7 +171,7 @@ def test_a_mix_after_a_review_reflects_it(live: Live, api: httpx.Client) -> None
 
 
 def test_metrics_show_the_index_and_the_cache(live: Live, api: httpx.Client) -> None:
-    _populate(live, api)
+    populate_mix(live, api)
     params = {"n": 20, "seed": 1}
     assert api.get("/mix", params=params).content == api.get("/mix", params=params).content
     text = api.get("/metrics").text
@@ -213,7 +212,7 @@ def test_mix_filters_by_embodiment_task_and_time(live: Live, api: httpx.Client) 
 def test_a_restart_reads_the_saved_index_and_the_changes_since(
     live: Live, api: httpx.Client, tmp_path: Path
 ) -> None:
-    ids = _populate(live, api)
+    ids = populate_mix(live, api)
     first = EligibilityIndex(save_dir=tmp_path)
     with reading(live.runtime.factory) as s:
         first.snapshot(s)
@@ -235,7 +234,7 @@ def test_a_restart_reads_the_saved_index_and_the_changes_since(
 def test_a_saved_index_that_does_not_fit_is_ignored(
     live: Live, api: httpx.Client, tmp_path: Path
 ) -> None:
-    _populate(live, api)
+    populate_mix(live, api)
     saver = EligibilityIndex(save_dir=tmp_path)
     with reading(live.runtime.factory) as s:
         saver.snapshot(s)
@@ -270,8 +269,8 @@ def test_a_saved_index_that_does_not_fit_is_ignored(
 def test_the_server_saves_its_index_on_the_way_out_and_reads_it_back(
     live: Live, api: httpx.Client
 ) -> None:
-    _populate(live, api)
-    params = {"strategy": "uniform", "n": 30, "seed": 4}
+    populate_mix(live, api)
+    params: dict[str, Any] = {"strategy": "uniform", "n": 30, "seed": 4}
     expected = api.get("/mix", params=params).json()
     for _ in range(2):  # a second API process on the same data directory, started twice
         app = create_app(live.settings)

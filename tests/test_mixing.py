@@ -3,39 +3,18 @@
 from __future__ import annotations
 
 import json
-import zlib
+from typing import Any
 
 import httpx
-import numpy as np
 import pytest
 from winnow_client import WinnowClient, columnar
 
 from tests.conftest import ADMIN_KEY, Live
-from tests.test_scoring_flow import smooth, upload
-
-
-def _populate(live: Live, api: httpx.Client) -> dict[str, list[str]]:
-    ids: dict[str, list[str]] = {"big": [], "mid": [], "tiny": []}
-    for name, count in (("big", 12), ("mid", 6), ("tiny", 2)):
-        for i in range(count):
-            task = "pick" if i % 2 else "place"
-            ids[name].append(
-                upload(
-                    api,
-                    smooth(30, seed=zlib.crc32(f"{name}{i}".encode()) % 1000),
-                    dataset=name,
-                    task=task,
-                )
-            )
-    bad = smooth(30)
-    bad[2, 0] = np.nan
-    ids["bad"] = [upload(api, bad, dataset="mid")]
-    live.drain()
-    return ids
+from tests.factory import populate_mix, smooth, upload
 
 
 def test_mix_exact_reproducible_and_flag_aware(live: Live, api: httpx.Client) -> None:
-    ids = _populate(live, api)
+    ids = populate_mix(live, api)
     r = api.get("/mix", params={"T": "0.5", "n": 50, "seed": 7})
     assert r.status_code == 200, r.text
     m = r.json()
@@ -62,7 +41,7 @@ def test_mix_exact_reproducible_and_flag_aware(live: Live, api: httpx.Client) ->
 
 
 def test_small_dataset_cycles_and_repeat_cap(live: Live, api: httpx.Client) -> None:
-    _populate(live, api)
+    populate_mix(live, api)
     uniform = api.get("/mix", params={"strategy": "uniform", "n": 30}).json()
     tiny = uniform["datasets"]["tiny"]
     assert tiny["count"] == 10 and tiny["repeats"] == 8 and tiny["max_uses"] == 5
@@ -76,7 +55,7 @@ def test_small_dataset_cycles_and_repeat_cap(live: Live, api: httpx.Client) -> N
 
 
 def test_strategies_weights_table_and_errors(live: Live, api: httpx.Client) -> None:
-    _populate(live, api)
+    populate_mix(live, api)
     for strategy in ("uniform", "proportional", "task-balanced", "quality-weighted"):
         m = api.get("/mix", params={"strategy": strategy, "n": 20}).json()
         assert m["n"] == 20 and abs(sum(m["weights"].values()) - 1) < 1e-12, strategy
@@ -100,8 +79,8 @@ def test_strategies_weights_table_and_errors(live: Live, api: httpx.Client) -> N
 
 
 def test_ndjson_equals_json(live: Live, api: httpx.Client) -> None:
-    _populate(live, api)
-    params = {"T": "2", "n": 25, "seed": 3}
+    populate_mix(live, api)
+    params: dict[str, Any] = {"T": "2", "n": 25, "seed": 3}
     whole = api.get("/mix", params=params).json()
     lines = api.get("/mix", params={**params, "format": "ndjson"}).text.splitlines()
     head = json.loads(lines[0])
@@ -110,7 +89,7 @@ def test_ndjson_equals_json(live: Live, api: httpx.Client) -> None:
 
 
 def test_stored_manifest_is_byte_identical_after_new_uploads(live: Live, api: httpx.Client) -> None:
-    _populate(live, api)
+    populate_mix(live, api)
     created = api.post("/mixes", params={"T": "1", "n": 40, "seed": 1})
     assert created.status_code == 201
     mix_id = created.json()["id"]
@@ -127,11 +106,12 @@ def test_stored_manifest_is_byte_identical_after_new_uploads(live: Live, api: ht
 
 
 def test_columnar_manifest_reads_as_the_json_one(live: Live, api: httpx.Client) -> None:
-    _populate(live, api)
-    for params in (
+    populate_mix(live, api)
+    cases: list[dict[str, Any]] = [
         {"T": "2", "n": 300, "seed": 4},
         {"strategy": "task-balanced", "n": 31, "trim": "true", "export": "true"},
-    ):
+    ]
+    for params in cases:
         whole = api.get("/mix", params=params).json()
         r = api.get("/mix", params={**params, "format": "columnar"})
         assert r.headers["content-type"] == columnar.MEDIA_TYPE
@@ -161,8 +141,8 @@ def test_large_manifests_stream_and_json_is_bounded(
 ) -> None:
     from service.mixing import formats, routes
 
-    _populate(live, api)
-    params = {"T": "1", "n": 200, "seed": 9, "trim": "true"}
+    populate_mix(live, api)
+    params: dict[str, Any] = {"T": "1", "n": 200, "seed": 9, "trim": "true"}
     whole = api.get("/mix", params=params).json()
     # Pretend 200 entries are a lot: above MAX_WHOLE a manifest only streams, in chunks.
     monkeypatch.setattr(routes, "MAX_WHOLE", 150)

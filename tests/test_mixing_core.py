@@ -13,12 +13,21 @@ from service.mixing.manifest import MixParams, Pool, plan
 COURSE_SIZES = np.array([100000, 5000, 1000, 500], dtype=float)
 
 
-@pytest.mark.parametrize("T", [0.3, 0.5, 1.0, 2.0])
-def test_course_weight_table_exact(T: float) -> None:
-    formula = COURSE_SIZES ** (1.0 / T) / np.sum(COURSE_SIZES ** (1.0 / T))
-    np.testing.assert_allclose(
-        weights.temperature_weights(COURSE_SIZES, T), formula, rtol=0, atol=1e-12
-    )
+# The table the course's example prints (`f"{p:.1%}"` for Bridge, RT-1, ALOHA, Custom with
+# sizes 100k, 5k, 1k, 500), written out: the numbers, not the formula again.
+COURSE_TABLE = {
+    0.3: ["100.0%", "0.0%", "0.0%", "0.0%"],
+    0.5: ["99.7%", "0.2%", "0.0%", "0.0%"],
+    1.0: ["93.9%", "4.7%", "0.9%", "0.5%"],
+    2.0: ["71.7%", "16.0%", "7.2%", "5.1%"],
+}
+
+
+@pytest.mark.parametrize("T", sorted(COURSE_TABLE))
+def test_course_weight_table_reproduced(T: float) -> None:
+    w = weights.temperature_weights(COURSE_SIZES, T)
+    assert [f"{p:.1%}" for p in w] == COURSE_TABLE[T]
+    assert w.sum() == pytest.approx(1.0, abs=1e-12)
 
 
 def test_temperature_direction_follows_the_formula() -> None:

@@ -66,7 +66,7 @@ def test_generated_requests_get_no_5xx_and_match_the_schema(
     tried = 0
     calls = 0
     for result in schema.get_all_operations():
-        op = result.ok()
+        op = result.ok()  # type: ignore[union-attr]  # an unparseable operation fails here
         if (op.method.upper(), op.path) in SKIP:
             continue
         tried += 1

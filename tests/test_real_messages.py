@@ -6,13 +6,14 @@ mcap_ros2 with full message definitions, rosbag-serialised ROS 1, and a teleop r
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 import pytest
 from winnow_client.dataset import decode as client_decode
 
-from service.mcapio.decode import TopicMapping, decode_episode
+from service.mcapio.decode import DecodedEpisode, TopicMapping, decode_episode
 from service.mcapio.reader import Limits
 from tests import realistic
 from tests.factory import episode_bytes
@@ -21,7 +22,9 @@ LIMITS = Limits(256 << 20, 64 << 20)
 RNG = np.random.default_rng(11)
 
 
-def _decode(tmp_path: Path, data: bytes, topic: str, field: str | None = None, *, fast=True):  # type: ignore[no-untyped-def]
+def _decode(
+    tmp_path: Path, data: bytes, topic: str, field: str | None = None, *, fast: bool = True
+) -> DecodedEpisode:
     path = tmp_path / "e.mcap"
     path.write_bytes(data)
     return decode_episode(path, {"action": TopicMapping(topic, field)}, LIMITS, fast=fast)
@@ -163,8 +166,8 @@ CASES = [
 
 @pytest.mark.parametrize(("name", "topic", "field", "make"), CASES, ids=[c[0] for c in CASES])
 def test_the_client_reads_the_arrays_the_server_scored(
-    tmp_path: Path, name: str, topic: str, field: str | None, make
-) -> None:  # type: ignore[no-untyped-def]
+    tmp_path: Path, name: str, topic: str, field: str | None, make: Callable[[], bytes]
+) -> None:
     data = make()
     ep = _decode(tmp_path, data, topic, field)
     _times, actions, _obs, _ = client_decode(

@@ -3,51 +3,13 @@ reports, normalisation and comparison."""
 
 from __future__ import annotations
 
-import io
-
 import httpx
 import numpy as np
 
-from service.mcapio.write import ExtraTopic, write_episode
+from service.mcapio.write import ExtraTopic
 from service.scoring.core import kept_failure
 from tests.conftest import Live
-
-OCTET = {"Content-Type": "application/octet-stream"}
-
-
-def upload(
-    api: httpx.Client,
-    actions: np.ndarray,
-    *,
-    obs: np.ndarray | None = None,
-    times: np.ndarray | None = None,
-    extra: list[ExtraTopic] | None = None,
-    **meta: str,
-) -> str:
-    buf = io.BytesIO()
-    metadata = {"dataset": "d", "task": "pick up the cup", "success": "true", **meta}
-    write_episode(
-        buf,
-        actions=actions,
-        observations=obs,
-        times_ns=times,
-        metadata=metadata,
-        extra_topics=extra or [],
-    )
-    r = api.post("/episodes", content=buf.getvalue(), headers=OCTET)
-    assert r.status_code == 202, r.text
-    episode_id: str = r.json()["id"]
-    return episode_id
-
-
-def smooth(n: int, dims: int = 3, seed: int = 0) -> np.ndarray:
-    rng = np.random.default_rng(seed)
-    t = np.linspace(0, 1, n)[:, None]
-    return np.sin(2 * np.pi * t * rng.uniform(0.5, 1.5, dims)) + rng.normal(0, 1e-3, (n, dims))
-
-
-def reasons(api: httpx.Client, episode_id: str) -> dict[str, dict[str, object]]:
-    return {f["reason"]: f for f in api.get(f"/episodes/{episode_id}").json()["flags"]}
+from tests.factory import reasons, smooth, upload
 
 
 def test_scoring_time_flags_with_reasons(live: Live, api: httpx.Client) -> None:

@@ -7,7 +7,7 @@ import numpy as np
 
 from service.episodes import series
 from tests.conftest import Live
-from tests.test_scoring_flow import smooth, upload
+from tests.factory import smooth, upload
 
 
 def test_envelope_keeps_a_one_step_spike_and_every_bucket_extreme() -> None:

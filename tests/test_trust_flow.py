@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Any
 
 import httpx
 import numpy as np
@@ -14,7 +15,7 @@ from winnow_client.dataset import ManifestDataset
 
 from tests import realistic
 from tests.conftest import ADMIN_KEY, Live
-from tests.test_scoring_flow import reasons, smooth, upload
+from tests.factory import reasons, smooth, upload
 
 OCTET = {"Content-Type": "application/octet-stream"}
 
@@ -38,7 +39,7 @@ def test_an_absurd_value_is_flagged_and_breaks_no_response(live: Live, api: http
     assert "out_of_range" not in reasons(api, ids[0])
     # The dataset's jerk rule still works: the absurd episodes are outside its baseline.
     assert "jerk_outlier" in reasons(api, jerky_id)
-    for path, params in (
+    reads: list[tuple[str, dict[str, Any]]] = [
         ("/mix", {"datasets": "arm", "n": 50}),
         ("/mix", {"datasets": "arm", "n": 50, "tolerate": "out_of_range"}),
         ("/datasets/arm/report", {}),
@@ -46,7 +47,8 @@ def test_an_absurd_value_is_flagged_and_breaks_no_response(live: Live, api: http
         ("/episodes", {"dataset": "arm", "flagged": "true"}),
         (f"/episodes/{worst}", {}),
         ("/datasets/compare", {"a": "arm", "b": "arm"}),
-    ):
+    ]
+    for path, params in reads:
         r = api.get(path, params=params)
         assert r.status_code == 200, (path, r.status_code, r.text[:300])
         json.loads(r.content)  # strict JSON: no NaN, no Infinity
@@ -174,9 +176,9 @@ def test_a_trainer_reads_the_mapped_vectors_with_their_names(live: Live, tmp_pat
         assert mapping["action"]["topic"] == "/joint_states"
         assert mapping["action"]["names"] == realistic.JOINTS
         assert mapping["observation"]["names"] == [f"data[{i}]" for i in range(7)]
-        data = ManifestDataset(manifest, c, cache_dir=tmp_path / "cache", normalize=True)
+        normed = ManifestDataset(manifest, c, cache_dir=tmp_path / "cache", normalize=True)
         raw = ManifestDataset(manifest, c, cache_dir=tmp_path / "cache")
-        for norm_ep, raw_ep in zip(data, raw, strict=True):
+        for norm_ep, raw_ep in zip(normed, raw, strict=True):
             assert norm_ep.actions.shape[1] == 7 and raw_ep.observations is not None
             np.testing.assert_array_equal(raw_ep.actions, truth[raw_ep.episode_id])
             assert raw_ep.observations.shape[1] == 7

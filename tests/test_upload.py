@@ -3,21 +3,15 @@
 from __future__ import annotations
 
 import hashlib
-from pathlib import Path
 
 import httpx
 
 from service.db.engine import transaction
 from service.db.models import Episode, Job
 from tests.conftest import Live
-from tests.factory import episode_bytes
+from tests.factory import episode_bytes, stored_blobs
 
 OCTET = {"Content-Type": "application/octet-stream"}
-
-
-def _blob_files(live: Live) -> list[Path]:
-    root = live.settings.data_dir / "blobs"
-    return [p for p in root.rglob("*") if p.is_file()]
 
 
 def _counts(live: Live) -> tuple[int, int]:
@@ -96,7 +90,7 @@ def test_checksum_mismatch_stores_nothing(live: Live, api: httpx.Client) -> None
     err = r.json()["error"]
     assert err["code"] == "checksum_mismatch"
     assert err["detail"]["actual"] == hashlib.sha256(data).hexdigest()
-    assert _counts(live) == (0, 0) and _blob_files(live) == []
+    assert _counts(live) == (0, 0) and stored_blobs(live) == []
     good = api.post(
         "/episodes",
         content=data,
@@ -118,7 +112,7 @@ def test_non_mcap_is_refused_and_leaves_nothing(live: Live, api: httpx.Client) -
         r = api.post("/episodes", content=body, headers=OCTET)
         assert r.status_code == 400, r.text
         assert r.json()["error"]["code"] == "invalid_mcap" and words in r.json()["error"]["message"]
-    assert _counts(live) == (0, 0) and _blob_files(live) == []
+    assert _counts(live) == (0, 0) and stored_blobs(live) == []
 
 
 def test_form_uploads_get_a_pointer_to_the_raw_body(api: httpx.Client) -> None:
@@ -140,7 +134,7 @@ def test_oversize_is_refused_before_and_while_reading(live: Live, api: httpx.Cli
 
     r = api.post("/episodes", content=chunks(), headers=OCTET)  # type: ignore[arg-type]
     assert r.status_code == 413
-    assert _counts(live) == (0, 0) and _blob_files(live) == []
+    assert _counts(live) == (0, 0) and stored_blobs(live) == []
 
 
 def test_metadata_rules(live: Live, api: httpx.Client) -> None:

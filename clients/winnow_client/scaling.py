@@ -3,10 +3,10 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+import numpy.typing as npt
 
 # Two-sided 95 % Student t quantiles by degrees of freedom; above 30 the normal's 1.96 is
 # within 2 % and is used.
@@ -30,7 +30,7 @@ class PowerLaw:
         return float(self.coefficient * size**self.exponent)
 
 
-def fit_power_law(sizes: Sequence[float], performance: Sequence[float]) -> PowerLaw:
+def fit_power_law(sizes: npt.ArrayLike, performance: npt.ArrayLike) -> PowerLaw:
     """Least squares on log(performance) = log(a) + b·log(size), with the exponent's 95 %
     confidence interval from its standard error and Student's t (n - 2 degrees of freedom).
     Needs at least 3 points with positive size and performance."""

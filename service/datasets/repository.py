@@ -2,10 +2,11 @@
 
 from __future__ import annotations
 
+from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
 from service.db import generation
-from service.db.models import DatasetConfig
+from service.db.models import DatasetConfig, Episode
 from service.db.types import utcnow
 from service.mcapio.decode import TopicMapping
 from service.scoring.policy import Policy
@@ -81,3 +82,20 @@ def mapping_of(cfg: DatasetConfig) -> dict[str, TopicMapping]:
         "action": TopicMapping(cfg.action_topic, cfg.action_field),
         "observation": TopicMapping(cfg.observation_topic, cfg.observation_field),
     }
+
+
+def has_episodes(session: Session, name: str) -> bool:
+    return session.scalar(select(Episode.id).where(Episode.dataset == name).limit(1)) is not None
+
+
+def status_counts(session: Session) -> dict[str, dict[str, int]]:
+    """Episodes per dataset and status."""
+    rows = session.execute(
+        select(Episode.dataset, Episode.status, func.count()).group_by(
+            Episode.dataset, Episode.status
+        )
+    ).all()
+    by: dict[str, dict[str, int]] = {}
+    for name, status, n in rows:
+        by.setdefault(name, {})[status] = int(n)
+    return by

@@ -170,6 +170,15 @@ def vectors(
     return [np.frombuffer(b, dtype="<f8") for b in blobs], population
 
 
+def stack_samples(rows: list[np.ndarray], dims: int) -> np.ndarray:
+    """Episodes' `action_sample` vectors (rows × dims, flattened) as one (rows, dims) array;
+    a vector of another width (another robot's actions) is left out."""
+    if dims == 0:
+        return np.empty((0, 0))
+    parts = [r.reshape(-1, dims) for r in rows if r.size % dims == 0]
+    return np.concatenate(parts) if parts else np.empty((0, dims))
+
+
 def stack_same_width(rows: list[np.ndarray]) -> np.ndarray:
     """Stack vectors of the most common width (episodes of another width are left out)."""
     if not rows:

@@ -14,6 +14,7 @@ from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from service.datasets.compare import normalisation
+from service.datasets.statistics import stack_samples
 from service.db.models import EpisodeVector
 from service.db.rows import fetch_tuples
 from service.mixing import manifest
@@ -97,8 +98,7 @@ def for_plan(
                 ),
             )
             samples += [np.frombuffer(r[0], dtype="<f8") for r in rows]
-        rows_ok = [s.reshape(-1, d) for s in samples if d and s.size % d == 0]
-        sample = np.concatenate(rows_ok) if rows_ok else np.empty((0, d))
+        sample = stack_samples(samples, d)
         out[pool.dataset] = normalisation(
             stats[chosen], sample, (names or {}).get(pool.dataset, [])
         )

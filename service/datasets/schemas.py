@@ -1,0 +1,200 @@
+"""Request and response shapes of the dataset API.
+
+Response models forbid extra keys, so a field the pure cores add without a model to carry it
+fails the tests instead of vanishing from the response.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from service.datasets.repository import DEFAULT_ACTION_TOPIC, DEFAULT_OBSERVATION_TOPIC
+from service.db.models import DatasetConfig
+from service.scoring.policy import Policy
+
+
+class Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class LabelRef(BaseModel):
+    record: str = Field(min_length=1, max_length=200, description="a Metadata record's name")
+    key: str = Field(min_length=1, max_length=200, description="the key inside it")
+
+
+Label = Literal["task", "success", "embodiment", "robot_id", "operator"]
+
+
+class DatasetConfigIn(BaseModel):
+    action_topic: str = Field(DEFAULT_ACTION_TOPIC, min_length=1, max_length=500)
+    action_field: str | None = Field(
+        None, max_length=500, description="dotted field path, e.g. `position`; null flattens"
+    )
+    observation_topic: str = Field(DEFAULT_OBSERVATION_TOPIC, min_length=1, max_length=500)
+    observation_field: str | None = Field(None, max_length=500)
+    labels: dict[Label, LabelRef] | None = Field(
+        None,
+        description="where the recorder writes labels the `episode` record does not hold, "
+        'e.g. {"success": {"record": "final_metadata", "key": "success"}}; applied at '
+        "upload and on rescore (query parameters still win)",
+    )
+
+
+class DatasetConfigOut(DatasetConfigIn):
+    name: str
+
+    @classmethod
+    def of(cls, row: DatasetConfig) -> DatasetConfigOut:
+        return cls(
+            name=row.name,
+            action_topic=row.action_topic,
+            action_field=row.action_field,
+            observation_topic=row.observation_topic,
+            observation_field=row.observation_field,
+            labels={k: LabelRef(**v) for k, v in row.labels.items()} if row.labels else None,
+        )
+
+
+class PolicyOut(BaseModel):
+    dataset: str
+    version: int
+    policy: Policy
+    rescore_jobs: int = Field(0, description="scoring jobs queued by this change")
+
+
+class DatasetSummary(BaseModel):
+    name: str
+    episodes: int
+    by_status: dict[str, int]
+    policy_version: int
+
+
+class RescoreOut(BaseModel):
+    dataset: str
+    jobs: int
+
+
+class DimNormalization(Strict):
+    name: str
+    mean: float | None
+    std: float | None
+    min: float | None
+    max: float | None
+    q01: float | None
+    q99: float | None
+
+
+class NormalizationOut(Strict):
+    dataset: str | None = None
+    episodes: int
+    steps: int | None = None
+    quantile_sample_rows: int | None = None
+    dims: int
+    per_dim: list[DimNormalization]
+    note: str | None = Field(None, description="why there are no statistics, when there are none")
+
+
+class DimCompare(Strict):
+    dim: int
+    wasserstein: float | None
+    ks: float
+    mean_shift_sigma: float | None
+    std_ratio: float | None
+    range_overlap: float | None
+
+
+class CompareOut(Strict):
+    a: str
+    b: str
+    dims: dict[str, int] = Field(description="action dimensions of a and b, and compared")
+    sample_rows: dict[str, int]
+    per_dim: list[DimCompare]
+    negative_transfer_risk: bool
+    warnings: list[str]
+
+
+class LengthStats(Strict):
+    mean: float
+    std: float
+    min: float
+    max: float
+    cv: float | None
+
+
+class ReportDim(Strict):
+    dim: int
+    name: str
+    mean: float | None
+    std: float | None
+    min: float | None
+    max: float | None
+    utilisation: float | None
+
+
+class ReportActions(Strict):
+    dims: int
+    utilisation_basis: str
+    episodes: int = Field(description="the baseline episodes the statistics are over")
+    per_dim: list[ReportDim]
+
+
+class JerkStats(Strict):
+    mean: float | None
+    max: float | None
+    above_mean_plus_2sigma: int = Field(description="the jerk_outlier rule's count")
+
+
+class Diversity(Strict):
+    mean: float | None
+    std: float | None
+    clusters: int | None
+    silhouette: float | None
+    sample_size: int
+    population: int
+
+
+class Histogram(Strict):
+    edges: list[float]
+    counts: list[int]
+    mean: float
+    std: float
+    sigmas: float
+    lower: float
+    upper: float
+
+
+class Check(Strict):
+    status: Literal["pass", "warn", "unknown"]
+    value: float | None
+    rule: str
+
+
+class SuccessStats(Strict):
+    rate: float | None
+    known: int
+    coverage: float | None
+
+
+class RelativeStats(Strict):
+    baseline_episodes: int
+    length_outliers: int
+    jerk_outliers: int
+
+
+class ReportOut(Strict):
+    dataset: str
+    episodes: int
+    scored: int
+    failed: int
+    flagged: int
+    relative: RelativeStats
+    success: SuccessStats
+    length: LengthStats | None
+    total_transitions: int
+    actions: ReportActions
+    jerk: JerkStats | None
+    diversity: Diversity
+    histograms: dict[str, Histogram | None]
+    checks: dict[str, Check]
