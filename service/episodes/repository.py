@@ -280,3 +280,9 @@ def totals(session: Session) -> tuple[int, int]:
         select(func.count(Episode.id), func.coalesce(func.sum(Episode.size_bytes), 0))
     ).one()
     return int(n), int(size)
+
+
+def ids_by_sha(session: Session, hashes: Sequence[str]) -> dict[str, str]:
+    """sha256 -> episode id, for the hashes that are stored."""
+    rows = session.execute(select(Episode.sha256, Episode.id).where(Episode.sha256.in_(hashes)))
+    return {sha: eid for sha, eid in rows}

@@ -14,6 +14,7 @@ from fastapi.responses import Response, StreamingResponse
 from sqlalchemy.orm import Session
 
 from service.api.deps import Reader, RuntimeDep
+from service.api.params import aware, csv
 from service.datasets.repository import get_config, mapping_of
 from service.datasets.statistics import dimension_names
 from service.db.engine import reading, transaction
@@ -25,15 +26,6 @@ from service.mixing.eligibility import Filters, pools
 from service.mixing.index import EligibilityIndex, Snapshot
 
 router = APIRouter(tags=["mixing"])
-
-
-def _csv(value: str | None, name: str = "") -> tuple[str, ...]:
-    """Comma-separated names; a parameter that is given but names nothing is a 422 (an empty
-    list would otherwise silently mean "all")."""
-    names = tuple(v.strip() for v in value.split(",") if v.strip()) if value else ()
-    if name and value is not None and not names:
-        raise Unprocessable(f"{name} lists no name (got {value!r}); leave it out for all")
-    return names
 
 
 def _float(name: str, value: str | None) -> float | None:
@@ -108,21 +100,17 @@ class MixQuery:
             stats=stats,
         )
         self.filters = Filters(
-            datasets=_csv(datasets, "datasets"),
-            embodiments=_csv(embodiments, "embodiments"),
-            tasks=_csv(tasks, "tasks"),
-            created_after=_aware(created_after),
-            created_before=_aware(created_before),
-            tolerate=frozenset(_csv(tolerate)),
-            exclude_only=frozenset(_csv(exclude, "exclude")) if exclude is not None else None,
+            datasets=csv(datasets, "datasets"),
+            embodiments=csv(embodiments, "embodiments"),
+            tasks=csv(tasks, "tasks"),
+            created_after=aware(created_after),
+            created_before=aware(created_before),
+            tolerate=frozenset(csv(tolerate)),
+            exclude_only=frozenset(csv(exclude, "exclude")) if exclude is not None else None,
             keep_failed_fraction=keep_failed_fraction,
             quality=strategy == "quality-weighted",
             trim=trim,
         )
-
-
-def _aware(t: dt.datetime | None) -> dt.datetime | None:
-    return t.replace(tzinfo=dt.UTC) if t is not None and t.tzinfo is None else t
 
 
 MixDep = Annotated[MixQuery, Depends()]
@@ -314,12 +302,12 @@ def get_weights(
     tolerate: Annotated[str | None, Query(description="flag reasons that do not exclude")] = None,
     size_by: Literal["episodes", "steps"] = "episodes",
 ) -> dict[str, Any]:
-    temps = [_float("T", t) for t in _csv(temperatures)]
+    temps = [_float("T", t) for t in csv(temperatures)]
     if not temps or any(t is None for t in temps):
         raise Unprocessable("T must list temperatures >= 0, e.g. T=0.1,0.5,1,2,5")
     if len(temps) > 100:
         raise Unprocessable("T lists at most 100 temperatures")
-    filters = Filters(datasets=_csv(datasets, "datasets"), tolerate=frozenset(_csv(tolerate)))
+    filters = Filters(datasets=csv(datasets, "datasets"), tolerate=frozenset(csv(tolerate)))
     index, _cache = _state(request)
     with reading(rt.factory) as s:
         eligible = pools(s, index.snapshot(s), filters)
