@@ -139,13 +139,14 @@ def whole_entries(api: httpx.Client) -> list[dict[str, str]]:
 def test_large_manifests_stream_and_json_is_bounded(
     live: Live, api: httpx.Client, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    from service.mixing import formats, routes
+    from service.mixing import formats
+    from service.mixing import service as mixing_service
 
     populate_mix(live, api)
     params: dict[str, Any] = {"T": "1", "n": 200, "seed": 9, "trim": "true"}
     whole = api.get("/mix", params=params).json()
     # Pretend 200 entries are a lot: above MAX_WHOLE a manifest only streams, in chunks.
-    monkeypatch.setattr(routes, "MAX_WHOLE", 150)
+    monkeypatch.setattr(mixing_service, "MAX_WHOLE", 150)
     monkeypatch.setattr(formats, "CHUNK", 7)
     streamed = api.get("/mix", params={**params, "format": "columnar"})
     assert streamed.headers.get("transfer-encoding") == "chunked"

@@ -1,0 +1,235 @@
+"""Building, serving and storing manifests: the orchestration between the eligibility index,
+the pure planner (manifest.py), the formats, the response cache and the stored manifests.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import json
+from collections.abc import Iterator
+from typing import Any, Literal
+
+import zstandard
+from sqlalchemy.orm import Session
+
+from service.datasets.repository import get_config, mapping_of
+from service.datasets.statistics import dimension_names
+from service.db.engine import reading, transaction
+from service.errors import NotFound, Unprocessable
+from service.mixing import formats, manifest, normalise, repository
+from service.mixing.cache import ResponseCache
+from service.mixing.eligibility import Filters, pools
+from service.mixing.index import EligibilityIndex, Snapshot
+from service.mixing.schemas import MixQuery
+from service.runtime import Runtime
+
+Format = Literal["json", "ndjson", "columnar"]
+MEDIA = {
+    "json": "application/json",
+    "ndjson": "application/x-ndjson",
+    "columnar": formats.COLUMNAR_TYPE,
+}
+
+
+def mappings(session: Session, datasets: list[str]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for name in datasets:
+        cfg = get_config(session, name)
+        names = dimension_names(session, name)
+        out[name] = {
+            role: {"topic": m.topic, "field": m.field, "names": names.get(role, [])}
+            for role, m in mapping_of(cfg).items()
+        }
+    return out
+
+
+MAX_WHOLE = 1_000_000  # entries: above this a manifest only streams (ndjson, columnar)
+
+
+class Built:
+    """A planned manifest: its head, plan and the tables its entry columns index."""
+
+    def __init__(self, session: Session, snap: Snapshot, q: MixQuery, export: bool) -> None:
+        try:
+            pl, eligible = manifest.plan(pools(session, snap, q.filters), q.params)
+        except ValueError as exc:
+            raise Unprocessable(str(exc)) from None
+        # Each dataset's topic mapping and dimension names, so a trainer decodes exactly the
+        # vectors that were scored (winnow_client.ManifestDataset reads them).
+        pl.head["mappings"] = mappings(session, [pool.dataset for pool in eligible])
+        if q.params.stats:
+            names = {d: m["action"]["names"] for d, m in pl.head["mappings"].items()}
+            pl.head["normalization"] = normalise.for_plan(session, pl, eligible, names)
+        if export:
+            pl.head["exports"] = manifest.exports(pl, eligible, pl.head)
+        self.head = pl.head
+        self.pl = pl
+        self.pools = eligible
+        self.n = int(pl.pool_index.size)
+        self.datasets = [pool.dataset for pool in eligible]
+        self.tasks = manifest.task_table(eligible)
+        trim = any(pool.keep is not None for pool in eligible)
+        self.names = [*manifest.ENTRY_COLUMNS, *(("keep",) if trim else ())]
+
+    def cols(
+        self, lo: int = 0, hi: int | None = None, names: list[str] | None = None
+    ) -> dict[str, Any]:
+        pl = self.pl if lo == 0 and hi is None else self.pl.slice(lo, self.n if hi is None else hi)
+        return manifest.columns(pl, self.pools, self.tasks, names)
+
+    def json(self) -> bytes:
+        return formats.to_json(self.head, self.cols(), self.datasets, self.tasks, manifest.MCAP_URL)
+
+    def ndjson(self) -> Iterator[bytes]:
+        chunks = (self.cols(lo, lo + formats.CHUNK) for lo in range(0, self.n, formats.CHUNK))
+        return formats.to_ndjson(self.head, chunks, self.datasets, self.tasks, manifest.MCAP_URL)
+
+    def columnar(self) -> Iterator[bytes]:
+        if self.n <= MAX_WHOLE:  # one pass over the plan for all columns
+            whole = self.cols()
+
+            def column(name: str, lo: int, hi: int) -> Any:
+                return whole[name][lo:hi]
+        else:  # one column of one chunk at a time: memory stays a chunk
+
+            def column(name: str, lo: int, hi: int) -> Any:
+                return self.cols(lo, hi, [name])[name]
+
+        return formats.to_columnar(
+            self.head,
+            self.n,
+            self.names,
+            column,
+            self.datasets,
+            self.tasks,
+            manifest.MCAP_URL,
+        )
+
+
+def _whole_only(n: int, what: str) -> None:
+    if n > MAX_WHOLE:
+        raise Unprocessable(
+            f"{what} is limited to n <= {MAX_WHOLE:,}; for {n:,} entries use format=ndjson or "
+            "format=columnar, which stream"
+        )
+
+
+def _json(body: dict[str, Any]) -> bytes:
+    return json.dumps(body, separators=(",", ":"), allow_nan=False).encode()
+
+
+MEDIA = {
+    "json": "application/json",
+    "ndjson": "application/x-ndjson",
+    "columnar": formats.COLUMNAR_TYPE,
+}
+
+
+def _presign(rt: Runtime, body: dict[str, Any]) -> None:
+    """Swap each entry's API URL for a presigned store URL (one signature per distinct blob)."""
+    expires = rt.settings.presign_seconds
+    signed: dict[str, str] = {}
+    for entry in body["entries"]:
+        sha = entry["sha256"]
+        if sha not in signed:
+            url = rt.blobs.presign(sha, expires)
+            if url is None:
+                raise Unprocessable(
+                    "urls=presigned needs an S3 blob store (WINNOW_BLOB_URL=s3://...); "
+                    "this one serves files through the API"
+                )
+            signed[sha] = url
+        entry["mcap_url"] = signed[sha]
+    at = dt.datetime.now(dt.UTC) + dt.timedelta(seconds=expires)
+    body["urls"] = {"kind": "presigned", "expires_at": at.isoformat()}
+
+
+def check_size(q: MixQuery, fmt: Format, export: bool, urls: str) -> None:
+    """Refuse, before any work, what only streams or cannot be combined."""
+    if urls == "presigned" and fmt == "columnar":
+        raise Unprocessable(
+            "urls=presigned gives each entry its own URL: use format=json or ndjson"
+        )
+    if fmt == "json":
+        _whole_only(q.params.n, "format=json")
+    if export:
+        _whole_only(q.params.n, "export=true")
+    if urls == "presigned":
+        _whole_only(q.params.n, "urls=presigned")
+
+
+def serve(
+    rt: Runtime,
+    index: EligibilityIndex,
+    cache: ResponseCache,
+    q: MixQuery,
+    fmt: Format,
+    export: bool,
+    urls: str,
+) -> bytes | Iterator[bytes]:
+    """The manifest's bytes (from the cache when the eligible set has not changed), or an
+    iterator of chunks for what streams (ndjson, and columnar above MAX_WHOLE)."""
+    check_size(q, fmt, export, urls)
+    with reading(rt.factory) as s:
+        snap = index.snapshot(s)
+        key = ("mix", q.params, q.filters, fmt, export, snap.generation)
+        if urls == "api" and fmt != "ndjson":
+            hit = cache.get(key)
+            if hit is not None:
+                return hit
+        built = Built(s, snap, q, export)
+    if urls == "presigned":
+        body = json.loads(built.json())
+        _presign(rt, body)
+        if fmt == "ndjson":
+            head = {k: v for k, v in body.items() if k != "entries"}
+            lines = [_json(head)] + [_json(e) for e in body["entries"]]
+            return b"\n".join(lines) + b"\n"
+        return _json(body)
+    if fmt == "ndjson":
+        return built.ndjson()
+    if fmt == "columnar" and built.n > MAX_WHOLE:
+        return built.columnar()
+    data = b"".join(built.columnar()) if fmt == "columnar" else built.json()
+    cache.put(key, data)
+    return data
+
+
+def weight_table(
+    rt: Runtime, index: EligibilityIndex, temps: list[float], filters: Filters, size_by: str
+) -> dict[str, Any]:
+    with reading(rt.factory) as s:
+        eligible = pools(s, index.snapshot(s), filters)
+    return manifest.weight_table(eligible, temps, size_by)
+
+
+def store(rt: Runtime, index: EligibilityIndex, q: MixQuery, key_id: str) -> tuple[str, bytes]:
+    """(id, bytes) of the stored manifest: built now, or the one stored for the same
+    parameters and eligible set, whose bytes are the answer."""
+    _whole_only(q.params.n, "a stored manifest")
+    with reading(rt.factory) as s:
+        built = Built(s, index.snapshot(s), q, export=False)
+    data = built.json()
+    body = built.head
+    with transaction(rt.factory) as s:
+        earlier = repository.stored(s, body["id"])
+        if earlier is None:
+            repository.add(
+                s,
+                body["id"],
+                body["params"],
+                body["n"],
+                zstandard.ZstdCompressor().compress(data),
+                key_id,
+            )
+        else:
+            data = zstandard.ZstdDecompressor().decompress(earlier)
+    return body["id"], data
+
+
+def stored(rt: Runtime, mix_id: str) -> bytes:
+    with reading(rt.factory) as s:
+        body = repository.stored(s, mix_id)
+    if body is None:
+        raise NotFound(f"no stored mix {mix_id!r}")
+    return zstandard.ZstdDecompressor().decompress(body)
