@@ -39,7 +39,7 @@ def prepare(rt: Runtime) -> None:
     removed = rt.blobs.sweep_stale(older_than_s=24 * 3600)
     if removed:
         log.info("removed %d stale staged uploads", removed)
-    from service.uploads.routes import sweep
+    from service.uploads.service import sweep
 
     expired = sweep(rt)
     if expired:

@@ -14,73 +14,41 @@ termination extensions. Existing tus clients (tuspy, tus-js-client, Uppy) work u
 
 from __future__ import annotations
 
-import datetime as dt
-import secrets
-from collections.abc import AsyncIterator
-from typing import Annotated, Any
+from typing import Annotated
 
 import anyio.to_thread
 from fastapi import APIRouter, Header, Request
 from fastapi.responses import Response
-from sqlalchemy import delete, select, update
-from starlette.requests import ClientDisconnect
 
 from service.api.deps import MetricsDep, RuntimeDep, Uploader
-from service.db.engine import reading, transaction
-from service.db.models import ApiKey, ResumableUpload
-from service.db.types import utcnow
+from service.db.models import ResumableUpload
 from service.errors import (
     BadRequest,
     Conflict,
-    Gone,
     Locked,
-    NotFound,
     PayloadTooLarge,
     PreconditionFailed,
     StorageUnavailable,
     UnsupportedMediaType,
-    UploadChecksumMismatch,
     WinnowError,
 )
 from service.ingest.metadata import parse_success
-from service.ingest.upload import UploadRequest, receive
-from service.runtime import Runtime
 from service.storage.blobs import is_sha256, storage_errors
-from service.uploads import parts, tus
+from service.uploads import parts, service, tus
+from service.uploads.tus import TUS, tus_error
 
 router = APIRouter(prefix="/uploads", tags=["uploads"])
-TUS = {"Tus-Resumable": tus.VERSION}
 _PIECE = 1 << 20
-
-
-def _err(exc: WinnowError) -> WinnowError:
-    exc.headers = {**TUS, **(exc.headers or {})}
-    return exc
 
 
 def _check_version(tus_resumable: str | None) -> None:
     if tus_resumable != tus.VERSION:
-        raise _err(
+        raise tus_error(
             PreconditionFailed(
                 f"Tus-Resumable must be {tus.VERSION}, got {tus_resumable!r}",
                 headers={"Tus-Version": tus.VERSION},
             )
         )
-
-
-def _root(rt: Runtime) -> Any:
-    return rt.settings.data_dir / "uploads"
-
-
-def _load(rt: Runtime, key: ApiKey, upload_id: str) -> ResumableUpload:
-    with reading(rt.factory) as s:
-        row = s.get(ResumableUpload, upload_id)
-    # Someone else's upload is reported missing, not forbidden: ids are not to be probed.
-    if row is None or (row.api_key_id != key.id and key.role != "admin"):
-        raise _err(NotFound(f"no upload {upload_id!r}"))
-    if row.expires_at < utcnow() and row.episode_id is None:
-        raise _err(Gone(f"upload {upload_id} expired at {row.expires_at.isoformat()}"))
-    return row
 
 
 def _state_headers(row: ResumableUpload) -> dict[str, str]:
@@ -128,18 +96,18 @@ def create(
         length = tus.parse_length(upload_length, "Upload-Length")
         meta = tus.parse_metadata(upload_metadata)
     except tus.ProtocolError as exc:
-        raise _err(BadRequest(str(exc))) from None
+        raise tus_error(BadRequest(str(exc))) from None
     if length > rt.settings.max_upload_bytes:
-        raise _err(
+        raise tus_error(
             PayloadTooLarge(
                 f"Upload-Length {length} is over the limit of {rt.settings.max_upload_bytes}"
             )
         )
     if length == 0:
-        raise _err(BadRequest("an empty file is not an MCAP episode"))
+        raise tus_error(BadRequest("an empty file is not an MCAP episode"))
     unknown = set(meta) - set(tus.EPISODE_KEYS) - set(tus.OTHER_KEYS)
     if unknown:
-        raise _err(
+        raise tus_error(
             BadRequest(
                 f"unknown Upload-Metadata key(s): {', '.join(sorted(unknown))}; known: "
                 f"{', '.join(tus.EPISODE_KEYS + tus.OTHER_KEYS)}"
@@ -148,33 +116,10 @@ def create(
     try:
         parse_success(meta.get("success"))
     except WinnowError as exc:
-        raise _err(exc) from None
+        raise tus_error(exc) from None
     if "sha256" in meta and not is_sha256(meta["sha256"].strip().lower()):
-        raise _err(BadRequest("Upload-Metadata sha256 must be 64 hex characters"))
-    upload_id = secrets.token_hex(16)
-    now = utcnow()
-    expires = now + dt.timedelta(seconds=rt.settings.upload_expire_seconds)
-    # The row first: a sweep never takes a part file whose row exists.
-    with transaction(rt.factory) as s:
-        s.add(
-            ResumableUpload(
-                id=upload_id,
-                api_key_id=key.id,
-                length=length,
-                received=0,
-                meta=meta,
-                created_at=now,
-                expires_at=expires,
-            )
-        )
-    try:
-        with storage_errors("creating the upload"):
-            parts.create(_root(rt), upload_id)
-    except WinnowError as exc:
-        with transaction(rt.factory) as s:
-            s.execute(delete(ResumableUpload).where(ResumableUpload.id == upload_id))
-        raise _err(exc) from None
-    _sweep_expired(rt)
+        raise tus_error(BadRequest("Upload-Metadata sha256 must be 64 hex characters"))
+    upload_id, expires = service.create(rt, key, length, meta)
     return Response(
         status_code=201,
         headers={
@@ -193,7 +138,7 @@ def status(
     tus_resumable: Annotated[str | None, Header()] = None,
 ) -> Response:
     _check_version(tus_resumable)
-    row = _load(rt, key, upload_id)
+    row = service.load(rt, key, upload_id)
     return Response(status_code=200, headers=_state_headers(row))
 
 
@@ -205,17 +150,8 @@ def terminate(
     tus_resumable: Annotated[str | None, Header()] = None,
 ) -> Response:
     _check_version(tus_resumable)
-    _load(rt, key, upload_id)
-    try:
-        with parts.locked(_root(rt), upload_id):
-            with transaction(rt.factory) as s:
-                s.execute(delete(ResumableUpload).where(ResumableUpload.id == upload_id))
-            parts.remove(_root(rt), upload_id)
-    except parts.Busy:
-        raise _err(Locked(f"upload {upload_id} is being written")) from None
-    except FileNotFoundError:
-        with transaction(rt.factory) as s:
-            s.execute(delete(ResumableUpload).where(ResumableUpload.id == upload_id))
+    service.load(rt, key, upload_id)
+    service.terminate(rt, upload_id)
     return Response(status_code=204, headers=TUS)
 
 
@@ -242,184 +178,47 @@ async def append(
 ) -> Response:
     _check_version(tus_resumable)
     if (content_type or "").split(";")[0].strip().lower() != tus.OFFSET_CONTENT_TYPE:
-        raise _err(UnsupportedMediaType(f"PATCH needs Content-Type: {tus.OFFSET_CONTENT_TYPE}"))
+        raise tus_error(
+            UnsupportedMediaType(f"PATCH needs Content-Type: {tus.OFFSET_CONTENT_TYPE}")
+        )
     try:
         offset = tus.parse_length(upload_offset, "Upload-Offset")
         checksum = tus.parse_checksum(upload_checksum) if upload_checksum else None
     except tus.ProtocolError as exc:
-        raise _err(BadRequest(str(exc))) from None
-    row = await anyio.to_thread.run_sync(_load, rt, key, upload_id)
+        raise tus_error(BadRequest(str(exc))) from None
+    row = await anyio.to_thread.run_sync(service.load, rt, key, upload_id)
     if row.error is not None:
-        raise _err(Conflict(f"upload {upload_id} was refused when it completed: {row.error}"))
+        raise tus_error(Conflict(f"upload {upload_id} was refused when it completed: {row.error}"))
     if row.episode_id is not None and offset == row.length:
         return Response(status_code=204, headers=_state_headers(row))  # a retried last PATCH
     if offset != row.received:
-        raise _err(
+        raise tus_error(
             Conflict(
                 f"Upload-Offset is {offset} but {row.received} bytes are stored; "
                 "send HEAD and resume from there",
                 headers={"Upload-Offset": str(row.received)},
             )
         )
-    root = _root(rt)
     try:
-        with parts.locked(root, upload_id) as f, storage_errors("storing the upload chunk"):
-            received = await _receive(rt, request, f, row, checksum)
+        with (
+            parts.locked(service.root(rt), upload_id) as f,
+            storage_errors("storing the upload chunk"),
+        ):
+            received = await service.receive_chunk(rt, request, f, row, checksum)
             if received is None:  # the client went away
                 return Response(status_code=204, headers=TUS)
             row.received = received
             if received == row.length:
-                return await _finish(rt, m, row)
+                return Response(status_code=204, headers=await service.finish(rt, m, row))
     except parts.Busy:
-        raise _err(Locked(f"another request is writing upload {upload_id}")) from None
+        raise tus_error(Locked(f"another request is writing upload {upload_id}")) from None
     except WinnowError as exc:
-        raise _err(exc) from None
+        raise tus_error(exc) from None
     except FileNotFoundError:
-        raise _err(
+        raise tus_error(
             StorageUnavailable(
                 f"the bytes of upload {upload_id} are not on this server; with several API "
                 "replicas, share WINNOW_DATA_DIR or route /uploads/{id} to one replica"
             )
         ) from None
     return Response(status_code=204, headers=_state_headers(row))
-
-
-async def _receive(
-    rt: Runtime,
-    request: Request,
-    f: Any,
-    row: ResumableUpload,
-    checksum: tuple[str, bytes] | None,
-) -> int | None:
-    """Write the body at the stored offset; return the new durable offset, or None if the
-    client disconnected (what arrived is kept, unless a checksum could not be verified)."""
-    start = row.received
-    hasher = tus.CHECKSUMS[checksum[0]]() if checksum else None
-    written = 0
-    await anyio.to_thread.run_sync(f.truncate, start)  # drop bytes past the last durable offset
-    f.seek(start)
-
-    def write(data: bytes) -> None:
-        f.write(data)
-        if hasher is not None:
-            hasher.update(data)
-
-    try:
-        async for piece in request.stream():
-            if start + written + len(piece) > row.length:
-                await anyio.to_thread.run_sync(parts.settle, f, start)
-                raise _err(
-                    PayloadTooLarge(
-                        f"the body goes past Upload-Length {row.length}",
-                        headers={"Upload-Offset": str(start)},
-                    )
-                )
-            await anyio.to_thread.run_sync(write, piece)
-            written += len(piece)
-    except ClientDisconnect:
-        keep = start if hasher is not None else start + written
-        await anyio.to_thread.run_sync(parts.settle, f, keep)
-        await anyio.to_thread.run_sync(_advance, rt, row, start, keep)
-        return None
-    if checksum is not None and hasher is not None and hasher.digest() != checksum[1]:
-        await anyio.to_thread.run_sync(parts.settle, f, start)
-        raise _err(
-            UploadChecksumMismatch(
-                f"the chunk does not match its {checksum[0]} Upload-Checksum; nothing was "
-                f"stored, the offset stays {start}",
-                headers={"Upload-Offset": str(start)},
-            )
-        )
-    end = start + written
-    await anyio.to_thread.run_sync(parts.settle, f, end)  # durable before it is reported
-    await anyio.to_thread.run_sync(_advance, rt, row, start, end)
-    return end
-
-
-def _advance(rt: Runtime, row: ResumableUpload, start: int, end: int) -> None:
-    expires = utcnow() + dt.timedelta(seconds=rt.settings.upload_expire_seconds)
-    with transaction(rt.factory) as s:
-        s.execute(
-            update(ResumableUpload)
-            .where(ResumableUpload.id == row.id, ResumableUpload.received == start)
-            .values(received=end, expires_at=expires)
-        )
-    row.expires_at = expires
-
-
-async def _finish(rt: Runtime, m: Any, row: ResumableUpload) -> Response:
-    """The last byte arrived: ingest the file like a one-shot upload, then forget the bytes."""
-    meta = dict(row.meta or {})
-    sha = meta.get("sha256", "").strip().lower() or None
-    req = UploadRequest(
-        api_key_id=row.api_key_id,
-        content_length=row.length,
-        client_sha256=sha,
-        # Retrying a finished upload (an empty PATCH at the end) cannot ingest it twice.
-        idempotency_key=f"tus:{row.id}",
-        overrides={k: meta.get(k) for k in tus.EPISODE_KEYS},
-    )
-    root = _root(rt)
-
-    async def body() -> AsyncIterator[bytes]:
-        chunks = parts.pieces(root, row.id, row.length)
-        while True:
-            piece = await anyio.to_thread.run_sync(next, chunks, None)
-            if piece is None:
-                return
-            yield piece
-
-    try:
-        result = await receive(rt, body(), req)
-    except WinnowError as exc:
-        m.uploads.labels("rejected").inc()
-        if exc.status_code < 500:
-            # The file is complete and bad: no retry can help, so its bytes go.
-            await anyio.to_thread.run_sync(_forget, rt, row, None, exc.message)
-        raise _err(exc) from None
-    m.uploads.labels("accepted" if result.created else "duplicate").inc()
-    if result.created:
-        m.upload_bytes.inc(row.length)
-    await anyio.to_thread.run_sync(_forget, rt, row, result.episode.id, None)
-    headers = {
-        **TUS,
-        "Upload-Offset": str(row.length),
-        "Winnow-Episode-Id": result.episode.id,
-        "Location": f"/episodes/{result.episode.id}",
-    }
-    if not result.created:
-        headers["Winnow-Duplicate"] = "true"
-    return Response(status_code=204, headers=headers)
-
-
-def _forget(rt: Runtime, row: ResumableUpload, episode_id: str | None, error: str | None) -> None:
-    """Drop the bytes; keep the row (until it expires) so HEAD can name the episode."""
-    with transaction(rt.factory) as s:
-        s.execute(
-            update(ResumableUpload)
-            .where(ResumableUpload.id == row.id)
-            .values(episode_id=episode_id, error=error, received=row.length)
-        )
-    parts.remove(_root(rt), row.id)
-    row.episode_id = episode_id
-
-
-def _sweep_expired(rt: Runtime) -> int:
-    """Delete expired uploads and their bytes, and bytes no row claims (crash leftovers)."""
-    now = utcnow()
-    root = _root(rt)
-    with transaction(rt.factory) as s:
-        expired = list(
-            s.scalars(select(ResumableUpload.id).where(ResumableUpload.expires_at < now))
-        )
-        if expired:
-            s.execute(delete(ResumableUpload).where(ResumableUpload.id.in_(expired)))
-        keep = set(s.scalars(select(ResumableUpload.id)))
-    for upload_id in expired:
-        parts.remove(root, upload_id)
-    return len(expired) + parts.sweep(root, keep)
-
-
-def sweep(rt: Runtime) -> int:
-    """At service start: expired uploads and orphaned bytes go."""
-    return _sweep_expired(rt)

@@ -10,9 +10,17 @@ import datetime as dt
 import email.utils
 import hashlib
 from collections.abc import Callable
-from typing import Any
+from typing import Any, Protocol, TypeVar
+
+
+class _HasHeaders(Protocol):
+    headers: dict[str, str] | None
+
+
+E = TypeVar("E", bound=_HasHeaders)
 
 VERSION = "1.0.0"
+TUS = {"Tus-Resumable": VERSION}
 EXTENSIONS = "creation,checksum,expiration,termination"
 # sha256 is what Winnow names files by; sha1 and md5 because existing clients (tuspy) send them.
 CHECKSUMS: dict[str, Callable[[], Any]] = {
@@ -82,3 +90,9 @@ def parse_length(value: str | None, name: str) -> int:
 
 def http_date(t: dt.datetime) -> str:
     return email.utils.format_datetime(t.astimezone(dt.UTC), usegmt=True)
+
+
+def tus_error(exc: E) -> E:
+    """The error with the Tus-Resumable header every tus response carries."""
+    exc.headers = {**TUS, **(exc.headers or {})}
+    return exc
