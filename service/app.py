@@ -109,7 +109,6 @@ def create_app(settings: Settings, *, runtime: Runtime | None = None) -> FastAPI
     from service.auth.routes import router as keys
     from service.auth.routes import whoami_router
     from service.curation.routes import router as curation
-    from service.curation.worklists import router as worklists
     from service.datasets.routes import router as datasets
     from service.episodes.routes import router as episodes
     from service.events.routes import router as events
@@ -122,7 +121,6 @@ def create_app(settings: Settings, *, runtime: Runtime | None = None) -> FastAPI
         episodes,
         uploads,
         curation,
-        worklists,
         datasets,
         mixing,
         events,

@@ -1,12 +1,15 @@
-"""Review rows: append a verdict, read an episode's history, the current verdicts of a dataset."""
+"""Curation queries: reviews (append a verdict, an episode's history, a dataset's current
+verdicts), the quality ranking and its `worst_fraction` flags, and spot-check rows."""
 
 from __future__ import annotations
 
-from sqlalchemy import select
+from collections.abc import Sequence
+
+from sqlalchemy import delete, select
 from sqlalchemy.orm import Session
 
 from service.db import generation
-from service.db.models import Episode, Review
+from service.db.models import Episode, EpisodeFlag, EpisodeMetric, Review, SpotCheck
 from service.db.rows import fetch_tuples
 from service.events.repository import emit
 
@@ -50,3 +53,79 @@ def current_verdicts(session: Session, dataset: str) -> dict[str, str]:
         .order_by(Review.id),
     )
     return {eid: verdict for eid, verdict in rows}
+
+
+WORST = "worst_fraction"
+
+
+def ranked(session: Session, dataset: str, fraction: float) -> list[tuple[str, float]]:
+    """The dataset's lowest-quality share, worst first: (episode id, quality)."""
+    rows = session.execute(
+        select(EpisodeMetric.episode_id, EpisodeMetric.value)
+        .where(EpisodeMetric.dataset == dataset, EpisodeMetric.name == "quality")
+        .where(EpisodeMetric.value.is_not(None))
+        .order_by(EpisodeMetric.value, EpisodeMetric.episode_id)
+    ).all()
+    k = max(1, round(len(rows) * fraction)) if rows else 0
+    return [(eid, float(v or 0.0)) for eid, v in rows[:k]]
+
+
+def replace_worst(
+    session: Session, dataset: str, ranked: Sequence[tuple[str, float]], fraction: float
+) -> None:
+    """Flag `ranked` `worst_fraction`, replacing the dataset's earlier such flags."""
+    in_dataset = select(Episode.id).where(Episode.dataset == dataset)
+    before = session.scalars(
+        select(EpisodeFlag.episode_id).where(
+            EpisodeFlag.reason == WORST, EpisodeFlag.episode_id.in_(in_dataset)
+        )
+    ).all()
+    session.execute(
+        delete(EpisodeFlag).where(
+            EpisodeFlag.reason == WORST, EpisodeFlag.episode_id.in_(in_dataset)
+        )
+    )
+    for eid, q in ranked:
+        session.add(
+            EpisodeFlag(
+                episode_id=eid,
+                reason=WORST,
+                value=q,
+                threshold=ranked[-1][1],
+                detail=f"in the worst {fraction:.0%} of {dataset} by quality",
+                scorer="curation",
+                scorer_version="1",
+            )
+        )
+    generation.bump(session, {*before, *(eid for eid, _ in ranked)})
+
+
+def scored_ids(session: Session, dataset: str) -> list[str]:
+    return list(
+        session.scalars(
+            select(Episode.id)
+            .where(Episode.dataset == dataset, Episode.status == "scored")
+            .order_by(Episode.id)
+        )
+    )
+
+
+def add_spot_check(
+    session: Session, dataset: str, fraction: float, seed: int, ids: list[str], by: str
+) -> SpotCheck:
+    row = SpotCheck(dataset=dataset, fraction=fraction, seed=seed, episode_ids=ids, created_by=by)
+    session.add(row)
+    session.flush()
+    return row
+
+
+def spot_checks(session: Session, dataset: str) -> list[SpotCheck]:
+    return list(
+        session.scalars(
+            select(SpotCheck).where(SpotCheck.dataset == dataset).order_by(SpotCheck.id.desc())
+        )
+    )
+
+
+def spot_check(session: Session, check_id: int) -> SpotCheck | None:
+    return session.get(SpotCheck, check_id)

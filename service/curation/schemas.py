@@ -1,0 +1,78 @@
+"""Request and response shapes of the curation API: reviews, worklists, spot checks."""
+
+from __future__ import annotations
+
+import datetime as dt
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from service.db.models import Review
+
+
+class ReviewIn(BaseModel):
+    verdict: Literal["keep", "drop"] = Field(description="overrides the automatic flags for mixing")
+    note: str = Field("", max_length=4000)
+
+
+class ReviewOut(BaseModel):
+    id: int
+    episode_id: str
+    verdict: str
+    previous: str | None
+    note: str
+    reviewer: str
+    created_at: dt.datetime
+
+    @classmethod
+    def of(cls, r: Review) -> ReviewOut:
+        return cls(
+            id=r.id,
+            episode_id=r.episode_id,
+            verdict=r.verdict,
+            previous=r.previous,
+            note=r.note,
+            reviewer=r.reviewer,
+            created_at=r.created_at,
+        )
+
+
+class Ranked(BaseModel):
+    episode_id: str
+    quality: float
+
+
+class WorstOut(BaseModel):
+    dataset: str
+    fraction: float
+    episodes: list[Ranked]
+    flagged: int = Field(0, description="with POST: episodes now flagged worst_fraction")
+
+
+class SpotCheckIn(BaseModel):
+    fraction: float = Field(0.05, gt=0, le=1, description="share of scored episodes to review")
+    seed: int = 0
+
+
+class Confusion(BaseModel):
+    flagged_dropped: int
+    flagged_kept: int
+    unflagged_dropped: int
+    unflagged_kept: int
+
+
+class SpotCheckOut(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    id: int
+    dataset: str
+    fraction: float
+    seed: int
+    episode_ids: list[str]
+    total: int
+    reviewed: int
+    remaining: list[str] = Field(description="sampled episodes without a verdict yet")
+    confusion: Confusion
+    agreement: float | None = Field(description="share of reviews where flagged == dropped")
+    flag_precision: float | None
+    flag_recall: float | None
