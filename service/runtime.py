@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 from sqlalchemy import Engine
@@ -28,6 +29,26 @@ class Runtime:
         )
         blobs = open_blob_store(settings.resolved_blob_url, tmp_dir=settings.data_dir / "tmp")
         return cls(settings, engine, make_sessionmaker(engine), blobs)
+
+    def checks(self) -> dict[str, str]:
+        """ "ok" or the error, for the database and the blob store (`GET /health`)."""
+        from service.db.engine import ping
+
+        def database() -> None:
+            ping(self.factory)
+
+        probes: tuple[tuple[str, Callable[[], None]], ...] = (
+            ("database", database),
+            ("blobs", self.blobs.check),
+        )
+        out: dict[str, str] = {}
+        for name, probe in probes:
+            try:
+                probe()
+                out[name] = "ok"
+            except Exception as exc:
+                out[name] = f"error: {type(exc).__name__}: {exc}"
+        return out
 
     def close(self) -> None:
         self.engine.dispose()

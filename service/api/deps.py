@@ -11,7 +11,7 @@ from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from service.api.limits import RateLimiter, retry_after
 from service.auth import keys, repository
 from service.db.engine import reading
-from service.db.models import ApiKey
+from service.db.models import ApiKey, Episode
 from service.errors import Forbidden, TooManyRequests, Unauthorized
 from service.observability.metrics import ApiMetrics
 from service.runtime import Runtime
@@ -72,3 +72,13 @@ Uploader = Annotated[ApiKey, Depends(require("upload"))]
 Reader = Annotated[ApiKey, Depends(require("read"))]
 Reviewer = Annotated[ApiKey, Depends(require("review"))]
 Admin = Annotated[ApiKey, Depends(require("admin"))]
+
+
+def load_episode(rt: RuntimeDep, episode_id: str) -> Episode:
+    """The episode the path names, or a 404: for routes that need only its row."""
+    from service.episodes.service import get
+
+    return get(rt, episode_id)
+
+
+EpisodeDep = Annotated[Episode, Depends(load_episode)]

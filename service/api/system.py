@@ -4,29 +4,16 @@ from __future__ import annotations
 
 from fastapi import APIRouter
 from fastapi.responses import JSONResponse, Response
-from sqlalchemy import text
 
 from service import __version__
 from service.api.deps import MetricsDep, Reader, RuntimeDep
-from service.db.engine import reading
 
 router = APIRouter(tags=["system"])
 
 
 @router.get("/health", summary="200 when the database and blob store answer")
 def health(rt: RuntimeDep) -> JSONResponse:
-    checks: dict[str, str] = {}
-    try:
-        with reading(rt.factory) as s:
-            s.execute(text("SELECT 1"))
-        checks["database"] = "ok"
-    except Exception as exc:
-        checks["database"] = f"error: {type(exc).__name__}: {exc}"
-    try:
-        rt.blobs.check()
-        checks["blobs"] = "ok"
-    except Exception as exc:
-        checks["blobs"] = f"error: {type(exc).__name__}: {exc}"
+    checks = rt.checks()
     ok = all(v == "ok" for v in checks.values())
     return JSONResponse(
         {"status": "ok" if ok else "unavailable", "version": __version__, "checks": checks},

@@ -9,29 +9,22 @@ from service.curation import repository, spotcheck
 from service.curation.schemas import Ranked, ReviewOut, SpotCheckOut, WorstOut
 from service.datasets.statistics import dataset_names, flagged_by_reason
 from service.db.engine import reading, transaction
-from service.db.models import Episode, SpotCheck
+from service.db.models import SpotCheck
 from service.episodes.flags import BUILTIN_REASONS, REASON_TEXT
-from service.episodes.repository import known_reasons
+from service.episodes.repository import known_reasons, require
 from service.errors import NotFound
 from service.runtime import Runtime
 
 
-def _episode(s: Session, episode_id: str) -> Episode:
-    episode = s.get(Episode, episode_id)
-    if episode is None:
-        raise NotFound(f"no episode {episode_id!r}")
-    return episode
-
-
 def review(rt: Runtime, episode_id: str, verdict: str, note: str, reviewer: str) -> ReviewOut:
     with transaction(rt.factory) as s:
-        episode = _episode(s, episode_id)
+        episode = require(s, episode_id)
         return ReviewOut.of(repository.add(s, episode, verdict, note, reviewer))
 
 
 def reviews(rt: Runtime, episode_id: str) -> list[ReviewOut]:
     with reading(rt.factory) as s:
-        _episode(s, episode_id)
+        require(s, episode_id)
         return [ReviewOut.of(r) for r in repository.history(s, episode_id)]
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 from collections.abc import Iterator
 from contextlib import contextmanager
 
-from sqlalchemy import Engine, create_engine
+from sqlalchemy import Engine, create_engine, text
 from sqlalchemy.orm import Session, sessionmaker
 
 from service.db import sqlite
@@ -45,6 +45,12 @@ def reading(factory: sessionmaker[Session]) -> Iterator[Session]:
         raise
     finally:
         session.close()
+
+
+def ping(factory: sessionmaker[Session]) -> None:
+    """One round trip to the database; raises when it does not answer."""
+    with reading(factory) as s:
+        s.execute(text("SELECT 1"))
 
 
 @contextmanager

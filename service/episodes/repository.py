@@ -33,6 +33,7 @@ from service.db.models import (
     Review,
 )
 from service.db.types import utcnow
+from service.errors import NotFound
 from service.scoring.registry import Flag, ScoreResult
 
 
@@ -280,6 +281,14 @@ def totals(session: Session) -> tuple[int, int]:
         select(func.count(Episode.id), func.coalesce(func.sum(Episode.size_bytes), 0))
     ).one()
     return int(n), int(size)
+
+
+def require(session: Session, episode_id: str) -> Episode:
+    """The episode, or a 404 naming it: the one load-or-404 of the episodes table."""
+    episode = session.get(Episode, episode_id)
+    if episode is None:
+        raise NotFound(f"no episode {episode_id!r}")
+    return episode
 
 
 def ids_by_sha(session: Session, hashes: Sequence[str]) -> dict[str, str]:

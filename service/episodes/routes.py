@@ -9,7 +9,7 @@ from fastapi import APIRouter, Header, Query, Request
 from fastapi.responses import JSONResponse, StreamingResponse
 from pydantic import BaseModel, Field
 
-from service.api.deps import Authenticated, MetricsDep, Reader, RuntimeDep, Uploader
+from service.api.deps import Authenticated, EpisodeDep, MetricsDep, Reader, RuntimeDep, Uploader
 from service.api.params import aware, csv
 from service.auth import keys
 from service.episodes import repository, service
@@ -198,9 +198,11 @@ def get_series(
     responses={206: {"description": "partial content"}},
 )
 def download(
-    rt: RuntimeDep, _: Reader, episode_id: str, range: Annotated[str | None, Header()] = None
+    rt: RuntimeDep,
+    _: Reader,
+    episode: EpisodeDep,
+    range: Annotated[str | None, Header()] = None,
 ) -> StreamingResponse:
-    episode = service.get(rt, episode_id)
     size = episode.size_bytes
     span = parse_range(range, size)
     start, end = span if span is not None else (0, size)

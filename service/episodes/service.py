@@ -23,7 +23,7 @@ from service.episodes.schemas import (
     SeriesOut,
     StreamSeriesOut,
 )
-from service.errors import BadRequest, NotFound, Unprocessable
+from service.errors import BadRequest, Unprocessable
 from service.mcapio.decode import DecodeError, decode_episode
 from service.mcapio.reader import Limits
 from service.runtime import Runtime
@@ -33,10 +33,7 @@ from service.scoring import moments
 def get(rt: Runtime, episode_id: str) -> Episode:
     """The episode, or a 404 naming it."""
     with reading(rt.factory) as s:
-        episode = s.get(Episode, episode_id)
-    if episode is None:
-        raise NotFound(f"no episode {episode_id!r}")
-    return episode
+        return repository.require(s, episode_id)
 
 
 def known(rt: Runtime, hashes: list[str]) -> dict[str, str]:

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import asyncio
-import json
 from collections.abc import AsyncIterator
 from typing import Annotated
 
@@ -12,32 +11,11 @@ from fastapi import APIRouter, Header, Query, Request
 from fastapi.responses import StreamingResponse
 
 from service.api.deps import Reader, RuntimeDep
-from service.db.engine import reading
-from service.events import repository
-from service.runtime import Runtime
+from service.events import service
 
 router = APIRouter(tags=["events"])
 POLL_S = 0.5
 HEARTBEAT_S = 15.0
-
-
-def _read(rt: Runtime, last: int) -> list[tuple[int, str, str]]:
-    with reading(rt.factory) as s:
-        return [
-            (
-                e.id,
-                e.kind,
-                json.dumps(
-                    {
-                        "episode_id": e.episode_id,
-                        "dataset": e.dataset,
-                        "at": e.created_at.isoformat(),
-                        **e.data,
-                    }
-                ),
-            )
-            for e in repository.after(s, last)
-        ]
 
 
 @router.get("/events", summary="Server-sent events: uploaded, scored, flagged, failed, reviewed")
@@ -55,14 +33,14 @@ async def events(
     elif since is not None:
         start = since
     else:
-        start = await anyio.to_thread.run_sync(_latest, rt)
+        start = await anyio.to_thread.run_sync(service.latest, rt)
 
     async def stream() -> AsyncIterator[bytes]:
         last = start
         idle = 0.0
         yield b": connected\n\n"
         while not await request.is_disconnected():
-            batch = await anyio.to_thread.run_sync(_read, rt, last)
+            batch = await anyio.to_thread.run_sync(service.after, rt, last)
             for event_id, kind, data in batch:
                 last = event_id
                 yield f"id: {event_id}\nevent: {kind}\ndata: {data}\n\n".encode()
@@ -80,8 +58,3 @@ async def events(
         media_type="text/event-stream",
         headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"},
     )
-
-
-def _latest(rt: Runtime) -> int:
-    with reading(rt.factory) as s:
-        return repository.latest_id(s)

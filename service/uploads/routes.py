@@ -21,7 +21,6 @@ from fastapi import APIRouter, Header, Request
 from fastapi.responses import Response
 
 from service.api.deps import MetricsDep, RuntimeDep, Uploader
-from service.db.models import ResumableUpload
 from service.errors import (
     BadRequest,
     Conflict,
@@ -35,6 +34,7 @@ from service.errors import (
 from service.ingest.metadata import parse_success
 from service.storage.blobs import is_sha256, storage_errors
 from service.uploads import parts, service, tus
+from service.uploads.schemas import state_headers
 from service.uploads.tus import TUS, tus_error
 
 router = APIRouter(prefix="/uploads", tags=["uploads"])
@@ -49,20 +49,6 @@ def _check_version(tus_resumable: str | None) -> None:
                 headers={"Tus-Version": tus.VERSION},
             )
         )
-
-
-def _state_headers(row: ResumableUpload) -> dict[str, str]:
-    h = {
-        **TUS,
-        "Upload-Offset": str(row.received),
-        "Upload-Length": str(row.length),
-        "Cache-Control": "no-store",
-    }
-    if row.episode_id is None:
-        h["Upload-Expires"] = tus.http_date(row.expires_at)
-    else:
-        h["Winnow-Episode-Id"] = row.episode_id
-    return h
 
 
 @router.options("", include_in_schema=False)
@@ -139,7 +125,7 @@ def status(
 ) -> Response:
     _check_version(tus_resumable)
     row = service.load(rt, key, upload_id)
-    return Response(status_code=200, headers=_state_headers(row))
+    return Response(status_code=200, headers=state_headers(row))
 
 
 @router.delete("/{upload_id}", status_code=204, summary="Drop an unfinished upload")
@@ -190,7 +176,7 @@ async def append(
     if row.error is not None:
         raise tus_error(Conflict(f"upload {upload_id} was refused when it completed: {row.error}"))
     if row.episode_id is not None and offset == row.length:
-        return Response(status_code=204, headers=_state_headers(row))  # a retried last PATCH
+        return Response(status_code=204, headers=state_headers(row))  # a retried last PATCH
     if offset != row.received:
         raise tus_error(
             Conflict(
@@ -221,4 +207,4 @@ async def append(
                 "replicas, share WINNOW_DATA_DIR or route /uploads/{id} to one replica"
             )
         ) from None
-    return Response(status_code=204, headers=_state_headers(row))
+    return Response(status_code=204, headers=state_headers(row))
