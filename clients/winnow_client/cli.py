@@ -17,6 +17,7 @@ from typing import Any
 
 from winnow_client.client import WinnowClient
 from winnow_client.errors import WinnowAPIError
+from winnow_client.models import EPISODE_FIELDS
 from winnow_client.uploader import Record, Uploader, as_json, describe, find_files, watch
 
 
@@ -99,10 +100,7 @@ def cmd_upload(args: argparse.Namespace) -> int:
     if missing:
         raise SystemExit(f"error: no such file or folder: {', '.join(map(str, missing))}")
     record_path = Path(args.record) if args.record else _default_record(paths)
-    meta = {
-        k: getattr(args, k)
-        for k in ("dataset", "task", "embodiment", "success", "robot_id", "operator")
-    }
+    meta = {k: getattr(args, k) for k in EPISODE_FIELDS}
     with _client(args) as c:
         if args.watch:
             if len(paths) != 1 or not paths[0].is_dir():
@@ -239,7 +237,7 @@ def parser() -> argparse.ArgumentParser:
 
     u = sub.add_parser("upload", help="upload MCAP files or whole folders, resumably")
     u.add_argument("paths", nargs="+")
-    for name in ("dataset", "task", "embodiment", "success", "robot_id", "operator"):
+    for name in EPISODE_FIELDS:
         u.add_argument(f"--{name.replace('_', '-')}", dest=name, help=f"episode {name}")
     u.add_argument("--concurrency", type=int, default=4)
     u.add_argument("--chunk-mib", type=int, default=8, help="resumable upload chunk size")

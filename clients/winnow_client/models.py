@@ -5,6 +5,10 @@ from __future__ import annotations
 
 from typing import Any, TypedDict
 
+# The episode labels of the MCAP convention (the `episode` Metadata record's keys), which
+# uploads may also give as query parameters or tus Upload-Metadata. The server uses this too.
+EPISODE_FIELDS = ("dataset", "task", "embodiment", "success", "robot_id", "operator")
+
 
 class Metric(TypedDict):
     value: float | None

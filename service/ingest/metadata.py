@@ -13,9 +13,11 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+from winnow_client.models import EPISODE_FIELDS
+
 from service.errors import Unprocessable
 
-KNOWN = ("dataset", "task", "embodiment", "success", "robot_id", "operator")
+KNOWN = EPISODE_FIELDS  # the convention's keys, shared with the client
 LABELS = ("task", "success", "embodiment", "robot_id", "operator")  # a config may map these
 QUERY = "query"  # label source: given with the upload
 EPISODE_RECORD = "episode"

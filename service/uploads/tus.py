@@ -12,6 +12,8 @@ import hashlib
 from collections.abc import Callable
 from typing import Any, Protocol, TypeVar
 
+from winnow_client.models import EPISODE_FIELDS
+
 
 class _HasHeaders(Protocol):
     headers: dict[str, str] | None
@@ -32,7 +34,7 @@ OFFSET_CONTENT_TYPE = "application/offset+octet-stream"
 CHECKSUM_MISMATCH = 460  # the checksum extension's own status code
 
 # Metadata keys that become episode fields, as in POST /episodes' query parameters.
-EPISODE_KEYS = ("dataset", "task", "embodiment", "success", "robot_id", "operator")
+EPISODE_KEYS = EPISODE_FIELDS
 # Keys clients commonly send that Winnow accepts and ignores; `sha256` is checked on completion.
 OTHER_KEYS = ("filename", "filetype", "name", "type", "sha256")
 
