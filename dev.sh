@@ -60,10 +60,22 @@ need() {  # need PACKAGE TEST-COMMAND...
 }
 
 # The UI tests drive Chromium; the scale-out tests run a throwaway PostgreSQL cluster (the S3
-# endpoint, SeaweedFS, comes from PyPI with the dev dependencies).
+# endpoint, SeaweedFS, comes from PyPI with the dev dependencies); the UI's JavaScript is
+# linted and format-checked by Biome from the npm registry (package-lock.json pins it).
 backends() {
     need chromium command -v chromium
     need postgresql compgen -G "/usr/lib/postgresql/*/bin/initdb"
+    need npm command -v npm
+}
+
+js_tools() {
+    local stamp=node_modules/.winnow-installed
+    local want
+    want=$(sha256sum package-lock.json | cut -d' ' -f1)
+    if [ "$(cat "$stamp" 2>/dev/null)" != "$want" ]; then
+        npm ci --no-audit --no-fund --loglevel=error >/dev/null
+        echo "$want" > "$stamp"
+    fi
 }
 
 case "${1:-}" in
@@ -77,11 +89,15 @@ case "${1:-}" in
         shift
         setup dev
         backends
+        js_tools
         export WINNOW_REQUIRE_BROWSER=1 WINNOW_REQUIRE_BACKENDS=1
         "$VENV/bin/ruff" check .
         "$VENV/bin/ruff" format --check .
+        node_modules/.bin/biome ci --colors=off
         "$VENV/bin/mypy" service clients/winnow_client tests
-        exec "$VENV/bin/pytest" "$@"
+        # The whole suite, with line coverage of service/ and the client; the floor is in
+        # pyproject.toml ([tool.coverage.report] fail_under) and may only rise.
+        exec "$VENV/bin/pytest" --cov --cov-report=term:skip-covered "$@"
         ;;
     *)
         echo "usage: ./dev.sh serve [winnow serve options] | ./dev.sh test [pytest options]" >&2

@@ -1,9 +1,19 @@
 // Chart helpers over uPlot (vendored, see vendor/README.md). Each chart records what it drew in
 // data-* attributes of its container, so a person or a browser test can check it against the API.
-"use strict";
-
-const PALETTE = ["#2f6fde", "#e07b00", "#2e9d5b", "#c62828", "#7b4fc9", "#00838f", "#ad1457",
-  "#6d4c41", "#546e7a", "#9e9d24"];
+// uPlot is the vendored IIFE build, loaded by index.html as a global before the modules.
+/* global uPlot */
+const PALETTE = [
+  "#2f6fde",
+  "#e07b00",
+  "#2e9d5b",
+  "#c62828",
+  "#7b4fc9",
+  "#00838f",
+  "#ad1457",
+  "#6d4c41",
+  "#546e7a",
+  "#9e9d24",
+];
 
 function chartWidth(el) {
   return Math.max(320, Math.min(1200, (el.clientWidth || el.parentElement.clientWidth || 640) - 8));
@@ -51,16 +61,23 @@ function histogramChart(el, hist, label) {
     legend: { show: false },
     series: [
       { label },
-      { label: "episodes", fill: "rgba(47,111,222,.35)", stroke: "#2f6fde",
-        paths: uPlot.paths.bars({ size: [0.95, 100] }), points: { show: false } },
+      {
+        label: "episodes",
+        fill: "rgba(47,111,222,.35)",
+        stroke: "#2f6fde",
+        paths: uPlot.paths.bars({ size: [0.95, 100] }),
+        points: { show: false },
+      },
     ],
     axes: [{ label }, { label: "episodes" }],
     hooks: {
-      draw: [(u) => {
-        vline(u, hist.mean, "#16202c", [4, 3], "mean");
-        vline(u, hist.lower, "#c62828", [6, 3], `−${k}σ`);
-        vline(u, hist.upper, "#c62828", [6, 3], `+${k}σ`);
-      }],
+      draw: [
+        (u) => {
+          vline(u, hist.mean, "#16202c", [4, 3], "mean");
+          vline(u, hist.lower, "#c62828", [6, 3], `−${k}σ`);
+          vline(u, hist.upper, "#c62828", [6, 3], `+${k}σ`);
+        },
+      ],
     },
   };
   new uPlot(opts, [centers, hist.counts], el);
@@ -75,8 +92,13 @@ function seriesChart(el, stream, title) {
   const dims = stream.values.length;
   const series = [{ label: "t (s)" }];
   for (let i = 0; i < dims; i++) {
-    series.push({ label: (stream.names && stream.names[i]) || `dim ${i}`, stroke: PALETTE[i % PALETTE.length], width: 1.2,
-      spanGaps: false, points: { show: false } });
+    series.push({
+      label: stream.names?.[i] || `dim ${i}`,
+      stroke: PALETTE[i % PALETTE.length],
+      width: 1.2,
+      spanGaps: false,
+      points: { show: false },
+    });
   }
   const opts = {
     width: chartWidth(el),
@@ -85,11 +107,13 @@ function seriesChart(el, stream, title) {
     series,
     axes: [{ label: "seconds" }, { label: title }],
     hooks: {
-      draw: [(u) => {
-        for (const [a, b] of stream.gaps) band(u, a, b, "rgba(120,120,120,.22)");
-        for (const t of stream.hotspots) vline(u, t, "rgba(224,123,0,.8)", [2, 2], "");
-        for (const t of stream.nonfinite) vline(u, t, "rgba(198,40,40,.9)", [], "");
-      }],
+      draw: [
+        (u) => {
+          for (const [a, b] of stream.gaps) band(u, a, b, "rgba(120,120,120,.22)");
+          for (const t of stream.hotspots) vline(u, t, "rgba(224,123,0,.8)", [2, 2], "");
+          for (const t of stream.nonfinite) vline(u, t, "rgba(198,40,40,.9)", [], "");
+        },
+      ],
     },
   };
   new uPlot(opts, [stream.t, ...stream.values], el);
@@ -126,4 +150,4 @@ function weightsChart(el, table) {
   el.dataset.temperatures = String(keys.length);
 }
 
-window.WinnowCharts = { histogramChart, seriesChart, weightsChart, PALETTE };
+export { histogramChart, PALETTE, seriesChart, weightsChart };
