@@ -5,9 +5,7 @@ from __future__ import annotations
 import datetime as dt
 from typing import Literal
 
-from pydantic import BaseModel, Field
-
-from service.db.models import ApiKey
+from pydantic import BaseModel, ConfigDict, Field
 
 
 class KeyIn(BaseModel):
@@ -16,17 +14,13 @@ class KeyIn(BaseModel):
 
 
 class KeyOut(BaseModel):
+    model_config = ConfigDict(from_attributes=True)  # KeyOut.model_validate(row)
+
     id: str
     name: str
     role: str
     created_at: dt.datetime
     revoked_at: dt.datetime | None
-
-    @classmethod
-    def of(cls, k: ApiKey) -> KeyOut:
-        return cls(
-            id=k.id, name=k.name, role=k.role, created_at=k.created_at, revoked_at=k.revoked_at
-        )
 
 
 class NewKeyOut(KeyOut):

@@ -12,12 +12,12 @@ from service.runtime import Runtime
 def create(rt: Runtime, role: str, name: str) -> NewKeyOut:
     with transaction(rt.factory) as s:
         row, token = repository.create(s, role, name)
-        return NewKeyOut(**KeyOut.of(row).model_dump(), key=token)
+        return NewKeyOut(**KeyOut.model_validate(row).model_dump(), key=token)
 
 
 def list_keys(rt: Runtime) -> list[KeyOut]:
     with reading(rt.factory) as s:
-        return [KeyOut.of(k) for k in repository.list_keys(s)]
+        return [KeyOut.model_validate(k) for k in repository.list_keys(s)]
 
 
 def revoke(rt: Runtime, key_id: str) -> KeyOut:
@@ -25,4 +25,4 @@ def revoke(rt: Runtime, key_id: str) -> KeyOut:
         row = repository.revoke(s, key_id)
         if row is None:
             raise NotFound(f"no key {key_id!r}")
-        return KeyOut.of(row)
+        return KeyOut.model_validate(row)

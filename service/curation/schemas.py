@@ -7,8 +7,6 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from service.db.models import Review
-
 
 class ReviewIn(BaseModel):
     verdict: Literal["keep", "drop"] = Field(description="overrides the automatic flags for mixing")
@@ -16,6 +14,8 @@ class ReviewIn(BaseModel):
 
 
 class ReviewOut(BaseModel):
+    model_config = ConfigDict(from_attributes=True)  # ReviewOut.model_validate(row)
+
     id: int
     episode_id: str
     verdict: str
@@ -23,18 +23,6 @@ class ReviewOut(BaseModel):
     note: str
     reviewer: str
     created_at: dt.datetime
-
-    @classmethod
-    def of(cls, r: Review) -> ReviewOut:
-        return cls(
-            id=r.id,
-            episode_id=r.episode_id,
-            verdict=r.verdict,
-            previous=r.previous,
-            note=r.note,
-            reviewer=r.reviewer,
-            created_at=r.created_at,
-        )
 
 
 class Ranked(BaseModel):

@@ -19,13 +19,13 @@ from service.runtime import Runtime
 def review(rt: Runtime, episode_id: str, verdict: str, note: str, reviewer: str) -> ReviewOut:
     with transaction(rt.factory) as s:
         episode = require(s, episode_id)
-        return ReviewOut.of(repository.add(s, episode, verdict, note, reviewer))
+        return ReviewOut.model_validate(repository.add(s, episode, verdict, note, reviewer))
 
 
 def reviews(rt: Runtime, episode_id: str) -> list[ReviewOut]:
     with reading(rt.factory) as s:
         require(s, episode_id)
-        return [ReviewOut.of(r) for r in repository.history(s, episode_id)]
+        return [ReviewOut.model_validate(r) for r in repository.history(s, episode_id)]
 
 
 def flags_summary(rt: Runtime) -> dict[str, dict[str, int]]:
