@@ -16,20 +16,17 @@ import zstandard
 
 from service.db.engine import reading
 from service.db.models import Episode
-from service.mcapio.write import ExtraTopic
 from tests import hostile
 from tests.conftest import Live
 
 OCTET = {"Content-Type": "application/octet-stream"}
-CAMERA = ExtraTopic(
-    topic="/camera/wrist",
-    schema_name="sensor_msgs/msg/CompressedImage",
-    schema_encoding="ros2msg",
-    schema_data=b"std_msgs/Header header\nstring format\nuint8[] data\n",
-    message_encoding="cdr",
-    payload=b"\x00\x01\x00\x00" + bytes(3000),
-    every=1,
+# A wrist camera's topic: frames no dataset maps, each bigger than a chunk.
+CAMERA_TOPIC = "/camera/wrist"
+CAMERA_SCHEMA = (
+    "sensor_msgs/msg/CompressedImage",
+    b"std_msgs/Header header\nstring format\nuint8[] data\n",
 )
+CAMERA_FRAME = b"\x00\x01\x00\x00" + bytes(3000)
 
 
 def _with_camera(compression: str) -> bytes:
@@ -41,12 +38,12 @@ def _with_camera(compression: str) -> bytes:
     kind = {"none": CompressionType.NONE, "zstd": CompressionType.ZSTD}[compression]
     w = Writer(buf, chunk_size=2048, compression=kind)
     w.start(profile="", library="test")
-    cam_schema = w.register_schema(CAMERA.schema_name, "ros2msg", CAMERA.schema_data)
-    cam = w.register_channel(CAMERA.topic, "cdr", cam_schema)
+    cam_schema = w.register_schema(CAMERA_SCHEMA[0], "ros2msg", CAMERA_SCHEMA[1])
+    cam = w.register_channel(CAMERA_TOPIC, "cdr", cam_schema)
     act_schema = w.register_schema("winnow.Vector", "jsonschema", b"{}")
     act = w.register_channel("/action", "json", act_schema)
     for i in range(6):
-        w.add_message(cam, i * 100_000_000, CAMERA.payload, i * 100_000_000, sequence=i)
+        w.add_message(cam, i * 100_000_000, CAMERA_FRAME, i * 100_000_000, sequence=i)
     rng = np.random.default_rng(0)
     for i, row in enumerate(rng.normal(size=(60, 7))):
         payload = json.dumps({"data": row.tolist()}).encode()
@@ -63,7 +60,7 @@ def _camera_only_chunk(data: bytes) -> int:
     reader = make_reader(io.BytesIO(data))
     summary = reader.get_summary()
     assert summary is not None
-    camera = next(c.id for c in summary.channels.values() if c.topic == CAMERA.topic)
+    camera = next(c.id for c in summary.channels.values() if c.topic == CAMERA_TOPIC)
     starts = {
         ci.chunk_start_offset
         for ci in summary.chunk_indexes

@@ -11,7 +11,6 @@ from typing import Literal
 from pydantic import BaseModel, ConfigDict, Field
 
 from service.datasets.repository import DEFAULT_ACTION_TOPIC, DEFAULT_OBSERVATION_TOPIC
-from service.db.models import DatasetConfig
 from service.scoring.policy import Policy
 
 
@@ -43,18 +42,9 @@ class DatasetConfigIn(BaseModel):
 
 
 class DatasetConfigOut(DatasetConfigIn):
-    name: str
+    model_config = ConfigDict(from_attributes=True)  # DatasetConfigOut.model_validate(row)
 
-    @classmethod
-    def of(cls, row: DatasetConfig) -> DatasetConfigOut:
-        return cls(
-            name=row.name,
-            action_topic=row.action_topic,
-            action_field=row.action_field,
-            observation_topic=row.observation_topic,
-            observation_field=row.observation_field,
-            labels={k: LabelRef(**v) for k, v in row.labels.items()} if row.labels else None,
-        )
+    name: str
 
 
 class PolicyOut(BaseModel):

@@ -73,7 +73,7 @@ def normalization(rt: Runtime, name: str) -> dict[str, Any]:
 
 def config(rt: Runtime, name: str) -> DatasetConfigOut:
     with reading(rt.factory) as s:
-        return DatasetConfigOut.of(repository.get_config(s, name))
+        return DatasetConfigOut.model_validate(repository.get_config(s, name))
 
 
 def set_config(rt: Runtime, name: str, body: DatasetConfigIn) -> DatasetConfigOut:
@@ -89,7 +89,7 @@ def set_config(rt: Runtime, name: str, body: DatasetConfigIn) -> DatasetConfigOu
             labels={k: v.model_dump() for k, v in body.labels.items()} if body.labels else None,
         )
         enqueue_rescore(s, max_attempts=rt.settings.max_attempts, dataset=name)
-        return DatasetConfigOut.of(row)
+        return DatasetConfigOut.model_validate(row)
 
 
 def policy(rt: Runtime, name: str) -> PolicyOut:
