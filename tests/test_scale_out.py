@@ -95,8 +95,12 @@ def _episode(i: int) -> bytes:
 def test_four_workers_score_every_episode_exactly_once(live: Live) -> None:
     files = [_episode(i) for i in range(EPISODES)]
     with httpx.Client(base_url=live.url, headers={"Authorization": f"Bearer {ADMIN_KEY}"}) as api:
-        # Workers start first, so they score while the uploads stream in.
-        workers = [_worker(live) for _ in range(WORKERS)]
+        # Workers start first, so they score while the uploads stream in. The first one blocks
+        # inside its first job (tests/slow_scorer.py), so it is certainly holding a lease when
+        # it is killed, however fast the others drain the queue.
+        marker = live.settings.data_dir.parent / "victim-holds-a-job"
+        victim_env = {"WINNOW_SCORERS": "tests.slow_scorer:SLOW", "WINNOW_TEST_MARKER": str(marker)}
+        workers = [_worker(live, **victim_env)] + [_worker(live) for _ in range(WORKERS - 1)]
         try:
             for _, url in workers:
                 _wait(lambda u=url: _metric(u, "winnow_worker_busy") >= 0, "worker /metrics")
@@ -107,7 +111,8 @@ def test_four_workers_score_every_episode_exactly_once(live: Live) -> None:
             assert Counter(r.status_code for r in codes) == {202: EPISODES}
             victim, victim_url = workers[0]
             # SIGKILL one worker while it holds a job; a fresh one joins.
-            _wait(lambda: _metric(victim_url, "winnow_worker_busy") == 1, "a busy worker")
+            _wait(marker.exists, "the first worker to hold a job")
+            assert _metric(victim_url, "winnow_worker_busy") == 1
             victim.send_signal(signal.SIGKILL)
             victim.wait(DEADLINE_S)
             workers.append(_worker(live))
