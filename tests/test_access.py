@@ -31,6 +31,7 @@ NEEDS: dict[tuple[str, str], str] = {
     ("GET", "/episodes"): "read",
     ("GET", "/episodes/{episode_id}"): "read",
     ("GET", "/episodes/{episode_id}/series"): "read",
+    ("GET", "/episodes/{episode_id}/inspect"): "read",
     ("GET", "/episodes/{episode_id}/mcap"): "read",
     ("POST", "/uploads"): "upload",
     ("HEAD", "/uploads/{upload_id}"): "upload",

@@ -39,7 +39,7 @@ def test_client_models_match_the_server_schema(tmp_path: Path) -> None:
 def test_every_client_operation_exists_on_the_server_and_back(tmp_path: Path) -> None:
     paths = create_app(Settings(data_dir=tmp_path)).openapi()["paths"]
     built: list[ops.Op[typing.Any]] = [
-        ops.upload(b"x"), ops.episode("e"), ops.episodes_page(), ops.series("e"),
+        ops.upload(b"x"), ops.episode("e"), ops.episodes_page(), ops.series("e"), ops.inspect("e"),
         ops.review("e", "keep"), ops.reviews("e"), ops.datasets(), ops.report("d"),
         ops.report_text("d"), ops.normalization("d"), ops.flags_summary(), ops.flag_reasons(),
         ops.worst("d"), ops.worst("d", flag=True), ops.spot_check("d"), ops.spot_check_status(1),

@@ -221,6 +221,24 @@ def cmd_review(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_inspect(args: argparse.Namespace) -> int:
+    """Offline: no server, no key."""
+    from winnow_client.inspect import inspect, render
+
+    path = Path(args.file)
+    if not path.is_file():
+        raise SystemExit(f"error: no such file: {path}")
+    try:
+        report = inspect(path)
+    except Exception as exc:  # not MCAP, truncated, ...: say so, no traceback
+        raise SystemExit(f"error: {path} cannot be read as MCAP: {exc}") from None
+    if args.json:
+        print(json.dumps(report, indent=2, allow_nan=False))
+    else:
+        sys.stdout.write(render(report))
+    return 0
+
+
 def cmd_convert_lerobot(args: argparse.Namespace) -> int:
     from winnow_client.lerobot import convert
 
@@ -279,6 +297,13 @@ def parser() -> argparse.ArgumentParser:
     v.add_argument("verdict", choices=["keep", "drop"])
     v.add_argument("--note", default="")
     v.set_defaults(fn=cmd_review)
+    i = sub.add_parser(
+        "inspect", help="what an MCAP file holds and the dataset config to score it (offline)"
+    )
+    i.add_argument("file")
+    i.add_argument("--json", action="store_true", help="the report as JSON")
+    i.set_defaults(fn=cmd_inspect)
+
     c = sub.add_parser("convert-lerobot", help="LeRobot dataset on disk -> one MCAP per episode")
     c.add_argument("root", help="the dataset folder (with meta/ and data/)")
     c.add_argument("out", help="where to write the MCAP files")

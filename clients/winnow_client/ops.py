@@ -179,6 +179,11 @@ def series(episode_id: str, points: int = 1000) -> Op[dict[str, Any]]:
     return Op("GET", f"/episodes/{episode_id}/series", _json, params={"points": points})
 
 
+def inspect(episode_id: str) -> Op[dict[str, Any]]:
+    """A stored episode's topics, fields, metadata and a suggested dataset config."""
+    return Op("GET", f"/episodes/{episode_id}/inspect", _json)
+
+
 def review(episode_id: str, verdict: str, note: str = "") -> Op[Review]:
     return Op(
         "POST",

@@ -99,3 +99,19 @@ def status_counts(session: Session) -> dict[str, dict[str, int]]:
     for name, status, n in rows:
         by.setdefault(name, {})[status] = int(n)
     return by
+
+
+def stored_config(session: Session, name: str) -> DatasetConfig | None:
+    """The dataset's config row, or None where only the convention's defaults apply."""
+    return session.get(DatasetConfig, name)
+
+
+def recent_files(session: Session, name: str, k: int) -> list[tuple[str, str]]:
+    """(episode id, sha256) of the dataset's k most recent uploads."""
+    rows = session.execute(
+        select(Episode.id, Episode.sha256)
+        .where(Episode.dataset == name)
+        .order_by(Episode.id.desc())
+        .limit(k)
+    ).all()
+    return [(eid, sha) for eid, sha in rows]

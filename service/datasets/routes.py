@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Annotated, Literal
 
-from fastapi import APIRouter
+from fastapi import APIRouter, Query
 from fastapi.responses import PlainTextResponse
 
 from service.api.deps import Admin, Reader, RuntimeDep
@@ -71,9 +71,19 @@ def get_config(rt: RuntimeDep, _: Reader, name: str) -> DatasetConfigOut:
 
 
 @router.put("/datasets/{name}/config", response_model=DatasetConfigOut)
-def put_config(rt: RuntimeDep, _: Admin, name: str, body: DatasetConfigIn) -> DatasetConfigOut:
-    """Set which topics/fields hold actions and observations; re-scores the dataset."""
-    return service.set_config(rt, name, body)
+def put_config(
+    rt: RuntimeDep,
+    _: Admin,
+    name: str,
+    body: DatasetConfigIn,
+    dry_run: Annotated[
+        bool, Query(description="decode the stored episodes under it; change nothing")
+    ] = False,
+) -> DatasetConfigOut:
+    """Set which topics/fields hold actions and observations and where labels live; tried on
+    the dataset's most recent stored episodes first (refused when none decodes), then stored
+    and the dataset re-scored."""
+    return service.set_config(rt, name, body, dry_run=dry_run)
 
 
 @router.get("/datasets/{name}/policy", response_model=PolicyOut)

@@ -6,9 +6,9 @@ fails the tests instead of vanishing from the response.
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from service.datasets.repository import DEFAULT_ACTION_TOPIC, DEFAULT_OBSERVATION_TOPIC
 from service.scoring.policy import Policy
@@ -27,6 +27,19 @@ Label = Literal["task", "success", "embodiment", "robot_id", "operator"]
 
 
 class DatasetConfigIn(BaseModel):
+    """A typo must not silently become the default mapping: unknown keys are a 422."""
+
+    @model_validator(mode="before")
+    @classmethod
+    def _known_keys(cls, data: Any) -> Any:
+        if isinstance(data, dict):
+            unknown = sorted(set(data) - set(cls.model_fields))
+            if unknown:
+                raise ValueError(
+                    f"unknown key(s) {', '.join(unknown)}; known: {', '.join(cls.model_fields)}"
+                )
+        return data
+
     action_topic: str = Field(DEFAULT_ACTION_TOPIC, min_length=1, max_length=500)
     action_field: str | None = Field(
         None, max_length=500, description="dotted field path, e.g. `position`; null flattens"
@@ -45,6 +58,11 @@ class DatasetConfigOut(DatasetConfigIn):
     model_config = ConfigDict(from_attributes=True)  # DatasetConfigOut.model_validate(row)
 
     name: str
+    check: ConfigCheck | None = Field(
+        None,
+        description="PUT only: what the dataset's most recent stored episodes decode to under "
+        "this mapping (with ?dry_run=true nothing is changed)",
+    )
 
 
 class PolicyOut(BaseModel):
@@ -188,3 +206,23 @@ class ReportOut(Strict):
     diversity: Diversity
     histograms: dict[str, Histogram | None]
     checks: dict[str, Check]
+
+
+class EpisodeDecodes(BaseModel):
+    episode_id: str
+    ok: bool
+    error: str | None = Field(description="why it does not decode under the mapping")
+    missing: list[str] = Field(description="mapped roles whose topic holds no message")
+    dims: dict[str, int] = Field(description="per role, the vector width")
+    names: dict[str, list[str]] = Field(description="per role, the dimension names")
+    topics: list[str] = Field(description="the topics the file has")
+
+
+class ConfigCheck(BaseModel):
+    checked: int = Field(description="stored episodes decoded (the most recent ones)")
+    decodes: int = Field(description="of them, those that decode with a mapped stream present")
+    episodes: list[EpisodeDecodes]
+    applied: bool = Field(description="false for ?dry_run=true: nothing was changed")
+
+
+DatasetConfigOut.model_rebuild()

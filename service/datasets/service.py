@@ -8,10 +8,19 @@ from typing import Any
 from service.datasets import repository, statistics
 from service.datasets.compare import compare, normalisation
 from service.datasets.report import build_report
-from service.datasets.schemas import DatasetConfigIn, DatasetConfigOut, DatasetSummary, PolicyOut
+from service.datasets.schemas import (
+    ConfigCheck,
+    DatasetConfigIn,
+    DatasetConfigOut,
+    DatasetSummary,
+    EpisodeDecodes,
+    PolicyOut,
+)
 from service.db.engine import reading, transaction
-from service.errors import NotFound
+from service.errors import NotFound, Unprocessable
 from service.jobs.queue import enqueue_rescore
+from service.mcapio.decode import DecodeError, TopicMapping, decode_episode
+from service.mcapio.reader import Limits
 from service.runtime import Runtime
 from service.scoring.policy import Policy
 
@@ -71,13 +80,82 @@ def normalization(rt: Runtime, name: str) -> dict[str, Any]:
     return {"dataset": name, **normalisation(stacked, statistics.stack_samples(rows, dims), names)}
 
 
+CHECK_EPISODES = 20  # stored episodes a mapping is tried on before it is stored
+
+
 def config(rt: Runtime, name: str) -> DatasetConfigOut:
+    """The stored config, or the convention's defaults for a dataset that has episodes; a
+    name with neither is a 404 (a typo must not read as "defaults")."""
     with reading(rt.factory) as s:
+        if repository.stored_config(s, name) is None and not repository.has_episodes(s, name):
+            raise NotFound(f"no dataset {name!r}: it has no episodes and no stored config")
         return DatasetConfigOut.model_validate(repository.get_config(s, name))
 
 
-def set_config(rt: Runtime, name: str, body: DatasetConfigIn) -> DatasetConfigOut:
-    """Store the mapping and queue a rescore of the dataset, in one transaction."""
+def check_config(rt: Runtime, name: str, body: DatasetConfigIn) -> list[EpisodeDecodes]:
+    """What the dataset's most recent stored episodes decode to under `body`'s mapping."""
+    mapping = {
+        "action": TopicMapping(body.action_topic, body.action_field or None),
+        "observation": TopicMapping(body.observation_topic, body.observation_field or None),
+    }
+    limits = Limits(rt.settings.max_chunk_bytes, rt.settings.max_record_bytes)
+    with reading(rt.factory) as s:
+        files = repository.recent_files(s, name, CHECK_EPISODES)
+    out = []
+    for eid, sha in files:
+        try:
+            with rt.blobs.local_file(sha) as path:
+                ep = decode_episode(path, mapping, limits)
+        except DecodeError as exc:
+            out.append(
+                EpisodeDecodes(
+                    episode_id=eid,
+                    ok=False,
+                    error=str(exc),
+                    missing=[],
+                    dims={},
+                    names={},
+                    topics=[],
+                )
+            )
+            continue
+        present = {r: st for r, st in ep.streams.items() if r not in ep.missing}
+        out.append(
+            EpisodeDecodes(
+                episode_id=eid,
+                ok=bool(present),
+                error=None if present else "no mapped topic has a message",
+                missing=ep.missing,
+                dims={r: int(st.values.shape[1]) for r, st in present.items()},
+                names={r: list(st.names) for r, st in present.items()},
+                topics=ep.topics,
+            )
+        )
+    return out
+
+
+def set_config(
+    rt: Runtime, name: str, body: DatasetConfigIn, *, dry_run: bool = False
+) -> DatasetConfigOut:
+    """Try the mapping on the dataset's stored episodes; store it (and queue a rescore, in one
+    transaction) unless it is a dry run or no stored episode decodes under it."""
+    episodes = check_config(rt, name, body)
+    check = ConfigCheck(
+        checked=len(episodes),
+        decodes=sum(e.ok for e in episodes),
+        episodes=episodes,
+        applied=False,
+    )
+    if dry_run:
+        return DatasetConfigOut(name=name, **body.model_dump(), check=check)
+    if episodes and not check.decodes:
+        first = next(e for e in episodes if not e.ok)
+        raise Unprocessable(
+            f"none of the {len(episodes)} most recent episodes of {name!r} decodes under this "
+            f"mapping (e.g. {first.episode_id}: {first.error}; its topics: "
+            f"{', '.join(first.topics) or 'unknown'}); nothing was changed — try ?dry_run=true",
+            detail=check.model_dump(mode="json"),
+        )
     with transaction(rt.factory) as s:
         row = repository.put_config(
             s,
@@ -89,7 +167,9 @@ def set_config(rt: Runtime, name: str, body: DatasetConfigIn) -> DatasetConfigOu
             labels={k: v.model_dump() for k, v in body.labels.items()} if body.labels else None,
         )
         enqueue_rescore(s, max_attempts=rt.settings.max_attempts, dataset=name)
-        return DatasetConfigOut.model_validate(row)
+        out = DatasetConfigOut.model_validate(row)
+    out.check = check.model_copy(update={"applied": True})
+    return out
 
 
 def policy(rt: Runtime, name: str) -> PolicyOut:

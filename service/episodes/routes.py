@@ -17,6 +17,7 @@ from service.episodes.ranges import parse_range
 from service.episodes.schemas import (
     EpisodeOut,
     EpisodePage,
+    InspectOut,
     SeriesOut,
     UploadOut,
 )
@@ -189,6 +190,17 @@ def get_series(
     points: Annotated[int, Query(ge=10, le=20000, description="rows to keep per stream")] = 1000,
 ) -> SeriesOut:
     return service.streams(rt, episode_id, points)
+
+
+@router.get(
+    "/episodes/{episode_id}/inspect",
+    response_model=InspectOut,
+    response_model_by_alias=True,
+    summary="What the stored file holds, and a suggested dataset config with its reasons",
+)
+def inspect(rt: RuntimeDep, _: Reader, episode_id: str) -> InspectOut:
+    """The same report as `winnow-client inspect FILE.mcap`, for a stored episode."""
+    return InspectOut.model_validate(service.inspect(rt, episode_id))
 
 
 @router.get(

@@ -134,3 +134,41 @@ class SeriesOut(BaseModel):
     episode_id: str
     streams: dict[str, StreamSeriesOut] = Field(description="by role: action, observation")
     missing: list[str] = Field(description="mapped roles whose topic holds no message")
+
+
+class FieldSample(BaseModel):
+    name: str
+    sample: float | None = Field(description="the field's value in the topic's first message")
+
+
+class TopicInfo(BaseModel):
+    topic: str
+    schema_name: str = Field(alias="schema", serialization_alias="schema")
+    schema_encoding: str
+    message_encoding: str
+    messages: int
+    start_ns: int | None
+    duration_s: float
+    rate_hz: float | None
+    image: bool = Field(description="an image or video schema: a camera")
+    rule: str | None = Field(description="how its messages become vectors")
+    fields: list[FieldSample]
+    skipped: list[str] = Field(description="clock fields left out")
+    error: str | None = Field(description="why its messages do not decode")
+
+
+class MetadataRecord(BaseModel):
+    name: str
+    metadata: dict[str, str]
+
+
+class Suggestion(BaseModel):
+    config: dict[str, Any] = Field(description="a body for PUT /datasets/{name}/config")
+    camera_topics: list[str]
+    reasons: list[str]
+
+
+class InspectOut(BaseModel):
+    topics: list[TopicInfo]
+    metadata: list[MetadataRecord]
+    suggested: Suggestion

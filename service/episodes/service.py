@@ -150,3 +150,13 @@ def streams(rt: Runtime, episode_id: str, points: int) -> SeriesOut:
         fields = dataclasses.asdict(view)
         out[role] = StreamSeriesOut(topic=st.topic, names=list(st.names), **fields)
     return SeriesOut(episode_id=episode.id, streams=out, missing=decoded.missing)
+
+
+def inspect(rt: Runtime, episode_id: str) -> dict[str, Any]:
+    """The stored file's topics, fields, metadata and a suggested config. Stored files passed
+    the upload's chunk checks, so the library reads them within the limits."""
+    from winnow_client.inspect import inspect as inspect_file
+
+    episode = get(rt, episode_id)
+    with rt.blobs.local_file(episode.sha256) as path:
+        return inspect_file(path)

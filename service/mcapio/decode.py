@@ -49,6 +49,7 @@ class DecodedEpisode:
     # role -> what was decoded and how: topic, field, schema, rule, dimension names, the clock
     # fields left out and notes on ambiguous dimensions (shown in the episode detail).
     decoding: dict[str, dict[str, Any]] = field(default_factory=dict)
+    topics: list[str] = field(default_factory=list)  # every topic of the file
 
 
 Decoder = Callable[[bytes], Any]
@@ -140,9 +141,11 @@ class _Collector:
 
     def __init__(self, mapping: dict[str, TopicMapping]) -> None:
         self.topics = {m.topic for m in mapping.values()}
+        self.seen: set[str] = set()  # every topic the file has, for "no messages on X"
         self.pending: dict[int, _Pending] = {}
 
     def wanted(self, channel: ChannelInfo) -> bool:
+        self.seen.add(channel.topic)
         return channel.topic in self.topics
 
     def on_batch(self, channel: ChannelInfo, schema: SchemaInfo | None, batch: Batch) -> None:
@@ -302,4 +305,4 @@ def decode_episode(
         raise DecodeError(f"malformed MCAP: {exc}") from None
     except Exception as exc:
         raise DecodeError(f"cannot read MCAP: {type(exc).__name__}: {exc}") from None
-    return DecodedEpisode(streams, read_path, missing, paths, decoding)
+    return DecodedEpisode(streams, read_path, missing, paths, decoding, sorted(collector.seen))

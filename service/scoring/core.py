@@ -142,7 +142,10 @@ def _score(episode: DecodedEpisode, ctx: Context) -> ScoreResult:
     out["has_observation"] = 0.0 if "observation" in episode.missing else 1.0
     if "action" in episode.missing:
         topic = action.topic if action is not None else "the action topic"
-        flags.append(Flag("missing_stream", 0.0, None, f"no messages on {topic}"))
+        has = ", ".join(episode.topics) or "none"
+        flags.append(
+            Flag("missing_stream", 0.0, None, f"no messages on {topic}; the file's topics: {has}")
+        )
     length = len(main) if main is not None else 0
     out["length"] = float(length)
     out.setdefault("duration_s", 0.0)

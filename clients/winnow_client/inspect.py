@@ -1,0 +1,255 @@
+"""What an MCAP file holds, and the dataset config that would score it: before mapping anything.
+
+    winnow-client inspect episode.mcap          # offline, no server
+    GET /episodes/{id}/inspect                  # the same report for a stored episode
+
+Every topic with its schema, encodings, message count, rate and time span; for topics whose
+messages decode, each numeric field (named by the same rules the server scores with,
+`winnow_client.vectors`) with a sample value and the clock fields left out; every Metadata
+record with its keys; and a suggested config — action and observation topics and fields,
+camera topics, and where task, success, embodiment, robot id and operator live — with the
+reason for each choice.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+from collections.abc import Callable, Iterable
+from pathlib import Path
+from typing import Any
+
+from winnow_client.models import EPISODE_FIELDS
+from winnow_client.vectors import default_for, describe_rule, explain
+
+SAMPLE = 3  # messages decoded per topic for its fields
+IMAGE_TYPES = ("CompressedImage", "Image", "RawImage", "CompressedVideo")
+_ACTION = re.compile(r"action|command|cmd|target|teleop|control", re.I)
+_STATE = re.compile(r"observation|state|joint_states|obs\b|proprio|feedback", re.I)
+# Where recorders put labels, by key name (compared case-insensitively).
+LABEL_KEYS: dict[str, tuple[str, ...]] = {
+    "task": ("task", "task_name", "instruction", "language_instruction", "prompt"),
+    "success": ("success", "is_success", "succeeded", "outcome", "episode_success"),
+    "embodiment": ("embodiment", "robot_type", "robot_model", "robot", "name"),
+    "robot_id": ("robot_id", "robot_serial", "serial", "hostname"),
+    "operator": ("operator", "user", "teleoperator"),
+}
+
+
+def _decoders() -> list[Any]:
+    import contextlib
+
+    found: list[Any] = []
+    for module in ("mcap_ros2.decoder", "mcap_ros1.decoder", "mcap_protobuf.decoder"):
+        with contextlib.suppress(ImportError):
+            found.append(__import__(module, fromlist=["DecoderFactory"]).DecoderFactory())
+    return found
+
+
+def _decoder(schema: Any, channel: Any, factories: list[Any]) -> Callable[[bytes], Any] | None:
+    if channel.message_encoding == "json":
+        return json.loads
+    for factory in factories:
+        try:
+            dec = factory.decoder_for(channel.message_encoding, schema)
+        except Exception:  # a schema the library cannot parse: reported, not fatal
+            return None
+        if dec is not None:
+            return dec  # type: ignore[no-any-return]
+    return None
+
+
+def is_image(schema_name: str) -> bool:
+    return schema_name.rsplit("/", 1)[-1].rsplit(".", 1)[-1] in IMAGE_TYPES
+
+
+def inspect(path: str | Path) -> dict[str, Any]:
+    """The report (a JSON-ready dict) for one MCAP file."""
+    from mcap.reader import make_reader
+
+    topics: dict[int, dict[str, Any]] = {}
+    times: dict[int, list[int]] = {}
+    samples: dict[int, list[bytes]] = {}
+    meta: list[dict[str, Any]] = []
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        for schema, channel, message in reader.iter_messages(log_time_order=False):
+            if channel.id not in topics:
+                topics[channel.id] = {
+                    "topic": channel.topic,
+                    "schema": schema.name if schema is not None else "",
+                    "schema_encoding": schema.encoding if schema is not None else "",
+                    "message_encoding": channel.message_encoding,
+                    "_schema": schema,
+                    "_channel": channel,
+                }
+                times[channel.id] = []
+                samples[channel.id] = []
+            times[channel.id].append(message.log_time)
+            if len(samples[channel.id]) < SAMPLE and not is_image(topics[channel.id]["schema"]):
+                samples[channel.id].append(bytes(message.data))
+        f.seek(0)
+        for record in make_reader(f).iter_metadata():
+            meta.append({"name": record.name, "metadata": dict(record.metadata)})
+    factories = _decoders()
+    out_topics = []
+    for cid, info in sorted(topics.items(), key=lambda kv: kv[1]["topic"]):
+        out_topics.append(_topic(info, sorted(times[cid]), samples[cid], factories))
+    return {
+        "topics": out_topics,
+        "metadata": meta,
+        "suggested": suggest(out_topics, meta),
+    }
+
+
+def _topic(
+    info: dict[str, Any], t: list[int], payloads: list[bytes], factories: list[Any]
+) -> dict[str, Any]:
+    n = len(t)
+    span = (t[-1] - t[0]) / 1e9 if n > 1 else 0.0
+    out: dict[str, Any] = {
+        "topic": info["topic"],
+        "schema": info["schema"],
+        "schema_encoding": info["schema_encoding"],
+        "message_encoding": info["message_encoding"],
+        "messages": n,
+        "start_ns": t[0] if t else None,
+        "duration_s": span,
+        "rate_hz": (n - 1) / span if span > 0 else None,
+        "image": is_image(info["schema"]),
+        "rule": None,
+        "fields": [],
+        "skipped": [],
+        "error": None,
+    }
+    if out["image"] or not payloads:
+        return out
+    decode = _decoder(info["_schema"], info["_channel"], factories)
+    if decode is None:
+        out["error"] = f"no decoder for {info['message_encoding']!r} / {info['schema_encoding']!r}"
+        return out
+    try:
+        walk = explain(decode(payloads[0]), info["schema"])
+    except Exception as exc:  # a topic that does not decode is reported, not fatal
+        out["error"] = f"{type(exc).__name__}: {exc}"
+        return out
+    out["rule"] = describe_rule(info["schema"], None)
+    out["fields"] = [
+        {"name": name, "sample": value if math.isfinite(value) else None}
+        for name, value in zip(walk.names or [], walk.values, strict=False)
+    ]
+    out["skipped"] = sorted(set(walk.skipped or []))
+    return out
+
+
+def _pick(
+    topics: list[dict[str, Any]], pattern: re.Pattern[str], exclude: Iterable[str] = ()
+) -> dict[str, Any] | None:
+    numeric = [t for t in topics if t["fields"] and t["topic"] not in set(exclude)]
+    named = [t for t in numeric if pattern.search(t["topic"])]
+    pool = named or []
+    return max(pool, key=lambda t: (t["messages"], t["topic"]), default=None)
+
+
+def suggest(topics: list[dict[str, Any]], meta: list[dict[str, Any]]) -> dict[str, Any]:
+    """A dataset config for files like this one, with the reason for each choice."""
+    reasons: list[str] = []
+    by_name = {t["topic"]: t for t in topics}
+    action = by_name.get("/action") if by_name.get("/action", {}).get("fields") else None
+    if action is not None:
+        reasons.append("action: /action is the convention's topic")
+    else:
+        action = _pick(topics, _ACTION)
+        if action is not None:
+            reasons.append(
+                f"action: {action['topic']} is the busiest numeric topic named like a command"
+            )
+    state = None
+    if by_name.get("/observation/state", {}).get("fields"):
+        state = by_name["/observation/state"]
+        reasons.append("observation: /observation/state is the convention's topic")
+    else:
+        state = _pick(topics, _STATE, exclude=[action["topic"]] if action else [])
+        if state is not None:
+            reasons.append(
+                f"observation: {state['topic']} is the busiest numeric topic named like a state"
+            )
+    if action is None and state is not None:
+        reasons.append("no topic looks like actions: map one, or only observations are scored")
+    cameras = [t["topic"] for t in topics if t["image"]]
+    if cameras:
+        reasons.append(f"cameras: {', '.join(cameras)} carry image schemas")
+    labels, label_reasons = _labels(meta)
+    reasons += label_reasons
+    config: dict[str, Any] = {
+        "action_topic": action["topic"] if action else "/action",
+        "action_field": None,
+        "observation_topic": state["topic"] if state else "/observation/state",
+        "observation_field": None,
+    }
+    for role, t in (("action", action), ("observation", state)):
+        if t is not None:
+            d = default_for(t["schema"])
+            rule = t["rule"] or ""
+            what = "its well-known default" if d is not None else "every numeric field"
+            reasons.append(f"{role} field: none — {what} ({rule}), {len(t['fields'])} dims")
+    if labels:
+        config["labels"] = labels
+    return {"config": config, "camera_topics": cameras, "reasons": reasons}
+
+
+def _labels(meta: list[dict[str, Any]]) -> tuple[dict[str, dict[str, str]], list[str]]:
+    """Where each label lives when no `episode` record holds it."""
+    episode: dict[str, str] = next((m["metadata"] for m in meta if m["name"] == "episode"), {})
+    labels: dict[str, dict[str, str]] = {}
+    reasons: list[str] = []
+    for label in EPISODE_FIELDS:
+        if label == "dataset" or label in episode:
+            if label in episode and label != "dataset":
+                reasons.append(f"{label}: in the `episode` record, as the convention has it")
+            continue
+        for record in meta:
+            keys = {k.lower(): k for k in record["metadata"]}
+            hit = next((keys[k] for k in LABEL_KEYS.get(label, ()) if k in keys), None)
+            if hit is not None:
+                labels[label] = {"record": record["name"], "key": hit}
+                value = record["metadata"][hit]
+                reasons.append(f"{label}: {record['name']}.{hit} = {value!r}")
+                break
+    return labels, reasons
+
+
+def render(report: dict[str, Any]) -> str:
+    """The report as a person reads it in a terminal."""
+    lines = ["Topics:"]
+    for t in report["topics"]:
+        rate = f"{t['rate_hz']:.1f} Hz" if t["rate_hz"] else "—"
+        lines.append(
+            f"  {t['topic']}  {t['schema'] or '(no schema)'} [{t['message_encoding']}]  "
+            f"{t['messages']} msgs, {rate}, {t['duration_s']:.2f} s"
+        )
+        if t["image"]:
+            lines.append("      image topic (camera)")
+        elif t["error"]:
+            lines.append(f"      does not decode: {t['error']}")
+        else:
+            fields = ", ".join(
+                f"{f['name']}={'NaN' if f['sample'] is None else format(f['sample'], '.4g')}"
+                for f in t["fields"][:12]
+            )
+            more = f" … +{len(t['fields']) - 12}" if len(t["fields"]) > 12 else ""
+            lines.append(f"      {len(t['fields'])} dims: {fields}{more}")
+            if t["skipped"]:
+                lines.append(f"      clock fields left out: {', '.join(t['skipped'])}")
+    lines.append("Metadata records:")
+    for m in report["metadata"] or [{"name": "(none)", "metadata": {}}]:
+        lines.append(f"  {m['name']}: {', '.join(m['metadata']) or '—'}")
+    s = report["suggested"]
+    lines.append("Suggested dataset config (PUT /datasets/NAME/config):")
+    lines.append("  " + json.dumps(s["config"], indent=2).replace("\n", "\n  "))
+    if s["camera_topics"]:
+        lines.append(f"  camera topics: {', '.join(s['camera_topics'])}")
+    lines.append("Why:")
+    lines += [f"  - {r}" for r in s["reasons"]]
+    return "\n".join(lines) + "\n"
