@@ -106,6 +106,7 @@ def test_inspect_offline_suggests_a_config_that_scores_the_recorder(
     assert r.json()["success"] is True and r.json()["task"] == "fold the towel"
     live.drain()
     assert api.get(f"/episodes/{r.json()['id']}").json()["status"] == "scored"
+    assert "missing_stream" not in reasons(api, r.json()["id"])
     bad = tmp_path / "not.mcap"
     bad.write_bytes(b"hello")
     run = subprocess.run(
@@ -152,6 +153,13 @@ def test_inspect_a_stored_episode_and_map_it(live: Live, api: httpx.Client) -> N
     assert ok.status_code == 200 and ok.json()["check"]["applied"] is True
     live.drain()
     assert "missing_stream" not in reasons(api, eid)
+    # A mapped observation topic with no message is flagged (the default one, which many
+    # datasets never log, is not: the teleop file above has none and no such flag).
+    no_state = {**s["config"], "observation_topic": "/robot/state"}
+    assert api.put("/datasets/bags/config", json=no_state).status_code == 200
+    live.drain()
+    detail = reasons(api, eid)["missing_stream"]["detail"]
+    assert "observation topic /robot/state" in detail and "/joint_states" in detail
 
 
 def test_config_typos_and_unknown_datasets_are_errors(live: Live, api: httpx.Client) -> None:

@@ -22,7 +22,12 @@ from typing import Any
 from sqlalchemy.orm import Session, sessionmaker
 
 from service.config import Settings
-from service.datasets.repository import get_config, mapping_of, policy_of
+from service.datasets.repository import (
+    DEFAULT_OBSERVATION_TOPIC,
+    get_config,
+    mapping_of,
+    policy_of,
+)
 from service.db.engine import reading, transaction
 from service.db.models import Episode
 from service.episodes.repository import clear_results, mark_scored, relabel, store_result
@@ -210,7 +215,13 @@ class Worker:
                 labels = _relabel(episode, cfg.labels)
                 task = labels["task"] if labels else episode.task
                 success = labels["success"] if labels else episode.success
-                ctx = Context(episode.id, task, success, policy_of(cfg))
+                ctx = Context(
+                    episode.id,
+                    task,
+                    success,
+                    policy_of(cfg),
+                    observation_required=cfg.observation_topic != DEFAULT_OBSERVATION_TOPIC,
+                )
                 policy_version = cfg.policy_version or 1
             with time_limit(self.settings.job_timeout_seconds):
                 with self.blobs.local_file(sha) as path:

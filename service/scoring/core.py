@@ -140,11 +140,21 @@ def _score(episode: DecodedEpisode, ctx: Context) -> ScoreResult:
     # No actions means nothing to imitate: flagged. Missing observations only cost the
     # fingerprint and tracking metrics, and many datasets log no state topic at all.
     out["has_observation"] = 0.0 if "observation" in episode.missing else 1.0
+    has = ", ".join(episode.topics) or "none"
     if "action" in episode.missing:
         topic = action.topic if action is not None else "the action topic"
-        has = ", ".join(episode.topics) or "none"
         flags.append(
             Flag("missing_stream", 0.0, None, f"no messages on {topic}; the file's topics: {has}")
+        )
+    elif "observation" in episode.missing and ctx.observation_required:
+        topic = obs.topic if obs is not None else "the observation topic"
+        flags.append(
+            Flag(
+                "missing_stream",
+                0.0,
+                None,
+                f"no messages on the mapped observation topic {topic}; the file's topics: {has}",
+            )
         )
     length = len(main) if main is not None else 0
     out["length"] = float(length)

@@ -35,6 +35,9 @@ class Context:
     task: str
     success: bool | None
     policy: Policy
+    # The dataset maps its own observation topic (not the convention's default): an episode
+    # without messages there is flagged, where a dataset that logs no state is not.
+    observation_required: bool = False
 
 
 @dataclass
