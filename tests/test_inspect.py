@@ -20,6 +20,18 @@ from tests.factory import OCTET, reasons
 ROOT = Path(__file__).resolve().parents[1]
 
 
+def _inspect_cli(*args: str) -> subprocess.CompletedProcess[str]:
+    """`winnow-client inspect ...` as a user runs it."""
+    return subprocess.run(
+        [sys.executable, "-m", "winnow_client", "inspect", *args],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+        cwd=ROOT,
+    )
+
+
 def _ros2_with_camera() -> bytes:
     """A ROS 2 recording: joint states, joint commands (MultiArray) and a compressed camera."""
     rows = np.random.default_rng(3).normal(size=(80, 7))
@@ -67,14 +79,7 @@ def test_inspect_offline_suggests_a_config_that_scores_the_recorder(
 ) -> None:
     path = tmp_path / "teleop.mcap"
     path.write_bytes(realistic.teleop_episode(np.zeros((120, 7)), success="True"))
-    run = subprocess.run(
-        [sys.executable, "-m", "winnow_client", "inspect", str(path), "--json"],
-        capture_output=True,
-        text=True,
-        timeout=120,
-        check=False,
-        cwd=ROOT,
-    )
+    run = _inspect_cli(str(path), "--json")
     assert run.returncode == 0, run.stderr
     report = json.loads(run.stdout)
     (action,) = report["topics"]
@@ -89,14 +94,7 @@ def test_inspect_offline_suggests_a_config_that_scores_the_recorder(
     assert config["labels"]["success"] == {"record": "final_metadata", "key": "success"}
     assert config["labels"]["task"] == {"record": "recording_metadata", "key": "task_name"}
     assert any("final_metadata.success" in r for r in report["suggested"]["reasons"])
-    text = subprocess.run(
-        [sys.executable, "-m", "winnow_client", "inspect", str(path)],
-        capture_output=True,
-        text=True,
-        timeout=120,
-        check=False,
-        cwd=ROOT,
-    )
+    text = _inspect_cli(str(path))
     assert "Suggested dataset config" in text.stdout and "clock fields left out" in text.stdout
     # The suggestion, as it is, scores the recorder's file with its labels.
     assert api.put("/datasets/teleop/config", json=config).status_code == 200
@@ -109,14 +107,7 @@ def test_inspect_offline_suggests_a_config_that_scores_the_recorder(
     assert "missing_stream" not in reasons(api, r.json()["id"])
     bad = tmp_path / "not.mcap"
     bad.write_bytes(b"hello")
-    run = subprocess.run(
-        [sys.executable, "-m", "winnow_client", "inspect", str(bad)],
-        capture_output=True,
-        text=True,
-        timeout=120,
-        check=False,
-        cwd=ROOT,
-    )
+    run = _inspect_cli(str(bad))
     assert run.returncode != 0 and "cannot be read as MCAP" in run.stderr
 
 

@@ -52,7 +52,8 @@ class Episode:
     images: list[npt.NDArray[np.uint8]] | None = None
 
 
-def _decoders() -> list[Any]:
+def decoder_factories() -> list[Any]:
+    """The installed `mcap-*-support` decoder factories (ROS 2, ROS 1, protobuf)."""
     found: list[Any] = []
     for module in ("mcap_ros2.decoder", "mcap_ros1.decoder", "mcap_protobuf.decoder"):
         with contextlib.suppress(ImportError):
@@ -111,7 +112,7 @@ def decode(
     rows: dict[str, list[tuple[int, list[float]]]] = {action_topic: [], observation_topic: []}
     frames: list[tuple[int, npt.NDArray[np.uint8]]] = []
     wanted = {action_topic, observation_topic} | ({image_topic} if image_topic else set())
-    factories = _decoders()
+    factories = decoder_factories()
     decoders: dict[int, Callable[[bytes], Any]] = {}
     with open(path, "rb") as f:
         reader = make_reader(f)

@@ -20,6 +20,7 @@ from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any
 
+from winnow_client.dataset import decoder_factories
 from winnow_client.models import EPISODE_FIELDS
 from winnow_client.vectors import default_for, describe_rule, explain
 
@@ -35,16 +36,6 @@ LABEL_KEYS: dict[str, tuple[str, ...]] = {
     "robot_id": ("robot_id", "robot_serial", "serial", "hostname"),
     "operator": ("operator", "user", "teleoperator"),
 }
-
-
-def _decoders() -> list[Any]:
-    import contextlib
-
-    found: list[Any] = []
-    for module in ("mcap_ros2.decoder", "mcap_ros1.decoder", "mcap_protobuf.decoder"):
-        with contextlib.suppress(ImportError):
-            found.append(__import__(module, fromlist=["DecoderFactory"]).DecoderFactory())
-    return found
 
 
 def _decoder(schema: Any, channel: Any, factories: list[Any]) -> Callable[[bytes], Any] | None:
@@ -92,7 +83,7 @@ def inspect(path: str | Path) -> dict[str, Any]:
         f.seek(0)
         for record in make_reader(f).iter_metadata():
             meta.append({"name": record.name, "metadata": dict(record.metadata)})
-    factories = _decoders()
+    factories = decoder_factories()
     out_topics = []
     for cid, info in sorted(topics.items(), key=lambda kv: kv[1]["topic"]):
         out_topics.append(_topic(info, sorted(times[cid]), samples[cid], factories))
