@@ -110,6 +110,7 @@ class MixParams:
 
 
 def _weights(pools: list[Pool], p: MixParams) -> tuple[np.ndarray, list[str]]:
+    """Per-dataset weights of every strategy but task-balanced (which weights cells)."""
     sizes = np.array([pool.size(p.size_by) for pool in pools])
     notes: list[str] = []
     if p.strategy == "uniform":
@@ -126,8 +127,6 @@ def _weights(pools: list[Pool], p: MixParams) -> tuple[np.ndarray, list[str]]:
                 "use T > 1 to upweight small ones"
             )
         return weights.temperature_weights(sizes, t), notes
-    if p.strategy == "task-balanced":
-        return weights.task_balanced_weights([pool.task_counts() for pool in pools]), notes
     success = np.array([pool.success_rate for pool in pools])
     diversity = np.array([pool.diversity for pool in pools])
     w, q_notes = weights.quality_weights(success, diversity, sizes)
@@ -180,10 +179,7 @@ def _cells(pools: list[Pool], p: MixParams) -> tuple[_Cells, list[str]]:
             tasks.append(pool.task_names[code])
             members.append(np.flatnonzero(pool.tasks == code))
     sizes = np.array([m.size for m in members if m is not None], dtype=float)
-    totals: dict[str | None, float] = {}
-    for t, k in zip(tasks, sizes.tolist(), strict=True):
-        totals[t] = totals.get(t, 0.0) + k
-    w = np.array([k / totals[t] / len(totals) for t, k in zip(tasks, sizes.tolist(), strict=True)])
+    w = weights.task_cell_weights([str(t) for t in tasks], sizes.tolist())
     return _Cells(pool_ix, tasks, members, w, sizes), []
 
 

@@ -54,21 +54,28 @@ def proportional_weights(sizes: F64) -> F64:
     return exponent_weights(sizes, 1.0)
 
 
+def task_cell_weights(tasks: list[str], sizes: list[float]) -> F64:
+    """Weights of (dataset, task) cells: equal per task, a task's weight split over the cells
+    that hold it by their eligible episodes. `tasks[j]` and `sizes[j]` describe cell j."""
+    totals: dict[str, float] = {}
+    for task, k in zip(tasks, sizes, strict=True):
+        if k > 0:
+            totals[task] = totals.get(task, 0.0) + k
+    return np.array(
+        [k / totals[t] / len(totals) if k > 0 else 0.0 for t, k in zip(tasks, sizes, strict=True)]
+    )
+
+
 def task_balanced_weights(task_counts: list[dict[str, int]]) -> F64:
-    """Equal weight per task; a task's weight is split over datasets by their episodes of it.
+    """The datasets' shares under task balance: the sum of their (dataset, task) cells.
 
     `task_counts[i]` maps task -> eligible episodes of that task in dataset i.
     """
-    totals: dict[str, int] = {}
-    for counts in task_counts:
-        for task, k in counts.items():
-            if k > 0:
-                totals[task] = totals.get(task, 0) + k
+    owner = [i for i, counts in enumerate(task_counts) for _ in counts]
+    tasks = [t for counts in task_counts for t in counts]
+    cells = task_cell_weights(tasks, [float(k) for counts in task_counts for k in counts.values()])
     p = np.zeros(len(task_counts))
-    if not totals:
-        return p
-    for i, counts in enumerate(task_counts):
-        p[i] = sum(k / totals[t] for t, k in counts.items() if k > 0) / len(totals)
+    np.add.at(p, np.array(owner, dtype=np.int64), cells)
     return p
 
 
