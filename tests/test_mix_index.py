@@ -120,7 +120,9 @@ def test_incremental_index_equals_a_full_load(
     assert set(_decoded(served())) == {"big", "mid", "tiny", "newcomer"}
     big = _pools(live, served(), Filters(datasets=("big",)))[0]
     assert ids["big"][0].encode() in big[1]  # kept by its latest verdict
-    assert big[2].get("worst_fraction", 0) + big[2].get("failed_episode", 0) >= 1
+    # Something is excluded (worst-fraction flags at least); under which reason it is counted
+    # depends on which of its flags sorts first, and a worst episode may also be an outlier.
+    assert sum(big[2].values()) >= 1
 
 
 def test_many_changes_load_the_index_afresh(

@@ -70,11 +70,13 @@ def test_listing_filters_and_keyset_pagination(live: Live, api: httpx.Client) ->
 
 
 def test_dataset_topic_mapping_drives_scoring(live: Live, api: httpx.Client) -> None:
-    assert api.get("/datasets/arms/config").json()["action_topic"] == "/action"
+    # A dataset with neither episodes nor a stored config is unknown, not "the defaults".
+    assert api.get("/datasets/arms/config").status_code == 404
     r = api.put(
         "/datasets/arms/config", json={"action_topic": "/joint_commands", "action_field": "data"}
     )
     assert r.status_code == 200 and r.json()["action_topic"] == "/joint_commands"
+    assert api.get("/datasets/arms/config").json()["action_topic"] == "/joint_commands"
     eid = _upload(api, episode_bytes(12, action_topic="/joint_commands"), dataset="arms")
     live.drain()
     ep = api.get(f"/episodes/{eid}").json()
