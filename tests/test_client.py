@@ -48,6 +48,8 @@ def test_every_client_operation_exists_on_the_server_and_back(tmp_path: Path) ->
         ops.dataset_config("d"), ops.set_dataset_config("d", {}), ops.policy("d"),
         ops.set_policy("d", {}), ops.rescore("d"), ops.compare("a", "b"), ops.spot_checks("d"),
         ops.keys(), ops.metrics(), ops.events(), ops.cancel_upload("u"), ops.known([]),
+        ops.edit("e", task="t"), ops.delete("e"), ops.edits("e"), ops.bulk_edit({}, {}),
+        ops.bulk_review({}, "keep"), ops.mix_changes("m"),
     ]  # fmt: skip
     templates = {
         "e": "{episode_id}", "d": "{name}", "1": "{check_id}", "m": "{mix_id}", "k": "{key_id}",

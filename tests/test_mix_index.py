@@ -84,6 +84,9 @@ def test_incremental_index_equals_a_full_load(
             upload(api, smooth(40, seed=100 + len(extra)), dataset=dataset, success=success)
         )
 
+    def edit(eid: str, **body: Any) -> Callable[[], object]:
+        return lambda: api.patch(f"/episodes/{eid}", json=body).raise_for_status()
+
     def policy(dataset: str, **body: Any) -> Callable[[], object]:
         return lambda: api.put(f"/datasets/{dataset}/policy", json=body).raise_for_status()
 
@@ -103,6 +106,19 @@ def test_incremental_index_equals_a_full_load(
         policy("mid", outlier_rule="mad"),
         # Declared action bounds: a policy with lists in it still keys the pool cache.
         policy("tiny", action_low=[-5.0, -5.0, -5.0], action_high=[5.0, 5.0, 5.0]),
+        # Edits: a move leaves one segment for another, a deletion leaves its segment.
+        edit(ids["big"][1], dataset="mid"),
+        edit(ids["mid"][0], task="stack", success=False),
+        lambda: api.delete(f"/episodes/{ids['big'][2]}").raise_for_status(),
+        live.drain,  # the rescores the edits queued
+        edit(ids["big"][1], dataset="big"),  # and back
+        lambda: api.post(
+            "/episodes/bulk", json={"filter": {"dataset": ["tiny"]}, "set": {"dataset": "mid"}}
+        ).raise_for_status(),  # "tiny" is left empty
+        lambda: api.post(
+            "/episodes/bulk-review", json={"filter": {"dataset": ["mid"]}, "verdict": "keep"}
+        ).raise_for_status(),
+        live.drain,
     ]
     filters = [
         Filters(),
@@ -117,7 +133,7 @@ def test_incremental_index_equals_a_full_load(
         for f in filters:
             assert _pools(live, now, f) == _pools(live, again, f)
     assert index.loads == loads  # every change was read incrementally
-    assert set(_decoded(served())) == {"big", "mid", "tiny", "newcomer"}
+    assert set(_decoded(served())) == {"big", "mid", "newcomer"}
     big = _pools(live, served(), Filters(datasets=("big",)))[0]
     assert ids["big"][0].encode() in big[1]  # kept by its latest verdict
     # Something is excluded (worst-fraction flags at least); under which reason it is counted

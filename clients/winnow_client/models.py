@@ -61,8 +61,36 @@ class Episode(TypedDict):
     keep_range: list[float] | None
 
 
+class Difference(TypedDict):
+    field: str
+    stored: Any
+    uploaded: Any
+
+
 class Upload(Episode):
     duplicate: bool
+    differences: list[Difference]  # a duplicate's labels that differ from the stored ones
+    warnings: list[str]
+
+
+class Edit(TypedDict):
+    id: int  # the label revision
+    episode_id: str
+    dataset: str
+    field: str  # a label, or "deleted"
+    previous: Any
+    value: Any
+    note: str
+    editor: str
+    editor_name: str
+    created_at: str
+
+
+class BulkResult(TypedDict):
+    matched: int
+    changed: int
+    episode_ids: list[str]
+    dry_run: bool
 
 
 class EpisodePage(TypedDict):
@@ -77,6 +105,7 @@ class Review(TypedDict):
     previous: str | None
     note: str
     reviewer: str
+    reviewer_name: str
     created_at: str
 
 
@@ -101,6 +130,9 @@ SCHEMAS: dict[str, type] = {
     "ActionDimOut": ActionDim,
     "EpisodeOut": Episode,
     "UploadOut": Upload,
+    "Difference": Difference,
+    "EditOut": Edit,
+    "BulkOut": BulkResult,
     "EpisodePage": EpisodePage,
     "ReviewOut": Review,
     "WhoAmIOut": WhoAmI,

@@ -16,7 +16,16 @@ import httpx
 from winnow_client import columnar
 from winnow_client.columnar import Manifest
 from winnow_client.errors import error_for
-from winnow_client.models import DatasetSummary, Episode, EpisodePage, Review, Upload, WhoAmI
+from winnow_client.models import (
+    BulkResult,
+    DatasetSummary,
+    Edit,
+    Episode,
+    EpisodePage,
+    Review,
+    Upload,
+    WhoAmI,
+)
 
 T = TypeVar("T")
 PIECE = 1 << 20
@@ -198,6 +207,42 @@ def reviews(episode_id: str) -> Op[list[Review]]:
     return Op("GET", f"/episodes/{episode_id}/reviews", _json)
 
 
+def edit(episode_id: str, note: str = "", **labels: Any) -> Op[Episode]:
+    """Change labels (dataset, task, success, embodiment, robot_id, operator); recorded with
+    who, when, why (`note`) and the previous value."""
+    return Op(
+        "PATCH",
+        f"/episodes/{episode_id}",
+        _json,
+        json={**labels, "note": note},
+        idempotent=False,
+    )
+
+
+def delete(episode_id: str, note: str = "") -> Op[dict[str, Any]]:
+    return Op(
+        "DELETE", f"/episodes/{episode_id}", _json, params=_params({"note": note}), idempotent=False
+    )
+
+
+def edits(episode_id: str) -> Op[list[Edit]]:
+    return Op("GET", f"/episodes/{episode_id}/edits", _json)
+
+
+def bulk_edit(
+    where: dict[str, Any], labels: dict[str, Any], note: str = "", *, dry_run: bool = False
+) -> Op[BulkResult]:
+    body = {"filter": where, "set": labels, "note": note, "dry_run": dry_run}
+    return Op("POST", "/episodes/bulk", _json, json=body, idempotent=False)
+
+
+def bulk_review(
+    where: dict[str, Any], verdict: str, note: str = "", *, dry_run: bool = False
+) -> Op[BulkResult]:
+    body = {"filter": where, "verdict": verdict, "note": note, "dry_run": dry_run}
+    return Op("POST", "/episodes/bulk-review", _json, json=body, idempotent=False)
+
+
 # ---- datasets, flags, curation ----
 
 
@@ -278,6 +323,11 @@ def store_mix(**params: Any) -> Op[dict[str, Any]]:
 
 def stored_mix(mix_id: str) -> Op[dict[str, Any]]:
     return Op("GET", f"/mixes/{mix_id}", _json)
+
+
+def mix_changes(mix_id: str, limit: int = 1000) -> Op[dict[str, Any]]:
+    """A stored manifest's episodes deleted or edited since, with the labels it saw."""
+    return Op("GET", f"/mixes/{mix_id}/changes", _json, params={"limit": limit})
 
 
 # ---- system ----

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Collection
+
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
@@ -63,3 +65,11 @@ def has_admin(session: Session) -> bool:
         )
         is not None
     )
+
+
+def names_of(session: Session, key_ids: Collection[str]) -> dict[str, str]:
+    """Key id -> name, for showing who did something (reviews, edits)."""
+    if not key_ids:
+        return {}
+    rows = session.execute(select(ApiKey.id, ApiKey.name).where(ApiKey.id.in_(sorted(key_ids))))
+    return {kid: name for kid, name in rows}

@@ -21,7 +21,8 @@ class ReviewOut(BaseModel):
     verdict: str
     previous: str | None
     note: str
-    reviewer: str
+    reviewer: str = Field(description="the API key id of the reviewer")
+    reviewer_name: str = Field("", description="that key's name")
     created_at: dt.datetime
 
 

@@ -3,13 +3,16 @@ quality, and spot checks compared with the automatic flags (service/curation/spo
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 from sqlalchemy.orm import Session
 
+from service.auth.repository import names_of
 from service.curation import repository, spotcheck
 from service.curation.schemas import Ranked, ReviewOut, SpotCheckOut, WorstOut
 from service.datasets.statistics import dataset_names, flagged_by_reason
 from service.db.engine import reading, transaction
-from service.db.models import SpotCheck
+from service.db.models import Review, SpotCheck
 from service.episodes.flags import BUILTIN_REASONS, REASON_TEXT
 from service.episodes.repository import known_reasons, require
 from service.errors import NotFound
@@ -19,13 +22,21 @@ from service.runtime import Runtime
 def review(rt: Runtime, episode_id: str, verdict: str, note: str, reviewer: str) -> ReviewOut:
     with transaction(rt.factory) as s:
         episode = require(s, episode_id)
-        return ReviewOut.model_validate(repository.add(s, episode, verdict, note, reviewer))
+        return _named(s, [repository.add(s, episode, verdict, note, reviewer)])[0]
 
 
 def reviews(rt: Runtime, episode_id: str) -> list[ReviewOut]:
     with reading(rt.factory) as s:
         require(s, episode_id)
-        return [ReviewOut.model_validate(r) for r in repository.history(s, episode_id)]
+        return _named(s, repository.history(s, episode_id))
+
+
+def _named(s: Session, rows: Sequence[Review]) -> list[ReviewOut]:
+    names = names_of(s, {r.reviewer for r in rows})
+    return [
+        ReviewOut.model_validate(r).model_copy(update={"reviewer_name": names.get(r.reviewer, "")})
+        for r in rows
+    ]
 
 
 def flags_summary(rt: Runtime) -> dict[str, dict[str, int]]:

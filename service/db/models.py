@@ -200,6 +200,9 @@ class Mix(Base):
     body: Mapped[bytes] = mapped_column(LargeBinary)  # zstd-compressed JSON
     created_by: Mapped[str | None] = mapped_column(String(16), nullable=True)
     created_at: Mapped[dt.datetime] = mapped_column(UTCDateTime, default=utcnow)
+    # The newest episode edit when it was stored: edits and deletions after it are what a
+    # fetch reports as changed since (service/episodes/audit.py).
+    edit_seq: Mapped[int] = mapped_column(BigInteger, default=0, server_default="0")
 
 
 class Counter(Base):
@@ -229,6 +232,36 @@ class Review(Base):
     __table_args__ = (
         Index("ix_reviews_episode_id_id", "episode_id", "id"),
         Index("ix_reviews_dataset_id", "dataset", "id"),
+    )
+
+
+class EpisodeEdit(Base):
+    """One change of an episode's labels, or its deletion. Rows are never updated or removed
+    (no foreign key: the record of a deletion outlives the episode); the id orders them, and
+    it is the label revision a manifest records.
+
+    `dataset` is the episode's dataset after the change (for a deletion, the one it was in);
+    a move's `previous` is the dataset it left. `change_seq` is the eligibility generation of
+    the change, so the mixing index drops the rows an episode left (service/mixing/index.py).
+    """
+
+    __tablename__ = "episode_edits"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
+    episode_id: Mapped[str] = mapped_column(String(32))
+    dataset: Mapped[str] = mapped_column(String(200))
+    field: Mapped[str] = mapped_column(String(32))  # a label, or "deleted"
+    previous: Mapped[Any] = mapped_column(JSON, nullable=True)
+    value: Mapped[Any] = mapped_column(JSON, nullable=True)
+    note: Mapped[str] = mapped_column(Text, default="")
+    editor: Mapped[str] = mapped_column(String(16))
+    change_seq: Mapped[int] = mapped_column(BigInteger, default=0)
+    created_at: Mapped[dt.datetime] = mapped_column(UTCDateTime, default=utcnow)
+
+    __table_args__ = (
+        Index("ix_episode_edits_episode_id_id", "episode_id", "id"),
+        Index("ix_episode_edits_dataset_id", "dataset", "id"),
+        Index("ix_episode_edits_change_seq", "change_seq"),
     )
 
 

@@ -205,6 +205,7 @@ class EpisodeFilter:
     flagged: bool = True
     reviewed: bool | None = None  # True: has a curator's verdict; False: has none
     sha256: Sequence[str] = ()
+    ids: Sequence[str] = ()
 
 
 SORTABLE_METRICS = ("quality", "jerk", "length")
@@ -257,6 +258,8 @@ def list_page(
         q = q.where(f.flags if f.flagged else ~f.flags)
     if f.sha256:
         q = q.where(Episode.sha256.in_(f.sha256))
+    if f.ids:
+        q = q.where(Episode.id.in_(f.ids))
     if f.reviewed is not None:
         has_review = select(Review.id).where(Review.episode_id == Episode.id).exists()
         q = q.where(has_review if f.reviewed else ~has_review)

@@ -9,14 +9,30 @@ from fastapi import APIRouter, Header, Query, Request
 from fastapi.responses import JSONResponse, StreamingResponse
 from pydantic import BaseModel, Field
 
-from service.api.deps import Authenticated, EpisodeDep, MetricsDep, Reader, RuntimeDep, Uploader
+from service.api.deps import (
+    Admin,
+    Authenticated,
+    EpisodeDep,
+    MetricsDep,
+    Reader,
+    Reviewer,
+    RuntimeDep,
+    Uploader,
+)
 from service.api.params import aware, csv
 from service.auth import keys
-from service.episodes import repository, service
+from service.episodes import editing, repository, service
 from service.episodes.ranges import parse_range
 from service.episodes.schemas import (
+    BulkEditIn,
+    BulkOut,
+    BulkReviewIn,
+    DeleteOut,
+    Difference,
+    EditOut,
     EpisodeOut,
     EpisodePage,
+    EpisodePatchIn,
     InspectOut,
     SeriesOut,
     UploadOut,
@@ -99,7 +115,15 @@ async def upload(
     m.uploads.labels("accepted" if result.created else "duplicate").inc()
     if result.created:
         m.upload_bytes.inc(result.episode.size_bytes)
-    body = UploadOut(**EpisodeOut.of(result.episode).model_dump(), duplicate=not result.created)
+    body = UploadOut(
+        **EpisodeOut.of(result.episode).model_dump(),
+        duplicate=not result.created,
+        differences=[
+            Difference(field=name, stored=stored, uploaded=given)
+            for name, stored, given in result.differences
+        ],
+        warnings=result.warnings(),
+    )
     return JSONResponse(
         body.model_dump(mode="json"),
         status_code=202 if result.created else 200,
@@ -231,4 +255,70 @@ def download(
         status_code=206 if span is not None else 200,
         media_type="application/octet-stream",
         headers=headers,
+    )
+
+
+@router.patch(
+    "/episodes/{episode_id}",
+    response_model=EpisodeOut,
+    summary="Change an episode's labels (dataset, task, success, embodiment, robot, operator)",
+)
+def patch_episode(
+    rt: RuntimeDep, key: Reviewer, episode_id: str, body: EpisodePatchIn
+) -> EpisodeOut:
+    """Each changed label is recorded with who, when, why and its previous value
+    (`GET /episodes/{id}/edits`). A new dataset, task or success queues a rescore, so the
+    episode is judged under the new dataset's mapping and policy; mixes see the change at once.
+    """
+    editing.patch(rt, episode_id, body.changes(), body.note, key.id)
+    return service.one(rt, episode_id)
+
+
+@router.delete(
+    "/episodes/{episode_id}",
+    response_model=DeleteOut,
+    summary="Delete an episode: its rows and, unless other rows use the bytes, its file",
+)
+def delete_episode(
+    rt: RuntimeDep,
+    key: Admin,
+    episode_id: str,
+    note: Annotated[str, Query(max_length=4000, description="why: kept in the audit trail")] = "",
+) -> DeleteOut:
+    """The deletion is recorded (with what the episode was) and stays readable at
+    `GET /episodes/{id}/edits`; stored manifests keep their bytes and report it."""
+    return editing.delete(rt, episode_id, note, key.id)
+
+
+@router.get(
+    "/episodes/{episode_id}/edits",
+    response_model=list[EditOut],
+    summary="Every change of the episode's labels, and its deletion, oldest first",
+)
+def edits(rt: RuntimeDep, _: Reader, episode_id: str) -> list[EditOut]:
+    return editing.history(rt, episode_id)
+
+
+@router.post(
+    "/episodes/bulk",
+    response_model=BulkOut,
+    summary="Change the labels of every episode a filter selects (at most 10,000)",
+)
+def bulk_edit(rt: RuntimeDep, key: Reviewer, body: BulkEditIn) -> BulkOut:
+    """One transaction: all the matched episodes change, or none. `dry_run` answers which
+    would change."""
+    return editing.bulk(
+        rt, body.filter, body.set.changes(), body.note, key.id, dry_run=body.dry_run
+    )
+
+
+@router.post(
+    "/episodes/bulk-review",
+    response_model=BulkOut,
+    summary="Record one verdict for every episode a filter selects (at most 10,000)",
+)
+def bulk_review(rt: RuntimeDep, key: Reviewer, body: BulkReviewIn) -> BulkOut:
+    """Episodes whose latest verdict is already this one are left alone (no new row)."""
+    return editing.bulk_review(
+        rt, body.filter, body.verdict, body.note, key.id, dry_run=body.dry_run
     )

@@ -3,9 +3,9 @@
 from __future__ import annotations
 
 import datetime as dt
-from typing import Any
+from typing import Any, Literal
 
-from pydantic import BaseModel, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from service.db.models import Episode, EpisodeMetric
 
@@ -109,8 +109,20 @@ class EpisodeOut(BaseModel):
         )
 
 
+class Difference(BaseModel):
+    field: str
+    stored: Any
+    uploaded: Any
+
+
 class UploadOut(EpisodeOut):
     duplicate: bool = Field(description="true when these bytes were uploaded before")
+    differences: list[Difference] = Field(
+        default_factory=list,
+        description="for a duplicate: labels this upload gives that differ from the stored "
+        "episode's (nothing is changed: PATCH /episodes/{id} does that)",
+    )
+    warnings: list[str] = Field(default_factory=list, description="the differences in words")
 
 
 class EpisodePage(BaseModel):
@@ -172,3 +184,100 @@ class InspectOut(BaseModel):
     topics: list[TopicInfo]
     metadata: list[MetadataRecord]
     suggested: Suggestion
+
+
+class EpisodeChangeIn(BaseModel):
+    """Labels to change; a field left out stays as it is."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    dataset: str | None = Field(None, min_length=1, max_length=200)
+    task: str | None = Field(None, max_length=10_000)
+    success: bool | None = Field(None, description="null: the outcome is unknown")
+    embodiment: str | None = Field(None, max_length=200)
+    robot_id: str | None = Field(None, max_length=200)
+    operator: str | None = Field(None, max_length=200, description="null: no operator")
+
+    @model_validator(mode="after")
+    def _nulls(self) -> EpisodeChangeIn:
+        for name in self.model_fields_set - NULLABLE - {"note"}:
+            if getattr(self, name) is None:
+                raise ValueError(f"{name} cannot be null; only success and operator can")
+        return self
+
+    def changes(self) -> dict[str, Any]:
+        """The fields the request named, with their values (an explicit null included where
+        the field allows one: success, operator)."""
+        labels = self.model_fields_set & set(EpisodeChangeIn.model_fields)
+        return {name: getattr(self, name) for name in sorted(labels)}
+
+
+NULLABLE = frozenset({"success", "operator"})
+
+
+class EpisodePatchIn(EpisodeChangeIn):
+    note: str = Field("", max_length=4000, description="why: kept with the change")
+
+
+class EditOut(BaseModel):
+    model_config = ConfigDict(from_attributes=True)
+
+    id: int = Field(description="the label revision this change made")
+    episode_id: str
+    dataset: str = Field(description="the episode's dataset after the change")
+    field: str = Field(description="a label, or `deleted`")
+    previous: Any
+    value: Any
+    note: str
+    editor: str = Field(description="the API key id that made the change")
+    editor_name: str = Field("", description="that key's name")
+    created_at: dt.datetime
+
+
+class EpisodeFilterIn(BaseModel):
+    """Which episodes a bulk operation touches; at least one criterion is required."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    ids: list[str] | None = Field(None, max_length=10_000)
+    dataset: list[str] | None = None
+    status: list[str] | None = None
+    embodiment: list[str] | None = None
+    robot_id: list[str] | None = None
+    task: str | None = None
+    success: Literal["true", "false", "unknown"] | None = None
+    flagged: bool | None = None
+    reason: list[str] | None = Field(None, description="flag reasons; implies flagged")
+    reviewed: bool | None = None
+
+
+class BulkEditIn(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    filter: EpisodeFilterIn
+    set: EpisodeChangeIn
+    note: str = Field("", max_length=4000)
+    dry_run: bool = Field(False, description="answer what would change; change nothing")
+
+
+class BulkReviewIn(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    filter: EpisodeFilterIn
+    verdict: Literal["keep", "drop"]
+    note: str = Field("", max_length=4000)
+    dry_run: bool = False
+
+
+class BulkOut(BaseModel):
+    matched: int = Field(description="episodes the filter selects")
+    changed: int = Field(description="episodes changed (0 on a dry run)")
+    episode_ids: list[str] = Field(description="the episodes that change (or would)")
+    dry_run: bool
+
+
+class DeleteOut(BaseModel):
+    episode_id: str
+    deleted: bool
+    blob_removed: bool = Field(description="false when another episode still uses the bytes")
+    edit: EditOut

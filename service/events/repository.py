@@ -10,7 +10,7 @@ from sqlalchemy.orm import Session
 from service.db.models import Event
 from service.db.types import utcnow
 
-KINDS = ("uploaded", "scored", "flagged", "failed", "reviewed")
+KINDS = ("uploaded", "scored", "flagged", "failed", "reviewed", "edited", "deleted")
 
 
 def emit(session: Session, kind: str, episode_id: str, dataset: str, **data: Any) -> None:

@@ -9,6 +9,7 @@ rescore can re-derive the file-based ones after the config changes.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -20,6 +21,7 @@ from service.errors import Unprocessable
 KNOWN = EPISODE_FIELDS  # the convention's keys, shared with the client
 LABELS = ("task", "success", "embodiment", "robot_id", "operator")  # a config may map these
 QUERY = "query"  # label source: given with the upload
+EDIT = "edit"  # label source: set by PATCH /episodes/{id} or a bulk edit
 EPISODE_RECORD = "episode"
 _TRUE = {"true", "1", "yes", "y", "t"}
 _FALSE = {"false", "0", "no", "n", "f"}
@@ -132,11 +134,14 @@ def rederive(
     labels: Mapping[str, Mapping[str, str]] | None,
 ) -> EpisodeMeta:
     """The labels a stored episode's records give under the dataset's config now; labels
-    that were given with the upload (source `query`) stay as they are."""
-    kept = {k: current.get(k) for k, src in sources.items() if src == QUERY}
-    return merge(
+    that were given with the upload or edited since (source `query`, `edit`) stay as they
+    are."""
+    kept = {k: current.get(k) for k, src in sources.items() if src in (QUERY, EDIT)}
+    meta = merge(
         _record(records, EPISODE_RECORD),
         {**kept, "dataset": dataset},
         records=records,
         labels=labels,
     )
+    edited = {k: EDIT for k, src in sources.items() if src == EDIT}
+    return dataclasses.replace(meta, sources={**meta.sources, **edited}) if edited else meta

@@ -11,7 +11,7 @@ import hashlib
 import secrets
 import time
 from collections.abc import AsyncIterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import anyio.to_thread
@@ -30,7 +30,7 @@ from service.errors import (
     PayloadTooLarge,
 )
 from service.events.repository import emit
-from service.ingest.metadata import EpisodeMeta, merge
+from service.ingest.metadata import EDIT, EpisodeMeta, merge, parse_success
 from service.ingest.scanner import McapScanner, ScanResult
 from service.jobs import queue
 from service.mcapio.format import FormatError
@@ -59,6 +59,39 @@ class UploadRequest:
 class UploadResult:
     episode: Episode
     created: bool
+    # For a duplicate: (label, stored, this upload's) where they disagree. Nothing changes:
+    # known bytes are the stored episode, whose labels only PATCH /episodes/{id} edits.
+    differences: list[tuple[str, Any, Any]] = field(default_factory=list)
+
+    def warnings(self) -> list[str]:
+        sources = (self.episode.extra or {}).get("label_sources") or {}
+        return [
+            f"{name}: the stored episode has {stored!r}"
+            + (" (edited after upload)" if sources.get(name) == EDIT else "")
+            + f", this upload gives {given!r}; kept the stored value "
+            f"(PATCH /episodes/{self.episode.id} changes it)"
+            for name, stored, given in self.differences
+        ]
+
+
+_COMPARED = ("dataset", "task", "success", "embodiment", "robot_id", "operator")
+
+
+def _duplicate(episode: Episode, meta: EpisodeMeta | None, req: UploadRequest) -> UploadResult:
+    """The stored episode, with the labels this upload gives that differ from it: all of
+    them when the file was read (`meta`), else the ones given with the request."""
+    if meta is not None:
+        given: dict[str, Any] = {name: getattr(meta, name) for name in _COMPARED}
+    else:
+        given = {k: v for k, v in req.overrides.items() if v is not None and k in _COMPARED}
+        if "success" in given:
+            given["success"] = parse_success(given["success"])
+    diff = [
+        (name, getattr(episode, name), value)
+        for name, value in given.items()
+        if getattr(episode, name) != value
+    ]
+    return UploadResult(episode, created=False, differences=diff)
 
 
 class _Sink:
@@ -101,7 +134,7 @@ async def receive(rt: Runtime, body: AsyncIterator[bytes], req: UploadRequest) -
         # A retry that names its bytes can be answered without reading them again.
         earlier = await anyio.to_thread.run_sync(_replay, rt, req, req.client_sha256)
         if earlier is not None:
-            return UploadResult(earlier, created=False)
+            return _duplicate(earlier, None, req)
     with storage_errors("starting the upload"):
         sink = await anyio.to_thread.run_sync(_Sink, rt)
     try:
@@ -163,18 +196,20 @@ def _store(
     with reading(rt.factory) as s:
         earlier = _earlier(s, req, sha)
         labels = get_config(s, meta.dataset).labels
-    if earlier is not None:
-        return UploadResult(earlier, created=False)
     if labels:  # the dataset says where its recorder writes labels
         meta = merge(scan.episode, req.overrides, records=scan.metadata, labels=labels)
+    if earlier is not None:
+        return _duplicate(earlier, meta, req)
+    published = False
     with storage_errors("publishing the upload"):
         if not rt.blobs.exists(sha):
             sink.staged.commit(sha)
+            published = True
     try:
         with transaction(rt.factory) as s:
             earlier = _earlier(s, req, sha)
             if earlier is not None:
-                return UploadResult(earlier, created=False)
+                return _duplicate(earlier, meta, req)
             extra: dict[str, Any] = dict(meta.extra)
             if scan.profile:
                 extra["mcap_profile"] = scan.profile
@@ -205,6 +240,12 @@ def _store(
             generation.bump(s, [episode.id])
             emit(s, "uploaded", episode.id, episode.dataset, size_bytes=sink.size)
             _remember_key(s, req, sha, episode.id)
+        if not published:
+            # An episode of the same bytes was deleted between the check above and this
+            # commit and took the blob with it (service/episodes/editing.py): publish ours.
+            with storage_errors("publishing the upload"):
+                if not rt.blobs.exists(sha):
+                    sink.staged.commit(sha)
         return UploadResult(episode, created=True)
     except IntegrityError:
         # Two uploads of the same bytes raced (possible where writers do not serialise, as
@@ -213,7 +254,7 @@ def _store(
             earlier = _earlier(s, req, sha)
             if earlier is None:
                 raise
-            return UploadResult(earlier, created=False)
+            return _duplicate(earlier, meta, req)
 
 
 def _earlier(s: Session, req: UploadRequest, sha: str) -> Episode | None:

@@ -9,6 +9,7 @@ which the reaper fails it and the episode shows why.
 from __future__ import annotations
 
 import datetime as dt
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Literal
 
@@ -186,8 +187,15 @@ def pending(session: Session) -> int:
     )
 
 
-def enqueue_rescore(session: Session, *, max_attempts: int, dataset: str | None = None) -> int:
-    """Queue a scoring job for every episode (of `dataset`) without one already queued.
+def enqueue_rescore(
+    session: Session,
+    *,
+    max_attempts: int,
+    dataset: str | None = None,
+    episode_ids: Sequence[str] | None = None,
+) -> int:
+    """Queue a scoring job for every episode (of `dataset`, or among `episode_ids`) without
+    one already queued.
 
     A job that is running now may be using the old policy, so it does not count: the new job
     runs after it and its result stands.
@@ -205,6 +213,8 @@ def enqueue_rescore(session: Session, *, max_attempts: int, dataset: str | None 
     ).where(~pending, Episode.status.in_(("scored", "failed", "queued", "scoring")))
     if dataset is not None:
         source = source.where(Episode.dataset == dataset)
+    if episode_ids is not None:
+        source = source.where(Episode.id.in_(list(episode_ids)))
     # RETURNING, because drivers disagree on rowcount for INSERT ... SELECT (psycopg: -1).
     result = session.execute(
         insert(Job)

@@ -240,7 +240,13 @@ class Worker:
             return self._failed(claimed, f"{type(exc).__name__}: {exc}", permanent=False)
         with transaction(self.factory) as s:
             won = queue.complete(s, claimed.id, self.name, claimed.started_at)
-            if won:
+            now = s.get(Episode, claimed.episode_id) if won else None
+            moved = now is not None and now.dataset != dataset
+            if moved:
+                # Moved while it was scored: the move queued a rescore under the new
+                # dataset's policy, whose result is the one that counts.
+                log.info("job %s: episode moved while scored; result dropped", claimed.id)
+            elif won:
                 reasons: list[str] = []
                 for scorer, result in results:
                     version = f"{scorer.version}.p{policy_version}"

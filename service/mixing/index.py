@@ -8,7 +8,8 @@ a handful of rows, not 10^6.
 
 Segments are immutable: a refresh builds new ones for the datasets that changed and swaps the
 snapshot in one assignment, so a request that is reading the old snapshot never sees half an
-update. Episodes are never deleted, so there is nothing to remove.
+update. An episode that left a dataset (moved or deleted, service/episodes/editing.py) is
+dropped from that dataset's segment first: the audit trail says which, stamped like the rest.
 """
 
 from __future__ import annotations
@@ -123,6 +124,13 @@ class EligibilityIndex:
             ids = None if current is None else reads.changed(session, current.generation)
             batch = self._reader.read(session, ids)
             segments = dict(current.segments) if current is not None and ids is not None else {}
+            if current is not None and ids is not None:
+                for name, left in reads.departures(session, current.generation).items():
+                    old = segments.pop(name, None)
+                    kept = None if old is None else _drop(old.cols, left)
+                    if kept is not None and kept["id"].size:  # a dataset left empty goes
+                        self._versions += 1
+                        segments[name] = Segment(name, kept, self._versions)
             for name, cols in batch.items():
                 old = segments.get(name)
                 self._versions += 1
@@ -193,6 +201,11 @@ class EligibilityIndex:
             self._saving.release()
 
     # --- reading -------------------------------------------------------------------------
+
+
+def _drop(cols: Columns, ids: list[str]) -> Columns:
+    keep = ~np.isin(cols["id"], np.array(ids, dtype="S32"))
+    return cols if keep.all() else {name: col[keep] for name, col in cols.items()}
 
 
 def _upsert(old: Columns, new: Columns) -> Columns:

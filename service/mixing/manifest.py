@@ -336,11 +336,15 @@ def task_table(pools: list[Pool]) -> list[str]:
     return sorted(used)
 
 
-def manifest_id(pools: list[Pool], p: MixParams) -> str:
-    """Content address of (parameters, eligible set): same inputs, same id."""
+def manifest_id(pools: list[Pool], p: MixParams, label_revision: int = 0) -> str:
+    """Content address of (parameters, eligible set, label revision): same inputs, same id.
+    A revision of 0 (no episode of these datasets was ever edited) adds nothing, so ids from
+    before edits existed stay what they were."""
     h = hashlib.sha256(json.dumps(p.canonical(), sort_keys=True).encode())
     for pool in sorted(pools, key=lambda x: x.dataset):
         h.update(pool.digest())
+    if label_revision:
+        h.update(b"labels:%d" % label_revision)
     return "mix_" + h.hexdigest()[:24]
 
 

@@ -16,6 +16,7 @@ from sqlalchemy.orm import Session, aliased
 
 from service.db.models import Episode, EpisodeFlag, EpisodeMetric, Review
 from service.db.rows import fetch_tuples, iter_tuples
+from service.episodes import audit
 from service.mixing.columns import COLUMNS, FAILED, VERDICTS, Columns, Reasons, Vocab
 from service.scoring.core import failure_draw
 from service.scoring.relative import JERK_METRIC
@@ -143,6 +144,15 @@ def changed(session: Session, since: int) -> list[str] | None:
         )
     )
     return None if len(ids) > REFRESH_MAX else ids
+
+
+def departures(session: Session, since: int) -> dict[str, list[str]]:
+    """Dataset -> ids that left it (moved elsewhere or deleted) in writes stamped above
+    `since`: rows the index must drop before it reads the changed episodes again."""
+    out: dict[str, list[str]] = {}
+    for episode_id, dataset in audit.departures(session, since):
+        out.setdefault(dataset, []).append(episode_id)
+    return out
 
 
 def _chunks(ids: list[str]) -> list[ColumnElement[bool]]:

@@ -14,7 +14,7 @@ from service.mixing import service
 from service.mixing.cache import ResponseCache
 from service.mixing.eligibility import Filters
 from service.mixing.index import EligibilityIndex
-from service.mixing.schemas import MixQuery, WeightTableOut, temperature
+from service.mixing.schemas import MixChangesOut, MixQuery, WeightTableOut, temperature
 
 router = APIRouter(tags=["mixing"])
 MixDep = Annotated[MixQuery, Depends()]
@@ -100,6 +100,40 @@ def post_mix(
     )
 
 
-@router.get("/mixes/{mix_id}", summary="A stored manifest, byte-identical on every fetch")
+@router.get(
+    "/mixes/{mix_id}",
+    summary="A stored manifest, byte-identical on every fetch",
+    responses={
+        200: {
+            "headers": {
+                "Winnow-Deleted-Episodes": {
+                    "description": "how many of its episodes were deleted since it was stored",
+                    "schema": {"type": "integer"},
+                }
+            }
+        }
+    },
+)
 def get_stored(rt: RuntimeDep, _: Reader, mix_id: str) -> Response:
-    return Response(service.stored(rt, mix_id), media_type="application/json")
+    """The bytes never change; what happened to its episodes since is in the
+    `Winnow-Deleted-Episodes` header and, in full, at `GET /mixes/{id}/changes`."""
+    data, deleted = service.stored(rt, mix_id)
+    return Response(
+        data,
+        media_type="application/json",
+        headers={"Winnow-Deleted-Episodes": str(deleted)},
+    )
+
+
+@router.get(
+    "/mixes/{mix_id}/changes",
+    response_model=MixChangesOut,
+    summary="Its episodes deleted or edited since it was stored, with the labels it saw",
+)
+def get_changes(
+    rt: RuntimeDep,
+    _: Reader,
+    mix_id: str,
+    limit: Annotated[int, Query(ge=1, le=10_000, description="edited episodes to list")] = 1000,
+) -> MixChangesOut:
+    return MixChangesOut.model_validate(service.changes(rt, mix_id, limit))

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import datetime as dt
 import math
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal
 
 from fastapi import Depends, Query
 from pydantic import BaseModel, Field
@@ -109,3 +109,29 @@ class WeightTableOut(BaseModel):
     temperatures: dict[str, dict[str, float]] = Field(
         description="per temperature (as given; `inf` for uniform), each dataset's weight"
     )
+
+
+class MixChangeOut(BaseModel):
+    revision: int = Field(description="the edit's label revision")
+    field: str
+    previous: Any
+    value: Any
+    editor: str
+    note: str
+    at: str
+
+
+class EditedEpisodeOut(BaseModel):
+    episode_id: str
+    labels_then: dict[str, Any] = Field(description="its labels when the manifest was stored")
+    changes: list[MixChangeOut]
+
+
+class MixChangesOut(BaseModel):
+    mix_id: str
+    stored_at_revision: int = Field(description="the newest edit when it was stored")
+    revision_now: int
+    deleted: list[str] = Field(description="its episodes deleted since")
+    edited: list[EditedEpisodeOut] = Field(description="its episodes edited since, by id")
+    edited_total: int
+    truncated: bool = Field(description="true when more episodes were edited than listed")

@@ -15,6 +15,7 @@ from sqlalchemy.orm import Session
 from service.datasets.repository import get_config, mapping_of
 from service.datasets.statistics import dimension_names
 from service.db.engine import reading, transaction
+from service.episodes import audit
 from service.errors import NotFound, Unprocessable
 from service.mixing import formats, manifest, normalise, repository
 from service.mixing.cache import ResponseCache
@@ -54,6 +55,11 @@ class Built:
             pl, eligible = manifest.plan(pools(session, snap, q.filters), q.params)
         except ValueError as exc:
             raise Unprocessable(str(exc)) from None
+        # The labels it saw: edits after this revision are what GET /mixes/{id}/changes lists.
+        revision = audit.revision(session, [pool.dataset for pool in eligible])
+        if revision:
+            pl.head["id"] = manifest.manifest_id(eligible, q.params, revision)
+        pl.head["label_revision"] = revision
         # Each dataset's topic mapping and dimension names, so a trainer decodes exactly the
         # vectors that were scored (winnow_client.ManifestDataset reads them).
         pl.head["mappings"] = mappings(session, [pool.dataset for pool in eligible])
@@ -221,15 +227,82 @@ def store(rt: Runtime, index: EligibilityIndex, q: MixQuery, key_id: str) -> tup
                 body["n"],
                 zstandard.ZstdCompressor().compress(data),
                 key_id,
+                audit.revision(s),
             )
         else:
-            data = zstandard.ZstdDecompressor().decompress(earlier)
+            data = zstandard.ZstdDecompressor().decompress(earlier.body)
     return body["id"], data
 
 
-def stored(rt: Runtime, mix_id: str) -> bytes:
+def stored(rt: Runtime, mix_id: str) -> tuple[bytes, int]:
+    """The stored bytes, and how many of its episodes were deleted since it was stored."""
     with reading(rt.factory) as s:
-        body = repository.stored(s, mix_id)
-    if body is None:
-        raise NotFound(f"no stored mix {mix_id!r}")
-    return zstandard.ZstdDecompressor().decompress(body)
+        row = repository.stored(s, mix_id)
+        if row is None:
+            raise NotFound(f"no stored mix {mix_id!r}")
+        deleted = audit.deleted_after(s, row.edit_seq)
+    data = zstandard.ZstdDecompressor().decompress(row.body)
+    if not deleted:  # the common case: nothing to compare, nothing to parse
+        return data, 0
+    return data, len(deleted & _episode_ids(data))
+
+
+def changes(rt: Runtime, mix_id: str, limit: int) -> dict[str, Any]:
+    """What happened to a stored manifest's episodes since it was stored: the ones deleted,
+    and per edited episode its changes and the labels the manifest saw."""
+    with reading(rt.factory) as s:
+        row = repository.stored(s, mix_id)
+        if row is None:
+            raise NotFound(f"no stored mix {mix_id!r}")
+        later = audit.after(s, row.edit_seq)
+        now = audit.revision(s)
+        current = repository.labels_of(s, sorted({e.episode_id for e in later}))
+    ids = _episode_ids(zstandard.ZstdDecompressor().decompress(row.body)) if later else set()
+    mine = [e for e in later if e.episode_id in ids]
+    deleted = sorted({e.episode_id for e in mine if e.field == audit.DELETED})
+    by_episode: dict[str, list[Any]] = {}
+    for e in mine:
+        if e.field != audit.DELETED:
+            by_episode.setdefault(e.episode_id, []).append(e)
+    edited = []
+    for episode_id in sorted(by_episode)[:limit]:
+        rows = by_episode[episode_id]
+        labels = current.get(episode_id) or _before_deletion(mine, episode_id)
+        edited.append(
+            {
+                "episode_id": episode_id,
+                "labels_then": audit.labels_at(labels, rows),
+                "changes": [
+                    {
+                        "revision": e.id,
+                        "field": e.field,
+                        "previous": e.previous,
+                        "value": e.value,
+                        "editor": e.editor,
+                        "note": e.note,
+                        "at": e.created_at.isoformat(),
+                    }
+                    for e in rows
+                ],
+            }
+        )
+    return {
+        "mix_id": mix_id,
+        "stored_at_revision": row.edit_seq,
+        "revision_now": now,
+        "deleted": deleted,
+        "edited": edited,
+        "edited_total": len(by_episode),
+        "truncated": len(by_episode) > limit,
+    }
+
+
+def _before_deletion(edits: list[Any], episode_id: str) -> dict[str, Any]:
+    for e in edits:
+        if e.episode_id == episode_id and e.field == audit.DELETED:
+            return {k: e.previous.get(k) for k in audit.LABELS}
+    return {}
+
+
+def _episode_ids(manifest_json: bytes) -> set[str]:
+    return {e["episode_id"] for e in json.loads(manifest_json)["entries"]}

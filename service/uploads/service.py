@@ -189,6 +189,8 @@ async def finish(rt: Runtime, m: Any, row: ResumableUpload) -> dict[str, str]:
     }
     if not result.created:
         headers["Winnow-Duplicate"] = "true"
+        if result.differences:  # the labels it gives that the stored episode does not have
+            headers["Winnow-Differences"] = ",".join(name for name, _s, _g in result.differences)
     return headers
 
 
