@@ -20,6 +20,10 @@ def test_scoring_time_flags_with_reasons(live: Live, api: httpx.Client) -> None:
     short = upload(api, smooth(5))
     placeholder = upload(api, smooth(40, seed=2), task="TODO")
     frozen = upload(api, np.ones((60, 3)))
+    zeros = upload(api, np.zeros((60, 3)), obs=smooth(60, seed=3))
+    stalls = smooth(60, seed=4)
+    stalls[20:50] = stalls[20]  # 30 equal rows at 10 Hz: 2.9 s without change
+    stalled = upload(api, stalls)
     live.drain()
     assert reasons(api, good) == {}
     ep = api.get(f"/episodes/{good}").json()
@@ -29,10 +33,21 @@ def test_scoring_time_flags_with_reasons(live: Live, api: httpx.Client) -> None:
     assert api.get(f"/episodes/{bad_nan}").json()["metrics"]["quality"]["value"] == 0
     assert reasons(api, short)["too_short"]["threshold"] == 10
     assert "placeholder" in reasons(api, placeholder)["bad_instruction"]["detail"]
-    assert "frozen_stream" in reasons(api, frozen)
+    # A flag says in words what it found, not only a value against a threshold.
+    assert reasons(api, frozen)["frozen_stream"]["detail"] == (
+        "the action stream never changes (held at [1, 1, 1])"
+    )
+    assert reasons(api, zeros)["frozen_stream"]["detail"] == (
+        "the action stream never changes (all zeros)"
+    )
+    detail = reasons(api, stalled)["frozen_stream"]["detail"]
+    assert detail == "the action stream stops changing for 2.9 s (the policy allows 2 s)"
+    assert reasons(api, short)["too_short"]["detail"] == (
+        "5 steps; the dataset's policy wants at least 10"
+    )
 
     flagged = api.get("/episodes", params={"flagged": "true"}).json()["items"]
-    assert {e["id"] for e in flagged} == {bad_nan, short, placeholder, frozen}
+    assert {e["id"] for e in flagged} == {bad_nan, short, placeholder, frozen, zeros, stalled}
     only = api.get("/episodes", params={"reason": "too_short,nan_or_inf"}).json()["items"]
     assert {e["id"] for e in only} == {bad_nan, short}
     clean = api.get("/episodes", params={"flagged": "false"}).json()["items"]

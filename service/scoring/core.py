@@ -164,16 +164,32 @@ def _score(episode: DecodedEpisode, ctx: Context) -> ScoreResult:
     if nonfinite:
         flags.append(Flag("nan_or_inf", nonfinite, 0.0, "non-finite values in the streams"))
     if length < p.min_length:
-        flags.append(Flag("too_short", float(length), float(p.min_length)))
+        flags.append(
+            Flag(
+                "too_short",
+                float(length),
+                float(p.min_length),
+                f"{length} steps; the dataset's policy wants at least {p.min_length}",
+            )
+        )
     if p.max_length is not None and length > p.max_length:
-        flags.append(Flag("too_long", float(length), float(p.max_length)))
+        flags.append(
+            Flag(
+                "too_long",
+                float(length),
+                float(p.max_length),
+                f"{length} steps; the dataset's policy allows at most {p.max_length}",
+            )
+        )
     out["success"] = None if ctx.success is None else float(ctx.success)
     if (
         p.success_only
         and ctx.success is False
         and not kept_failure(ctx.episode_id, p.keep_failed_fraction)
     ):
-        flags.append(Flag("failed_episode", 0.0, None))
+        flags.append(
+            Flag("failed_episode", 0.0, None, "the episode failed and the policy keeps successes")
+        )
     problem = m.instruction_problem(ctx.task)
     out["instruction_ok"] = 0.0 if problem else 1.0
     if problem:
@@ -186,7 +202,14 @@ def _score(episode: DecodedEpisode, ctx: Context) -> ScoreResult:
         out["jerk"] = jerk
         out["jerk_per_s3"] = m.jerk_per_second(a, t)
         if p.jerk_threshold is not None and jerk > p.jerk_threshold:
-            flags.append(Flag("high_jerk", jerk, p.jerk_threshold))
+            flags.append(
+                Flag(
+                    "high_jerk",
+                    jerk,
+                    p.jerk_threshold,
+                    f"mean jerk {jerk:.3g} per step is above the policy's {p.jerk_threshold:g}",
+                )
+            )
         stats = DimMoments.of(a)
         if (
             p.action_low is not None
@@ -228,7 +251,8 @@ def _score(episode: DecodedEpisode, ctx: Context) -> ScoreResult:
     frozen = max(out.get("frozen_s") or 0.0, out.get("obs_frozen_s") or 0.0)
     frozen_frac = max(out.get("frozen_fraction") or 0.0, out.get("obs_frozen_fraction") or 0.0)
     if frozen > p.frozen_seconds or (length >= 2 and frozen_frac >= 1.0):
-        flags.append(Flag("frozen_stream", frozen, p.frozen_seconds, "values stop changing"))
+        text = _frozen_text({"action": action, "observation": obs}, out, p.frozen_seconds)
+        flags.append(Flag("frozen_stream", frozen, p.frozen_seconds, text))
 
     idle_frac = ((out.get("idle_head_steps") or 0.0) + (out.get("idle_tail_steps") or 0.0)) / max(
         1, length
@@ -252,6 +276,34 @@ def _score(episode: DecodedEpisode, ctx: Context) -> ScoreResult:
     )
     out["quality"] = components["quality_finite"] * components["quality_length"] * float(soft)
     return ScoreResult(metrics=out, flags=flags, vectors=vectors)
+
+
+def _frozen_text(
+    streams: dict[str, Stream | None], out: dict[str, float | None], limit_s: float
+) -> str:
+    """What a frozen stream looks like, in words: a stream that never changes says so (and
+    what it holds), a stream that stops for a while says for how long."""
+    constant = []
+    for role, s in streams.items():
+        v = None if s is None else s.values
+        if v is not None and v.ndim == 2 and v.shape[0] >= 2 and bool(np.all(v == v[0])):
+            held = "all zeros" if not np.any(v[0]) else f"held at {_values(v[0])}"
+            constant.append(f"the {role} stream never changes ({held})")
+    if constant:
+        return "; ".join(constant)
+    longest = max(
+        (("action", out.get("frozen_s") or 0.0), ("observation", out.get("obs_frozen_s") or 0.0)),
+        key=lambda kv: kv[1],
+    )
+    return (
+        f"the {longest[0]} stream stops changing for {longest[1]:.1f} s "
+        f"(the policy allows {limit_s:g} s)"
+    )
+
+
+def _values(row: np.ndarray) -> str:
+    shown = ", ".join(f"{x:.4g}" for x in row[:4].tolist())
+    return f"[{shown}{', …' if row.size > 4 else ''}]"
 
 
 CORE = Scorer(name="core", version=VERSION, score=score)

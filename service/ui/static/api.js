@@ -83,18 +83,28 @@ export async function reasons() {
   return state.reasons;
 }
 
+// A flag in words first (its detail says what was found), the numbers after it.
 export function reasonLine(flag) {
   const why = state.reasons[flag.reason] || "";
+  const numbers = [
+    flag.value !== null ? `value ${fmt(flag.value)}` : null,
+    flag.threshold !== null ? `threshold ${fmt(flag.threshold)}` : null,
+  ].filter((x) => x);
   return h(
     "div",
     { class: "reason" },
     badge(flag.reason, "flag", why),
     " ",
-    flag.value !== null ? h("span", {}, `value ${fmt(flag.value)}`) : null,
-    flag.threshold !== null ? h("span", {}, ` vs threshold ${fmt(flag.threshold)}`) : null,
-    flag.detail ? h("span", { class: "muted" }, ` — ${flag.detail}`) : null,
+    flag.detail ? h("span", { class: "found" }, flag.detail) : null,
+    numbers.length
+      ? h("span", { class: "muted" }, flag.detail ? ` (${numbers.join(", ")})` : numbers.join(" vs "))
+      : null,
     h("div", { class: "why" }, why),
   );
+}
+
+export function canAdmin() {
+  return !!state.me && state.me.permissions.includes("admin");
 }
 
 export function metric(ep, name) {

@@ -19,7 +19,9 @@ function chartWidth(el) {
   return Math.max(320, Math.min(1200, (el.clientWidth || el.parentElement.clientWidth || 640) - 8));
 }
 
-function vline(u, x, color, dash, label) {
+// `row`: which line of labels under the top edge this one sits on, so close lines' labels
+// do not overlap (see labelRows).
+function vline(u, x, color, dash, label, row = 0) {
   const ctx = u.ctx;
   const px = u.valToPos(x, "x", true);
   if (!Number.isFinite(px) || px < u.bbox.left || px > u.bbox.left + u.bbox.width) return;
@@ -35,9 +37,30 @@ function vline(u, x, color, dash, label) {
     ctx.setLineDash([]);
     ctx.fillStyle = color;
     ctx.font = `${11 * devicePixelRatio}px system-ui, sans-serif`;
-    ctx.fillText(label, px + 3 * devicePixelRatio, u.bbox.top + 12 * devicePixelRatio);
+    const width = ctx.measureText(label).width;
+    const right = px + 3 * devicePixelRatio + width <= u.bbox.left + u.bbox.width;
+    const tx = right ? px + 3 * devicePixelRatio : px - 3 * devicePixelRatio - width;
+    ctx.fillText(label, tx, u.bbox.top + (12 + 13 * row) * devicePixelRatio);
   }
   ctx.restore();
+}
+
+// Rows for labels at these x values: a label closer than `gap` css px to the previous one on
+// a row goes down a row.
+function labelRows(u, xs, gap = 44) {
+  const order = xs
+    .map((x, i) => [u.valToPos(x, "x"), i])
+    .filter(([p]) => Number.isFinite(p))
+    .sort((a, b) => a[0] - b[0]);
+  const rows = new Array(xs.length).fill(0);
+  const lastOnRow = [];
+  for (const [p, i] of order) {
+    let r = 0;
+    while (lastOnRow[r] !== undefined && p - lastOnRow[r] < gap) r++;
+    rows[i] = r;
+    lastOnRow[r] = p;
+  }
+  return rows;
 }
 
 function band(u, x0, x1, color) {
@@ -73,9 +96,10 @@ function histogramChart(el, hist, label) {
     hooks: {
       draw: [
         (u) => {
-          vline(u, hist.mean, "#16202c", [4, 3], "mean");
-          vline(u, hist.lower, "#c62828", [6, 3], `−${k}σ`);
-          vline(u, hist.upper, "#c62828", [6, 3], `+${k}σ`);
+          const [a, b, c] = labelRows(u, [hist.mean, hist.lower, hist.upper]);
+          vline(u, hist.mean, "#16202c", [4, 3], "mean", a);
+          vline(u, hist.lower, "#c62828", [6, 3], `−${k}σ`, b);
+          vline(u, hist.upper, "#c62828", [6, 3], `+${k}σ`, c);
         },
       ],
     },

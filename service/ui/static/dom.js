@@ -53,6 +53,8 @@ export function table(head, rows, opts = {}) {
         head.map((c) => h("th", { class: c.num ? "num" : "" }, c.label ?? c)),
       ),
     ),
-    h("tbody", {}, rows),
+    // A tbody the caller keeps (to refill it later) is used as it is: a tbody nested in a
+    // tbody would leave the rows out of the header's columns.
+    rows instanceof HTMLTableSectionElement ? rows : h("tbody", {}, rows),
   );
 }

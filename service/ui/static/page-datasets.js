@@ -1,5 +1,5 @@
 // The datasets list and one dataset's report, histograms, normalisation and spot checks.
-import { api, canReview, qs, state } from "./api.js";
+import { api, canAdmin, canReview, qs, state } from "./api.js";
 import { histogramChart } from "./charts.js";
 import { badge, banner, fmt, h, pct, table } from "./dom.js";
 
@@ -14,7 +14,17 @@ export async function datasetsPage() {
       h("td", { class: "num" }, fmt(d.episodes)),
       h("td", { class: "num" }, fmt(d.by_status.scored || 0)),
       h("td", { class: "num" }, fmt((d.by_status.queued || 0) + (d.by_status.scoring || 0))),
-      h("td", { class: "num" }, fmt(d.by_status.failed || 0)),
+      h(
+        "td",
+        { class: "num" },
+        d.by_status.failed
+          ? h(
+              "a",
+              { href: `#/flagged${qs({ show: "failed", dataset: d.name })}`, title: "the failed episodes and why" },
+              fmt(d.by_status.failed),
+            )
+          : "0",
+      ),
       h(
         "td",
         {},
@@ -49,10 +59,12 @@ export async function datasetsPage() {
 
 export async function datasetPage(name) {
   const enc = encodeURIComponent(name);
-  const [rep, norm, checks] = await Promise.all([
+  const [rep, norm, checks, config, policy] = await Promise.all([
     api(`/datasets/${enc}/report`),
     api(`/datasets/${enc}/normalization`),
     api(`/datasets/${enc}/spot-checks`),
+    api(`/datasets/${enc}/config`),
+    api(`/datasets/${enc}/policy`),
   ]);
   const checkRows = Object.entries(rep.checks).map(([k, c]) =>
     h(
@@ -121,7 +133,13 @@ export async function datasetPage(name) {
   );
   const out = [
     h("h1", {}, `Dataset ${name}`),
-    h("p", {}, h("a", { href: `#/flagged${qs({ dataset: name })}` }, "Flagged episodes of this dataset →")),
+    h(
+      "p",
+      { class: "controls", id: "dataset-links" },
+      h("a", { href: `#/flagged${qs({ dataset: name })}` }, "Flagged episodes →"),
+      h("a", { href: `#/flagged${qs({ show: "unflagged", dataset: name })}` }, "Scored without a flag →"),
+      h("a", { href: `#/flagged${qs({ show: "failed", dataset: name })}` }, `Failed (${fmt(rep.failed)}) →`),
+    ),
     h(
       "div",
       { class: "grid" },
@@ -271,6 +289,7 @@ export async function datasetPage(name) {
     );
   }
   out.push(checksCard);
+  out.push(settingsCard(name, config, policy));
   requestAnimationFrame(() => {
     if (rep.histograms.length) histogramChart(lengthChart, rep.histograms.length, "steps");
     else lengthChart.append(h("p", { class: "muted" }, "No scored episode."));
@@ -278,4 +297,124 @@ export async function datasetPage(name) {
     else jerkChart.append(h("p", { class: "muted" }, "No scored episode."));
   });
   return out;
+}
+
+// The dataset's mapping (which topics and fields are scored, where labels live) and its quality
+// policy. An admin edits them as JSON; "Preview" decodes the most recent stored episodes under
+// the edited mapping without changing anything (PUT ?dry_run=true).
+function settingsCard(name, config, policy) {
+  const enc = encodeURIComponent(name);
+  const { name: _n, check: _c, ...mapping } = config;
+  const card = h("div", { class: "card", id: "settings" }, h("h2", {}, "Mapping and policy"));
+  const editable = canAdmin();
+  const mapText = h(
+    "textarea",
+    { class: "json", id: "config-json", readonly: !editable },
+    JSON.stringify(mapping, null, 2),
+  );
+  const polText = h(
+    "textarea",
+    { class: "json", id: "policy-json", readonly: !editable },
+    JSON.stringify(policy.policy, null, 2),
+  );
+  const preview = h("div", { id: "config-check" });
+  const parse = (el) => {
+    try {
+      return JSON.parse(el.value);
+    } catch (err) {
+      throw new Error(`not JSON: ${err.message}`);
+    }
+  };
+  const showCheck = (check) => {
+    const rows = check.episodes.map((e) =>
+      h(
+        "tr",
+        {},
+        h("td", {}, h("a", { href: `#/episodes/${e.episode_id}` }, e.episode_id.slice(0, 12))),
+        h("td", {}, e.ok ? badge("decodes", "pass") : badge("does not", "drop")),
+        h(
+          "td",
+          {},
+          Object.entries(e.dims)
+            .map(([role, n]) => `${role} ${n}`)
+            .join(", ") || "—",
+        ),
+        h(
+          "td",
+          { class: "note" },
+          Object.entries(e.names)
+            .map(([role, ns]) => `${role}: ${ns.slice(0, 8).join(", ")}${ns.length > 8 ? ", …" : ""}`)
+            .join("; "),
+        ),
+        h("td", { class: "note" }, e.error || (e.missing.length ? `no message on ${e.missing.join(", ")}` : "")),
+      ),
+    );
+    preview.replaceChildren(
+      h(
+        "p",
+        {},
+        `${check.decodes} of the ${check.checked} most recent episodes decode${check.applied ? " (saved)" : " (nothing changed)"}.`,
+      ),
+      h("div", { class: "scroll" }, table(["Episode", "", "Dims", "Names", "Notes"], rows, { id: "check-table" })),
+    );
+  };
+  const put = async (dry) => {
+    const r = await api(`/datasets/${enc}/config${dry ? "?dry_run=true" : ""}`, {
+      method: "PUT",
+      body: parse(mapText),
+    });
+    if (r.check) showCheck(r.check);
+    if (!dry) banner("Mapping saved; the dataset's episodes are re-scored in the background.", "info");
+  };
+  card.append(
+    h(
+      "div",
+      { class: "grid" },
+      h(
+        "div",
+        {},
+        h("h3", {}, "Mapping"),
+        mapText,
+        editable
+          ? h(
+              "div",
+              { class: "controls" },
+              h("button", { type: "button", id: "config-preview", onclick: () => put(true) }, "Preview (dry run)"),
+              h(
+                "button",
+                { type: "button", class: "primary", id: "config-save", onclick: () => put(false) },
+                "Save mapping",
+              ),
+            )
+          : h("p", { class: "muted" }, "An admin key can edit these."),
+      ),
+      h(
+        "div",
+        {},
+        h("h3", {}, `Policy (version ${policy.version})`),
+        polText,
+        editable
+          ? h(
+              "div",
+              { class: "controls" },
+              h(
+                "button",
+                {
+                  type: "button",
+                  class: "primary",
+                  id: "policy-save",
+                  onclick: async () => {
+                    const r = await api(`/datasets/${enc}/policy`, { method: "PUT", body: parse(polText) });
+                    banner(`Policy version ${r.version} saved; the dataset is re-scored in the background.`, "info");
+                  },
+                },
+                "Save policy",
+              ),
+            )
+          : null,
+      ),
+    ),
+    preview,
+  );
+  return card;
 }

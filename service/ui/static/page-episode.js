@@ -1,7 +1,7 @@
 // One episode: metadata, flags, review, its streams over time, dimensions, what was scored.
-import { api, metric, reasonLine, reasons } from "./api.js";
+import { api, canAdmin, canReview, metric, reasonLine, reasons } from "./api.js";
 import { seriesChart } from "./charts.js";
-import { badge, fmt, h, pct, table, when } from "./dom.js";
+import { badge, banner, fmt, h, pct, table, when } from "./dom.js";
 import { pressButtons, reviewButtons, reviewKeys } from "./review.js";
 
 async function download(ep) {
@@ -45,9 +45,12 @@ export function streamCharts(series) {
 
 export async function episodePage(id) {
   const enc = encodeURIComponent(id);
-  const [ep, hist] = await Promise.all([api(`/episodes/${enc}`), api(`/episodes/${enc}/reviews`), reasons()]).then(
-    ([e, r]) => [e, r],
-  );
+  const [ep, hist, edits] = await Promise.all([
+    api(`/episodes/${enc}`),
+    api(`/episodes/${enc}/reviews`),
+    api(`/episodes/${enc}/edits`),
+    reasons(),
+  ]);
   let series = null;
   let seriesError = null;
   if (ep.status === "scored" || ep.status === "failed") {
@@ -72,8 +75,8 @@ export async function episodePage(id) {
                 h("td", {}, when(r.created_at)),
                 h("td", {}, badge(r.verdict, r.verdict)),
                 h("td", {}, r.previous || "—"),
-                h("td", {}, r.reviewer),
-                h("td", {}, r.note || ""),
+                h("td", { title: `key ${r.reviewer}` }, r.reviewer_name || r.reviewer),
+                h("td", { class: "note" }, r.note || ""),
               ),
             )
         : [h("tr", {}, h("td", { colspan: 5, class: "muted" }, "Not reviewed yet."))]),
@@ -144,9 +147,10 @@ export async function episodePage(id) {
         ep.flags.length ? ep.flags.map(reasonLine) : h("p", { class: "muted" }, "No flag."),
         h("h2", {}, "Review"),
         reviewButtons(ep.id, refresh),
-        table(["When", "Verdict", "Previous", "Reviewer", "Note"], histBody),
+        h("div", { class: "scroll" }, table(["When", "Verdict", "Previous", "Reviewer", "Note"], histBody)),
       ),
     ),
+    labelsCard(ep, edits),
     seriesError ? h("div", { class: "card" }, `Streams cannot be shown: ${seriesError}`) : null,
     series ? streamCharts(series) : null,
     series?.missing.length ? h("p", { class: "muted" }, `Mapped but empty: ${series.missing.join(", ")}`) : null,
@@ -185,4 +189,112 @@ function decodingCard(decoding) {
     h("h2", {}, "What was scored"),
     table(["Role", "Topic", "Rule", "Dims", "Clock fields left out", "Notes"], rows),
   );
+}
+
+const LABELS = [
+  ["dataset", "Dataset"],
+  ["task", "Task"],
+  ["success", "Success"],
+  ["embodiment", "Embodiment"],
+  ["robot_id", "Robot"],
+  ["operator", "Operator"],
+];
+
+const shown = (v) => (v === null || v === undefined ? "—" : typeof v === "object" ? JSON.stringify(v) : String(v));
+
+// Correcting labels (curators and admins), the record of every change, and deletion (admins).
+function labelsCard(ep, edits) {
+  const rows = edits
+    .slice()
+    .reverse()
+    .map((e) =>
+      h(
+        "tr",
+        {},
+        h("td", {}, when(e.created_at)),
+        h("td", {}, e.field),
+        h("td", { class: "note" }, e.field === "deleted" ? "" : shown(e.previous)),
+        h("td", { class: "note" }, shown(e.value)),
+        h("td", { title: `key ${e.editor}` }, e.editor_name || e.editor),
+        h("td", { class: "note" }, e.note),
+      ),
+    );
+  const history = rows.length
+    ? h("div", { class: "scroll" }, table(["When", "Label", "From", "To", "By", "Why"], rows, { id: "edit-history" }))
+    : h("p", { class: "muted" }, "No label was changed since upload.");
+  const card = h("div", { class: "card", id: "labels" }, h("h2", {}, "Labels and their history"));
+  if (canReview()) {
+    const inputs = {};
+    const fields = LABELS.map(([name, label]) => {
+      let input;
+      if (name === "success") {
+        const now = ep.success === null ? "" : String(ep.success);
+        input = h(
+          "select",
+          { id: `edit-${name}` },
+          [
+            ["", "unknown"],
+            ["true", "true"],
+            ["false", "false"],
+          ].map(([v, t]) => h("option", { value: v, selected: v === now }, t)),
+        );
+      } else {
+        input = h("input", { type: "text", id: `edit-${name}`, value: ep[name] ?? "", size: 24 });
+      }
+      inputs[name] = input;
+      return h("label", {}, label, input);
+    });
+    const note = h("input", { type: "text", id: "edit-note", placeholder: "why (kept with the change)", size: 40 });
+    const save = async () => {
+      const body = {};
+      for (const [name] of LABELS) {
+        const raw = inputs[name].value;
+        const value =
+          name === "success" ? (raw === "" ? null : raw === "true") : name === "operator" && raw === "" ? null : raw;
+        const before = name === "operator" ? ep.operator || null : ep[name];
+        if (value !== before) body[name] = value;
+      }
+      if (!Object.keys(body).length) {
+        banner("Nothing to change.", "info");
+        return;
+      }
+      await api(`/episodes/${encodeURIComponent(ep.id)}`, { method: "PATCH", body: { ...body, note: note.value } });
+      banner(`Changed ${Object.keys(body).join(", ")}.`, "info");
+      window.dispatchEvent(new HashChangeEvent("hashchange"));
+    };
+    card.append(
+      h(
+        "form",
+        { class: "inline", id: "edit-labels" },
+        fields,
+        note,
+        h("button", { type: "button", class: "primary", id: "edit-save", onclick: save }, "Save labels"),
+      ),
+      h("p", { class: "muted" }, "A new dataset, task or success re-scores the episode under that dataset's policy."),
+    );
+  }
+  card.append(history);
+  if (canAdmin()) {
+    card.append(
+      h(
+        "button",
+        {
+          type: "button",
+          class: "drop",
+          id: "delete-episode",
+          onclick: async () => {
+            const why = prompt("Delete this episode and its file? Say why (kept in the audit trail):", "");
+            if (why === null) return;
+            const r = await api(`/episodes/${encodeURIComponent(ep.id)}?note=${encodeURIComponent(why)}`, {
+              method: "DELETE",
+            });
+            banner(`Deleted ${ep.id}${r.blob_removed ? " and its file" : ""}.`, "info");
+            location.hash = `#/datasets/${encodeURIComponent(ep.dataset)}`;
+          },
+        },
+        "Delete episode…",
+      ),
+    );
+  }
+  return card;
 }

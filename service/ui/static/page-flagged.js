@@ -1,12 +1,15 @@
-// The flagged queue: filters, keyboard review, live count of newly flagged episodes.
+// The review queue: flagged episodes by default, or the unflagged ones (to spot-check what
+// passed), the failed ones with their error, or all. Filters, keyboard review, selection with
+// shift-click for bulk verdicts, and a live count of newly flagged episodes.
 import { api, canReview, listen, metric, qs, reasons } from "./api.js";
-import { badge, fmt, h, short } from "./dom.js";
+import { badge, banner, fmt, h, short } from "./dom.js";
 import { reviewKeys } from "./review.js";
 import { route } from "./router.js";
 
 export async function flaggedPage(params) {
   const [list, why] = await Promise.all([api("/datasets"), reasons()]);
   const filters = {
+    show: params.get("show") || "flagged",
     dataset: params.get("dataset") || "",
     reason: params.get("reason") || "",
     sort: params.get("sort") || "quality",
@@ -32,6 +35,17 @@ export async function flaggedPage(params) {
   const controls = h(
     "form",
     { class: "inline", id: "filters" },
+    pick(
+      "show",
+      "Show",
+      [
+        ["flagged", "flagged"],
+        ["unflagged", "scored, not flagged"],
+        ["failed", "failed to score"],
+        ["all", "all episodes"],
+      ],
+      filters.show,
+    ),
     pick("dataset", "Dataset", [["", "all"], ...list.map((d) => [d.name, d.name])], filters.dataset),
     pick("reason", "Reason", [["", "any"], ...Object.keys(why).map((r) => [r, r])], filters.reason),
     pick(
@@ -65,6 +79,24 @@ export async function flaggedPage(params) {
   let cursor = null;
   let selected = -1;
   let fresh = 0;
+  let anchor = -1; // the last row checked without shift: a shift-click checks from here
+  const failed = filters.show === "failed";
+  // What the queue lists, as /episodes parameters and as a bulk filter (POST /episodes/bulk-review).
+  const listing = {
+    flagged: { flagged: "true" },
+    unflagged: { flagged: "false", status: "scored" },
+    failed: { status: "failed" },
+    all: {},
+  }[filters.show] || { flagged: "true" };
+  const bulkFilter = () => {
+    const f = {};
+    if (filters.dataset) f.dataset = [filters.dataset];
+    if (filters.reason) f.reason = [filters.reason];
+    if (filters.reviewed) f.reviewed = filters.reviewed === "true";
+    if (listing.flagged) f.flagged = listing.flagged === "true";
+    if (listing.status) f.status = [listing.status];
+    return f;
+  };
 
   const rowsOf = () => [...tbody.querySelectorAll("tr[data-id]")];
   const select = (i) => {
@@ -82,19 +114,21 @@ export async function flaggedPage(params) {
     const page = await api(
       "/episodes" +
         qs({
-          flagged: "true",
+          ...listing,
           dataset: filters.dataset,
           reason: filters.reason,
-          sort: filters.sort,
+          sort: failed && filters.sort !== "created" ? "created" : filters.sort,
           reviewed: filters.reviewed,
           cursor,
           limit: 50,
         }),
     );
     for (const ep of page.items) {
+      const box = h("input", { type: "checkbox", class: "pick", "aria-label": `select ${ep.id}` });
       const tr = h(
         "tr",
         { "data-id": ep.id, tabindex: "-1" },
+        h("td", { class: "pick" }, box),
         h("td", {}, h("a", { href: `#/episodes/${ep.id}`, title: ep.id }, short(ep.id))),
         h("td", {}, ep.dataset),
         h("td", {}, ep.task || "—"),
@@ -103,11 +137,20 @@ export async function flaggedPage(params) {
           {},
           ep.flags.map((f) => badge(f.reason, "flag", why[f.reason])),
         ),
-        h("td", { class: "num" }, fmt(metric(ep, "quality"))),
+        failed
+          ? h("td", { class: "note error" }, ep.error || "—")
+          : h("td", { class: "num" }, fmt(metric(ep, "quality"))),
         h("td", { class: "verdict" }, verdictCell(ep.verdict)),
       );
+      box.addEventListener("click", (e) => {
+        e.stopPropagation();
+        check(rowsOf().indexOf(tr), box.checked, e.shiftKey);
+      });
       tr.addEventListener("click", (e) => {
-        if (!(e.target instanceof HTMLAnchorElement)) select(rowsOf().indexOf(tr));
+        if (e.target instanceof HTMLAnchorElement) return;
+        const i = rowsOf().indexOf(tr);
+        if (e.shiftKey) check(i, true, true);
+        select(i);
       });
       tr.addEventListener("dblclick", () => {
         location.hash = `#/episodes/${ep.id}`;
@@ -117,7 +160,8 @@ export async function flaggedPage(params) {
     cursor = page.next_cursor;
     more.hidden = !cursor;
     if (selected < 0) select(0);
-    if (!rowsOf().length) tbody.append(h("tr", {}, h("td", { colspan: 6, class: "muted" }, "Nothing flagged here.")));
+    if (!rowsOf().length) tbody.append(h("tr", {}, h("td", { colspan: 7, class: "muted" }, "Nothing here.")));
+    showPicked();
     const seen = new Set([...tbody.querySelectorAll(".badge.flag")].map((b) => b.textContent));
     legend.replaceChildren(
       h("h2", {}, "What the reasons mean"),
@@ -129,6 +173,83 @@ export async function flaggedPage(params) {
   }
   more.addEventListener("click", load);
 
+  // Selection for bulk verdicts: click a box, shift-click another to take the rows between.
+  const picked = () => rowsOf().filter((r) => r.querySelector("input.pick").checked);
+  const count = h("span", { id: "picked" });
+  const bulkNote = h("input", { type: "text", id: "bulk-note", placeholder: "note (optional)", size: 28 });
+  function check(i, on, range) {
+    const rows = rowsOf();
+    const [lo, hi] = range && anchor >= 0 ? [Math.min(anchor, i), Math.max(anchor, i)] : [i, i];
+    for (let j = lo; j <= hi; j++) rows[j].querySelector("input.pick").checked = on;
+    if (!range) anchor = i;
+    showPicked();
+  }
+  function showPicked() {
+    for (const r of rowsOf()) r.classList.toggle("checked", r.querySelector("input.pick").checked);
+    count.textContent = `${picked().length} selected`;
+  }
+  async function bulk(verdict, everything) {
+    const where = everything ? bulkFilter() : { ids: picked().map((r) => r.dataset.id) };
+    if (!everything && !where.ids.length) {
+      banner("Select episodes first (click a box; shift-click another to take the rows between).", "info");
+      return;
+    }
+    const body = { filter: where, verdict, note: bulkNote.value };
+    if (everything) {
+      const dry = await api("/episodes/bulk-review", { method: "POST", body: { ...body, dry_run: true } });
+      if (
+        !confirm(
+          `${verdict} ${dry.changed || dry.episode_ids.length} of the ${dry.matched} episodes this filter selects?`,
+        )
+      )
+        return;
+    }
+    const r = await api("/episodes/bulk-review", { method: "POST", body });
+    const done = new Set(r.episode_ids);
+    for (const tr of rowsOf()) {
+      if (done.has(tr.dataset.id) || (!everything && where.ids.includes(tr.dataset.id)))
+        tr.querySelector("td.verdict").replaceChildren(verdictCell(verdict));
+      tr.querySelector("input.pick").checked = false;
+    }
+    showPicked();
+    banner(`${verdict}: ${r.changed} episodes changed (${r.matched - r.changed} already so).`, "info");
+  }
+  const bulkBar = canReview()
+    ? h(
+        "div",
+        { class: "bulkbar", id: "bulk" },
+        count,
+        h(
+          "button",
+          { type: "button", class: "keep", id: "bulk-keep", onclick: () => bulk("keep", false) },
+          "Keep selected",
+        ),
+        h(
+          "button",
+          { type: "button", class: "drop", id: "bulk-drop", onclick: () => bulk("drop", false) },
+          "Drop selected",
+        ),
+        bulkNote,
+        h(
+          "button",
+          {
+            type: "button",
+            id: "select-all",
+            onclick: () => {
+              const rows = rowsOf();
+              const on = picked().length < rows.length;
+              for (const r of rows) r.querySelector("input.pick").checked = on;
+              showPicked();
+            },
+          },
+          "Select all shown",
+        ),
+        h("span", { class: "muted" }, "or every episode of this filter:"),
+        h("button", { type: "button", id: "bulk-keep-all", onclick: () => bulk("keep", true) }, "Keep all…"),
+        h("button", { type: "button", id: "bulk-drop-all", onclick: () => bulk("drop", true) }, "Drop all…"),
+      )
+    : null;
+
   async function review(verdict) {
     const rows = rowsOf();
     if (!canReview() || selected < 0 || !rows[selected]) return;
@@ -138,6 +259,10 @@ export async function flaggedPage(params) {
     select(selected + 1);
   }
   reviewKeys({
+    toggle: () => {
+      const rows = rowsOf();
+      if (rows[selected]) check(selected, !rows[selected].querySelector("input.pick").checked, false);
+    },
     next: () => select(selected + 1),
     prev: () => select(selected - 1),
     open: () => {
@@ -167,7 +292,16 @@ export async function flaggedPage(params) {
   });
   await load();
   return [
-    h("h1", {}, "Flagged episodes"),
+    h(
+      "h1",
+      {},
+      {
+        flagged: "Flagged episodes",
+        unflagged: "Scored episodes without a flag",
+        failed: "Episodes that failed to score",
+        all: "All episodes",
+      }[filters.show] || "Flagged episodes",
+    ),
     controls,
     explain,
     live,
@@ -184,7 +318,9 @@ export async function flaggedPage(params) {
       h("kbd", {}, "a"),
       " keep, ",
       h("kbd", {}, "d"),
-      " drop. A verdict overrides the flags when mixing.",
+      " drop, ",
+      h("kbd", {}, "x"),
+      " select (shift-click selects a range). A verdict overrides the flags when mixing.",
     ),
     h(
       "table",
@@ -195,12 +331,15 @@ export async function flaggedPage(params) {
         h(
           "tr",
           {},
-          ["Episode", "Dataset", "Task", "Reasons", "Quality", "Verdict"].map((c) => h("th", {}, c)),
+          ["", "Episode", "Dataset", "Task", "Reasons", failed ? "Error" : "Quality", "Verdict"].map((c) =>
+            h("th", {}, c),
+          ),
         ),
       ),
       tbody,
     ),
     more,
+    bulkBar,
     legend,
   ];
 }

@@ -32,6 +32,7 @@ const KEYMAP = {
   ArrowUp: "prev",
   Enter: "open",
   o: "open",
+  x: "toggle",
 };
 
 // On a page with the review buttons: a and d press them.
