@@ -29,6 +29,7 @@ from tests.s3 import S3
 
 ADMIN_KEY = "test-admin-key-0123456789abcdef"
 DEADLINE_S = 30.0
+pytest_plugins = ["tests.browser"]  # the UI tests' Chromium fixtures
 
 # A test that asks for one of these needs a database, a blob store, a server or a browser: it
 # is a service test. Every other test is a pure unit test (`pytest -m unit`: seconds, nothing

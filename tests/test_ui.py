@@ -1,131 +1,17 @@
-"""The curator UI in a real headless Chromium (Debian's), driven by Playwright.
-
-`./dev.sh test` installs Chromium when it is missing and sets WINNOW_REQUIRE_BROWSER=1, so a
-missing browser fails there instead of skipping. Each test saves a screenshot of every page it
-visits under test-artifacts/ui/ for a person to look at.
-"""
+"""The curator UI in a real headless Chromium (Debian's), driven by Playwright; the browser
+fixtures are in tests/browser.py."""
 
 from __future__ import annotations
 
-import os
-import shutil
-from collections.abc import Iterator
-from pathlib import Path
 from typing import Any
 
 import httpx
 import pytest
 
-from service.demo import upload_scene
+from tests.browser import UI, canvas_ink
 from tests.conftest import ADMIN_KEY, Live
 
-CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
-SHOTS = Path(
-    os.environ.get("WINNOW_SCREENSHOTS", Path(__file__).parent.parent / "test-artifacts/ui")
-)
-# The flags the probe found necessary on this closed network (see the env notes).
-ARGS = [
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-quic",
-    "--no-first-run",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-]
-TIMEOUT_MS = 15_000
-
 pytestmark = pytest.mark.parametrize("settings", ["sqlite"], indirect=True)
-
-
-@pytest.fixture(scope="module")
-def browser() -> Iterator[Any]:
-    if not Path(CHROMIUM).exists():
-        if os.environ.get("WINNOW_REQUIRE_BROWSER"):
-            pytest.fail(f"Chromium not found at {CHROMIUM}")
-        pytest.skip("Debian's chromium is not installed (./dev.sh test installs it)")
-    from playwright.sync_api import sync_playwright
-
-    with sync_playwright() as p:
-        b = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
-        yield b
-        b.close()
-
-
-class UI:
-    """A signed-in page plus the bookkeeping every test wants: errors and off-origin requests."""
-
-    def __init__(self, page: Any, live: Live, name: str) -> None:
-        self.page, self.live, self.name = page, live, name
-        self.errors: list[str] = []
-        self.foreign: list[str] = []
-        page.set_default_timeout(TIMEOUT_MS)
-        page.on("pageerror", lambda e: self.errors.append(str(e)))
-        page.on(
-            "console",
-            lambda m: self.errors.append(m.text) if m.type == "error" else None,
-        )
-        page.on(
-            "request",
-            lambda r: (
-                None
-                if r.url.startswith((live.url, "blob:", "data:"))
-                else self.foreign.append(r.url)
-            ),
-        )
-
-    def go(self, route: str, wait_for: str) -> None:
-        self.page.goto(f"{self.live.url}/ui/{route}")
-        self.page.wait_for_selector(wait_for, state="attached")
-
-    def shot(self, label: str) -> None:
-        SHOTS.mkdir(parents=True, exist_ok=True)
-        self.page.screenshot(path=str(SHOTS / f"{self.name}-{label}.png"), full_page=True)
-
-    def sign_in(self, key: str) -> None:
-        self.page.goto(f"{self.live.url}/ui/")
-        self.page.fill("#api-key", key)
-        self.page.click("#login button[type=submit]")
-        self.page.wait_for_selector("main[data-page=datasets]")
-
-    def check_clean(self) -> None:
-        assert self.errors == [], self.errors
-        assert self.foreign == [], f"requests left the service's origin: {self.foreign}"
-
-
-@pytest.fixture
-def ui(browser: Any, live: Live, request: pytest.FixtureRequest) -> Iterator[UI]:
-    context = browser.new_context(viewport={"width": 1300, "height": 900}, accept_downloads=True)
-    page = context.new_page()
-    yield UI(page, live, request.node.name.split("[")[0].removeprefix("test_"))
-    context.close()
-
-
-@pytest.fixture
-def scene(live: Live) -> dict[str, Any]:
-    from winnow_client import WinnowClient
-
-    with WinnowClient(live.url, ADMIN_KEY) as client:
-        ids = upload_scene(client)
-    live.drain()
-    with live.client() as api:
-        flagged = api.get("/episodes", params={"flagged": "true", "sort": "quality"}).json()
-    return {"ids": ids, "flagged": flagged["items"]}
-
-
-def _canvas_ink(page: Any, selector: str) -> int:
-    """How many pixels of the chart's canvas are not blank: a drawn chart has thousands."""
-    return int(
-        page.eval_on_selector(
-            selector,
-            """c => {
-                const d = c.getContext('2d').getImageData(0, 0, c.width, c.height).data;
-                let n = 0;
-                for (let i = 3; i < d.length; i += 4) if (d[i] > 0) n++;
-                return n;
-            }""",
-        )
-    )
 
 
 def test_flagged_queue_episode_chart_review_and_reload(
@@ -157,7 +43,7 @@ def test_flagged_queue_episode_chart_review_and_reload(
     assert chart.get_attribute("data-steps") == str(series["steps"])
     assert float(chart.get_attribute("data-first-value")) == pytest.approx(series["values"][0][0])
     assert chart.get_attribute("data-nonfinite") == str(len(series["nonfinite"])) != "0"
-    assert _canvas_ink(ui.page, "#chart-action canvas") > 1000
+    assert canvas_ink(ui.page, "#chart-action canvas") > 1000
     assert "nan_or_inf" in ui.page.locator("#flags").inner_text()
     ui.shot("episode")
 
@@ -212,7 +98,7 @@ def test_dataset_page_histograms_and_spot_check(ui: UI, live: Live, scene: dict[
     assert float(hist.get_attribute("data-upper")) == pytest.approx(
         report["histograms"]["length"]["upper"]
     )
-    assert _canvas_ink(ui.page, "#hist-length canvas") > 500
+    assert canvas_ink(ui.page, "#hist-length canvas") > 500
     checks = ui.page.locator("#checks").inner_text()
     assert "success_rate" in checks and ("pass" in checks or "warn" in checks)
     assert ui.page.locator("#normalization tbody tr").count() == report["actions"]["dims"]
@@ -248,7 +134,7 @@ def test_mixing_page_weights_and_preview(ui: UI, live: Live, scene: dict[str, An
     assert ui.page.locator("#weights-chart").get_attribute("data-datasets") == str(
         len(table["sizes"])
     )
-    assert _canvas_ink(ui.page, "#weights-chart canvas") > 1000
+    assert canvas_ink(ui.page, "#weights-chart canvas") > 1000
     assert mix["id"] in ui.page.locator("#mix-preview").inner_text()
     shown = ui.page.locator("#mix-datasets tbody tr").all_inner_texts()
     for name, count in mix["counts"].items():

@@ -10,10 +10,10 @@ from typing import Any
 import numpy as np
 import pytest
 
+from tests.browser import UI
 from tests.conftest import ADMIN_KEY, Live
 from tests.factory import OCTET
 from tests.realistic import JOINTS, ros2_episode
-from tests.test_ui import UI, browser, scene, ui  # noqa: F401  (fixtures)
 
 pytestmark = pytest.mark.parametrize("settings", ["sqlite"], indirect=True)
 
