@@ -181,11 +181,53 @@ def _prepared(settings: Settings) -> Iterator[Runtime]:
         rt.close()
 
 
+def _missing_database(settings: Settings) -> str | None:
+    """Why a command that works on the server's data cannot start here, or None. Opening a
+    database that is not there would create an empty one: a key made in it is refused by the
+    server, which reads another."""
+    from sqlalchemy.engine import make_url
+
+    from service.db import migrate
+    from service.db.engine import make_engine
+
+    url = settings.resolved_database_url
+    parsed = make_url(url)
+    if parsed.get_backend_name() == "sqlite" and parsed.database not in (None, "", ":memory:"):
+        path = Path(parsed.database or "")
+        if not path.exists():
+            return (
+                f"no Winnow database at {path} (looked in the data directory "
+                f"{settings.data_dir.resolve()}); run this where the server runs, or pass "
+                f"--data-dir / set {ENV_PREFIX}DATA_DIR (or {ENV_PREFIX}DATABASE_URL) to the "
+                "server's; `winnow migrate` creates a new one on purpose"
+            )
+    engine = make_engine(url)
+    try:
+        if migrate.current(engine) is None:
+            return (
+                f"the database at {parsed.render_as_string(hide_password=True)} has no Winnow "
+                "tables; point at the server's, or run `winnow migrate` to set this one up"
+            )
+    except Exception as exc:  # unreachable server, bad credentials: say which
+        return f"cannot open the database at {parsed.render_as_string(hide_password=True)}: {exc}"
+    finally:
+        engine.dispose()
+    return None
+
+
+def _need_database(settings: Settings) -> None:
+    why = _missing_database(settings)
+    if why is not None:
+        print(f"error: {why}", file=sys.stderr)
+        raise SystemExit(2)
+
+
 def cmd_rescore(args: argparse.Namespace) -> int:
     from service.db.engine import transaction
     from service.jobs.queue import enqueue_rescore
 
     settings = _settings(args)
+    _need_database(settings)
     with _prepared(settings) as rt, transaction(rt.factory) as s:
         n = enqueue_rescore(s, max_attempts=settings.max_attempts, dataset=args.dataset)
     where = f"dataset {args.dataset}" if args.dataset else "all datasets"
@@ -197,7 +239,9 @@ def cmd_keys(args: argparse.Namespace) -> int:
     from service.auth import repository
     from service.db.engine import transaction
 
-    with _prepared(_settings(args)) as rt, transaction(rt.factory) as s:
+    settings = _settings(args)
+    _need_database(settings)
+    with _prepared(settings) as rt, transaction(rt.factory) as s:
         if args.keys_cmd == "create":
             row, token = repository.create(s, args.role, args.name)
             print(token)
@@ -230,7 +274,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
             )
             return 2
         key = path.read_text().strip()
-    return run_demo(args.url, key, wait_s=args.wait)
+    host = settings.host if settings.host not in ("", "0.0.0.0", "::") else "127.0.0.1"
+    return run_demo(args.url or f"http://{host}:{settings.port}", key, wait_s=args.wait)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -276,7 +321,9 @@ def build_parser() -> argparse.ArgumentParser:
     k.set_defaults(fn=cmd_keys)
 
     d = sub.add_parser("demo", help="upload synthetic episodes (some bad) to a running server")
-    d.add_argument("--url", default="http://127.0.0.1:8000")
+    d.add_argument(
+        "--url", help=f"server (default: http://127.0.0.1:{ENV_PREFIX}PORT, 8000 when unset)"
+    )
     d.add_argument("--key", help=f"API key (default: {ENV_PREFIX}API_KEY or <data dir>/admin.key)")
     d.add_argument("--wait", type=float, default=60.0, help="seconds to wait for scoring")
     d.set_defaults(fn=cmd_demo)

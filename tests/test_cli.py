@@ -99,3 +99,36 @@ def test_settings_from_env() -> None:
     assert s.resolved_database_url.startswith("sqlite:///") and s.resolved_blob_url.startswith(
         "file://"
     )
+
+
+def test_commands_on_the_servers_data_say_where_they_looked(tmp_path: Path) -> None:
+    elsewhere = tmp_path / "not-the-data-dir"
+    out = winnow("keys", "create", "--role", "admin", data_dir=elsewhere)
+    where = (elsewhere / "winnow.db").resolve()
+    assert out.returncode == 2 and f"no Winnow database at {where}" in out.stderr
+    assert "--data-dir" in out.stderr and out.stdout == ""  # no key printed
+    assert not where.exists()  # and no second, empty database made
+    assert winnow("rescore", data_dir=elsewhere).returncode == 2
+    assert winnow("keys", "list", data_dir=elsewhere).returncode == 2
+
+
+def test_demo_targets_the_port_the_server_was_given(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
+    import service.demo
+    from service.cli import main
+
+    seen: list[str] = []
+
+    def run_demo(url: str, key: str, wait_s: float) -> int:
+        seen.append(url)
+        return 0
+
+    monkeypatch.setattr(service.demo, "run_demo", run_demo)
+    monkeypatch.setenv("WINNOW_DATA_DIR", str(tmp_path))
+    monkeypatch.setenv("WINNOW_PORT", "8123")
+    assert main(["demo", "--key", "k"]) == 0
+    monkeypatch.setenv("WINNOW_HOST", "0.0.0.0")  # listening everywhere: talk to loopback
+    assert main(["demo", "--key", "k", "--wait", "1"]) == 0
+    assert main(["demo", "--key", "k", "--url", "http://10.0.0.5:9000"]) == 0
+    assert seen == ["http://127.0.0.1:8123", "http://127.0.0.1:8123", "http://10.0.0.5:9000"]

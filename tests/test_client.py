@@ -14,6 +14,7 @@ import typing
 from pathlib import Path
 
 import httpx
+import numpy as np
 import pytest
 from winnow_client import AsyncWinnowClient, Forbidden, NotFound, Unprocessable, WinnowClient, ops
 from winnow_client.models import SCHEMAS
@@ -21,7 +22,7 @@ from winnow_client.models import SCHEMAS
 from service.app import create_app
 from service.config import Settings
 from tests.conftest import ADMIN_KEY, DEADLINE_S, Live
-from tests.factory import episode_bytes
+from tests.factory import episode_bytes, smooth, upload
 
 ROOT = Path(__file__).resolve().parents[1]
 SQLITE = pytest.mark.parametrize("settings", ["sqlite"], indirect=True)
@@ -179,6 +180,39 @@ def test_cli_uploads_a_folder_skips_what_is_stored_and_reports(
     eid = api.get("/episodes", params={"dataset": "fleet"}).json()["items"][0]["id"]
     assert "drop" in _run(live, "review", eid, "drop", "--note", "blurry")
     assert api.get(f"/episodes/{eid}").json()["verdict"] == "drop"
+    edited = _run(live, "edit", eid, "--task", "stack cups", "--success", "false", "--note", "log")
+    assert "task='stack cups'" in edited and "success=False" in edited
+    (change, *_rest) = api.get(f"/episodes/{eid}/edits").json()
+    assert change["note"] == "log"
+    # A file without a dataset: the server's hint comes back in the command's own words.
+    (logs / "day3").mkdir()
+    (logs / "day3" / "nodataset.mcap").write_bytes(episode_bytes(30, metadata={"task": "x"}))
+    proc = _cli(live, "upload", str(logs / "day3"), "--no-progress", key=robot)
+    failed = proc.communicate(timeout=120)[0].decode()
+    assert proc.returncode == 1 and "pass --dataset ..." in failed and "?dataset=" not in failed
+
+
+@SQLITE
+def test_cli_flagged_shows_verdicts(live: Live, api: httpx.Client) -> None:
+    bad = smooth(30)
+    bad[3, 0] = np.nan
+    eids = [upload(api, bad, dataset="v", robot_id=f"r{i}") for i in range(2)]
+    live.drain()
+    api.post(f"/episodes/{eids[0]}/review", json={"verdict": "keep"}).raise_for_status()
+    out = _run(live, "flagged", "--dataset", "v")
+    lines = {line.split()[0]: line for line in out.splitlines() if line.startswith(eids[0][:8])}
+    assert "keep" in lines[eids[0]] and "nan_or_inf" in lines[eids[0]]
+    assert "2 flagged, 1 of them reviewed" in out
+
+
+def test_cli_errors_name_flags_not_query_parameters() -> None:
+    from winnow_client.cli import in_cli_words
+
+    flags = frozenset({"--dataset", "--robot-id"})
+    assert (
+        in_cli_words("or pass ?dataset=... (see docs)", flags) == "or pass --dataset ... (see docs)"
+    )
+    assert in_cli_words("give ?robot_id= and ?cursor=x", flags) == "give --robot-id and ?cursor=x"
 
 
 def _wait(condition: typing.Callable[[], bool], what: str) -> None:

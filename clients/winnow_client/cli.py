@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import sys
 import threading
 from collections.abc import Callable, Iterator
@@ -114,7 +115,7 @@ def cmd_upload(args: argparse.Namespace) -> int:
                     settle_s=args.settle,
                     max_uploads=args.max_uploads,
                     stop_after_s=args.stop_after,
-                    report=lambda o: print(describe(o), flush=True),
+                    report=lambda o: print(in_cli_words(describe(o), args.flags), flush=True),
                 )
             except KeyboardInterrupt:
                 return 0
@@ -134,11 +135,11 @@ def cmd_upload(args: argparse.Namespace) -> int:
             finally:
                 progress.close()
             for o in summary.outcomes:
-                print(describe(o))
+                print(in_cli_words(describe(o), args.flags))
     if args.json:
         _write(as_json(summary), args.json, "json")
     for line in summary.lines():
-        print(line)
+        print(in_cli_words(line, args.flags))
     return 1 if summary.count("failed") else 0
 
 
@@ -189,15 +190,16 @@ def cmd_flagged(args: argparse.Namespace) -> int:
         if args.out:
             print(f"{len(items)} flagged episodes written to {args.out}")
         return 0
-    print(f"{'episode':34} {'dataset':18} {'quality':>8}  reasons")
+    print(f"{'episode':34} {'dataset':18} {'quality':>8}  {'verdict':8} reasons")
     for e in items:
         metric = e["metrics"].get("quality")
         q = metric["value"] if metric is not None else None
         reasons = ",".join(f["reason"] for f in e["flags"])
-        print(
-            f"{e['id']:34} {e['dataset']:18} {q if q is not None else float('nan'):8.3f}  {reasons}"
-        )
-    print(f"{len(items)} flagged")
+        quality = f"{q:8.3f}" if q is not None else f"{'-':>8}"
+        verdict = e.get("verdict") or "-"
+        print(f"{e['id']:34} {e['dataset']:18} {quality}  {verdict:8} {reasons}")
+    reviewed = sum(1 for e in items if e.get("verdict"))
+    print(f"{len(items)} flagged, {reviewed} of them reviewed (a verdict overrides the flags)")
     return 0
 
 
@@ -218,6 +220,23 @@ def cmd_review(args: argparse.Namespace) -> int:
     with _client(args) as c:
         r = c.review(args.episode_id, args.verdict, args.note)
     print(f"{r['episode_id']}: {r['verdict']} (was {r['previous'] or 'unreviewed'})")
+    return 0
+
+
+def cmd_edit(args: argparse.Namespace) -> int:
+    labels: dict[str, Any] = {
+        k: getattr(args, k) for k in ("dataset", "task", "embodiment", "robot_id", "operator")
+    }
+    labels = {k: v for k, v in labels.items() if v is not None}
+    if args.success is not None:
+        labels["success"] = {"true": True, "false": False, "unknown": None}[args.success]
+    if not labels:
+        raise SystemExit("error: name a label to change (--dataset, --task, --success, ...)")
+    with _client(args) as c:
+        e = c.edit(args.episode_id, note=args.note, **labels)
+    now: dict[str, Any] = dict(e)
+    shown = ", ".join(f"{k}={now[k]!r}" for k in labels)
+    print(f"{e['id']}: {shown}")
     return 0
 
 
@@ -297,6 +316,13 @@ def parser() -> argparse.ArgumentParser:
     v.add_argument("verdict", choices=["keep", "drop"])
     v.add_argument("--note", default="")
     v.set_defaults(fn=cmd_review)
+    e = sub.add_parser("edit", help="correct an episode's labels (recorded with --note)")
+    e.add_argument("episode_id")
+    for name in ("dataset", "task", "embodiment", "robot_id", "operator"):
+        e.add_argument(f"--{name.replace('_', '-')}", dest=name)
+    e.add_argument("--success", choices=["true", "false", "unknown"])
+    e.add_argument("--note", default="", help="why: kept with the change")
+    e.set_defaults(fn=cmd_edit)
     i = sub.add_parser(
         "inspect", help="what an MCAP file holds and the dataset config to score it (offline)"
     )
@@ -309,7 +335,25 @@ def parser() -> argparse.ArgumentParser:
     c.add_argument("out", help="where to write the MCAP files")
     c.add_argument("--dataset", help="Winnow dataset name (default: the folder's name)")
     c.set_defaults(fn=cmd_convert_lerobot)
+    for command in sub.choices.values():  # what in_cli_words may name, per command
+        command.set_defaults(flags=frozenset(command._option_string_actions))
     return ap
+
+
+_QUERY = re.compile(r"\?([a-z_]+)=(\.\.\.)?")
+
+
+def in_cli_words(message: str, flags: frozenset[str]) -> str:
+    """The server's errors name query parameters (`?dataset=...`); at the command line the
+    same thing is a flag (`--dataset ...`) where this command has one."""
+
+    def flag(m: re.Match[str]) -> str:
+        name = "--" + m.group(1).replace("_", "-")
+        if name not in flags:
+            return m.group(0)
+        return f"{name} ..." if m.group(2) else name
+
+    return _QUERY.sub(flag, message)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -318,7 +362,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return fn(args)
     except WinnowAPIError as exc:
-        print(f"error: {exc}", file=sys.stderr)
+        print(f"error: {in_cli_words(str(exc), args.flags)}", file=sys.stderr)
         return 1
 
 
