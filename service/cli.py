@@ -278,6 +278,21 @@ def cmd_demo(args: argparse.Namespace) -> int:
     return run_demo(args.url or f"http://{host}:{settings.port}", key, wait_s=args.wait)
 
 
+def cmd_example(args: argparse.Namespace) -> int:
+    from service.demo import example_episode
+
+    path = Path(args.path)
+    if path.exists() and not args.force:
+        print(f"error: {path} exists (pass --force to replace it)", file=sys.stderr)
+        return 2
+    data = example_episode()
+    path.write_bytes(data)
+    print(
+        f"wrote {path} ({len(data):,} bytes): 200 steps of dataset 'pick' (docs/mcap-convention.md)"
+    )
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="winnow", description="Streaming data curation for robot learning."
@@ -320,6 +335,10 @@ def build_parser() -> argparse.ArgumentParser:
     kr.add_argument("key_id")
     k.set_defaults(fn=cmd_keys)
 
+    x = sub.add_parser("example", help="write a small example episode to try the API with")
+    x.add_argument("path", nargs="?", default="episode.mcap")
+    x.add_argument("--force", action="store_true", help="replace an existing file")
+    x.set_defaults(fn=cmd_example)
     d = sub.add_parser("demo", help="upload synthetic episodes (some bad) to a running server")
     d.add_argument(
         "--url", help=f"server (default: http://127.0.0.1:{ENV_PREFIX}PORT, 8000 when unset)"

@@ -20,6 +20,34 @@ def _episode(rng: np.random.Generator, n: int, **kw: object) -> bytes:
     return buf.getvalue()
 
 
+def example_episode() -> bytes:
+    """One plausible episode in the convention (docs/mcap-convention.md), for trying the API
+    by hand: 4 s at 50 Hz, a 7-dim action and a 14-dim state, labels in its `episode` record."""
+    rng = np.random.default_rng(7)
+    n = 200
+    t = np.linspace(0, 2 * np.pi, n)
+    actions = np.stack([0.4 * np.sin(t + k) for k in range(7)], axis=1)
+    actions += rng.normal(0, 0.005, actions.shape)
+    position = np.cumsum(actions, axis=0) / 50
+    state = np.concatenate([position, actions], axis=1)
+    meta = {
+        "dataset": "pick",
+        "task": "pick up the red cube and place it in the bin",
+        "embodiment": "franka",
+        "success": "true",
+        "robot_id": "arm-1",
+    }
+    buf = io.BytesIO()
+    write_episode(
+        buf,
+        actions=actions,
+        observations=state,
+        times_ns=np.arange(n, dtype=np.int64) * 20_000_000,
+        metadata=meta,
+    )
+    return buf.getvalue()
+
+
 def demo_files(seed: int = 0) -> list[tuple[str, bytes, str]]:
     """(label, bytes, what should happen) for the demo's uploads."""
     rng = np.random.default_rng(seed)

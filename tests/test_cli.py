@@ -132,3 +132,31 @@ def test_demo_targets_the_port_the_server_was_given(
     assert main(["demo", "--key", "k", "--wait", "1"]) == 0
     assert main(["demo", "--key", "k", "--url", "http://10.0.0.5:9000"]) == 0
     assert seen == ["http://127.0.0.1:8123", "http://127.0.0.1:8123", "http://10.0.0.5:9000"]
+
+
+@pytest.mark.parametrize("settings", ["sqlite"], indirect=True)
+def test_the_readme_upload_example_works_as_written(live: Live, tmp_path: Path) -> None:
+    """The "Using it" block, run by bash as a newcomer would: it makes its own episode.mcap."""
+    import json
+    import re
+
+    readme = (ROOT / "README.md").read_text()
+    section = readme.split("## Using it", 1)[1]
+    block = re.search(r"```sh\n(.*?)```", section, re.S)
+    assert block is not None
+    script = block.group(1).replace(".venv/bin/", f"{Path(sys.executable).parent}/")
+    script = script.replace("http://127.0.0.1:8000", live.url)
+    env = {**os.environ, "WINNOW_DATA_DIR": str(live.settings.data_dir)}
+    out = subprocess.run(
+        ["bash", "-euo", "pipefail", "-c", script],
+        cwd=tmp_path,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
+    assert out.returncode == 0, out.stderr
+    episode = json.loads(out.stdout.splitlines()[-1])
+    assert episode["dataset"] == "pick" and episode["duplicate"] is False
+    assert (tmp_path / "episode.mcap").stat().st_size == episode["size_bytes"]

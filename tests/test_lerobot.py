@@ -25,6 +25,7 @@ def _fixture(root: Path, episodes: int = 3) -> dict[int, dict[str, np.ndarray]]:
     (root / "meta").mkdir(parents=True)
     info = {
         "codebase_version": "v2.1",
+        "robot_type": "so100",
         "fps": 30,
         "chunks_size": 1000,
         "data_path": "data/chunk-{episode_chunk:03d}/episode_{episode_index:06d}.parquet",
@@ -104,4 +105,15 @@ def test_converted_episodes_upload_and_score(live: Live, tmp_path: Path) -> None
         len(truth[k]["action"]) for k in range(3)
     ]
     assert {e["status"] for e in eps} == {"scored"} and eps[0]["dataset"] == "sim"
+    assert {e["embodiment"] for e in eps} == {"so100"}  # from info.json's robot_type
     assert eps[1]["extra"]["lerobot_episode_index"] == "1"
+
+
+def test_layouts_the_converter_cannot_read_are_refused_plainly(tmp_path: Path) -> None:
+    with pytest.raises(ValueError, match=r"no meta/info\.json"):
+        convert(tmp_path, tmp_path / "out")
+    _fixture(tmp_path / "v3")
+    info = tmp_path / "v3" / "meta" / "info.json"
+    info.write_text(json.dumps({**json.loads(info.read_text()), "codebase_version": "v3.0"}))
+    with pytest.raises(ValueError, match=r"v3\.0 is not supported"):
+        convert(tmp_path / "v3", tmp_path / "out")

@@ -261,7 +261,10 @@ def cmd_inspect(args: argparse.Namespace) -> int:
 def cmd_convert_lerobot(args: argparse.Namespace) -> int:
     from winnow_client.lerobot import convert
 
-    files = convert(Path(args.root), Path(args.out), dataset=args.dataset)
+    try:
+        files = convert(Path(args.root), Path(args.out), dataset=args.dataset)
+    except (ValueError, FileNotFoundError) as exc:  # not a dataset it can read: say why
+        raise SystemExit(f"error: {exc}") from None
     print(f"wrote {len(files)} episodes to {args.out}; upload them with `winnow-client upload`")
     return 0
 

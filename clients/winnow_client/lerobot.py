@@ -1,13 +1,22 @@
 """LeRobot-format datasets on disk → one MCAP per episode, ready for `winnow-client upload`.
 
-Reads the v2.x layout: `meta/info.json` (fps, `data_path`, `chunks_size`), `meta/episodes.jsonl`
-(episode_index, tasks, length), `meta/tasks.jsonl`, and one parquet file per episode with
-`action`, `observation.state`, `timestamp` (and `next.success` when the dataset has it). Each
-episode becomes `<out>/<dataset>_episode_<index>.mcap` written by EpisodeRecorder: actions and
-states as JSON float lists (values round-trip exactly: float32 widens to float64 without loss
-and JSON keeps every float64 digit), timestamps to the nanosecond, the task and the LeRobot
-episode index in the `episode` metadata. Video frames (`observation.images.*`) stay in the
-source dataset. Needs `pyarrow` (`pip install 'winnow-client[lerobot]'`).
+Reads the v2.0/v2.1 layout. From `meta/info.json` it uses:
+
+- `codebase_version` — "v2.0" or "v2.1" (v3.0 stores many episodes per file and is refused
+  with a clear message; a missing version is read as v2);
+- `robot_type` — becomes each episode's `embodiment` (e.g. "so100", "koch", "aloha");
+- `fps` — the clock when a parquet file has no `timestamp` column (default 30);
+- `data_path` and `chunks_size` — where each episode's parquet file is (LeRobot's defaults
+  when absent).
+
+Then `meta/episodes.jsonl` (episode_index, tasks), `meta/tasks.jsonl`, and one parquet file per
+episode with `action`, `observation.state`, `timestamp` (and `next.success` when the dataset has
+it). Each episode becomes `<out>/<dataset>_episode_<index>.mcap` written by EpisodeRecorder:
+actions and states as JSON float lists (values round-trip exactly: float32 widens to float64
+without loss and JSON keeps every float64 digit), timestamps to the nanosecond, the task, the
+embodiment and the LeRobot episode index in the `episode` metadata. Video frames
+(`observation.images.*`) stay in the source dataset. Needs `pyarrow`
+(`pip install 'winnow-client[lerobot]'`).
 """
 
 from __future__ import annotations
@@ -41,7 +50,17 @@ def convert(root: Path, out_dir: Path, *, dataset: str | None = None) -> list[Pa
     """Write one MCAP per episode of the LeRobot dataset at `root`; returns the files."""
     import pyarrow.parquet as pq
 
-    info = json.loads((root / "meta" / "info.json").read_text())
+    info_path = root / "meta" / "info.json"
+    if not info_path.is_file():
+        raise ValueError(f"{root} is not a LeRobot dataset: no meta/info.json")
+    info = json.loads(info_path.read_text())
+    version = str(info.get("codebase_version", "v2"))
+    if not version.startswith("v2"):
+        raise ValueError(
+            f"{root}: LeRobot {version} is not supported; this converter reads the v2.0/v2.1 "
+            "layout (one parquet file per episode)"
+        )
+    embodiment = str(info.get("robot_type") or "")
     template = info.get("data_path", DEFAULT_DATA_PATH)
     chunk_size = int(info.get("chunks_size", 1000))
     tasks = {int(t["task_index"]): t["task"] for t in _jsonl(root / "meta" / "tasks.jsonl")}
@@ -70,6 +89,7 @@ def convert(root: Path, out_dir: Path, *, dataset: str | None = None) -> list[Pa
             path,
             dataset=name,
             task=task or "",
+            embodiment=embodiment,
             success=success,
             extra={"lerobot_episode_index": str(index), "source_format": "lerobot"},
         ) as rec:
