@@ -115,6 +115,7 @@ def create_app(settings: Settings, *, runtime: Runtime | None = None) -> FastAPI
     from service.mixing.routes import router as mixing
     from service.ui import router as ui
     from service.uploads.routes import router as uploads
+    from service.weightsets.routes import router as weightsets
 
     routers = (
         system,
@@ -123,6 +124,7 @@ def create_app(settings: Settings, *, runtime: Runtime | None = None) -> FastAPI
         curation,
         datasets,
         mixing,
+        weightsets,
         events,
         keys,
         whoami_router,

@@ -50,11 +50,12 @@ def test_every_client_operation_exists_on_the_server_and_back(tmp_path: Path) ->
         ops.set_policy("d", {}), ops.rescore("d"), ops.compare("a", "b"), ops.spot_checks("d"),
         ops.keys(), ops.metrics(), ops.events(), ops.cancel_upload("u"), ops.known([]),
         ops.edit("e", task="t"), ops.delete("e"), ops.edits("e"), ops.bulk_edit({}, {}),
-        ops.bulk_review({}, "keep"), ops.mix_changes("m"),
+        ops.bulk_review({}, "keep"), ops.mix_changes("m"), ops.weight_sets(),
+        ops.weight_set("w"), ops.weight_set_versions("w"), ops.put_weight_set("w", {}),
     ]  # fmt: skip
     templates = {
         "e": "{episode_id}", "d": "{name}", "1": "{check_id}", "m": "{mix_id}", "k": "{key_id}",
-        "u": "{upload_id}",
+        "u": "{upload_id}", "w": "{name}",
     }  # fmt: skip
     covered = set()
     for op in built:

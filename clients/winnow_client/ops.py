@@ -325,6 +325,30 @@ def stored_mix(mix_id: str) -> Op[dict[str, Any]]:
     return Op("GET", f"/mixes/{mix_id}", _json)
 
 
+def weight_sets() -> Op[list[dict[str, Any]]]:
+    return Op("GET", "/weight-sets", _json)
+
+
+def weight_set(name: str, version: int | None = None) -> Op[dict[str, Any]]:
+    return Op("GET", f"/weight-sets/{name}", _json, params=_params({"version": version}))
+
+
+def weight_set_versions(name: str) -> Op[list[dict[str, Any]]]:
+    return Op("GET", f"/weight-sets/{name}/versions", _json)
+
+
+def put_weight_set(
+    name: str,
+    weights: dict[str, float],
+    group_by: str = "dataset",
+    source: str = "",
+    notes: str = "",
+) -> Op[dict[str, Any]]:
+    """Store a new version; `mix(strategy="weights", weight_set=name)` uses the latest."""
+    body = {"group_by": group_by, "weights": weights, "source": source, "notes": notes}
+    return Op("PUT", f"/weight-sets/{name}", _json, json=body, idempotent=False)
+
+
 def mix_changes(mix_id: str, limit: int = 1000) -> Op[dict[str, Any]]:
     """A stored manifest's episodes deleted or edited since, with the labels it saw."""
     return Op("GET", f"/mixes/{mix_id}/changes", _json, params={"limit": limit})

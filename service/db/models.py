@@ -205,6 +205,24 @@ class Mix(Base):
     edit_seq: Mapped[int] = mapped_column(BigInteger, default=0, server_default="0")
 
 
+class WeightSet(Base):
+    """Stored mixture weights over groups (datasets, tasks, robots, ...). Versions are never
+    changed: a PUT adds one, and a manifest names the version it used."""
+
+    __tablename__ = "weight_sets"
+
+    name: Mapped[str] = mapped_column(String(200), primary_key=True)
+    version: Mapped[int] = mapped_column(Integer, primary_key=True)
+    group_by: Mapped[str] = mapped_column(String(200))
+    weights: Mapped[dict[str, Any]] = mapped_column(JSON)
+    source: Mapped[str] = mapped_column(Text, default="")
+    notes: Mapped[str] = mapped_column(Text, default="")
+    # How a learned set was made (steps, seed, per-group losses), for sets the learner wrote.
+    provenance: Mapped[dict[str, Any] | None] = mapped_column(JSON, nullable=True)
+    created_by: Mapped[str] = mapped_column(String(16))
+    created_at: Mapped[dt.datetime] = mapped_column(UTCDateTime, default=utcnow)
+
+
 class Counter(Base):
     """Change counters; `eligibility` moves whenever what a mix may draw from can change."""
 

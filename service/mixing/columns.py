@@ -19,6 +19,8 @@ COLUMNS: dict[str, tuple[Any, Any]] = {
     "sha256": ("S64", b""),
     "task": (np.int32, 0),
     "embodiment": (np.int32, 0),
+    "robot": (np.int32, 0),  # the robot id
+    "operator": (np.int32, 0),  # "" when none
     "status": (np.int8, 0),
     "success": (np.int8, -1),  # -1 unknown, 0 failed, 1 succeeded
     "created": (np.int64, 0),  # microseconds since the epoch, UTC
@@ -30,6 +32,8 @@ COLUMNS: dict[str, tuple[Any, Any]] = {
 }
 
 Columns = dict[str, npt.NDArray[Any]]
+# Columns of codes into a vocabulary, and the vocabulary's name (Snapshot attribute, file key).
+CODED = {"task": "tasks", "embodiment": "embodiments", "robot": "robots", "operator": "operators"}
 
 
 class Vocab:

@@ -22,14 +22,16 @@ from dataclasses import dataclass
 from typing import Any, TypeVar
 
 import numpy as np
-from sqlalchemy import select
+import numpy.typing as npt
+from sqlalchemy import ColumnElement, func, select
 from sqlalchemy.orm import Session
 
 from service.datasets.report import diversity as diversity_of
 from service.datasets.statistics import DIVERSITY_SAMPLE, stack_same_width, vectors
-from service.db.models import EpisodeMetric
+from service.db.models import Episode, EpisodeMetric
 from service.db.rows import fetch_tuples
 from service.mixing.columns import FAILED, VERDICTS
+from service.mixing.groups import BY_DATASET
 from service.mixing.index import Segment, Snapshot
 from service.mixing.manifest import Pool
 from service.mixing.reads import micros_of
@@ -52,13 +54,14 @@ class Filters:
     keep_failed_fraction: float | None = None  # overrides the dataset policy's
     quality: bool = False  # compute success rate and diversity per dataset
     trim: bool = False
+    group_by: str = "dataset"  # attach each episode's group (service/mixing/groups.py)
 
 
 def pools(session: Session, snap: Snapshot, f: Filters) -> list[Pool]:
     """One pool per dataset, sorted by name: every dataset asked for, else every dataset with
     an episode that passes the attribute filters."""
     names = sorted(set(f.datasets)) if f.datasets else sorted(snap.segments)
-    per_dataset = dataclasses.replace(f, datasets=(), quality=False)
+    per_dataset = dataclasses.replace(f, datasets=(), quality=False, group_by=BY_DATASET)
     out: list[Pool] = []
     for name in names:
         seg = snap.segments.get(name)
@@ -76,6 +79,13 @@ def pools(session: Session, snap: Snapshot, f: Filters) -> list[Pool]:
             if f.datasets:
                 out.append(_empty(name, snap))
             continue
+        if f.group_by not in (BY_DATASET, "task") and len(pool):
+            pool = _memo(
+                seg,
+                ("grouped", per_dataset, policy.outlier_rule, policy.keep_failed_fraction,
+                 f.group_by),
+                lambda seg=seg, pool=pool: _grouped(session, snap, seg, pool, f.group_by),  # type: ignore[misc]
+            )  # fmt: skip
         if f.quality:
             rate, diversity = _memo(
                 seg,
@@ -85,6 +95,45 @@ def pools(session: Session, snap: Snapshot, f: Filters) -> list[Pool]:
             pool = dataclasses.replace(pool, success_rate=rate, diversity=diversity)
         out.append(pool)
     return out
+
+
+COLUMN_OF = {"embodiment": "embodiment", "robot_id": "robot", "operator": "operator"}
+
+
+def _grouped(session: Session, snap: Snapshot, seg: Segment, pool: Pool, group_by: str) -> Pool:
+    """The pool with each episode's group: a label the index holds, or a metadata key read
+    from the episodes' `extra` once per segment version (missing: the group "")."""
+    rows = np.searchsorted(seg.cols["id"], pool.ids)  # both sorted by id; pool ⊆ segment
+    column = COLUMN_OF.get(group_by)
+    if column is not None:
+        coded = seg.cols[column][rows].astype(np.int32)
+        return dataclasses.replace(pool, groups=coded, group_names=snap.vocab(column).names)
+    values = _memo(seg, ("meta", group_by), lambda: _metadata(session, seg, group_by))[rows]
+    names, inverse = np.unique(values, return_inverse=True)
+    return dataclasses.replace(
+        pool, groups=inverse.astype(np.int32), group_names=[str(n) for n in names]
+    )
+
+
+def _metadata(session: Session, seg: Segment, key: str) -> npt.NDArray[Any]:
+    """The metadata value `key` of every episode of the segment, aligned with its rows."""
+    # The key is checked ([A-Za-z0-9_.-], service/weightsets/schemas.py), so quoting it in a
+    # JSON path is safe; each backend reads one text value per row, no document parsed here.
+    value: ColumnElement[Any] = (
+        func.json_extract(Episode.extra, f'$."{key}"')
+        if session.get_bind().dialect.name == "sqlite"
+        else Episode.extra.op("->>")(key)
+    )
+    rows = fetch_tuples(session, select(Episode.id, value).where(Episode.dataset == seg.dataset))
+    out = np.full(len(seg), "", dtype=object)
+    if rows:
+        ids = np.array([r[0] for r in rows], dtype="S32")
+        pos = np.searchsorted(seg.cols["id"], ids)
+        ok = pos < len(seg)
+        ok[ok] = seg.cols["id"][pos[ok]] == ids[ok]
+        values = np.array(["" if r[1] is None else str(r[1]) for r in rows], dtype=object)
+        out[pos[ok]] = values[ok]
+    return out.astype(str)
 
 
 def _memo(seg: Segment, key: Any, make: Callable[[], T]) -> T:

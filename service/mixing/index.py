@@ -28,7 +28,7 @@ from service.db import generation
 from service.db.engine import reading
 from service.db.models import DatasetConfig
 from service.mixing import persist, reads
-from service.mixing.columns import FAILED, Columns, Reasons, Vocab
+from service.mixing.columns import CODED, FAILED, Columns, Reasons, Vocab
 from service.scoring.policy import Policy
 from service.scoring.relative import RELATIVE_REASONS
 
@@ -60,9 +60,16 @@ class Snapshot:
     embodiments: Vocab
     statuses: Vocab
     reasons: Reasons
+    robots: Vocab
+    operators: Vocab
 
     def policy(self, dataset: str) -> Policy:
         return self.policies.get(dataset) or Policy()
+
+    def vocab(self, column: str) -> Vocab:
+        """The names a coded column's values index (CODED)."""
+        vocab: Vocab = getattr(self, CODED[column])
+        return vocab
 
 
 class EligibilityIndex:
@@ -74,8 +81,9 @@ class EligibilityIndex:
         self._snapshot: Snapshot | None = None
         self._versions = 0
         self.tasks, self.embodiments, self.statuses = Vocab(), Vocab(), Vocab()
+        self.robots, self.operators = Vocab(), Vocab()
         self.reasons = Reasons((FAILED, *RELATIVE_REASONS))
-        self._reader = reads.Reader(self.tasks, self.embodiments, self.statuses, self.reasons)
+        self._reader = reads.Reader(self._vocabs(), self.statuses, self.reasons)
         self.loads = 0  # full loads, for tests and metrics
         self.restores = 0  # loads from the saved file
         self.refreshed_rows = 0  # rows re-read by incremental refreshes
@@ -142,15 +150,7 @@ class EligibilityIndex:
             else:
                 self.refreshed_rows += len(ids)
                 self._unsaved += len(ids)
-            self._snapshot = Snapshot(
-                gen,
-                segments,
-                _policies(session),
-                self.tasks,
-                self.embodiments,
-                self.statuses,
-                self.reasons,
-            )
+            self._snapshot = self._make(gen, segments, _policies(session))
             snap = self._snapshot
         if self._autosave and self._unsaved >= SAVE_AFTER and self._save_dir is not None:
             threading.Thread(
@@ -165,8 +165,7 @@ class EligibilityIndex:
         if self._save_dir is None or not self._token:
             return None
         vocabs: dict[str, Vocab] = {
-            "tasks": self.tasks,
-            "embodiments": self.embodiments,
+            **self._vocabs(),
             "statuses": self.statuses,
             "reasons": self.reasons,
         }
@@ -179,7 +178,25 @@ class EligibilityIndex:
             self._versions += 1
             segments[name] = Segment(name, cols, self._versions)
         self.restores += 1
-        return Snapshot(at, segments, {}, self.tasks, self.embodiments, self.statuses, self.reasons)
+        return self._make(at, segments, {})
+
+    def _vocabs(self) -> dict[str, Vocab]:
+        return {name: getattr(self, name) for name in CODED.values()}
+
+    def _make(
+        self, gen: int, segments: dict[str, Segment], policies: dict[str, Policy]
+    ) -> Snapshot:
+        return Snapshot(
+            gen,
+            segments,
+            policies,
+            self.tasks,
+            self.embodiments,
+            self.statuses,
+            self.reasons,
+            self.robots,
+            self.operators,
+        )
 
     def save(self, wait: bool = True) -> Path | None:
         """Write the current snapshot to `save_dir`, one writer at a time: with `wait` after

@@ -17,11 +17,13 @@ from typing import Any, Literal
 import numpy as np
 import numpy.typing as npt
 
-from service.mixing import sampling, weights
+from service.mixing import budget, groups, sampling, weights
 
 MCAP_URL = "/episodes/{id}/mcap"
 
-Strategy = Literal["uniform", "proportional", "temperature", "task-balanced", "quality-weighted"]
+Strategy = Literal[
+    "uniform", "proportional", "temperature", "task-balanced", "quality-weighted", "weights"
+]
 
 
 @dataclass
@@ -42,6 +44,10 @@ class Pool:
     success_rate: float = math.nan
     diversity: float = math.nan
     keep: npt.NDArray[np.float64] | None = None
+    # The group of each episode when a mix groups by something other than the dataset: codes
+    # into `group_names` (service/mixing/groups.py).
+    groups: npt.NDArray[np.int32] | None = None
+    group_names: Sequence[str] = ()
     _digest: bytes | None = None
 
     @classmethod
@@ -100,13 +106,34 @@ class MixParams:
     replacement: bool = False
     trim: bool = False
     stats: bool = True  # per-dataset normalisation statistics of the chosen episodes
+    group_by: str = "dataset"  # or task, embodiment, robot_id, operator, a metadata key
+    within: Literal["proportional", "equal"] = "proportional"
+    weight_set: str | None = None  # strategy=weights: the stored set's name and version
+    weight_set_version: int | None = None
+    missing: str = "zero"  # strategy=weights: groups the set does not list
+    budget: float | None = None  # at most this fraction of the eligible episodes (or steps)
+    budget_steps: int | None = None
 
     def canonical(self) -> dict[str, Any]:
-        """The parameters as JSON can hold them: T = inf is echoed as the string "inf"."""
+        """The parameters as JSON can hold them: T = inf is echoed as the string "inf". The
+        parameters added after the first manifests appear only when set, so earlier manifests'
+        ids stay what they were."""
         return {
             k: ("inf" if isinstance(v, float) and math.isinf(v) else v)
             for k, v in self.__dict__.items()
+            if k not in LATER_DEFAULTS or v != LATER_DEFAULTS[k]
         }
+
+
+LATER_DEFAULTS: dict[str, Any] = {
+    "group_by": "dataset",
+    "within": "proportional",
+    "weight_set": None,
+    "weight_set_version": None,
+    "missing": "zero",
+    "budget": None,
+    "budget_steps": None,
+}
 
 
 def _weights(pools: list[Pool], p: MixParams) -> tuple[np.ndarray, list[str]]:
@@ -148,51 +175,135 @@ class Plan:
 
 @dataclass
 class _Cells:
-    """What a mix apportions over: one cell per dataset, or per (dataset, task) when the
-    strategy balances tasks. `members[j]` holds the pool positions cell j draws from."""
+    """What a mix apportions over: one cell per dataset, or per (dataset, group) when it
+    weighs groups (tasks for task-balanced). `members[j]` holds the pool positions cell j
+    draws from; `group[j]` its group value (None for a whole dataset)."""
 
     pool: list[int]
-    task: list[str | None]
+    group: list[str | None]
     members: list[np.ndarray | None]  # None: the whole pool
     weights: np.ndarray
-    sizes: np.ndarray  # eligible episodes per cell (for max_epochs)
+    sizes: np.ndarray  # eligible episodes per cell (for max_epochs and budgets)
+    key: str = "dataset"  # what the cells group by
+    group_weights: dict[str, float] = field(default_factory=dict)
 
     def rng(self, j: int, seed: int, dataset: str) -> np.random.Generator:
-        task = self.task[j]
-        return sampling.dataset_rng(seed, dataset if task is None else f"{dataset}\0{task}")
+        group = self.group[j]
+        if group is None:
+            return sampling.dataset_rng(seed, dataset)
+        # Tasks keep the (dataset, task) seeds of the first task-balanced manifests.
+        tag = group if self.key == "task" else f"{self.key}={group}"
+        return sampling.dataset_rng(seed, f"{dataset}\0{tag}")
+
+    def steps(self, j: int, pools: list[Pool]) -> np.ndarray:
+        pool = pools[self.pool[j]]
+        members = self.members[j]
+        return pool.steps if members is None else pool.steps[members]
 
 
-def _cells(pools: list[Pool], p: MixParams) -> tuple[_Cells, list[str]]:
-    if p.strategy != "task-balanced":
-        w, notes = _weights(pools, p)
+def _cells(
+    pools: list[Pool], p: MixParams, stored: dict[str, float] | None
+) -> tuple[_Cells, list[str]]:
+    key = "task" if p.strategy == "task-balanced" else p.group_by
+    if p.strategy == "task-balanced" and p.group_by not in (groups.BY_DATASET, "task"):
+        raise ValueError("task-balanced groups by task; for other groups use strategy=uniform")
+    if key == groups.BY_DATASET:
+        if p.strategy == "weights":
+            assert stored is not None
+            sizes = np.array([pool.size(p.size_by) for pool in pools])
+            w, notes = groups.from_set(
+                [pool.dataset for pool in pools], sizes, stored, p.missing, temperature=p.T
+            )
+        else:
+            w, notes = _weights(pools, p)
         sizes = np.array([len(pool) for pool in pools], dtype=float)
         n = len(pools)
         return _Cells(list(range(n)), [None] * n, [None] * n, w, sizes), notes
-    # Equal weight per task, each task's share split over the datasets by their eligible
-    # episodes of it, and drawn within (dataset, task): the realised task shares are equal.
-    pool_ix: list[int] = []
-    tasks: list[str | None] = []
-    members: list[np.ndarray | None] = []
-    for i, pool in enumerate(pools):
-        for code in np.unique(pool.tasks).tolist() if len(pool) else []:
-            pool_ix.append(i)
-            tasks.append(pool.task_names[code])
-            members.append(np.flatnonzero(pool.tasks == code))
-    sizes = np.array([m.size for m in members if m is not None], dtype=float)
-    w = weights.task_cell_weights([str(t) for t in tasks], sizes.tolist())
-    return _Cells(pool_ix, tasks, members, w, sizes), []
+    if p.strategy == "quality-weighted":
+        raise ValueError(
+            f"quality-weighted weighs datasets (their success rate and diversity); to group by "
+            f"{key} use uniform, proportional, temperature or weights"
+        )
+    cells = groups.cells_of(
+        [pool.tasks if key == "task" else pool.groups for pool in pools],
+        [pool.task_names if key == "task" else pool.group_names for pool in pools],
+        [pool.steps for pool in pools],
+    )
+    names, sizes = groups.sizes_by_group(cells, p.size_by)
+    gw, notes = groups.group_weights(
+        names, sizes, p.strategy, temperature=p.T, alpha=p.alpha, stored=stored, missing=p.missing
+    )
+    if p.strategy == "temperature" and p.alpha is None and p.T is not None and p.T < 1:
+        notes.append(f"T={p.T:g} < 1 concentrates weight on the largest groups")
+    by_name = dict(zip(names, gw.tolist(), strict=True))
+    w = groups.cell_weights(cells, by_name, p.within)
+    return (
+        _Cells(
+            [c.pool for c in cells],
+            [c.group for c in cells],
+            [c.members for c in cells],
+            w,
+            np.array([c.episodes for c in cells], dtype=float),
+            key,
+            by_name,
+        ),
+        notes,
+    )
 
 
-def plan(pools: list[Pool], p: MixParams) -> tuple[Plan, list[Pool]]:
+def _budgeted(
+    cells: _Cells, pools: list[Pool], p: MixParams
+) -> tuple[list[np.ndarray], dict[str, Any]]:
+    """Per cell, the positions a budgeted mix takes (each episode at most once)."""
+    in_steps = p.budget_steps is not None or p.size_by == "steps"
+    capacity = np.array(
+        [float(cells.steps(j, pools).sum()) if in_steps else cells.sizes[j] for j in
+         range(len(cells.pool))]
+    )  # fmt: skip
+    eligible = float(capacity.sum())
+    total = float(p.budget_steps) if p.budget_steps is not None else float(p.budget or 0) * eligible
+    shares = budget.fill(cells.weights, capacity, total)
+    picks: list[np.ndarray] = []
+    if in_steps:
+        for j in range(len(cells.pool)):
+            rng = cells.rng(j, p.seed, pools[cells.pool[j]].dataset)
+            picks.append(budget.step_prefix(cells.steps(j, pools), float(shares[j]), rng))
+    else:
+        counts = budget.episode_counts(shares, cells.sizes.astype(np.int64))
+        for j in range(len(cells.pool)):
+            rng = cells.rng(j, p.seed, pools[cells.pool[j]].dataset)
+            picks.append(budget.draw_without_replacement(int(cells.sizes[j]), int(counts[j]), rng))
+    taken = sum(
+        float(cells.steps(j, pools)[idx].sum()) if in_steps else float(idx.size)
+        for j, idx in enumerate(picks)
+    )
+    head = {
+        "unit": "steps" if in_steps else "episodes",
+        "requested": p.budget_steps if p.budget_steps is not None else p.budget,
+        "eligible": eligible,
+        "target": total,
+        "taken": taken,
+        "fraction": taken / eligible if eligible else 0.0,
+    }
+    return picks, head
+
+
+def plan(
+    pools: list[Pool], p: MixParams, stored: dict[str, float] | None = None
+) -> tuple[Plan, list[Pool]]:
+    """`stored`: the weights of the weight set strategy=weights names (group -> weight)."""
     pools = sorted(pools, key=lambda x: x.dataset)
     warnings: list[str] = []
     empty = [pool.dataset for pool in pools if not len(pool)]
     if empty:
         warnings.append(f"no eligible episode in: {', '.join(empty)}")
-    cells, notes = _cells(pools, p)
+    cells, notes = _cells(pools, p, stored)
     warnings += notes
     w = cells.weights
     capped: list[int] = []
+    budgeted = p.budget is not None or p.budget_steps is not None
+    if budgeted and (p.max_epochs is not None or p.replacement):
+        raise ValueError("a budget takes each episode at most once: no max_epochs, replacement")
     if p.max_epochs is not None and w.sum() > 0:
         w, capped = weights.cap_epochs(w, cells.sizes, p.n, p.max_epochs)
         if capped:
@@ -203,23 +314,30 @@ def plan(pools: list[Pool], p: MixParams) -> tuple[Plan, list[Pool]]:
             )
     if w.size == 0 or w.sum() <= 0:
         raise ValueError("no eligible episodes in any dataset")
-    counts = (
-        sampling.apportion(w, p.n)
-        if p.allocation == "exact"
-        else sampling.multinomial(w, p.n, p.seed)
-    )
+    budget_head: dict[str, Any] | None = None
+    if budgeted:
+        drawn, budget_head = _budgeted(cells, pools, p)
+    else:
+        counts = (
+            sampling.apportion(w, p.n)
+            if p.allocation == "exact"
+            else sampling.multinomial(w, p.n, p.seed)
+        )
+        drawn = []
+        for j, i in enumerate(cells.pool):
+            members = cells.members[j]
+            size = len(pools[i]) if members is None else members.size
+            rng = cells.rng(j, p.seed, pools[i].dataset)
+            drawn.append(sampling.draw(size, int(counts[j]), rng, replacement=p.replacement))
     per: dict[str, dict[str, Any]] = {}
     picks: list[list[np.ndarray]] = [[] for _ in pools]
     task_counts: list[dict[str, int]] = [{} for _ in pools]
     for j, i in enumerate(cells.pool):
-        pool, k = pools[i], int(counts[j])
-        members = cells.members[j]
-        size = len(pool) if members is None else members.size
-        idx = sampling.draw(size, k, cells.rng(j, p.seed, pool.dataset), replacement=p.replacement)
+        members, idx = cells.members[j], drawn[j]
         picks[i].append(idx if members is None else members[idx])
-        task = cells.task[j]
-        if task is not None:
-            task_counts[i][task] = k
+        group = cells.group[j]
+        if group is not None:
+            task_counts[i][group] = int(idx.size)
     pool_parts, pos_parts = [], []
     capped_pools = {cells.pool[j] for j in capped}
     for i, pool in enumerate(pools):
@@ -239,6 +357,8 @@ def plan(pools: list[Pool], p: MixParams) -> tuple[Plan, list[Pool]]:
         }
         if p.strategy == "task-balanced":
             per[pool.dataset]["tasks"] = dict(sorted(task_counts[i].items()))
+        elif cells.key != groups.BY_DATASET:
+            per[pool.dataset]["groups"] = dict(sorted(task_counts[i].items()))
         if most > 3:
             warnings.append(f"{pool.dataset}: one episode is used {most} times (heavy repetition)")
         pool_parts.append(np.full(idx.size, i, dtype=np.int64))
@@ -262,7 +382,32 @@ def plan(pools: list[Pool], p: MixParams) -> tuple[Plan, list[Pool]]:
             for t, k in tc.items():
                 shares[t] = shares.get(t, 0) + k
         head["tasks"] = dict(sorted(shares.items()))
+    elif cells.key != groups.BY_DATASET:
+        head["group_by"] = cells.key
+        head["groups"] = _group_table(cells, pools, drawn, p.size_by)
+    if budget_head is not None:
+        head["budget"] = budget_head
     return Plan(head, pool_index[order], position[order]), pools
+
+
+def _group_table(
+    cells: _Cells, pools: list[Pool], drawn: list[np.ndarray], size_by: str
+) -> dict[str, dict[str, Any]]:
+    """Per group: its weight, entries, eligible episodes and size, and entries per dataset."""
+    out: dict[str, dict[str, Any]] = {}
+    for j, i in enumerate(cells.pool):
+        group = cells.group[j] or ""
+        row = out.setdefault(
+            group,
+            {"weight": cells.group_weights.get(group, 0.0), "count": 0, "eligible": 0,
+             "size": 0.0, "datasets": {}},
+        )  # fmt: skip
+        steps = cells.steps(j, pools)
+        row["count"] += int(drawn[j].size)
+        row["eligible"] += int(cells.sizes[j])
+        row["size"] += float(steps.sum()) if size_by == "steps" else float(cells.sizes[j])
+        row["datasets"][pools[i].dataset] = int(drawn[j].size)
+    return dict(sorted(out.items()))
 
 
 ENTRY_COLUMNS = ("episode_id", "dataset", "task", "sha256")

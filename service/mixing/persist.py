@@ -25,14 +25,14 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import numpy.typing as npt
 
-from service.mixing.columns import COLUMNS, Columns, Vocab
+from service.mixing.columns import CODED, COLUMNS, Columns, Vocab
 
 if TYPE_CHECKING:
     from service.mixing.index import Snapshot
 
 log = logging.getLogger(__name__)
 
-FORMAT = 2  # 2: the jerk column holds jerk_per_s3
+FORMAT = 3  # 2: the jerk column holds jerk_per_s3; 3: robot and operator columns
 FILENAME = "mix-index.npz"
 
 
@@ -45,8 +45,7 @@ def save(directory: Path, snap: Snapshot, token: int) -> Path:
         "generation": snap.generation,
         "datasets": names,
         "columns": list(COLUMNS),
-        "tasks": list(snap.tasks.names),
-        "embodiments": list(snap.embodiments.names),
+        **{kind: list(snap.vocab(col).names) for col, kind in CODED.items()},
         "statuses": list(snap.statuses.names),
         "reasons": list(snap.reasons.names),
     }
@@ -114,15 +113,15 @@ def _restore(
             )
         remap = {
             kind: np.array([vocabs[kind].code(n) for n in header[kind]] or [0], dtype=np.int64)
-            for kind in ("tasks", "embodiments", "statuses")
+            for kind in (*CODED.values(), "statuses")
         }
         bits = [vocabs["reasons"].code(n) for n in header["reasons"]]
         out: dict[str, Columns] = {}
         for i, name in enumerate(header["datasets"]):
             cols = {col: data[f"{i}.{col}"] for col in COLUMNS}
             _check(cols, name)
-            cols["task"] = remap["tasks"][cols["task"]].astype(np.int32)
-            cols["embodiment"] = remap["embodiments"][cols["embodiment"]].astype(np.int32)
+            for col, kind in CODED.items():
+                cols[col] = remap[kind][cols[col]].astype(np.int32)
             cols["status"] = remap["statuses"][cols["status"]].astype(np.int8)
             cols["flags"] = _move_bits(cols["flags"], bits)
             out[name] = cols

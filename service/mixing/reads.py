@@ -28,9 +28,8 @@ EPOCH = np.datetime64("1970-01-01T00:00:00", "us")
 class Reader:
     """Turns rows into columns, coding strings with the index's vocabularies."""
 
-    def __init__(self, tasks: Vocab, embodiments: Vocab, statuses: Vocab, reasons: Reasons) -> None:
-        self.tasks = tasks
-        self.embodiments = embodiments
+    def __init__(self, vocabs: dict[str, Vocab], statuses: Vocab, reasons: Reasons) -> None:
+        self.vocabs = vocabs  # by CODED's names: tasks, embodiments, robots, operators
         self.statuses = statuses
         self.reasons = reasons
 
@@ -44,6 +43,8 @@ class Reader:
                 Episode.sha256,
                 Episode.task,
                 Episode.embodiment,
+                Episode.robot_id,
+                func.coalesce(Episode.operator, ""),
                 Episode.status,
                 Episode.success,
                 _created(session),
@@ -75,15 +76,29 @@ class Reader:
         return out
 
     def _columns(self, rows: Sequence[tuple[Any, ...]], names: Vocab) -> Columns:
-        datasets, ids, shas, tasks, embodiments, statuses, success, created, lengths, jerks = zip(
-            *rows, strict=True
-        )
+        (
+            datasets,
+            ids,
+            shas,
+            tasks,
+            embodiments,
+            robots,
+            operators,
+            statuses,
+            success,
+            created,
+            lengths,
+            jerks,
+        ) = zip(*rows, strict=True)
+        v = self.vocabs
         cols: Columns = {
             "dataset": names.codes(datasets),
             "id": np.array(ids, dtype="S32"),
             "sha256": np.array(shas, dtype="S64"),
-            "task": self.tasks.codes(tasks),
-            "embodiment": self.embodiments.codes(embodiments),
+            "task": v["tasks"].codes(tasks),
+            "embodiment": v["embodiments"].codes(embodiments),
+            "robot": v["robots"].codes(robots),
+            "operator": v["operators"].codes(operators),
             "status": self.statuses.codes(statuses).astype(np.int8),
             "success": _outcomes(success),
             "created": _micros(created),

@@ -13,6 +13,7 @@ from service.api.params import aware, csv
 from service.errors import Unprocessable
 from service.mixing import manifest
 from service.mixing.eligibility import Filters
+from service.weightsets.schemas import check_group_by
 
 
 def temperature(name: str, value: str | None) -> float | None:
@@ -34,7 +35,7 @@ class MixQuery:
     def __init__(
         self,
         strategy: Literal[
-            "uniform", "proportional", "temperature", "task-balanced", "quality-weighted"
+            "uniform", "proportional", "temperature", "task-balanced", "quality-weighted", "weights"
         ] = "temperature",
         T: Annotated[
             str | None, Query(description="temperature; p ∝ n^(1/T); inf: uniform")
@@ -67,12 +68,51 @@ class MixQuery:
         stats: Annotated[
             bool, Query(description="per-dataset normalisation statistics of the chosen episodes")
         ] = True,
+        group_by: Annotated[
+            str | None,
+            Query(
+                description="what the weights are over: dataset (default), task, embodiment, "
+                "robot_id, operator, or a metadata key; strategy=weights: the set's"
+            ),
+        ] = None,
+        within: Annotated[
+            Literal["proportional", "equal"],
+            Query(description="a group's weight over its datasets: by eligible episodes, or equal"),
+        ] = "proportional",
+        weight_set: Annotated[
+            str | None, Query(max_length=200, description="strategy=weights: the stored set")
+        ] = None,
+        weight_set_version: Annotated[
+            int | None, Query(ge=1, description="default: the set's latest version")
+        ] = None,
+        missing: Annotated[
+            Literal["zero", "uniform", "proportional", "temperature"],
+            Query(description="strategy=weights: what groups the set does not list get"),
+        ] = "zero",
+        budget: Annotated[
+            float | None,
+            Query(gt=0, le=1, allow_inf_nan=False, description="take at most this fraction"),
+        ] = None,
+        budget_steps: Annotated[
+            int | None, Query(ge=1, description="take at most this many steps")
+        ] = None,
     ) -> None:
         t = temperature("T", T)
         if t is not None and alpha is not None:
             raise Unprocessable("give T or alpha, not both")
-        if strategy != "temperature" and (t is not None or alpha is not None):
+        uses_t = strategy == "temperature" or (strategy == "weights" and missing == "temperature")
+        if not uses_t and (t is not None or alpha is not None):
             raise Unprocessable(f"T and alpha apply to strategy=temperature, not {strategy}")
+        if (strategy == "weights") != (weight_set is not None):
+            raise Unprocessable("strategy=weights needs weight_set=NAME (and only it uses one)")
+        if budget is not None and budget_steps is not None:
+            raise Unprocessable("give budget or budget_steps, not both")
+        if group_by is not None:
+            try:
+                check_group_by(group_by)
+            except ValueError as exc:
+                raise Unprocessable(str(exc)) from None
+        self.group_by = group_by  # as asked; strategy=weights takes the set's
         self.params = manifest.MixParams(
             strategy=strategy,
             T=t,
@@ -85,6 +125,13 @@ class MixQuery:
             replacement=replacement,
             trim=trim,
             stats=stats,
+            group_by=group_by or "dataset",
+            within=within,
+            weight_set=weight_set,
+            weight_set_version=weight_set_version,
+            missing=missing,
+            budget=budget,
+            budget_steps=budget_steps,
         )
         self.filters = Filters(
             datasets=csv(datasets, "datasets"),
@@ -97,6 +144,7 @@ class MixQuery:
             keep_failed_fraction=keep_failed_fraction,
             quality=strategy == "quality-weighted",
             trim=trim,
+            group_by=group_by or "dataset",
         )
 
 

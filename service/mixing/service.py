@@ -4,6 +4,7 @@ the pure planner (manifest.py), the formats, the response cache and the stored m
 
 from __future__ import annotations
 
+import dataclasses
 import datetime as dt
 import json
 from collections.abc import Iterator
@@ -23,6 +24,7 @@ from service.mixing.eligibility import Filters, pools
 from service.mixing.index import EligibilityIndex, Snapshot
 from service.mixing.schemas import MixQuery
 from service.runtime import Runtime
+from service.weightsets import repository as weight_sets
 
 Format = Literal["json", "ndjson", "columnar"]
 MEDIA = {
@@ -47,23 +49,58 @@ def mappings(session: Session, datasets: list[str]) -> dict[str, Any]:
 MAX_WHOLE = 1_000_000  # entries: above this a manifest only streams (ndjson, columnar)
 
 
+@dataclasses.dataclass(frozen=True)
+class Resolved:
+    """A query with its weight set looked up: the parameters name the set's version."""
+
+    params: manifest.MixParams
+    filters: Filters
+    weights: dict[str, float] | None = None
+
+
+def resolve(session: Session, q: MixQuery) -> Resolved:
+    if q.params.strategy != "weights":
+        return Resolved(q.params, q.filters)
+    name, version = q.params.weight_set, q.params.weight_set_version
+    assert name is not None
+    row = weight_sets.get(session, name, version)
+    if row is None:
+        which = f" version {version}" if version is not None else ""
+        raise NotFound(f"no weight set {name!r}{which}")
+    if q.group_by is not None and q.group_by != row.group_by:
+        raise Unprocessable(
+            f"weight set {name!r} is over {row.group_by}, not group_by={q.group_by}"
+        )
+    params = dataclasses.replace(q.params, group_by=row.group_by, weight_set_version=row.version)
+    filters = dataclasses.replace(q.filters, group_by=row.group_by)
+    return Resolved(params, filters, {k: float(w) for k, w in row.weights.items()})
+
+
 class Built:
     """A planned manifest: its head, plan and the tables its entry columns index."""
 
-    def __init__(self, session: Session, snap: Snapshot, q: MixQuery, export: bool) -> None:
+    def __init__(
+        self,
+        session: Session,
+        snap: Snapshot,
+        q: MixQuery,
+        export: bool,
+        resolved: Resolved | None = None,
+    ) -> None:
+        r = resolved or resolve(session, q)
         try:
-            pl, eligible = manifest.plan(pools(session, snap, q.filters), q.params)
+            pl, eligible = manifest.plan(pools(session, snap, r.filters), r.params, r.weights)
         except ValueError as exc:
             raise Unprocessable(str(exc)) from None
         # The labels it saw: edits after this revision are what GET /mixes/{id}/changes lists.
         revision = audit.revision(session, [pool.dataset for pool in eligible])
         if revision:
-            pl.head["id"] = manifest.manifest_id(eligible, q.params, revision)
+            pl.head["id"] = manifest.manifest_id(eligible, r.params, revision)
         pl.head["label_revision"] = revision
         # Each dataset's topic mapping and dimension names, so a trainer decodes exactly the
         # vectors that were scored (winnow_client.ManifestDataset reads them).
         pl.head["mappings"] = mappings(session, [pool.dataset for pool in eligible])
-        if q.params.stats:
+        if r.params.stats:
             names = {d: m["action"]["names"] for d, m in pl.head["mappings"].items()}
             pl.head["normalization"] = normalise.for_plan(session, pl, eligible, names)
         if export:
@@ -178,12 +215,13 @@ def serve(
     check_size(q, fmt, export, urls)
     with reading(rt.factory) as s:
         snap = index.snapshot(s)
-        key = ("mix", q.params, q.filters, fmt, export, snap.generation)
+        r = resolve(s, q)  # a weight set's latest version may move without the generation
+        key = ("mix", r.params, r.filters, fmt, export, snap.generation)
         if urls == "api" and fmt != "ndjson":
             hit = cache.get(key)
             if hit is not None:
                 return hit
-        built = Built(s, snap, q, export)
+        built = Built(s, snap, q, export, r)
     if urls == "presigned":
         body = json.loads(built.json())
         _presign(rt, body)
