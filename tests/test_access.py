@@ -69,6 +69,8 @@ NEEDS: dict[tuple[str, str], str] = {
     ("PUT", "/weight-sets/{name}"): "review",
     ("GET", "/weight-sets/{name}"): "read",
     ("GET", "/weight-sets/{name}/versions"): "read",
+    ("POST", "/weight-sets/{name}/learn"): "review",
+    ("GET", "/weight-sets/{name}/learn/{job_id}"): "read",
     ("GET", "/events"): "read",
     ("GET", "/keys"): "admin",
     ("POST", "/keys"): "admin",
@@ -88,6 +90,7 @@ PLACEHOLDERS = {
     "check_id": "999999",
     "mix_id": "mix_nope",
     "key_id": "0" * 16,
+    "job_id": "999999",
 }
 
 

@@ -52,10 +52,11 @@ def test_every_client_operation_exists_on_the_server_and_back(tmp_path: Path) ->
         ops.edit("e", task="t"), ops.delete("e"), ops.edits("e"), ops.bulk_edit({}, {}),
         ops.bulk_review({}, "keep"), ops.mix_changes("m"), ops.weight_sets(),
         ops.weight_set("w"), ops.weight_set_versions("w"), ops.put_weight_set("w", {}),
+        ops.learn_weights("w"), ops.learn_job("w", 7),
     ]  # fmt: skip
     templates = {
         "e": "{episode_id}", "d": "{name}", "1": "{check_id}", "m": "{mix_id}", "k": "{key_id}",
-        "u": "{upload_id}", "w": "{name}",
+        "u": "{upload_id}", "w": "{name}", "7": "{job_id}",
     }  # fmt: skip
     covered = set()
     for op in built:

@@ -218,3 +218,99 @@ def test_budgets_cap_each_group_and_spill_over(live: Live, api: httpx.Client) ->
         "/mix", params={"strategy": "uniform", "budget": "0.2", "size_by": "steps"}
     ).json()
     assert grouped["budget"]["unit"] == "steps" and grouped["budget"]["fraction"] <= 0.2
+
+
+# ---- learned weights ----------------------------------------------------------------------
+
+
+def _bc_episodes(
+    rng: np.random.Generator, mapping: np.ndarray, noise: float, n: int = 5
+) -> list[Any]:
+    from service.weightsets.learn import GroupData
+
+    out = []
+    for _ in range(n):
+        state = rng.normal(size=(80, mapping.shape[0]))
+        out.append(GroupData(state, state @ mapping + rng.normal(0, noise, (80, 3))))
+    return out
+
+
+def test_the_learner_upweights_what_the_shared_proxy_finds_hard_not_noise() -> None:
+    from service.weightsets.learn import learn
+
+    rng = np.random.default_rng(0)
+    common, odd = rng.normal(size=(4, 3)), rng.normal(size=(4, 3))
+    data = {
+        "a": _bc_episodes(rng, common, 0.05),
+        "b": _bc_episodes(rng, common, 0.05),
+        "odd": _bc_episodes(rng, odd, 0.05),  # behaves unlike the others: hard to share
+        "noisy": _bc_episodes(rng, common, 2.0),  # noise no policy can fit: not "hard"
+    }
+    r = learn(data, steps=50, seed=1)
+    assert r.weights["odd"] > 0.25 > r.weights["noisy"]
+    assert r.weights["odd"] == max(r.weights.values())
+    assert r.weights["noisy"] == min(r.weights.values())
+    assert r.reference_loss["noisy"] > 100 * r.reference_loss["odd"]  # the noise is there
+    assert sum(r.weights.values()) == pytest.approx(1.0)
+    assert learn(data, steps=50, seed=1).weights == r.weights  # reproducible
+    with pytest.raises(ValueError, match="at least two groups"):
+        learn({"a": data["a"]})
+
+
+def test_weights_learned_as_a_job_become_a_version_with_provenance(
+    live: Live, api: httpx.Client
+) -> None:
+    import io
+
+    from service.mcapio.write import write_episode
+    from tests.factory import OCTET
+
+    rng = np.random.default_rng(3)
+    common, odd = rng.normal(size=(4, 3)), rng.normal(size=(4, 3))
+    for name, mapping, noise in (("a", common, 0.05), ("b", common, 0.05), ("odd", odd, 0.05),
+                                 ("noisy", common, 2.0)):  # fmt: skip
+        for i in range(4):
+            state = np.cumsum(rng.normal(0, 0.1, (60, 4)), axis=0)
+            actions = state @ mapping + rng.normal(0, noise, (60, 3))
+            buf = io.BytesIO()
+            write_episode(buf, actions=actions, observations=state,
+                          metadata={"dataset": name, "task": "reach the target",
+                                    "success": "true", "session": f"s{i % 2}"})  # fmt: skip
+            assert api.post("/episodes", content=buf.getvalue(), headers=OCTET).status_code == 202
+    live.drain()
+    job = api.post("/weight-sets/learned/learn", json={"steps": 40, "seed": 7})
+    assert job.status_code == 202, job.text
+    assert job.json()["state"] == "queued"
+    assert live.drain() == 1
+    done = api.get(job.json()["links"]["self"]).json()
+    assert done["state"] == "done", done
+    assert done["result"] == {"weight_set": "learned", "version": 1}
+    ws = api.get("/weight-sets/learned").json()
+    assert ws["source"] == "learned by Winnow's CPU proxy" and ws["group_by"] == "dataset"
+    assert ws["provenance"]["seed"] == 7 and ws["provenance"]["steps"] == 40
+    assert set(ws["provenance"]["episodes"]) == {"a", "b", "odd", "noisy"}
+    w = ws["normalized"]
+    assert w["odd"] == max(w.values()) and w["noisy"] == min(w.values())
+    m = api.get("/mix", params={"strategy": "weights", "weight_set": "learned", "n": 1000}).json()
+    assert all(abs(m["counts"][g] - 1000 * w[g]) < 1 for g in w)
+    # The same request again: the same weights, as the next version.
+    again = api.post("/weight-sets/learned/learn", json={"steps": 40, "seed": 7}).json()
+    live.drain()
+    assert api.get(again["links"]["self"]).json()["result"]["version"] == 2
+    assert api.get("/weight-sets/learned").json()["weights"] == ws["weights"]
+    # Any grouping: by a metadata key, over two datasets only.
+    by_session = api.post(
+        "/weight-sets/sessions/learn",
+        json={"group_by": "session", "datasets": ["a", "odd"], "steps": 10},
+    ).json()
+    live.drain()
+    assert api.get(by_session["links"]["self"]).json()["state"] == "done"
+    assert set(api.get("/weight-sets/sessions").json()["weights"]) == {"s0", "s1"}
+    # One group cannot be weighed: the job fails, saying why, and is not retried.
+    one = api.post("/weight-sets/one/learn", json={"datasets": ["a"]}).json()
+    live.drain()
+    failed = api.get(one["links"]["self"]).json()
+    assert failed["state"] == "failed" and "at least two groups" in failed["error"]
+    assert failed["attempts"] == 1
+    assert api.get("/weight-sets/one/learn/999999").status_code == 404
+    assert api.post("/weight-sets/x/learn", json={"steps": 0}).status_code == 422

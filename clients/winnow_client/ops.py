@@ -349,6 +349,18 @@ def put_weight_set(
     return Op("PUT", f"/weight-sets/{name}", _json, json=body, idempotent=False)
 
 
+def learn_weights(
+    name: str, group_by: str = "dataset", steps: int = 50, seed: int = 0, **options: Any
+) -> Op[dict[str, Any]]:
+    """Queue the CPU learner; poll `learn_job(name, id)` until its state is done."""
+    body = {"group_by": group_by, "steps": steps, "seed": seed, **options}
+    return Op("POST", f"/weight-sets/{name}/learn", _json, json=body, idempotent=False)
+
+
+def learn_job(name: str, job_id: int) -> Op[dict[str, Any]]:
+    return Op("GET", f"/weight-sets/{name}/learn/{job_id}", _json)
+
+
 def mix_changes(mix_id: str, limit: int = 1000) -> Op[dict[str, Any]]:
     """A stored manifest's episodes deleted or edited since, with the labels it saw."""
     return Op("GET", f"/mixes/{mix_id}/changes", _json, params={"limit": limit})

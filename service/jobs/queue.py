@@ -11,7 +11,7 @@ from __future__ import annotations
 import datetime as dt
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal
 
 from sqlalchemy import ColumnElement, and_, func, insert, literal, or_, select, update
 from sqlalchemy.orm import Session
@@ -24,16 +24,36 @@ from service.db.types import UTCDateTime, utcnow
 @dataclass(frozen=True)
 class Claimed:
     id: int
-    episode_id: str
+    episode_id: str  # "" for a job about no one episode (see `kind`, `payload`)
     attempts: int
     max_attempts: int
     started_at: dt.datetime | None = None
+    kind: str = "score"
+    payload: dict[str, Any] | None = None
 
 
 def enqueue(session: Session, episode_id: str, *, max_attempts: int, kind: str = "score") -> Job:
     job = Job(episode_id=episode_id, kind=kind, state="queued", max_attempts=max_attempts)
     session.add(job)
     return job
+
+
+def enqueue_task(session: Session, kind: str, payload: dict[str, Any], *, max_attempts: int) -> Job:
+    """A job about no one episode (learning a weight set): its input is `payload`."""
+    job = Job(
+        episode_id=None, kind=kind, payload=payload, state="queued", max_attempts=max_attempts
+    )
+    session.add(job)
+    session.flush()
+    return job
+
+
+def get(session: Session, job_id: int) -> Job | None:
+    return session.get(Job, job_id)
+
+
+def set_result(session: Session, job_id: int, result: dict[str, Any]) -> None:
+    session.execute(update(Job).where(Job.id == job_id).values(result=result))
 
 
 def _claimable(now: dt.datetime) -> ColumnElement[bool]:
@@ -64,13 +84,15 @@ def claim(session: Session, worker: str, lease_s: float) -> Claimed | None:
             lease_expires_at=now + dt.timedelta(seconds=lease_s),
             started_at=now,
         )
-        .returning(Job.id, Job.episode_id, Job.attempts, Job.max_attempts)
+        .returning(Job.id, Job.episode_id, Job.attempts, Job.max_attempts, Job.kind, Job.payload)
     ).one_or_none()
     if row is None:
         return None
+    if row.episode_id is None:
+        return Claimed(row.id, "", row.attempts, row.max_attempts, now, row.kind, row.payload)
     session.execute(update(Episode).where(Episode.id == row.episode_id).values(status="scoring"))
     generation.bump(session, [row.episode_id])
-    return Claimed(row.id, row.episode_id, row.attempts, row.max_attempts, now)
+    return Claimed(row.id, row.episode_id, row.attempts, row.max_attempts, now, row.kind)
 
 
 def renew(session: Session, job_id: int, worker: str, lease_s: float) -> bool:
@@ -131,19 +153,23 @@ def fail(
         )
         if not result.rowcount:  # type: ignore[attr-defined]
             return "lost"
-        session.execute(
-            update(Episode).where(Episode.id == claimed.episode_id).values(status="queued")
-        )
-        generation.bump(session, [claimed.episode_id])
+        if claimed.episode_id:
+            session.execute(
+                update(Episode).where(Episode.id == claimed.episode_id).values(status="queued")
+            )
+            generation.bump(session, [claimed.episode_id])
         return "retry"
     if not _finish(
         session, claimed.id, worker, claimed.started_at, state="failed", last_error=error
     ):
         return "lost"
-    session.execute(
-        update(Episode).where(Episode.id == claimed.episode_id).values(status="failed", error=error)
-    )
-    generation.bump(session, [claimed.episode_id])
+    if claimed.episode_id:
+        session.execute(
+            update(Episode)
+            .where(Episode.id == claimed.episode_id)
+            .values(status="failed", error=error)
+        )
+        generation.bump(session, [claimed.episode_id])
     return "failed"
 
 
@@ -165,7 +191,7 @@ def reap(session: Session) -> int:
             .where(Job.id == job_id, Job.state == "running", Job.lease_expires_at < now)
             .values(state="failed", last_error=error, finished_at=now, lease_expires_at=None)
         )
-        if result.rowcount:  # type: ignore[attr-defined]
+        if result.rowcount and episode_id is not None:  # type: ignore[attr-defined]
             session.execute(
                 update(Episode).where(Episode.id == episode_id).values(status="failed", error=error)
             )

@@ -204,6 +204,8 @@ class Worker:
         return done
 
     def _process(self, claimed: queue.Claimed) -> Outcome:
+        if claimed.kind != "score":
+            return self._task(claimed)
         try:
             with reading(self.factory) as s:
                 episode = s.get(Episode, claimed.episode_id)
@@ -264,9 +266,36 @@ class Worker:
             return Outcome(claimed.id, claimed.episode_id, ok=False, error="lease lost")
         return Outcome(claimed.id, claimed.episode_id, ok=True)
 
+    def _task(self, claimed: queue.Claimed) -> Outcome:
+        """A job about no one episode; today one kind: learning a weight set."""
+        from service.weightsets import training
+
+        if claimed.kind != training.KIND:
+            return self._failed(claimed, f"unknown job kind {claimed.kind!r}", permanent=True)
+        try:
+            with time_limit(self.settings.job_timeout_seconds * 10):  # it decodes many files
+                result = training.run(
+                    self.factory, self.blobs, self.limits, claimed.payload or {}, claimed.id
+                )
+        except JobTimeout:
+            return self._failed(claimed, "stopped: the job ran past its time limit", permanent=True)
+        except (ValueError, KeyError) as exc:  # the request cannot be met: retrying won't help
+            return self._failed(claimed, str(exc), permanent=True)
+        except Exception as exc:
+            log.error("job %s failed:\n%s", claimed.id, traceback.format_exc())
+            return self._failed(claimed, f"{type(exc).__name__}: {exc}", permanent=False)
+        with transaction(self.factory) as s:
+            won = queue.complete(s, claimed.id, self.name, claimed.started_at)
+            if won:
+                queue.set_result(s, claimed.id, training.store(s, claimed.payload or {}, result))
+        return Outcome(claimed.id, "", ok=won, error=None if won else "lease lost")
+
     def _failed(self, claimed: queue.Claimed, error: str, *, permanent: bool) -> Outcome:
         with transaction(self.factory) as s:
-            if queue.fail(s, claimed, self.name, error, permanent=permanent) == "failed":
+            if (
+                queue.fail(s, claimed, self.name, error, permanent=permanent) == "failed"
+                and claimed.episode_id
+            ):
                 clear_results(s, claimed.episode_id)
                 episode = s.get(Episode, claimed.episode_id)
                 if episode is not None:

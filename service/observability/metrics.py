@@ -45,7 +45,7 @@ class _DatabaseCollector(Collector):
                 for k, n in s.execute(select(Episode.status, func.count()).group_by(Episode.status))
             }
             stored = s.scalar(select(func.coalesce(func.sum(Episode.size_bytes), 0)))
-            done = Job.state == "done"
+            done = (Job.state == "done") & (Job.kind == "score")
             cols = [
                 func.sum(case((done & (Job.duration_s <= b), 1), else_=0)) for b in SCORING_BUCKETS
             ]

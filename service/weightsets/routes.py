@@ -8,7 +8,7 @@ from fastapi import APIRouter, Path, Query
 
 from service.api.deps import Reader, Reviewer, RuntimeDep
 from service.weightsets import service
-from service.weightsets.schemas import WeightSetIn, WeightSetOut
+from service.weightsets.schemas import LearnIn, LearnJobOut, WeightSetIn, WeightSetOut
 
 router = APIRouter(tags=["mixing"])
 Name = Annotated[str, Path(min_length=1, max_length=200, pattern=r"^[A-Za-z0-9_.\-]+$")]
@@ -49,3 +49,25 @@ def get_set(
 )
 def set_versions(rt: RuntimeDep, _: Reader, name: Name) -> list[WeightSetOut]:
     return service.versions(rt, name)
+
+
+@router.post(
+    "/weight-sets/{name}/learn",
+    response_model=LearnJobOut,
+    status_code=202,
+    summary="Learn weights from the stored streams (a job); the result is the set's next version",
+)
+def learn(rt: RuntimeDep, key: Reviewer, name: Name, body: LearnIn) -> LearnJobOut:
+    """A CPU stand-in for Re-Mix: excess-loss reweighting with a shared linear
+    behaviour-cloning proxy over a seeded sample of each group's eligible episodes (what it
+    can and cannot stand in for: docs/mixing.md). Poll the job at its `links.self`."""
+    return service.learn(rt, name, body, key.id)
+
+
+@router.get(
+    "/weight-sets/{name}/learn/{job_id}",
+    response_model=LearnJobOut,
+    summary="A learning job: its state, and when done the version it stored",
+)
+def learn_job(rt: RuntimeDep, _: Reader, name: Name, job_id: int) -> LearnJobOut:
+    return service.learn_job(rt, name, job_id)

@@ -66,3 +66,30 @@ class WeightSetOut(BaseModel):
     provenance: dict[str, Any] | None
     created_by: str
     created_at: dt.datetime
+
+
+class LearnIn(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    group_by: str = Field("dataset", description="the groups to weigh")
+    steps: int = Field(50, ge=1, le=1000, description="exponentiated-gradient steps")
+    seed: int = Field(0, ge=0, le=2**31 - 1, description="episode sample and data split")
+    datasets: list[str] = Field(default_factory=list, description="only these (default: all)")
+    notes: str = Field("", max_length=10_000)
+
+    @field_validator("group_by")
+    @classmethod
+    def _group_by(cls, v: str) -> str:
+        return check_group_by(v)
+
+
+class LearnJobOut(BaseModel):
+    id: int
+    name: str = Field(description="the weight set it writes")
+    state: str = Field(description="queued, running, done or failed")
+    attempts: int
+    error: str | None
+    result: dict[str, Any] | None = Field(description="when done: {weight_set, version}")
+    created_at: dt.datetime
+    finished_at: dt.datetime | None
+    links: dict[str, str]
