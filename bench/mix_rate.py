@@ -8,7 +8,12 @@ in power-law datasets. Measured side by side:
 - `GET /mix?T=...&n=...` end to end over real HTTP (uvicorn), parsed by the Python client
   (`WinnowClient.mix`, which reads `format=columnar`): the first call after the server starts,
   warm calls, calls with a new seed, `format=json` parsed by `json`, and cold calls right after
-  a review and right after an upload (both through the API).
+  a review and right after an upload (both through the API);
+- the mixes beyond sizes, each with a new seed per call (so nothing but the index is cached)
+  and then repeated (warm): `group_by=robot_id` (200 robots across the datasets),
+  `group_by=session` (a metadata key, read once per dataset), `strategy=weights` (a stored
+  set over the datasets) and `budget=` (as many entries as n), against the plain mix with a
+  new seed and warm.
 
     .venv/bin/python bench/mix_rate.py [--episodes 100000] [--datasets 20] [--n 100000]
         [--postgres]
@@ -72,8 +77,8 @@ def populate(rt: Runtime, sizes: list[int], flagged_share: float = 0.15) -> None
                         "dataset": name,
                         "task": f"task{i % 7}",
                         "embodiment": "e",
-                        "robot_id": "r",
-                        "extra": {},
+                        "robot_id": f"r{(i * 7919) % 200}",
+                        "extra": {"session": f"s{i % 12}"},
                         "status": "scored",
                         "success": True,
                     }
@@ -215,6 +220,34 @@ def run(args: argparse.Namespace, tmp: Path, database_url: str | None) -> int:
             first, m = timed()  # waits for the index the server preloads at start
             warm = [timed()[0] for _ in range(5)]
             fresh_seed = [timed(seed=100 + i)[0] for i in range(3)]
+            h.put(
+                "/weight-sets/bench",
+                json={"weights": {f"ds{d:02d}": 1.0 + d % 3 for d in range(len(sizes))}},
+            ).raise_for_status()
+            plain = {"n": args.n, "seed": 7}
+            eligible = int(m["datasets"] and sum(d["eligible"] for d in m["datasets"].values()))
+            beyond = {
+                "group_by=robot_id": {**plain, "strategy": "uniform", "group_by": "robot_id"},
+                "group_by=session (metadata)": {
+                    **plain,
+                    "strategy": "uniform",
+                    "group_by": "session",
+                },
+                "strategy=weights": {**plain, "strategy": "weights", "weight_set": "bench"},
+                "budget": {**plain, "strategy": "uniform", "budget": args.n / eligible},
+            }
+            beyond_times: dict[str, tuple[list[float], list[float]]] = {}
+            for label, params in beyond.items():
+
+                def call(params: dict[str, Any] = params, **extra: object) -> float:
+                    t0 = time.perf_counter()
+                    got = c.mix(**{**params, **extra})
+                    assert got["n"] > 0
+                    return time.perf_counter() - t0
+
+                seeded = [call(seed=500 + i) for i in range(3)]
+                repeated = [call() for _ in range(3)]
+                beyond_times[label] = (seeded, repeated)
             as_json = []
             for _ in range(2):
                 t0 = time.perf_counter()
@@ -261,6 +294,13 @@ def run(args: argparse.Namespace, tmp: Path, database_url: str | None) -> int:
         print(
             f"  first after a restart (the saved index + the changes since): {restart * 1000:.0f}"
         )
+        for label, (seeded, repeated) in beyond_times.items():
+            print(
+                f"{label}: new seed {', '.join(f'{t * 1000:.0f}' for t in seeded)} ms "
+                f"({min(seeded) / min(fresh_seed):.2f}x the plain new-seed mix), warm "
+                f"{', '.join(f'{t * 1000:.0f}' for t in repeated)} ms "
+                f"({min(repeated) / min(warm):.2f}x the plain warm mix; target 1.5x)"
+            )
         cold = statistics.median(after_review + after_upload)
         print(
             f"warm /mix / course sampler: {min(warm) / course_s:.2f}x (target 0.5x); "

@@ -275,11 +275,12 @@ def flagged_by_reason(
 
 
 def dimension_names(session: Session, dataset: str) -> dict[str, list[str]]:
-    """Per role, the dimension names of the dataset's most recently scored episode."""
+    """Per role, the dimension names of the dataset's most recently scored episode (none when
+    it predates recorded decodings). One step down the (dataset, scored_at) index: a filter
+    on `decoding` would scan every older row of a dataset scored before names were kept."""
     decoding = session.scalar(
         select(Episode.decoding)
         .where(Episode.dataset == dataset, Episode.status == "scored")
-        .where(Episode.decoding.is_not(None))
         .order_by(Episode.scored_at.desc(), Episode.id.desc())
         .limit(1)
     )

@@ -81,6 +81,7 @@ class Episode(Base):
         Index("ix_episodes_dataset_id", "dataset", "id"),
         Index("ix_episodes_status_id", "status", "id"),
         Index("ix_episodes_change_seq", "change_seq"),
+        Index("ix_episodes_dataset_scored_at", "dataset", "scored_at", "id"),
     )
 
 

@@ -69,7 +69,7 @@ def pools(session: Session, snap: Snapshot, f: Filters) -> list[Pool]:
             out.append(_empty(name, snap))
             continue
         policy = snap.policy(name)
-        pool = _memo(
+        pool = memo(
             seg,
             # The policy's parts a pool depends on (a Policy with bounds lists is unhashable).
             ("pool", per_dataset, policy.outlier_rule, policy.keep_failed_fraction),
@@ -80,14 +80,14 @@ def pools(session: Session, snap: Snapshot, f: Filters) -> list[Pool]:
                 out.append(_empty(name, snap))
             continue
         if f.group_by not in (BY_DATASET, "task") and len(pool):
-            pool = _memo(
+            pool = memo(
                 seg,
                 ("grouped", per_dataset, policy.outlier_rule, policy.keep_failed_fraction,
                  f.group_by),
                 lambda seg=seg, pool=pool: _grouped(session, snap, seg, pool, f.group_by),  # type: ignore[misc]
             )  # fmt: skip
         if f.quality:
-            rate, diversity = _memo(
+            rate, diversity = memo(
                 seg,
                 ("quality",),
                 lambda seg=seg: _quality(session, seg, snap),  # type: ignore[misc]
@@ -108,7 +108,7 @@ def _grouped(session: Session, snap: Snapshot, seg: Segment, pool: Pool, group_b
     if column is not None:
         coded = seg.cols[column][rows].astype(np.int32)
         return dataclasses.replace(pool, groups=coded, group_names=snap.vocab(column).names)
-    values = _memo(seg, ("meta", group_by), lambda: _metadata(session, seg, group_by))[rows]
+    values = memo(seg, ("meta", group_by), lambda: _metadata(session, seg, group_by))[rows]
     names, inverse = np.unique(values, return_inverse=True)
     return dataclasses.replace(
         pool, groups=inverse.astype(np.int32), group_names=[str(n) for n in names]
@@ -136,7 +136,8 @@ def _metadata(session: Session, seg: Segment, key: str) -> npt.NDArray[Any]:
     return out.astype(str)
 
 
-def _memo(seg: Segment, key: Any, make: Callable[[], T]) -> T:
+def memo(seg: Segment, key: Any, make: Callable[[], T]) -> T:
+    """`make()`, kept with the segment: computed again only for a new segment version."""
     with _memo_lock:
         memo: OrderedDict[Any, Any] = seg.memo.setdefault("_lru", OrderedDict())
         if key in memo:
@@ -173,7 +174,7 @@ def judgement_of(snap: Snapshot, seg: Segment) -> Judgement:
         member = scored & ((c["flags"] & absolute) == 0) & np.isfinite(c["length"])
         return judge(seg.dataset, rule, c["length"], c["jerk"], member)
 
-    return _memo(seg, ("judgement", rule), make)
+    return memo(seg, ("judgement", rule), make)
 
 
 def _pool(session: Session, snap: Snapshot, seg: Segment, f: Filters) -> Pool | None:

@@ -20,7 +20,7 @@ from service.episodes import audit
 from service.errors import NotFound, Unprocessable
 from service.mixing import formats, manifest, normalise, repository
 from service.mixing.cache import ResponseCache
-from service.mixing.eligibility import Filters, pools
+from service.mixing.eligibility import Filters, memo, pools
 from service.mixing.index import EligibilityIndex, Snapshot
 from service.mixing.schemas import MixQuery
 from service.runtime import Runtime
@@ -34,11 +34,18 @@ MEDIA = {
 }
 
 
-def mappings(session: Session, datasets: list[str]) -> dict[str, Any]:
+def mappings(session: Session, snap: Snapshot, datasets: list[str]) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for name in datasets:
         cfg = get_config(session, name)
-        names = dimension_names(session, name)
+        seg = snap.segments.get(name)
+        # The names come from the latest scored episode: a query that can scan the dataset,
+        # so it is kept with the segment (a rescore changes the segment, and the names).
+        names = (
+            dimension_names(session, name)
+            if seg is None
+            else memo(seg, ("dimension_names",), lambda name=name: dimension_names(session, name))  # type: ignore[misc]
+        )
         out[name] = {
             role: {"topic": m.topic, "field": m.field, "names": names.get(role, [])}
             for role, m in mapping_of(cfg).items()
@@ -99,7 +106,7 @@ class Built:
         pl.head["label_revision"] = revision
         # Each dataset's topic mapping and dimension names, so a trainer decodes exactly the
         # vectors that were scored (winnow_client.ManifestDataset reads them).
-        pl.head["mappings"] = mappings(session, [pool.dataset for pool in eligible])
+        pl.head["mappings"] = mappings(session, snap, [pool.dataset for pool in eligible])
         if r.params.stats:
             names = {d: m["action"]["names"] for d, m in pl.head["mappings"].items()}
             pl.head["normalization"] = normalise.for_plan(session, pl, eligible, names)
