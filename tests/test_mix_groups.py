@@ -45,6 +45,62 @@ def test_a_group_spanning_datasets_is_split_by_its_episodes_or_equally() -> None
     assert pl.head["group_by"] == "robot_id" and pl.head["n"] == 300
 
 
+@pytest.mark.parametrize("group_by", ["dataset", "task", "robot_id"])
+@pytest.mark.parametrize("strategy", ["uniform", "proportional", "temperature", "weights"])
+def test_every_strategy_by_every_grouping_realises_its_group_weights(
+    strategy: str, group_by: str
+) -> None:
+    rng = np.random.default_rng(len(strategy) + len(group_by))
+    pools = []
+    for d, size in (("a", 40), ("b", 12), ("c", 5)):
+        robots = [f"r{int(x)}" for x in rng.integers(0, 4, size)]
+        tasks = [f"t{int(x)}" for x in rng.integers(0, 3, size)]
+        ids = [f"{d}{i:05d}".ljust(32, "0") for i in range(size)]
+        pool = Pool.of(d, ids, tasks, ["0" * 64] * size, [10.0] * size)
+        names = sorted(set(robots))
+        pool.groups = np.array([names.index(r) for r in robots], dtype=np.int32)
+        pool.group_names = names
+        pools.append(pool)
+    # The group of every eligible episode, and the sizes the strategy weighs.
+    members: Counter[str] = Counter()
+    for pool in pools:
+        for i in range(len(pool)):
+            if group_by == "dataset":
+                members[pool.dataset] += 1
+            elif group_by == "task":
+                members[pool.task_names[int(pool.tasks[i])]] += 1
+            else:
+                assert pool.groups is not None
+                members[pool.group_names[int(pool.groups[i])]] += 1
+    names = sorted(members)
+    sizes = np.array([members[g] for g in names], dtype=float)
+    stored = {g: float(k + 1) for k, g in enumerate(names)}
+    expected = {
+        "uniform": np.full(len(names), 1 / len(names)),
+        "proportional": sizes / sizes.sum(),
+        "temperature": np.sqrt(sizes) / np.sqrt(sizes).sum(),
+        "weights": np.array([stored[g] for g in names]) / sum(stored.values()),
+    }[strategy]
+    n = 5000
+    p = MixParams(
+        strategy=strategy,  # type: ignore[arg-type]
+        n=n,
+        T=2.0 if strategy == "temperature" else None,
+        group_by=group_by,
+        weight_set="w" if strategy == "weights" else None,
+        weight_set_version=1 if strategy == "weights" else None,
+    )
+    pl, _ = plan(pools, p, stored if strategy == "weights" else None)
+    if group_by == "dataset":
+        realised = pl.head["counts"]
+    else:
+        realised = {g: row["count"] for g, row in pl.head["groups"].items()}
+    for g, w in zip(names, expected, strict=True):
+        # Within one of n·w per cell: a group spread over three datasets may be 3 off.
+        assert abs(realised[g] - n * w) <= 3, (g, realised[g], n * w)
+    assert sum(realised.values()) == n
+
+
 def test_a_weight_set_over_groups_and_what_unlisted_groups_get() -> None:
     names, sizes = ["a", "b", "c"], np.array([10.0, 10.0, 80.0])
     w, notes = groups.from_set(names, sizes, {"a": 1.0, "b": 3.0}, "zero")

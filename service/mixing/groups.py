@@ -39,19 +39,21 @@ def cells_of(
     names_per_pool: Sequence[Sequence[str]],
     steps_per_pool: Sequence[F64],
 ) -> list[Cell]:
-    """One cell per (pool, group value present in it), pools in order, values sorted."""
+    """One cell per (pool, group value present in it), pools in order, values by code."""
     out: list[Cell] = []
     for i, (codes, names, steps) in enumerate(
         zip(codes_per_pool, names_per_pool, steps_per_pool, strict=True)
     ):
         if codes is None or codes.size == 0:
             continue
-        present = sorted(
-            ((names[int(c)], int(c)) for c in np.unique(codes).tolist()), key=lambda x: x[0]
-        )
-        for name, code in present:
-            members = np.flatnonzero(codes == code).astype(np.int64)
-            out.append(Cell(i, name, members, int(members.size), float(steps[members].sum())))
+        # One stable sort splits the pool by code, each part in ascending position: the same
+        # members as a scan per code, in O(n log n) rather than O(n · groups).
+        order = np.argsort(codes, kind="stable").astype(np.int64)
+        present, starts, counts = np.unique(codes[order], return_index=True, return_counts=True)
+        for code, lo, k in zip(present.tolist(), starts.tolist(), counts.tolist(), strict=True):
+            members = order[lo : lo + k]
+            name = names[int(code)]
+            out.append(Cell(i, name, members, int(k), float(steps[members].sum())))
     return out
 
 
