@@ -101,6 +101,14 @@ def test_every_strategy_by_every_grouping_realises_its_group_weights(
     assert sum(realised.values()) == n
 
 
+def test_quality_weighted_groups_weigh_by_their_success_rate() -> None:
+    pool = _pool("a", ["r1"] * 10 + ["r2"] * 10)
+    pool.outcomes = np.array([1] * 10 + [1, 0] * 5, dtype=np.int8)
+    pl, _ = plan([pool], MixParams(strategy="quality-weighted", n=300, group_by="robot_id"))
+    assert {g: row["count"] for g, row in pl.head["groups"].items()} == {"r1": 200, "r2": 100}
+    assert any("success rate only" in w for w in pl.head["warnings"])
+
+
 def test_a_weight_set_over_groups_and_what_unlisted_groups_get() -> None:
     names, sizes = ["a", "b", "c"], np.array([10.0, 10.0, 80.0])
     w, notes = groups.from_set(names, sizes, {"a": 1.0, "b": 3.0}, "zero")
@@ -188,11 +196,15 @@ def test_group_by_labels_and_metadata_keys(live: Live, api: httpx.Client) -> Non
     table = ops.json()["groups"]
     assert set(table) == {"", "op1", "op2"}  # no operator: the group ""
     assert sum(row["count"] for row in table.values()) == 14
+    # quality-weighted groups: by their success rate (diversity is measured per dataset).
+    quality = api.get("/mix", params={"strategy": "quality-weighted", "group_by": "robot_id",
+                                      "n": 30}).json()  # fmt: skip
+    assert sum(row["count"] for row in quality["groups"].values()) == 30
+    assert any("success rate only" in w for w in quality["warnings"])
     temp = api.get("/mix", params={"T": "2", "group_by": "embodiment", "n": 10}).json()
     assert set(temp["groups"]) == {""}
     for bad in (
         {"group_by": "robot id"},
-        {"group_by": "robot_id", "strategy": "quality-weighted"},
         {"group_by": "robot_id", "strategy": "task-balanced"},
         {"strategy": "weights"},
         {"weight_set": "x"},
@@ -263,6 +275,9 @@ def test_budgets_cap_each_group_and_spill_over(live: Live, api: httpx.Client) ->
     assert m["n"] == round(eligible / 2) and m["budget"]["eligible"] == eligible
     assert m["budget"]["fraction"] == pytest.approx(0.5, abs=0.5 / eligible)
     assert m["budget"]["unit"] == "episodes"
+    assert m["budget"]["per_group"]["small"] == {"taken": 2, "eligible": 2, "fraction": 1.0}
+    large = m["budget"]["per_group"]["large"]
+    assert large["fraction"] == large["taken"] / large["eligible"] < 0.5
     ids = [e["episode_id"] for e in m["entries"]]
     assert len(ids) == len(set(ids))  # each episode at most once
     steps = api.get("/mix", params={"strategy": "proportional", "budget_steps": 200}).json()

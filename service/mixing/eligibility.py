@@ -242,6 +242,7 @@ def _pool(session: Session, snap: Snapshot, seg: Segment, f: Filters) -> Pool | 
         np.nan_to_num(c["length"][rows], nan=0.0),
         snap.tasks.names,
         excluded,
+        outcomes=c["success"][rows],
     )
     if f.trim:
         pool.keep = _keep_ranges(session, seg.dataset, pool)

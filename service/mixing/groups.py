@@ -21,7 +21,7 @@ from service.mixing import weights
 F64 = npt.NDArray[np.float64]
 BY_DATASET = "dataset"
 BUILTIN = ("dataset", "task", "embodiment", "robot_id", "operator")
-# What a group-level strategy can weigh; quality-weighted needs per-dataset success/diversity.
+# What group_weights can weigh (quality-weighted groups: service/mixing/manifest.py).
 GROUP_STRATEGIES = ("uniform", "proportional", "temperature", "task-balanced", "weights")
 
 

@@ -48,6 +48,8 @@ class Pool:
     # into `group_names` (service/mixing/groups.py).
     groups: npt.NDArray[np.int32] | None = None
     group_names: Sequence[str] = ()
+    # Each episode's outcome (-1 unknown, 0 failed, 1 succeeded): quality-weighted groups.
+    outcomes: npt.NDArray[np.int8] | None = None
     _digest: bytes | None = None
 
     @classmethod
@@ -219,20 +221,19 @@ def _cells(
         sizes = np.array([len(pool) for pool in pools], dtype=float)
         n = len(pools)
         return _Cells(list(range(n)), [None] * n, [None] * n, w, sizes), notes
-    if p.strategy == "quality-weighted":
-        raise ValueError(
-            f"quality-weighted weighs datasets (their success rate and diversity); to group by "
-            f"{key} use uniform, proportional, temperature or weights"
-        )
     cells = groups.cells_of(
         [pool.tasks if key == "task" else pool.groups for pool in pools],
         [pool.task_names if key == "task" else pool.group_names for pool in pools],
         [pool.steps for pool in pools],
     )
     names, sizes = groups.sizes_by_group(cells, p.size_by)
-    gw, notes = groups.group_weights(
-        names, sizes, p.strategy, temperature=p.T, alpha=p.alpha, stored=stored, missing=p.missing
-    )
+    if p.strategy == "quality-weighted":
+        gw, notes = _group_quality(cells, pools, names, sizes)
+    else:
+        gw, notes = groups.group_weights(
+            names, sizes, p.strategy, temperature=p.T, alpha=p.alpha, stored=stored,
+            missing=p.missing,
+        )  # fmt: skip
     if p.strategy == "temperature" and p.alpha is None and p.T is not None and p.T < 1:
         notes.append(f"T={p.T:g} < 1 concentrates weight on the largest groups")
     by_name = dict(zip(names, gw.tolist(), strict=True))
@@ -249,6 +250,29 @@ def _cells(
         ),
         notes,
     )
+
+
+def _group_quality(
+    cells: list[groups.Cell], pools: list[Pool], names: list[str], sizes: np.ndarray
+) -> tuple[np.ndarray, list[str]]:
+    """quality-weighted over groups: ∝ each group's success rate over its known outcomes.
+    Diversity is measured per dataset (fingerprint samples), not per group, so it is left
+    out, and the notes say so."""
+    known = dict.fromkeys(names, 0)
+    ok = dict.fromkeys(names, 0)
+    for c in cells:
+        o = pools[c.pool].outcomes
+        if o is None:
+            continue
+        mine = o[c.members]
+        known[c.group] += int((mine >= 0).sum())
+        ok[c.group] += int((mine == 1).sum())
+    success = np.array([ok[g] / known[g] if known[g] else np.nan for g in names])
+    w, notes = weights.quality_weights(success, np.full(len(names), np.nan), sizes)
+    notes = [n.replace("every dataset", "every group").replace("some datasets", "some groups")
+             for n in notes if not n.startswith("diversity")]  # fmt: skip
+    notes.append("quality-weighted groups weigh by success rate only: diversity is per dataset")
+    return w, notes
 
 
 def _budgeted(
@@ -273,10 +297,19 @@ def _budgeted(
         for j in range(len(cells.pool)):
             rng = cells.rng(j, p.seed, pools[cells.pool[j]].dataset)
             picks.append(budget.draw_without_replacement(int(cells.sizes[j]), int(counts[j]), rng))
-    taken = sum(
+    amounts = [
         float(cells.steps(j, pools)[idx].sum()) if in_steps else float(idx.size)
         for j, idx in enumerate(picks)
-    )
+    ]
+    taken = sum(amounts)
+    per: dict[str, dict[str, float]] = {}
+    for j, amount in enumerate(amounts):  # realised per group (per dataset without group_by)
+        label = cells.group[j] if cells.group[j] is not None else pools[cells.pool[j]].dataset
+        row = per.setdefault(str(label), {"taken": 0.0, "eligible": 0.0})
+        row["taken"] += amount
+        row["eligible"] += float(capacity[j])
+    for row in per.values():
+        row["fraction"] = row["taken"] / row["eligible"] if row["eligible"] else 0.0
     head = {
         "unit": "steps" if in_steps else "episodes",
         "requested": p.budget_steps if p.budget_steps is not None else p.budget,
@@ -284,6 +317,7 @@ def _budgeted(
         "target": total,
         "taken": taken,
         "fraction": taken / eligible if eligible else 0.0,
+        "per_group": dict(sorted(per.items())),
     }
     return picks, head
 
