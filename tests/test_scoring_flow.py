@@ -30,6 +30,7 @@ def test_scoring_time_flags_with_reasons(live: Live, api: httpx.Client) -> None:
     assert ep["metrics"]["rate_hz"]["value"] == 10.0 and ep["metrics"]["quality"]["value"] > 0.5
     flag = reasons(api, bad_nan)["nan_or_inf"]
     assert flag["value"] == 1 and flag["scorer_version"] == "core 3.p1"
+    assert flag["detail"] == "1 NaN/Inf value in 1 step of the action stream, the first at step 10"
     assert api.get(f"/episodes/{bad_nan}").json()["metrics"]["quality"]["value"] == 0
     assert reasons(api, short)["too_short"]["threshold"] == 10
     assert "placeholder" in reasons(api, placeholder)["bad_instruction"]["detail"]

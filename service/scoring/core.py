@@ -162,7 +162,7 @@ def _score(episode: DecodedEpisode, ctx: Context) -> ScoreResult:
 
     nonfinite = (out.get("nonfinite_values") or 0.0) + (out.get("obs_nonfinite_values") or 0.0)
     if nonfinite:
-        flags.append(Flag("nan_or_inf", nonfinite, 0.0, "non-finite values in the streams"))
+        flags.append(Flag("nan_or_inf", nonfinite, 0.0, _nonfinite_text(out)))
     if length < p.min_length:
         flags.append(
             Flag(
@@ -276,6 +276,23 @@ def _score(episode: DecodedEpisode, ctx: Context) -> ScoreResult:
     )
     out["quality"] = components["quality_finite"] * components["quality_length"] * float(soft)
     return ScoreResult(metrics=out, flags=flags, vectors=vectors)
+
+
+def _nonfinite_text(out: dict[str, float | None]) -> str:
+    """Where the NaN/Inf values are, in words: per stream, how many, in how many steps, and
+    the first step."""
+    parts = []
+    for role, prefix in (("action", ""), ("observation", "obs_")):
+        count = int(out.get(f"{prefix}nonfinite_values") or 0)
+        if count:
+            rows = int(out.get(f"{prefix}nonfinite_rows") or 0)
+            first = out.get(f"{prefix}nonfinite_first_row")
+            at = f", the first at step {int(first)}" if first is not None else ""
+            parts.append(
+                f"{count} NaN/Inf value{'s' if count != 1 else ''} in {rows} "
+                f"step{'s' if rows != 1 else ''} of the {role} stream{at}"
+            )
+    return "; ".join(parts) or "non-finite values in the streams"
 
 
 def _frozen_text(
