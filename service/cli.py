@@ -278,6 +278,23 @@ def cmd_demo(args: argparse.Namespace) -> int:
     return run_demo(args.url or f"http://{host}:{settings.port}", key, wait_s=args.wait)
 
 
+def cmd_sweep_blobs(args: argparse.Namespace) -> int:
+    from service.storage.orphans import sweep
+
+    settings = _settings(args)
+    _need_database(settings)
+    with _prepared(settings) as rt:
+        done = sweep(rt, args.grace_seconds, dry_run=args.dry_run)
+    verb = "would remove" if args.dry_run else "removed"
+    print(
+        f"checked {done.checked} blobs: {verb} {len(done.removed)} that no episode names, kept "
+        f"{done.young} younger than {args.grace_seconds:g} s"
+    )
+    for sha in done.removed:
+        print(f"  {sha}")
+    return 0
+
+
 def cmd_example(args: argparse.Namespace) -> int:
     from service.demo import example_episode
 
@@ -335,6 +352,12 @@ def build_parser() -> argparse.ArgumentParser:
     kr.add_argument("key_id")
     k.set_defaults(fn=cmd_keys)
 
+    o = sub.add_parser("sweep-blobs", help="remove stored files no episode names (orphans)")
+    o.add_argument(
+        "--grace-seconds", type=float, default=3600.0, help="keep orphans younger than this"
+    )
+    o.add_argument("--dry-run", action="store_true", help="list them, remove nothing")
+    o.set_defaults(fn=cmd_sweep_blobs)
     x = sub.add_parser("example", help="write a small example episode to try the API with")
     x.add_argument("path", nargs="?", default="episode.mcap")
     x.add_argument("--force", action="store_true", help="replace an existing file")

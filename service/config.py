@@ -36,6 +36,14 @@ class Settings(BaseModel):
     upload_expire_seconds: int = Field(
         86400, ge=60, description="A resumable (tus) upload expires this long after its last write."
     )
+    event_retention_seconds: int = Field(
+        7 * 86400,
+        ge=60,
+        description="Events older than this are removed (GET /events cannot resume before).",
+    )
+    event_retention_count: int = Field(
+        1_000_000, ge=10, description="At most this many of the newest events are kept."
+    )
     rate_limit_per_second: float = Field(
         50.0,
         ge=0,

@@ -315,6 +315,8 @@ class Event(Base):
     data: Mapped[dict[str, Any]] = mapped_column(JSON, default=dict)
     created_at: Mapped[dt.datetime] = mapped_column(UTCDateTime, default=utcnow)
 
+    __table_args__ = (Index("ix_events_created_at", "created_at"),)
+
 
 class ResumableUpload(Base):
     """A tus upload in progress (`/uploads`). `received` (the Upload-Offset) counts only bytes

@@ -29,9 +29,9 @@ async def events(
     ] = None,
 ) -> StreamingResponse:
     if last_event_id is not None and last_event_id.isdigit():
-        start = int(last_event_id)
+        start = await anyio.to_thread.run_sync(service.start, rt, int(last_event_id))
     elif since is not None:
-        start = since
+        start = await anyio.to_thread.run_sync(service.start, rt, since)
     else:
         start = await anyio.to_thread.run_sync(service.latest, rt)
 

@@ -7,6 +7,7 @@ died or hung lets its lease expire.
 
 from __future__ import annotations
 
+import datetime as dt
 import logging
 import os
 import signal
@@ -30,9 +31,11 @@ from service.datasets.repository import (
 )
 from service.db.engine import reading, transaction
 from service.db.models import Episode
+from service.db.types import utcnow
 from service.episodes.repository import clear_results, mark_scored, relabel, store_result
 from service.errors import Unprocessable
 from service.events.repository import emit
+from service.events.repository import prune as prune_events
 from service.ingest.metadata import rederive
 from service.jobs import queue
 from service.mcapio.decode import DecodeError, decode_episode
@@ -168,6 +171,13 @@ class Worker:
             # Reaping scans for dead jobs; once per third of a lease is often enough.
             if time.monotonic() >= self._next_reap:
                 queue.reap(s)
+                # The events' retention window, a bounded batch at a time (docs/deploy.md).
+                prune_events(
+                    s,
+                    older_than=utcnow()
+                    - dt.timedelta(seconds=self.settings.event_retention_seconds),
+                    keep=self.settings.event_retention_count,
+                )
                 self._next_reap = time.monotonic() + self.settings.lease_seconds / 3
             claimed = queue.claim(s, self.name, self.settings.lease_seconds)
         self._idle = claimed is None

@@ -52,6 +52,9 @@ class BlobStore(Protocol):
     def sweep_stale(self, older_than_s: float) -> int:
         """Drop staged uploads a crash left behind; returns how many."""
 
+    def published(self) -> Iterator[tuple[str, float]]:
+        """Every published blob as (sha256, seconds since the epoch it was written)."""
+
     def presign(self, sha256: str, expires_s: int) -> str | None:
         """A URL that downloads the blob without the API, or None where the store has none."""
 

@@ -122,6 +122,15 @@ class LocalBlobStore:
         finally:
             probe.abort()
 
+    def published(self) -> Iterator[tuple[str, float]]:
+        for level1 in sorted(self.root.glob("[0-9a-f][0-9a-f]")):
+            for path in sorted(level1.glob("[0-9a-f][0-9a-f]/*")):
+                if is_sha256(path.name):
+                    try:
+                        yield path.name, path.stat().st_mtime
+                    except FileNotFoundError:  # removed meanwhile
+                        continue
+
     def sweep_stale(self, older_than_s: float) -> int:
         """Remove staged files left by a crash mid-upload: at once when their process is gone
         (same host), else once older than `older_than_s`. Returns how many were removed."""

@@ -200,6 +200,20 @@ class S3BlobStore:
         self.client.put_object(Bucket=self.bucket, Key=key, Body=b"ok")
         self.client.delete_object(Bucket=self.bucket, Key=key)
 
+    def published(self) -> Iterator[tuple[str, float]]:
+        pages = self.client.get_paginator("list_objects_v2").paginate(
+            Bucket=self.bucket, Prefix=self.prefix
+        )
+        for page in pages:
+            for obj in page.get("Contents", []):
+                key = obj["Key"][len(self.prefix) :]
+                name = key.rsplit("/", 1)[-1]
+                if key.startswith(".staging/") or not is_sha256(name):
+                    continue
+                if key != f"{name[:2]}/{name[2:4]}/{name}":
+                    continue
+                yield name, obj["LastModified"].timestamp()
+
     def sweep_stale(self, older_than_s: float) -> int:
         """Abort multipart uploads and delete staging objects older than `older_than_s`."""
         cutoff = dt.datetime.now(dt.UTC) - dt.timedelta(seconds=older_than_s)

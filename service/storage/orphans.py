@@ -1,0 +1,68 @@
+"""Sweeping orphan blobs: published files that no episode row names.
+
+How they arise: an upload publishes its blob before it commits the rows that name it (so a row
+never lacks its blob); a process that dies between the two leaves the blob unreferenced, and so
+does a deletion whose blob removal failed. The sweep removes such blobs once they are older
+than a grace period, which keeps it safe against an upload of the same bytes in progress:
+
+- a blob younger than the grace period is left alone (an upload commits its rows within
+  seconds of publishing);
+- just before a blob is removed, the episodes table is asked again for its hash;
+- and an upload that finds, after committing, that its blob went meanwhile publishes its own
+  staged copy again (service/ingest/upload.py).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+from service.db.engine import reading
+from service.episodes.repository import ids_by_sha
+from service.runtime import Runtime
+from service.storage.blobs import storage_errors
+
+BATCH = 500  # hashes looked up per query
+
+
+@dataclass(frozen=True)
+class Swept:
+    checked: int  # published blobs looked at
+    young: int  # unreferenced but within the grace period: kept
+    removed: list[str]
+
+
+def sweep(rt: Runtime, grace_s: float, *, dry_run: bool = False) -> Swept:
+    cutoff = time.time() - grace_s
+    checked = young = 0
+    removed: list[str] = []
+    batch: list[tuple[str, float]] = []
+
+    def flush() -> None:
+        nonlocal young
+        with reading(rt.factory) as s:
+            known = ids_by_sha(s, [sha for sha, _ in batch])
+        for sha, written in batch:
+            if sha in known:
+                continue
+            if written > cutoff:
+                young += 1
+                continue
+            with reading(rt.factory) as s:  # once more, right before removing it
+                if ids_by_sha(s, [sha]):
+                    continue
+            if not dry_run:
+                with storage_errors("removing an orphan blob"):
+                    rt.blobs.delete(sha)
+            removed.append(sha)
+        batch.clear()
+
+    with storage_errors("listing the blob store"):
+        for item in rt.blobs.published():
+            checked += 1
+            batch.append(item)
+            if len(batch) >= BATCH:
+                flush()
+    if batch:
+        flush()
+    return Swept(checked, young, removed)
