@@ -136,3 +136,32 @@ def test_episode_label_edit_history_and_reviewer_names(
         episode = api.get(f"/episodes/{eid}").json()
     assert (episode["task"], episode["success"]) == ("pick the red cube", False)
     ui.check_clean()
+
+
+def test_mixing_page_groups_weight_sets_and_budgets(
+    ui: UI, live: Live, scene: dict[str, Any]
+) -> None:
+    with live.client() as api:
+        api.put(
+            "/weight-sets/curated",
+            json={"weights": {"pick_place": 1, "wipe_table": 3}, "source": "hand-set"},
+        ).raise_for_status()
+        grouped = api.get(
+            "/mix", params={"strategy": "uniform", "group_by": "robot_id", "n": 30, "seed": 0}
+        ).json()
+    ui.sign_in(live.key("trainer"))
+    ui.go("#/mixing?strategy=uniform&group_by=robot_id&n=30&seed=0", "#mix-groups")
+    rows = ui.page.locator("#mix-groups tbody tr").all_inner_texts()
+    assert len(rows) == len(grouped["groups"])
+    for g, v in grouped["groups"].items():
+        assert any(r.startswith(g) and f"\t{v['count']}\t" in r for r in rows), rows
+    assert "curated" in ui.page.locator("#weight-sets").inner_text()
+    ui.shot("groups")
+    ui.page.select_option("#mix-weight-set", "curated")
+    ui.page.fill("#mix-budget", "0.5")
+    ui.page.click("#mix-form button[type=submit]")
+    ui.page.wait_for_selector("#mix-budget-note")
+    assert "weight_set=curated" in ui.page.url and "strategy=weights" in ui.page.url
+    assert "null" not in ui.page.locator("#mix-preview").inner_text()
+    ui.shot("weights-budget")
+    ui.check_clean()
