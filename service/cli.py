@@ -119,6 +119,7 @@ def cmd_worker(args: argparse.Namespace) -> int:
 
     settings = _settings(args)
     _logging(settings)
+    _need_database(settings)  # a worker on an empty database would wait for jobs forever
     rt = Runtime.open(settings)
     stop = threading.Event()
     # SIGTERM lets the current job finish; its lease keeps it ours until then.

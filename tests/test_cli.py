@@ -110,6 +110,7 @@ def test_commands_on_the_servers_data_say_where_they_looked(tmp_path: Path) -> N
     assert not where.exists()  # and no second, empty database made
     assert winnow("rescore", data_dir=elsewhere).returncode == 2
     assert winnow("keys", "list", data_dir=elsewhere).returncode == 2
+    assert winnow("worker", "--until-empty", data_dir=elsewhere).returncode == 2
 
 
 def test_demo_targets_the_port_the_server_was_given(

@@ -130,6 +130,7 @@ def test_delete_removes_rows_and_blob_keeps_the_record_and_stored_manifests(
     assert _mixed(api)["a"] == {other}
     again = api.get(f"/mixes/{mix_id}")
     assert again.content == before and again.headers["Winnow-Deleted-Episodes"] == "1"
+    assert again.headers["Link"] == f'</mixes/{mix_id}/changes>; rel="changes"'
     changes = api.get(f"/mixes/{mix_id}/changes").json()
     assert changes["deleted"] == [eid] and changes["revision_now"] > changes["stored_at_revision"]
     # The same bytes can come back: a new episode with its blob stored again.

@@ -118,11 +118,10 @@ def get_stored(rt: RuntimeDep, _: Reader, mix_id: str) -> Response:
     """The bytes never change; what happened to its episodes since is in the
     `Winnow-Deleted-Episodes` header and, in full, at `GET /mixes/{id}/changes`."""
     data, deleted = service.stored(rt, mix_id)
-    return Response(
-        data,
-        media_type="application/json",
-        headers={"Winnow-Deleted-Episodes": str(deleted)},
-    )
+    headers = {"Winnow-Deleted-Episodes": str(deleted)}
+    if deleted:  # which ones, and what else changed since: one request away
+        headers["Link"] = f'</mixes/{mix_id}/changes>; rel="changes"'
+    return Response(data, media_type="application/json", headers=headers)
 
 
 @router.get(
