@@ -84,6 +84,7 @@ def test_edit_validation_roles_and_no_op_edits(live: Live, api: httpx.Client) ->
         ({"datasett": "x"}, 422),  # unknown keys are named, not ignored
         ({"dataset": ""}, 422),
         ({"success": "maybe"}, 422),
+        ({"task": "pick\u0000up"}, 422),  # PostgreSQL refuses NUL in text: a 422, not a 500
         ({"operator": None, "success": None}, 200),
     ]:
         r = api.patch(f"/episodes/{eid}", json=body)

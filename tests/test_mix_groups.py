@@ -245,6 +245,10 @@ def test_weight_sets_are_versioned_and_old_manifests_stay(live: Live, api: httpx
     assert api.get("/weight-sets/rtx", params={"version": 1}).json()["weights"]["toto"] == 1
     assert [s["version"] for s in api.get("/weight-sets").json()] == [2]
     assert api.get("/mix", params={**params, "weight_set": "nope"}).status_code == 404
+    huge = str(10**30)  # beyond any integer column: a 422, not a driver overflow
+    assert api.get("/weight-sets/rtx", params={"version": huge}).status_code == 422
+    assert api.get("/mix", params={**params, "weight_set_version": huge}).status_code == 422
+    assert api.get(f"/weight-sets/rtx/learn/{huge}").status_code == 422
     r = api.get("/mix", params={**params, "group_by": "task"})
     assert r.status_code == 422 and "over dataset" in r.text
     bad: dict[str, Any]
@@ -254,6 +258,8 @@ def test_weight_sets_are_versioned_and_old_manifests_stay(live: Live, api: httpx
         {"weights": {"a": 0}},
         {"weights": {"a": 1}, "group_by": "no spaces"},
         {"weights": {"a": 1}, "colour": "red"},
+        {"weights": {"a": 1e308, "b": 1e308}},
+        {"weights": {"a\u0000": 1}},
     ):
         assert api.put("/weight-sets/bad", json=bad).status_code == 422, bad
     trainer = live.client(live.key("trainer"))

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from fastapi import APIRouter, Query
+from fastapi import APIRouter, Path, Query
 
 from service.api.deps import Reader, Reviewer, RuntimeDep
 from service.curation import service
@@ -65,6 +65,8 @@ def list_spot_checks(rt: RuntimeDep, _: Reader, name: str) -> list[SpotCheckOut]
 
 
 @router.get("/spot-checks/{check_id}", response_model=SpotCheckOut)
-def spot_check(rt: RuntimeDep, _: Reader, check_id: int) -> SpotCheckOut:
+def spot_check(
+    rt: RuntimeDep, _: Reader, check_id: Annotated[int, Path(ge=1, le=2**31 - 1)]
+) -> SpotCheckOut:
     """Progress, and how the reviews so far compare with the automatic flags."""
     return service.spot_check(rt, check_id)

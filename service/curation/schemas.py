@@ -7,8 +7,10 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from service.api.params import TextIn
 
-class ReviewIn(BaseModel):
+
+class ReviewIn(TextIn):
     verdict: Literal["keep", "drop"] = Field(description="overrides the automatic flags for mixing")
     note: str = Field("", max_length=4000)
 
@@ -40,7 +42,7 @@ class WorstOut(BaseModel):
 
 class SpotCheckIn(BaseModel):
     fraction: float = Field(0.05, gt=0, le=1, description="share of scored episodes to review")
-    seed: int = 0
+    seed: int = Field(0, ge=0, le=2**31 - 1)
 
 
 class Confusion(BaseModel):

@@ -7,6 +7,7 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from service.api.params import TextIn
 from service.db.models import Episode, EpisodeMetric
 
 
@@ -186,7 +187,7 @@ class InspectOut(BaseModel):
     suggested: Suggestion
 
 
-class EpisodeChangeIn(BaseModel):
+class EpisodeChangeIn(TextIn):
     """Labels to change; a field left out stays as it is."""
 
     model_config = ConfigDict(extra="forbid")
@@ -234,7 +235,7 @@ class EditOut(BaseModel):
     created_at: dt.datetime
 
 
-class EpisodeFilterIn(BaseModel):
+class EpisodeFilterIn(TextIn):
     """Which episodes a bulk operation touches; at least one criterion is required."""
 
     model_config = ConfigDict(extra="forbid")
@@ -251,7 +252,7 @@ class EpisodeFilterIn(BaseModel):
     reviewed: bool | None = None
 
 
-class BulkEditIn(BaseModel):
+class BulkEditIn(TextIn):
     model_config = ConfigDict(extra="forbid")
 
     filter: EpisodeFilterIn
@@ -260,7 +261,7 @@ class BulkEditIn(BaseModel):
     dry_run: bool = Field(False, description="answer what would change; change nothing")
 
 
-class BulkReviewIn(BaseModel):
+class BulkReviewIn(TextIn):
     model_config = ConfigDict(extra="forbid")
 
     filter: EpisodeFilterIn

@@ -83,7 +83,7 @@ class MixQuery:
             str | None, Query(max_length=200, description="strategy=weights: the stored set")
         ] = None,
         weight_set_version: Annotated[
-            int | None, Query(ge=1, description="default: the set's latest version")
+            int | None, Query(ge=1, le=2**31 - 1, description="default: the set's latest version")
         ] = None,
         missing: Annotated[
             Literal["zero", "uniform", "proportional", "temperature"],

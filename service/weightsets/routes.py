@@ -37,7 +37,9 @@ def get_set(
     rt: RuntimeDep,
     _: Reader,
     name: Name,
-    version: Annotated[int | None, Query(ge=1, description="default: the latest")] = None,
+    version: Annotated[
+        int | None, Query(ge=1, le=2**31 - 1, description="default: the latest")
+    ] = None,
 ) -> WeightSetOut:
     return service.get(rt, name, version)
 
@@ -69,5 +71,7 @@ def learn(rt: RuntimeDep, key: Reviewer, name: Name, body: LearnIn) -> LearnJobO
     response_model=LearnJobOut,
     summary="A learning job: its state, and when done the version it stored",
 )
-def learn_job(rt: RuntimeDep, _: Reader, name: Name, job_id: int) -> LearnJobOut:
+def learn_job(
+    rt: RuntimeDep, _: Reader, name: Name, job_id: Annotated[int, Path(ge=1, le=2**31 - 1)]
+) -> LearnJobOut:
     return service.learn_job(rt, name, job_id)

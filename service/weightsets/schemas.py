@@ -9,6 +9,9 @@ from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
+from service.api.params import TextIn
+
+MAX_WEIGHT = 1e15  # relative weights: their sum must stay finite
 GROUP_KEY = re.compile(r"^[A-Za-z0-9_.\-]{1,64}$")
 
 
@@ -23,7 +26,7 @@ def check_group_by(value: str) -> str:
     return value
 
 
-class WeightSetIn(BaseModel):
+class WeightSetIn(TextIn):
     model_config = ConfigDict(extra="forbid")
 
     group_by: str = Field("dataset", description="what the weights' keys name")
@@ -43,9 +46,11 @@ class WeightSetIn(BaseModel):
     @field_validator("weights")
     @classmethod
     def _weights(cls, v: dict[str, float]) -> dict[str, float]:
-        bad = sorted(k for k, w in v.items() if not math.isfinite(w) or w < 0)
+        bad = sorted(k for k, w in v.items() if not math.isfinite(w) or w < 0 or w > MAX_WEIGHT)
         if bad:
-            raise ValueError(f"weights must be finite and >= 0: {', '.join(bad[:10])}")
+            raise ValueError(
+                f"weights must be finite, >= 0 and <= {MAX_WEIGHT:g}: {', '.join(bad[:10])}"
+            )
         if not any(w > 0 for w in v.values()):
             raise ValueError("at least one weight must be > 0")
         if any(len(k) > 500 for k in v):
@@ -68,7 +73,7 @@ class WeightSetOut(BaseModel):
     created_at: dt.datetime
 
 
-class LearnIn(BaseModel):
+class LearnIn(TextIn):
     model_config = ConfigDict(extra="forbid")
 
     group_by: str = Field("dataset", description="the groups to weigh")
