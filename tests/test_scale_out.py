@@ -116,6 +116,9 @@ def test_four_workers_score_every_episode_exactly_once(live: Live) -> None:
             victim.send_signal(signal.SIGKILL)
             victim.wait(DEADLINE_S)
             workers.append(_worker(live))
+            # The newcomer is up (its /metrics answers) before anything asks it for health.
+            fresh_url = workers[-1][1]
+            _wait(lambda: _metric(fresh_url, "winnow_worker_busy") >= 0, "the new worker")
 
             def done() -> bool:
                 with reading(live.runtime.factory) as s:
