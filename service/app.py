@@ -112,6 +112,7 @@ def create_app(settings: Settings, *, runtime: Runtime | None = None) -> FastAPI
     from service.datasets.routes import router as datasets
     from service.episodes.routes import router as episodes
     from service.events.routes import router as events
+    from service.exports.routes import router as exports
     from service.mixing.routes import router as mixing
     from service.ui import router as ui
     from service.uploads.routes import router as uploads
@@ -125,6 +126,7 @@ def create_app(settings: Settings, *, runtime: Runtime | None = None) -> FastAPI
         datasets,
         mixing,
         weightsets,
+        exports,
         events,
         keys,
         whoami_router,

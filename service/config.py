@@ -89,6 +89,9 @@ class Settings(BaseModel):
     job_timeout_seconds: float = Field(
         600.0, gt=0, description="A scoring job running longer is stopped and its episode failed."
     )
+    export_timeout_seconds: float = Field(
+        3600.0, gt=0, description="An export job running longer is stopped and failed."
+    )
     max_attempts: int = Field(3, ge=1, description="Scoring attempts before a job is failed.")
     poll_seconds: float = Field(0.5, gt=0, description="Idle worker poll interval.")
     scorers: str = Field(

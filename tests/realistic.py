@@ -63,6 +63,14 @@ MSGDEFS: dict[str, str] = {
     "sensor_msgs/msg/Joy": "std_msgs/Header header\nfloat32[] axes\nint32[] buttons\n"
     + SEP
     + HEADER,
+    # Camera messages as `ros2 bag record` stores their definitions.
+    "sensor_msgs/msg/CompressedImage": "std_msgs/Header header\nstring format\nuint8[] data\n"
+    + SEP
+    + HEADER,
+    "sensor_msgs/msg/Image": (
+        "std_msgs/Header header\nuint32 height\nuint32 width\nstring encoding\n"
+        "uint8 is_bigendian\nuint32 step\nuint8[] data\n" + SEP + HEADER
+    ),
 }
 JOINTS = ["shoulder_pan", "shoulder_lift", "elbow", "wrist_1", "wrist_2", "wrist_3", "gripper"]
 T0 = 1_718_000_000 * 10**9  # a 2024 recording

@@ -15,7 +15,7 @@ import socket
 import threading
 import time
 import traceback
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Any
@@ -277,18 +277,36 @@ class Worker:
         return Outcome(claimed.id, claimed.episode_id, ok=True)
 
     def _task(self, claimed: queue.Claimed) -> Outcome:
-        """A job about no one episode; today one kind: learning a weight set."""
+        """A job about no one episode: learning a weight set, or writing an export."""
+        from service.exports import job as export_job
         from service.weightsets import training
 
-        if claimed.kind != training.KIND:
+        payload = claimed.payload or {}
+        if claimed.kind == training.KIND:
+            limit = self.settings.job_timeout_seconds * 10  # it decodes many files
+
+            def work() -> dict[str, Any]:
+                return training.run(self.factory, self.blobs, self.limits, payload, claimed.id)
+
+            store: Callable[[Session, dict[str, Any], dict[str, Any]], dict[str, Any]]
+            store = training.store
+        elif claimed.kind == export_job.KIND:
+            limit = self.settings.export_timeout_seconds
+
+            def work() -> dict[str, Any]:
+                tmp = self.settings.data_dir / "tmp"
+                return export_job.run(self.factory, self.blobs, self.limits, tmp, payload)
+
+            store = export_job.store
+        else:
             return self._failed(claimed, f"unknown job kind {claimed.kind!r}", permanent=True)
         try:
-            with time_limit(self.settings.job_timeout_seconds * 10):  # it decodes many files
-                result = training.run(
-                    self.factory, self.blobs, self.limits, claimed.payload or {}, claimed.id
-                )
+            with time_limit(limit):
+                result = work()
         except JobTimeout:
-            return self._failed(claimed, "stopped: the job ran past its time limit", permanent=True)
+            return self._failed(
+                claimed, f"stopped: the job ran past its time limit of {limit:g} s", permanent=True
+            )
         except (ValueError, KeyError) as exc:  # the request cannot be met: retrying won't help
             return self._failed(claimed, str(exc), permanent=True)
         except Exception as exc:
@@ -297,15 +315,17 @@ class Worker:
         with transaction(self.factory) as s:
             won = queue.complete(s, claimed.id, self.name, claimed.started_at)
             if won:
-                queue.set_result(s, claimed.id, training.store(s, claimed.payload or {}, result))
+                queue.set_result(s, claimed.id, store(s, payload, result))
         return Outcome(claimed.id, "", ok=won, error=None if won else "lease lost")
 
     def _failed(self, claimed: queue.Claimed, error: str, *, permanent: bool) -> Outcome:
         with transaction(self.factory) as s:
-            if (
-                queue.fail(s, claimed, self.name, error, permanent=permanent) == "failed"
-                and claimed.episode_id
-            ):
+            state = queue.fail(s, claimed, self.name, error, permanent=permanent)
+            if state == "failed" and claimed.kind == "export":
+                from service.exports import job as export_job
+
+                export_job.failed(s, claimed.payload or {}, error)
+            if state == "failed" and claimed.episode_id:
                 clear_results(s, claimed.episode_id)
                 episode = s.get(Episode, claimed.episode_id)
                 if episode is not None:

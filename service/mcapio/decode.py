@@ -97,7 +97,7 @@ def _make_decoder(channel: ChannelInfo, schema: SchemaInfo | None) -> Decoder:
 
 
 @dataclass
-class _Pending:
+class Pending:
     channel: ChannelInfo
     schema: SchemaInfo | None
     batches: list[Batch] = field(default_factory=list)
@@ -142,7 +142,7 @@ class _Collector:
     def __init__(self, mapping: dict[str, TopicMapping]) -> None:
         self.topics = {m.topic for m in mapping.values()}
         self.seen: set[str] = set()  # every topic the file has, for "no messages on X"
-        self.pending: dict[int, _Pending] = {}
+        self.pending: dict[int, Pending] = {}
 
     def wanted(self, channel: ChannelInfo) -> bool:
         self.seen.add(channel.topic)
@@ -151,7 +151,7 @@ class _Collector:
     def on_batch(self, channel: ChannelInfo, schema: SchemaInfo | None, batch: Batch) -> None:
         p = self.pending.get(channel.id)
         if p is None:
-            p = self.pending[channel.id] = _Pending(channel, schema)
+            p = self.pending[channel.id] = Pending(channel, schema)
         p.batches.append(batch)
 
 
@@ -166,7 +166,7 @@ def _cached_decoder(
     return _make_decoder(channel, schema)
 
 
-def _decoder(p: _Pending) -> Decoder:
+def channel_decoder(p: Pending) -> Decoder:
     s = p.schema
     try:
         return _cached_decoder(
@@ -209,13 +209,13 @@ def _row_fn(
     return row
 
 
-def _describe(p: _Pending, selector: str | None) -> dict[str, Any]:
+def _describe(p: Pending, selector: str | None) -> dict[str, Any]:
     """How the channel's messages became vectors, from its first message."""
     schema = p.schema.name if p.schema else ""
     first = p.batches[0]
     payload = first.data[int(first.starts[0]) : int(first.stops[0])]
     try:
-        walk = explain(_message(p.channel.topic, _decoder(p), payload), schema, selector)
+        walk = explain(_message(p.channel.topic, channel_decoder(p), payload), schema, selector)
     except (KeyError, IndexError, TypeError) as exc:
         raise DecodeError(f"topic {p.channel.topic!r}, field {selector!r}: {exc}") from None
     return {
@@ -240,10 +240,10 @@ def _generic(topic: str, payloads: list[bytes], row: Callable[[bytes], list[floa
     return np.asarray(rows, dtype=np.float64).reshape(len(rows), width)
 
 
-def _channel_values(p: _Pending, selector: str | None, fast: bool) -> tuple[F64, str]:
+def _channel_values(p: Pending, selector: str | None, fast: bool) -> tuple[F64, str]:
     topic = p.channel.topic
     schema = p.schema.name if p.schema else ""
-    row = _row_fn(topic, _decoder(p), schema, selector)
+    row = _row_fn(topic, channel_decoder(p), schema, selector)
     if fast:
         if p.channel.message_encoding == "json":
             payloads = p.payloads()

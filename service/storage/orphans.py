@@ -1,4 +1,4 @@
-"""Sweeping orphan blobs: published files that no episode row names.
+"""Sweeping orphan blobs: published files that no episode row (nor export) names.
 
 How they arise: an upload publishes its blob before it commits the rows that name it (so a row
 never lacks its blob); a process that dies between the two leaves the blob unreferenced, and so
@@ -19,6 +19,7 @@ from dataclasses import dataclass
 
 from service.db.engine import reading
 from service.episodes.repository import ids_by_sha
+from service.exports.repository import shas_in_use
 from service.runtime import Runtime
 from service.storage.blobs import storage_errors
 
@@ -41,7 +42,8 @@ def sweep(rt: Runtime, grace_s: float, *, dry_run: bool = False) -> Swept:
     def flush() -> None:
         nonlocal young
         with reading(rt.factory) as s:
-            known = ids_by_sha(s, [sha for sha, _ in batch])
+            hashes = [sha for sha, _ in batch]
+            known = set(ids_by_sha(s, hashes)) | shas_in_use(s, hashes)
         for sha, written in batch:
             if sha in known:
                 continue
@@ -49,7 +51,7 @@ def sweep(rt: Runtime, grace_s: float, *, dry_run: bool = False) -> Swept:
                 young += 1
                 continue
             with reading(rt.factory) as s:  # once more, right before removing it
-                if ids_by_sha(s, [sha]):
+                if ids_by_sha(s, [sha]) or shas_in_use(s, [sha]):
                     continue
             if not dry_run:
                 with storage_errors("removing an orphan blob"):

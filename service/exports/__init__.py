@@ -1,0 +1,1 @@
+"""Exports: a stored manifest written as a LeRobot or robomimic dataset (docs/exports.md)."""
