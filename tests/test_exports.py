@@ -372,3 +372,54 @@ def test_export_requests_are_checked(live: Live, api: httpx.Client) -> None:
         {"format": "hdf5", "validation": 1.0},
     ):
         assert api.post("/mixes/" + "0" * 64 + "/exports", json=bad).status_code == 422, bad
+
+
+def test_the_client_exports_resumably_and_converts_local_files_the_same_way(
+    live: Live, api: httpx.Client, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from tests.conftest import ADMIN_KEY
+    from winnow_client.cli import main
+
+    files = _ros2_camera_files(3)
+    src = tmp_path / "src"
+    src.mkdir()
+    for k, (data, *_) in enumerate(files):
+        assert api.post("/episodes", content=data, headers=OCTET).status_code == 202
+        (src / f"ep{k}.mcap").write_bytes(data)
+    live.drain()
+    mix = api.post("/mixes", params={"n": 3, "seed": 1, "strategy": "uniform"}).json()
+    body = {"format": "lerobot-v3", "trim": False}
+    started = api.post(f"/mixes/{mix['id']}/exports", json=body).json()
+    live.drain()
+    done = api.get(started["links"]["self"]).json()
+    whole = api.get(done["links"]["archive"]).content
+    out = tmp_path / "out"
+    out.mkdir()
+    name = f"{mix['id'][:12]}-lerobot-v3.tar"
+    (out / f"{name}.part").write_bytes(whole[:1000])  # an interrupted download
+    args = [
+        "--url",
+        live.url,
+        "--key",
+        ADMIN_KEY,
+        "export",
+        mix["id"],
+        "--no-trim",
+        "--out",
+        str(out),
+    ]
+    assert main(args) == 0
+    assert (out / name).read_bytes() == whole  # resumed, and verified against its sha256
+    served = _rows(out / name.removesuffix(".tar"))
+    assert "wrote" in capsys.readouterr().out
+    local = tmp_path / "local"
+    assert main(["convert", "mcap-to-lerobot", str(src), "--out", str(local)]) == 0
+    converted = _rows(local)
+    assert len(converted["action"]) == len(served["action"])
+    camera = "observation.images.camera_wrist_image_raw_compressed"
+    assert sorted(map(tuple, converted["action"])) == sorted(map(tuple, served["action"]))
+    assert sorted(x["bytes"] for x in converted[camera]) == sorted(
+        x["bytes"] for x in served[camera]
+    )
+    with pytest.raises(SystemExit, match="does not exist"):
+        main(["convert", "mcap-to-lerobot", str(tmp_path / "nothing"), "--out", str(local)])

@@ -12,6 +12,7 @@ import os
 import re
 import sys
 import threading
+import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
@@ -269,6 +270,101 @@ def cmd_convert_lerobot(args: argparse.Namespace) -> int:
     return 0
 
 
+def _export_options(args: argparse.Namespace) -> dict[str, Any]:
+    options: dict[str, Any] = {"trim": args.trim}
+    if args.fps is not None:
+        options["fps"] = args.fps
+    if args.validation:
+        options.update(validation=args.validation, split_by=args.split_by)
+    if args.cameras is not None:
+        options["cameras"] = [c for c in args.cameras.split(",") if c]
+    return options
+
+
+def _say_report(report: dict[str, Any]) -> None:
+    print(
+        f"{report['episodes']} episodes, {report['frames']} frames at {report['fps']:g} Hz; "
+        f"features: {', '.join(report['features'])}",
+        file=sys.stderr,
+    )
+    for s in report.get("skipped", []):
+        print(f"  skipped {s['episode']}: {s['reason']}", file=sys.stderr)
+    for u in report.get("unaligned", []):
+        print(f"  {u['episode']}: {u['stream']} left out: {u['reason']}", file=sys.stderr)
+    for w in report.get("warnings", []):
+        print(f"  warning: {w}", file=sys.stderr)
+
+
+def cmd_export(args: argparse.Namespace) -> int:
+    """Start (or find) the export, follow it to the end, download and unpack it."""
+    import tarfile
+
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    deadline = time.monotonic() + args.timeout
+    with _client(args) as c:
+        export = c.start_export(args.mix_id, args.format, **_export_options(args))
+        last = -1
+        while export["state"] in ("queued", "running"):
+            done, total = export["progress"]["done"], export["progress"]["total"]
+            if args.progress and done != last and total:
+                print(f"  {done}/{total} episodes written", file=sys.stderr)
+                last = done
+            if time.monotonic() > deadline:
+                raise SystemExit(
+                    f"error: export {export['id']} still {export['state']} after {args.timeout:g} s"
+                )
+            time.sleep(1.0)
+            export = c.export(export["id"])
+        if export["state"] != "done":
+            raise SystemExit(f"error: export {export['id']} failed: {export.get('error')}")
+        tar = out / f"{export['mix_id'][:12]}-{export['format']}.tar"
+        bar = Progress(int(export["size_bytes"]), 1, enabled=args.progress)
+        sent = [0]
+
+        def on_bytes(have: int, _total: int) -> None:
+            bar.add_bytes(have - sent[0])
+            sent[0] = have
+
+        c.download_export(export, tar, on_bytes)
+        bar.close()
+    with tarfile.open(tar) as t:
+        t.extractall(out, filter="data")
+    _say_report(export["report"])
+    print(f"wrote {out / tar.stem} (sha256 {export['sha256']})")
+    return 0
+
+
+def cmd_convert(args: argparse.Namespace) -> int:
+    """Local MCAP files -> a LeRobot / robomimic dataset, with the writer the server uses."""
+    from winnow_client.export import Options, write
+    from winnow_client.export.local import planned
+
+    src = Path(args.src)
+    if not src.exists():
+        raise SystemExit(f"error: {src} does not exist")
+    files = sorted(src.rglob("*.mcap")) if src.is_dir() else [src]
+    if not files:
+        raise SystemExit(f"error: no .mcap files in {src}")
+    try:
+        options = Options(args.format, fps=args.fps, validation=args.validation)
+        report = write(
+            planned(
+                files,
+                action_topic=args.action_topic,
+                observation_topic=args.observation_topic,
+                task=args.task,
+            ),
+            Path(args.out),
+            options,
+        )
+    except (ValueError, ImportError) as exc:
+        raise SystemExit(f"error: {exc}") from None
+    _say_report(report.as_dict())
+    print(f"wrote {args.out}")
+    return 0
+
+
 def parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="winnow-client", description=__doc__)
     ap.add_argument("--url", help="server (default WINNOW_URL or http://127.0.0.1:8000)")
@@ -338,6 +434,33 @@ def parser() -> argparse.ArgumentParser:
     c.add_argument("out", help="where to write the MCAP files")
     c.add_argument("--dataset", help="Winnow dataset name (default: the folder's name)")
     c.set_defaults(fn=cmd_convert_lerobot)
+    x = sub.add_parser("export", help="a stored mix as a LeRobot / robomimic dataset, downloaded")
+    x.add_argument("mix_id")
+    x.add_argument("--format", choices=["lerobot-v3", "lerobot-v2.1", "hdf5"], default="lerobot-v3")
+    x.add_argument("--out", required=True, help="folder to unpack it into")
+    x.add_argument("--no-trim", dest="trim", action="store_false", help="keep idle heads/tails")
+    x.add_argument("--fps", type=int, help="resample every stream to this rate")
+    x.add_argument("--validation", type=float, default=0.0, help="fraction held out")
+    x.add_argument("--split-by", default="robot_id", help="no group of this key on both sides")
+    x.add_argument("--cameras", help="camera topics, comma-separated ('' for none)")
+    x.add_argument("--timeout", type=float, default=3600.0, help="seconds to wait for the job")
+    x.add_argument("--no-progress", dest="progress", action="store_false")
+    x.set_defaults(fn=cmd_export)
+
+    cv = sub.add_parser("convert", help="local MCAP files -> LeRobot / robomimic (no server)")
+    cv.add_argument("direction", choices=["mcap-to-lerobot"])
+    cv.add_argument("src", help="an MCAP file or a folder of them")
+    cv.add_argument("--out", required=True)
+    cv.add_argument(
+        "--format", choices=["lerobot-v3", "lerobot-v2.1", "hdf5"], default="lerobot-v3"
+    )
+    cv.add_argument("--fps", type=int)
+    cv.add_argument("--validation", type=float, default=0.0)
+    cv.add_argument("--action-topic", default="/action")
+    cv.add_argument("--observation-topic", default="/observation/state")
+    cv.add_argument("--task", help="the task of every episode (default: each file's metadata)")
+    cv.set_defaults(fn=cmd_convert)
+
     for command in sub.choices.values():  # what in_cli_words may name, per command
         command.set_defaults(flags=frozenset(command._option_string_actions))
     return ap

@@ -9,14 +9,17 @@ async with AsyncWinnowClient(url, key) as c:
 from __future__ import annotations
 
 import asyncio
+import hashlib
 import time
 from collections.abc import AsyncIterator, Awaitable, Callable, Iterator
+from pathlib import Path
 from typing import Any, Concatenate, ParamSpec, TypeVar
 
 import httpx
 
 from winnow_client import ops
 from winnow_client.models import Episode
+from winnow_client.ops import raise_for
 
 P = ParamSpec("P")
 T = TypeVar("T")
@@ -125,6 +128,8 @@ class WinnowClient:
     store_mix = _sync(ops.store_mix)
     stored_mix = _sync(ops.stored_mix)
     mix_changes = _sync(ops.mix_changes)
+    start_export = _sync(ops.start_export)
+    export = _sync(ops.export)
     weight_sets = _sync(ops.weight_sets)
     weight_set = _sync(ops.weight_set)
     weight_set_versions = _sync(ops.weight_set_versions)
@@ -146,6 +151,44 @@ class WinnowClient:
     keys = _sync(ops.keys)
     metrics = _sync(ops.metrics)
     cancel_upload = _sync(ops.cancel_upload)
+
+    def download_export(
+        self,
+        export: dict[str, Any],
+        path: Path,
+        on_bytes: Callable[[int, int], None] | None = None,
+    ) -> Path:
+        """Download a finished export's tar to `path`, resuming a `path.part` left by an
+        interrupted download (HTTP Range), and check its sha256 before renaming it."""
+        part = path.with_name(path.name + ".part")
+        have = part.stat().st_size if part.exists() else 0
+        total = int(export["size_bytes"])
+        if have > total:
+            part.unlink()
+            have = 0
+        if have < total:
+            headers = {"Range": f"bytes={have}-"} if have else {}
+            with self._http.stream("GET", export["links"]["archive"], headers=headers) as r:
+                if r.status_code >= 400:
+                    r.read()
+                    raise_for(r)
+                if r.status_code == 200:
+                    have = 0  # the server sent the whole file
+                with open(part, "ab" if have else "wb") as f:
+                    for piece in r.iter_bytes(1 << 20):
+                        f.write(piece)
+                        have += len(piece)
+                        if on_bytes:
+                            on_bytes(have, total)
+        digest = hashlib.sha256()
+        with open(part, "rb") as f:
+            while piece := f.read(1 << 20):
+                digest.update(piece)
+        if digest.hexdigest() != export["sha256"]:
+            part.unlink()
+            raise ValueError(f"the download hashes to {digest.hexdigest()}, not {export['sha256']}")
+        part.replace(path)
+        return path
 
     def episodes(self, **filters: Any) -> Iterator[Episode]:
         """Every episode matching `filters`, across pages."""
@@ -251,6 +294,8 @@ class AsyncWinnowClient:
     store_mix = _async(ops.store_mix)
     stored_mix = _async(ops.stored_mix)
     mix_changes = _async(ops.mix_changes)
+    start_export = _async(ops.start_export)
+    export = _async(ops.export)
     weight_sets = _async(ops.weight_sets)
     weight_set = _async(ops.weight_set)
     weight_set_versions = _async(ops.weight_set_versions)

@@ -361,6 +361,17 @@ def learn_job(name: str, job_id: int) -> Op[dict[str, Any]]:
     return Op("GET", f"/weight-sets/{name}/learn/{job_id}", _json)
 
 
+def start_export(mix_id: str, format: str, **options: Any) -> Op[dict[str, Any]]:
+    """Write a stored manifest as a dataset (lerobot-v3, lerobot-v2.1, hdf5): a job. The
+    same manifest and options name the same export, so sending it twice is safe."""
+    body = {"format": format, **options}
+    return Op("POST", f"/mixes/{mix_id}/exports", _json, json=body, idempotent=True)
+
+
+def export(export_id: str) -> Op[dict[str, Any]]:
+    return Op("GET", f"/exports/{export_id}", _json)
+
+
 def mix_changes(mix_id: str, limit: int = 1000) -> Op[dict[str, Any]]:
     """A stored manifest's episodes deleted or edited since, with the labels it saw."""
     return Op("GET", f"/mixes/{mix_id}/changes", _json, params={"limit": limit})

@@ -20,6 +20,7 @@ from sqlalchemy import select
 from sqlalchemy.orm import Session, sessionmaker
 from winnow_client.export import Camera, Options, SourceEpisode, write
 from winnow_client.export.archive import pack
+from winnow_client.export.source import camera_key
 from winnow_client.export.writer import Planned
 
 from service.datasets.repository import get_config, mapping_of
@@ -44,10 +45,6 @@ def _manifest(session: Session, mix_id: str) -> dict[str, Any]:
     if row is None:
         raise ValueError(f"stored mix {mix_id} is gone")
     return json.loads(zstandard.ZstdDecompressor().decompress(row.body))  # type: ignore[no-any-return]
-
-
-def camera_key(topic: str) -> str:
-    return "observation.images." + ("_".join(p for p in topic.split("/") if p) or "camera")
 
 
 def _group(ep: Episode, split_by: str) -> str:

@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
+from winnow_client.export.source import check_encoded
 
 from service.mcapio.decode import DecodeError, Pending, channel_decoder
 from service.mcapio.format import FormatError
@@ -39,8 +40,6 @@ RAW = {
 }
 VIDEO = {"foxglove.CompressedVideo", "foxglove_msgs/msg/CompressedVideo"}
 CHANNELS = {"rgb8": 3, "bgr8": 3, "rgba8": 4, "bgra8": 4, "mono8": 1, "8UC1": 1, "8UC3": 3}
-MAGIC = (b"\xff\xd8\xff", b"\x89PNG\r\n\x1a\n")
-ENDS = {True: b"\xff\xd9", False: b"IEND\xae\x42\x60\x82"}  # JPEG EOI; PNG IEND chunk
 
 
 @dataclass
@@ -102,15 +101,7 @@ def frame_bytes(schema: str, msg: Any) -> bytes:
     """One message as JPEG/PNG bytes; ValueError when it is not an image we can carry."""
     if schema in RAW:
         return _png(raw_pixels(msg))
-    data = _bytes(_get(msg, "data"))
-    if not data.startswith(MAGIC):
-        fmt = str(_get(msg, "format"))
-        raise ValueError(f"a {fmt or 'compressed'} frame that is neither JPEG nor PNG")
-    # A cut-short frame (a dropped packet, a recorder killed mid-write) lacks its end marker:
-    # checking for it costs nothing, decoding every frame would.
-    if not data.rstrip(b"\x00").endswith(ENDS[data[:3] == MAGIC[0][:3]]):
-        raise ValueError(f"a frame of {len(data)} bytes that is cut short (no end marker)")
-    return data
+    return check_encoded(_bytes(_get(msg, "data")))
 
 
 class _Collector:

@@ -12,6 +12,30 @@ I64 = npt.NDArray[np.int64]
 F64 = npt.NDArray[np.float64]
 
 
+JPEG, PNG = b"\xff\xd8\xff", b"\x89PNG\r\n\x1a\n"
+
+
+def check_encoded(data: bytes) -> bytes:
+    """`data` when it is a whole JPEG or PNG, else ValueError. A cut-short frame (a dropped
+    packet, a recorder killed mid-write) lacks its end marker: checking for it costs nothing,
+    decoding every frame would."""
+    if data.startswith(JPEG):
+        end = b"\xff\xd9"
+    elif data.startswith(PNG):
+        end = b"IEND\xae\x42\x60\x82"
+    else:
+        raise ValueError("a compressed frame that is neither JPEG nor PNG")
+    if not data.rstrip(b"\x00").endswith(end):
+        raise ValueError(f"a frame of {len(data)} bytes that is cut short (no end marker)")
+    return data
+
+
+def camera_key(topic: str) -> str:
+    """The feature name of a camera topic: `/camera/wrist/image_raw` ->
+    `observation.images.camera_wrist_image_raw`."""
+    return "observation.images." + ("_".join(p for p in topic.split("/") if p) or "camera")
+
+
 @dataclass
 class Camera:
     """One camera's frames, each an encoded image (JPEG or PNG bytes), in log-time order."""

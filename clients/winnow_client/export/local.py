@@ -1,0 +1,138 @@
+"""MCAP files on disk as export sources, read with the mcap library alone (no server):
+`winnow-client convert mcap-to-lerobot DIR --out OUT`.
+
+Actions and states become vectors by the rules the server uses (`winnow_client.vectors`);
+every topic with an image schema is a camera (compressed frames keep their bytes, raw frames
+are encoded as PNG). The task comes from the file's `episode` Metadata record (or `--task`).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from winnow_client.export.source import Camera, SourceEpisode, camera_key, check_encoded
+from winnow_client.export.writer import Planned
+from winnow_client.vectors import vector
+
+COMPRESSED = ("CompressedImage",)
+RAW = ("sensor_msgs/msg/Image", "sensor_msgs/Image", "foxglove.RawImage")
+
+
+def _is_camera(schema: str) -> bool:
+    return schema.endswith(COMPRESSED) or schema in RAW
+
+
+def _frame(schema: str, msg: Any) -> bytes:
+    def get(k: str) -> Any:
+        return msg[k] if isinstance(msg, dict) else getattr(msg, k)
+
+    data = get("data")
+    if isinstance(data, str):
+        import base64
+
+        data = base64.b64decode(data)
+    data = bytes(data)
+    if schema.endswith(COMPRESSED):
+        return check_encoded(data)
+    from PIL import Image
+
+    channels = {"rgb8": 3, "bgr8": 3, "rgba8": 4, "bgra8": 4, "mono8": 1}[str(get("encoding"))]
+    h, w, step = int(get("height")), int(get("width")), int(get("step"))
+    img = np.frombuffer(data, np.uint8)[: h * step].reshape(h, step)[:, : w * channels]
+    img = img.reshape(h, w, channels)
+    if str(get("encoding")).startswith("bgr"):
+        img = img[:, :, [2, 1, 0]]
+    if channels == 1:
+        img = np.repeat(img, 3, axis=2)
+    out = io.BytesIO()
+    Image.fromarray(np.ascontiguousarray(img[:, :, :3])).save(out, "PNG", compress_level=1)
+    return out.getvalue()
+
+
+def read(
+    path: Path,
+    action_topic: str = "/action",
+    observation_topic: str = "/observation/state",
+    task: str | None = None,
+) -> SourceEpisode:
+    from mcap.reader import make_reader
+
+    from winnow_client.dataset import decoder_factories
+
+    factories = decoder_factories()
+    decoders: dict[int, Callable[[bytes], Any]] = {}
+    rows: dict[str, list[tuple[int, list[float]]]] = {action_topic: [], observation_topic: []}
+    cams: dict[str, list[tuple[int, bytes]]] = {}
+    errors: dict[str, int] = {}
+    meta: dict[str, str] = {}
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        for record in reader.iter_metadata():
+            if record.name == "episode":
+                meta = dict(record.metadata)
+        for schema, channel, message in reader.iter_messages(log_time_order=False):
+            name = schema.name if schema is not None else ""
+            camera = _is_camera(name)
+            if channel.topic not in rows and not camera:
+                continue
+            if channel.message_encoding == "json":
+                msg = json.loads(message.data)
+            else:
+                decoder = decoders.get(channel.id)
+                if decoder is None:
+                    for factory in factories:
+                        decoder = factory.decoder_for(channel.message_encoding, schema)
+                        if decoder is not None:
+                            break
+                    if decoder is None:
+                        raise ValueError(f"{path}: no decoder for {channel.message_encoding!r}")
+                    decoders[channel.id] = decoder
+                msg = decoder(message.data)
+            if camera:
+                try:
+                    cams.setdefault(channel.topic, []).append((message.log_time, _frame(name, msg)))
+                except (ValueError, KeyError):
+                    errors[channel.topic] = errors.get(channel.topic, 0) + 1
+                continue
+            rows[channel.topic].append((message.log_time, vector(msg, name, None)))
+
+    def arrays(items: list[tuple[int, Any]]) -> tuple[np.ndarray, list[Any]]:
+        items.sort(key=lambda x: x[0])
+        return np.array([t for t, _ in items], dtype=np.int64), [v for _, v in items]
+
+    act_t, act = arrays(rows[action_topic])
+    obs_t, obs = arrays(rows[observation_topic])
+    sha = hashlib.sha256(path.read_bytes()).hexdigest()
+    ep = SourceEpisode(
+        key=path.stem,
+        task=task if task is not None else meta.get("task", ""),
+        action_ns=act_t,
+        action=np.asarray(act, dtype=np.float64).reshape(len(act), -1),
+        state_ns=obs_t if obs else None,
+        state=np.asarray(obs, dtype=np.float64).reshape(len(obs), -1) if obs else None,
+        provenance={
+            "episode_id": path.stem,
+            "sha256": sha,
+            **{k: meta.get(k, "") for k in ("dataset", "robot_id", "operator")},
+        },
+        sha256=sha,
+        group=meta.get("robot_id", ""),
+    )
+    for topic, frames in cams.items():
+        t, data = arrays(frames)
+        ep.cameras[camera_key(topic)] = Camera(t, data, errors.get(topic, 0))
+    return ep
+
+
+def planned(paths: list[Path], **kwargs: Any) -> list[Planned]:
+    def load(p: Path) -> Callable[[], SourceEpisode]:
+        return lambda: read(p, **kwargs)
+
+    return [Planned(p.stem, "", "", load(p)) for p in paths]
