@@ -377,8 +377,9 @@ def test_export_requests_are_checked(live: Live, api: httpx.Client) -> None:
 def test_the_client_exports_resumably_and_converts_local_files_the_same_way(
     live: Live, api: httpx.Client, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    from tests.conftest import ADMIN_KEY
     from winnow_client.cli import main
+
+    from tests.conftest import ADMIN_KEY
 
     files = _ros2_camera_files(3)
     src = tmp_path / "src"
