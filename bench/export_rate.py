@@ -41,16 +41,18 @@ print(time.perf_counter() - t)
 """
 
 
-# Runs a module or code as __main__ and reports its own peak RSS (RUSAGE_CHILDREN would give
-# the largest of every child so far, not this one's).
+# Runs a module or code as __main__ and reports its own peak RSS: VmHWM, the high-water mark of
+# this process's memory since its exec (getrusage's ru_maxrss is inherited across fork and
+# exec on Linux, so a child would report the bench's own peak).
 PEAK = """
-import resource, runpy, sys
+import runpy, sys
 what, sys.argv = sys.argv[1], sys.argv[1:]
 try:
     runpy.run_module(what, run_name="__main__") if what == "service" else exec(what)
 except SystemExit:
     pass
-print("PEAK_KIB", resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, file=sys.stderr)
+hwm = [ln for ln in open("/proc/self/status") if ln.startswith("VmHWM")][0].split()[1]
+print("PEAK_KIB", hwm, file=sys.stderr)
 """
 
 
@@ -88,6 +90,9 @@ def populate(data_dir: Path, folder: Path, n: int) -> str:
                 )
                 r.raise_for_status()
             Worker(settings, rt.factory, rt.blobs, load_scorers()).run(until_empty=True)
+            # Keep them all (some synthetic episodes get flagged): every one is in the mix once.
+            keep = {"filter": {"dataset": ["bench_ros2"]}, "verdict": "keep", "note": "bench"}
+            api.post("/episodes/bulk-review", json=keep).raise_for_status()
             mix = api.post("/mixes", params={"n": n, "strategy": "uniform", "seed": 1})
             mix.raise_for_status()
             assert len({e["episode_id"] for e in mix.json()["entries"]}) == n

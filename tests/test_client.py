@@ -52,11 +52,12 @@ def test_every_client_operation_exists_on_the_server_and_back(tmp_path: Path) ->
         ops.edit("e", task="t"), ops.delete("e"), ops.edits("e"), ops.bulk_edit({}, {}),
         ops.bulk_review({}, "keep"), ops.mix_changes("m"), ops.weight_sets(),
         ops.weight_set("w"), ops.weight_set_versions("w"), ops.put_weight_set("w", {}),
-        ops.learn_weights("w"), ops.learn_job("w", 7),
+        ops.learn_weights("w"), ops.learn_job("w", 7), ops.start_export("m", "hdf5"),
+        ops.export("x"), ops.mix_exports("m"), ops.export_archive("x"),
     ]  # fmt: skip
     templates = {
         "e": "{episode_id}", "d": "{name}", "1": "{check_id}", "m": "{mix_id}", "k": "{key_id}",
-        "u": "{upload_id}", "w": "{name}", "7": "{job_id}",
+        "u": "{upload_id}", "w": "{name}", "7": "{job_id}", "x": "{export_id}",
     }  # fmt: skip
     covered = set()
     for op in built:

@@ -393,6 +393,9 @@ def test_the_client_exports_resumably_and_converts_local_files_the_same_way(
     started = api.post(f"/mixes/{mix['id']}/exports", json=body).json()
     live.drain()
     done = api.get(started["links"]["self"]).json()
+    from service.storage.orphans import sweep
+
+    assert done["sha256"] not in sweep(live.runtime, 0.0).removed  # an archive is no orphan
     whole = api.get(done["links"]["archive"]).content
     out = tmp_path / "out"
     out.mkdir()
@@ -424,3 +427,46 @@ def test_the_client_exports_resumably_and_converts_local_files_the_same_way(
     )
     with pytest.raises(SystemExit, match="does not exist"):
         main(["convert", "mcap-to-lerobot", str(tmp_path / "nothing"), "--out", str(local)])
+
+
+def test_a_failed_export_says_why_and_starts_over_when_asked_again(
+    live: Live, api: httpx.Client, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from service.exports import job
+
+    files = _ros2_camera_files(2)
+    shas = []
+    for data, *_ in files:
+        r = api.post("/episodes", content=data, headers=OCTET)
+        shas.append(r.json()["sha256"])
+    live.drain()
+    mix = api.post("/mixes", params={"n": 2, "strategy": "uniform"}).json()
+    body = {"format": "hdf5", "cameras": []}
+    real = job.write
+
+    def broken(*args: Any, **kwargs: Any) -> Any:
+        raise ValueError("the disk is full")  # a fault the job cannot retry away
+
+    monkeypatch.setattr(job, "write", broken)
+    first = api.post(f"/mixes/{mix['id']}/exports", json=body).json()
+    live.drain()
+    failed = api.get(first["links"]["self"]).json()
+    assert failed["state"] == "failed" and failed["error"] == "the disk is full"
+    assert "archive" not in failed["links"]
+    assert api.get(f"/exports/{first['id']}/archive").status_code == 409
+    from service.db.engine import reading
+    from service.events.repository import after
+
+    with reading(live.runtime.factory) as s:
+        failures = [e.data for e in after(s, 0) if e.kind == "export_failed"]
+    assert failures == [{"export_id": first["id"], "error": "the disk is full"}]
+    monkeypatch.setattr(job, "write", real)
+    # One episode's stored file went missing meanwhile: it is skipped and said so.
+    live.runtime.blobs.delete(shas[1])
+    again = api.post(f"/mixes/{mix['id']}/exports", json=body)
+    assert again.status_code == 202 and again.json()["id"] == first["id"]
+    live.drain()
+    done = api.get(first["links"]["self"]).json()
+    assert done["state"] == "done" and done["error"] is None
+    assert done["report"]["episodes"] == 1
+    assert "stored file" in done["report"]["skipped"][0]["reason"]

@@ -372,6 +372,20 @@ def export(export_id: str) -> Op[dict[str, Any]]:
     return Op("GET", f"/exports/{export_id}", _json)
 
 
+def mix_exports(mix_id: str) -> Op[list[dict[str, Any]]]:
+    return Op("GET", f"/mixes/{mix_id}/exports", _json)
+
+
+def export_archive(export_id: str) -> Op[bytes]:
+    """The whole tar in memory (`WinnowClient.download_export` streams it to a file)."""
+
+    def parse(r: httpx.Response) -> bytes:
+        raise_for(r)
+        return r.content
+
+    return Op("GET", f"/exports/{export_id}/archive", parse)
+
+
 def mix_changes(mix_id: str, limit: int = 1000) -> Op[dict[str, Any]]:
     """A stored manifest's episodes deleted or edited since, with the labels it saw."""
     return Op("GET", f"/mixes/{mix_id}/changes", _json, params={"limit": limit})

@@ -75,6 +75,8 @@ def _loader(
     sha = ep.sha256
 
     def load() -> SourceEpisode:
+        if not blobs.exists(sha):  # lost from the store since: skipped, and said so
+            raise ValueError("the stored file is missing from the blob store")
         try:
             with blobs.local_file(sha) as path:
                 decoded = decode_episode(path, mapping, limits)
