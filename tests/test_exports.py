@@ -442,8 +442,6 @@ def test_a_failed_export_says_why_and_starts_over_when_asked_again(
     live.drain()
     mix = api.post("/mixes", params={"n": 2, "strategy": "uniform"}).json()
     body = {"format": "hdf5", "cameras": []}
-    real = job.write
-
     def broken(*args: Any, **kwargs: Any) -> Any:
         raise ValueError("the disk is full")  # a fault the job cannot retry away
 
@@ -460,7 +458,7 @@ def test_a_failed_export_says_why_and_starts_over_when_asked_again(
     with reading(live.runtime.factory) as s:
         failures = [e.data for e in after(s, 0) if e.kind == "export_failed"]
     assert failures == [{"export_id": first["id"], "error": "the disk is full"}]
-    monkeypatch.setattr(job, "write", real)
+    monkeypatch.undo()
     # One episode's stored file went missing meanwhile: it is skipped and said so.
     live.runtime.blobs.delete(shas[1])
     again = api.post(f"/mixes/{mix['id']}/exports", json=body)
