@@ -322,8 +322,13 @@ def test_every_encoding_exports_to_v21_and_hdf5(
 ) -> None:
     rng = np.random.default_rng(5)
     actions = np.cumsum(rng.normal(0, 0.05, (60, 7)), axis=0)
+    from service.mcapio.write import write_episode
+
+    buf = io.BytesIO()
+    write_episode(buf, actions=actions + 3.0, observations=actions, encoding="protobuf")
     uploads = [
         (foxglove_json_camera_episode(actions, task="wipe"), "fox"),
+        (buf.getvalue(), "protobuf"),
         (teleop_episode(actions + 1.0), "teleop"),
         (ros1_episode(actions + 2.0, topic="/action"), "ros1"),
     ]
@@ -335,7 +340,7 @@ def test_every_encoding_exports_to_v21_and_hdf5(
     live.drain()
     for eid in ids.values():  # short test episodes get flagged; a curator keeps them
         assert api.post(f"/episodes/{eid}/review", json={"verdict": "keep"}).status_code < 300
-    for dataset in ("fox", "teleop", "ros1"):
+    for dataset in ("fox", "protobuf", "teleop", "ros1"):
         mix = api.post("/mixes", params={"n": 1, "datasets": dataset}).json()
         assert "id" in mix, mix
         for fmt in ("lerobot-v2.1", "hdf5"):
@@ -347,7 +352,7 @@ def test_every_encoding_exports_to_v21_and_hdf5(
             assert done["report"]["episodes"] == 1, json.dumps(done["report"])
             assert done["report"]["skipped"] == []
             root = _untar(api.get(done["links"]["archive"]).content, tmp_path / f"{dataset}-{fmt}")
-            offset = {"fox": 0.0, "teleop": 1.0, "ros1": 2.0}[dataset]
+            offset = {"fox": 0.0, "teleop": 1.0, "ros1": 2.0, "protobuf": 3.0}[dataset]
             if fmt == "hdf5":
                 with h5py.File(root / "data.hdf5") as f:
                     got = f["data/demo_0/actions"][:]
@@ -442,6 +447,7 @@ def test_a_failed_export_says_why_and_starts_over_when_asked_again(
     live.drain()
     mix = api.post("/mixes", params={"n": 2, "strategy": "uniform"}).json()
     body = {"format": "hdf5", "cameras": []}
+
     def broken(*args: Any, **kwargs: Any) -> Any:
         raise ValueError("the disk is full")  # a fault the job cannot retry away
 
