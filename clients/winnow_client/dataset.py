@@ -71,6 +71,32 @@ def _image(msg: Any) -> npt.NDArray[np.uint8]:
     )
 
 
+def decode_message(
+    decoders: dict[int, Callable[[bytes], Any]],
+    factories: list[Any],
+    schema: Any,
+    channel: Any,
+    data: bytes,
+) -> Any:
+    """One message decoded: JSON natively, the rest by the first factory that knows its
+    encoding (one decoder per channel, kept in `decoders`)."""
+    if channel.message_encoding == "json":
+        return json.loads(data)
+    decoder = decoders.get(channel.id)
+    if decoder is None:
+        for factory in factories:
+            decoder = factory.decoder_for(channel.message_encoding, schema)
+            if decoder is not None:
+                break
+        if decoder is None:
+            raise ValueError(
+                f"{channel.topic}: no decoder for {channel.message_encoding!r}; "
+                "install mcap-ros2-support, mcap-ros1-support or mcap-protobuf-support"
+            )
+        decoders[channel.id] = decoder
+    return decoder(data)
+
+
 @dataclass(frozen=True)
 class TopicMap:
     """Where a dataset's actions and observations live (a manifest's `mappings` entry)."""
@@ -119,23 +145,7 @@ def decode(
         for schema, channel, message in reader.iter_messages(
             topics=sorted(wanted), log_time_order=False
         ):
-            if channel.message_encoding == "json":
-                decoded = json.loads(message.data)
-            else:
-                decoder = decoders.get(channel.id)
-                if decoder is None:
-                    for factory in factories:
-                        decoder = factory.decoder_for(channel.message_encoding, schema)
-                        if decoder is not None:
-                            break
-                    if decoder is None:
-                        raise ValueError(
-                            f"{channel.topic}: no decoder for {channel.message_encoding!r}; "
-                            "install mcap-ros2-support, mcap-ros1-support or "
-                            "mcap-protobuf-support"
-                        )
-                    decoders[channel.id] = decoder
-                decoded = decoder(message.data)
+            decoded = decode_message(decoders, factories, schema, channel, message.data)
             if channel.topic == image_topic:
                 frames.append((message.log_time, _image(decoded)))
                 continue

@@ -19,10 +19,10 @@ from service.api.deps import (
     RuntimeDep,
     Uploader,
 )
+from service.api.downloads import blob_response
 from service.api.params import aware, csv
 from service.auth import keys
 from service.episodes import editing, repository, service
-from service.episodes.ranges import parse_range
 from service.episodes.schemas import (
     BulkEditIn,
     BulkOut,
@@ -239,22 +239,8 @@ def download(
     episode: EpisodeDep,
     range: Annotated[str | None, Header()] = None,
 ) -> StreamingResponse:
-    size = episode.size_bytes
-    span = parse_range(range, size)
-    start, end = span if span is not None else (0, size)
-    headers = {
-        "Accept-Ranges": "bytes",
-        "Content-Length": str(end - start),
-        "ETag": f'"{episode.sha256}"',
-        "Content-Disposition": f'attachment; filename="{episode.id}.mcap"',
-    }
-    if span is not None:
-        headers["Content-Range"] = f"bytes {start}-{end - 1}/{size}"
-    return StreamingResponse(
-        rt.blobs.read_range(episode.sha256, start, end),
-        status_code=206 if span is not None else 200,
-        media_type="application/octet-stream",
-        headers=headers,
+    return blob_response(
+        rt.blobs, episode.sha256, episode.size_bytes, range, filename=f"{episode.id}.mcap"
     )
 
 

@@ -8,7 +8,7 @@ from fastapi import APIRouter, Header, Path, Response
 from fastapi.responses import StreamingResponse
 
 from service.api.deps import Reader, RuntimeDep
-from service.episodes.ranges import parse_range
+from service.api.downloads import blob_response
 from service.exports import service
 from service.exports.schemas import ExportIn, ExportOut
 
@@ -64,20 +64,11 @@ def archive(
 ) -> StreamingResponse:
     row = service.archive(rt, export_id)
     assert row.sha256 is not None and row.size_bytes is not None
-    size = row.size_bytes
-    span = parse_range(range, size)
-    start, end = span if span is not None else (0, size)
-    headers = {
-        "Accept-Ranges": "bytes",
-        "Content-Length": str(end - start),
-        "ETag": f'"{row.sha256}"',
-        "Content-Disposition": f'attachment; filename="{row.mix_id[:12]}-{row.format}.tar"',
-    }
-    if span is not None:
-        headers["Content-Range"] = f"bytes {start}-{end - 1}/{size}"
-    return StreamingResponse(
-        rt.blobs.read_range(row.sha256, start, end),
-        status_code=206 if span is not None else 200,
+    return blob_response(
+        rt.blobs,
+        row.sha256,
+        row.size_bytes,
+        range,
+        filename=f"{row.mix_id[:12]}-{row.format}.tar",
         media_type="application/x-tar",
-        headers=headers,
     )

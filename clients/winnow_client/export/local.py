@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import hashlib
 import io
-import json
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -64,7 +63,7 @@ def read(
 ) -> SourceEpisode:
     from mcap.reader import make_reader
 
-    from winnow_client.dataset import decoder_factories
+    from winnow_client.dataset import decode_message, decoder_factories
 
     factories = decoder_factories()
     decoders: dict[int, Callable[[bytes], Any]] = {}
@@ -82,19 +81,7 @@ def read(
             camera = _is_camera(name)
             if channel.topic not in rows and not camera:
                 continue
-            if channel.message_encoding == "json":
-                msg = json.loads(message.data)
-            else:
-                decoder = decoders.get(channel.id)
-                if decoder is None:
-                    for factory in factories:
-                        decoder = factory.decoder_for(channel.message_encoding, schema)
-                        if decoder is not None:
-                            break
-                    if decoder is None:
-                        raise ValueError(f"{path}: no decoder for {channel.message_encoding!r}")
-                    decoders[channel.id] = decoder
-                msg = decoder(message.data)
+            msg = decode_message(decoders, factories, schema, channel, message.data)
             if camera:
                 try:
                     cams.setdefault(channel.topic, []).append((message.log_time, _frame(name, msg)))
