@@ -474,3 +474,23 @@ def test_a_failed_export_says_why_and_starts_over_when_asked_again(
     assert done["state"] == "done" and done["error"] is None
     assert done["report"]["episodes"] == 1
     assert "stored file" in done["report"]["skipped"][0]["reason"]
+
+
+def test_the_same_export_asked_at_once_is_one_export(live: Live, api: httpx.Client) -> None:
+    from concurrent.futures import ThreadPoolExecutor
+
+    for data, *_ in _ros2_camera_files(2):
+        api.post("/episodes", content=data, headers=OCTET)
+    live.drain()
+    mix = api.post("/mixes", params={"n": 2}).json()
+
+    def ask(_: int) -> httpx.Response:
+        with live.client() as c:
+            return c.post(f"/mixes/{mix['id']}/exports", json={"format": "hdf5"})
+
+    with ThreadPoolExecutor(4) as pool:
+        answers = list(pool.map(ask, range(8)))
+    assert {r.status_code for r in answers} <= {200, 202}, [r.text for r in answers]
+    assert len({r.json()["id"] for r in answers}) == 1
+    assert sum(r.status_code == 202 for r in answers) == 1
+    assert len(api.get(f"/mixes/{mix['id']}/exports").json()) == 1

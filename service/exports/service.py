@@ -7,6 +7,7 @@ import hashlib
 import json
 from typing import Any
 
+from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
 from service.db.engine import reading, transaction
@@ -61,6 +62,13 @@ def out(row: Export) -> ExportOut:
 def start(rt: Runtime, mix_id: str, body: ExportIn, by: str) -> tuple[ExportOut, bool]:
     """(the export, whether a job was queued now). The same manifest and options name the
     same export: a finished or running one is returned as it is, a failed one starts over."""
+    try:
+        return _start(rt, mix_id, body, by)
+    except IntegrityError:  # a concurrent request created the same export first: it stands
+        return _start(rt, mix_id, body, by)
+
+
+def _start(rt: Runtime, mix_id: str, body: ExportIn, by: str) -> tuple[ExportOut, bool]:
     options = body.model_dump()
     eid = export_id(mix_id, options)
     with transaction(rt.factory) as s:
