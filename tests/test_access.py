@@ -71,6 +71,10 @@ NEEDS: dict[tuple[str, str], str] = {
     ("GET", "/weight-sets/{name}/versions"): "read",
     ("POST", "/weight-sets/{name}/learn"): "review",
     ("GET", "/weight-sets/{name}/learn/{job_id}"): "read",
+    ("POST", "/mixes/{mix_id}/exports"): "read",
+    ("GET", "/mixes/{mix_id}/exports"): "read",
+    ("GET", "/exports/{export_id}"): "read",
+    ("GET", "/exports/{export_id}/archive"): "read",
     ("GET", "/events"): "read",
     ("GET", "/keys"): "admin",
     ("POST", "/keys"): "admin",
@@ -89,6 +93,7 @@ PLACEHOLDERS = {
     "name": "nope",
     "check_id": "999999",
     "mix_id": "mix_nope",
+    "export_id": "0" * 64,
     "key_id": "0" * 16,
     "job_id": "999999",
 }
