@@ -24,6 +24,25 @@ def scene(i: int, h: int = 48, w: int = 64) -> np.ndarray:
     return np.stack([r, g, b], axis=2).astype(np.uint8)
 
 
+_TEXTURE = np.random.default_rng(7).integers(0, 256, (96, 128, 3)).astype(np.uint8)
+
+
+def textured(i: int, h: int = 48, w: int = 64) -> np.ndarray:
+    """Frame i of a sharp random texture panning by a pixel a frame (a busy, in-focus scene)."""
+    out: np.ndarray = np.roll(_TEXTURE, i, axis=1)[:h, :w].copy()
+    return out
+
+
+def blurred(pixels: np.ndarray, k: int = 7) -> np.ndarray:
+    """A box blur: a smeared lens."""
+    pad = np.pad(pixels.astype(np.float64), ((k, k), (k, k), (0, 0)), mode="edge")
+    c = pad.cumsum(0).cumsum(1)
+    h, w = pixels.shape[:2]
+    s = c[k : k + h, k : k + w] - c[:h, k : k + w] - c[k : k + h, :w] + c[:h, :w]
+    out: np.ndarray = np.clip(s / (k * k), 0, 255).astype(np.uint8)
+    return out
+
+
 def jpeg(pixels: np.ndarray, quality: int = 90) -> bytes:
     from PIL import Image
 
@@ -60,6 +79,7 @@ def ros2_camera_episode(
     camera_every: int = 1,  # a frame every k action steps (2 = a 25 Hz camera at 50 Hz)
     corrupt: tuple[int, ...] = (),  # frames whose JPEG is cut short
     metadata: dict[str, str] | None = None,
+    frame: Any = None,  # step -> pixels (default: `scene`); None from it drops that frame
 ) -> tuple[bytes, dict[int, bytes]]:
     """(the file, frame log time -> the encoded bytes a reader should get back)."""
     from mcap_ros2.writer import Writer
@@ -78,7 +98,9 @@ def ros2_camera_episode(
             w.write_message(topic_, joint, msg_, log_time=t, publish_time=t)
         if i % camera_every:
             continue
-        pixels = scene(i)
+        pixels = (frame or scene)(i)
+        if pixels is None:  # a dropped frame
+            continue
         if camera == "compressed":
             data = jpeg(pixels)
             if i in corrupt:

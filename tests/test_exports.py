@@ -257,6 +257,8 @@ def test_a_stored_manifest_exports_to_lerobot_with_cameras_trim_repeats_and_a_sp
         assert r.status_code == 202, r.text
         ids.append(r.json()["id"])
     live.drain()
+    for eid in ids:  # a curator keeps them all (one has a corrupt camera frame)
+        assert api.post(f"/episodes/{eid}/review", json={"verdict": "keep"}).status_code < 300
     mix = api.post("/mixes", params={"n": 8, "seed": 3, "trim": "true", "replacement": "true"})
     assert mix.status_code == 201, mix.text
     manifest = mix.json()
@@ -390,8 +392,10 @@ def test_the_client_exports_resumably_and_converts_local_files_the_same_way(
     src = tmp_path / "src"
     src.mkdir()
     for k, (data, *_) in enumerate(files):
-        assert api.post("/episodes", content=data, headers=OCTET).status_code == 202
+        r = api.post("/episodes", content=data, headers=OCTET)
+        assert r.status_code == 202
         (src / f"ep{k}.mcap").write_bytes(data)
+        api.post(f"/episodes/{r.json()['id']}/review", json={"verdict": "keep"})
     live.drain()
     mix = api.post("/mixes", params={"n": 3, "seed": 1, "strategy": "uniform"}).json()
     body = {"format": "lerobot-v3", "trim": False}
@@ -443,6 +447,7 @@ def test_a_failed_export_says_why_and_starts_over_when_asked_again(
     shas = []
     for data, *_ in files:
         r = api.post("/episodes", content=data, headers=OCTET)
+        api.post(f"/episodes/{r.json()['id']}/review", json={"verdict": "keep"})
         shas.append(r.json()["sha256"])
     live.drain()
     mix = api.post("/mixes", params={"n": 2, "strategy": "uniform"}).json()
@@ -480,7 +485,8 @@ def test_the_same_export_asked_at_once_is_one_export(live: Live, api: httpx.Clie
     from concurrent.futures import ThreadPoolExecutor
 
     for data, *_ in _ros2_camera_files(2):
-        api.post("/episodes", content=data, headers=OCTET)
+        r = api.post("/episodes", content=data, headers=OCTET)
+        api.post(f"/episodes/{r.json()['id']}/review", json={"verdict": "keep"})
     live.drain()
     mix = api.post("/mixes", params={"n": 2}).json()
 

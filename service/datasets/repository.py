@@ -39,6 +39,7 @@ def put_config(
     observation_topic: str,
     observation_field: str | None,
     labels: dict[str, dict[str, str]] | None = None,
+    camera_topics: list[str] | None = None,
 ) -> DatasetConfig:
     row = session.get(DatasetConfig, name)
     if row is None:
@@ -49,6 +50,7 @@ def put_config(
     row.observation_topic = observation_topic
     row.observation_field = observation_field
     row.labels = labels
+    row.camera_topics = camera_topics
     row.updated_at = utcnow()
     session.flush()
     generation.bump(session)

@@ -6,7 +6,7 @@ fails the tests instead of vanishing from the response.
 
 from __future__ import annotations
 
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
@@ -51,6 +51,12 @@ class DatasetConfigIn(BaseModel):
         description="where the recorder writes labels the `episode` record does not hold, "
         'e.g. {"success": {"record": "final_metadata", "key": "success"}}; applied at '
         "upload and on rescore (query parameters still win)",
+    )
+    camera_topics: list[Annotated[str, Field(min_length=1, max_length=500)]] | None = Field(
+        None,
+        max_length=64,
+        description="camera topics to score (docs/scoring.md, cameras); null scores every "
+        "topic with an image schema, [] none",
     )
 
 

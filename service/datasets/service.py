@@ -165,6 +165,7 @@ def set_config(
             observation_topic=body.observation_topic,
             observation_field=body.observation_field or None,
             labels={k: v.model_dump() for k, v in body.labels.items()} if body.labels else None,
+            camera_topics=body.camera_topics,
         )
         enqueue_rescore(s, max_attempts=rt.settings.max_attempts, dataset=name)
         out = DatasetConfigOut.model_validate(row)

@@ -192,6 +192,8 @@ class DatasetConfig(Base):
     policy_version: Mapped[int] = mapped_column(Integer, default=1)
     # Where the recorder writes labels: {label: {"record": name, "key": key}} (docs/scoring.md).
     labels: Mapped[dict[str, Any] | None] = mapped_column(JSON, nullable=True)
+    # Camera topics to score: None for every topic with an image schema, [] for none.
+    camera_topics: Mapped[list[str] | None] = mapped_column(JSON, nullable=True)
     updated_at: Mapped[dt.datetime] = mapped_column(UTCDateTime, default=utcnow)
 
 

@@ -39,6 +39,23 @@ REASON_TEXT: dict[str, str] = {
     "jerk_outlier": "The time-normalised jerk is above the dataset's mean + 2σ, judged "
     "against the dataset as it is now: much less smooth than its peers.",
     "worst_fraction": "A curator flagged the dataset's lowest-quality fraction in one step.",
+    "camera_frozen": "A camera's image stopped changing while the episode went on (a frozen "
+    "driver or a stalled pipeline): the policy's camera_frozen_seconds or longer.",
+    "camera_dark": "A camera's frames are black or nearly so for a stretch: a covered lens, "
+    "lights off, or a camera that lost its exposure.",
+    "camera_saturated": "A camera's frames are blown out (nearly all white) for a stretch.",
+    "camera_low_contrast": "A camera's frames are flat (almost no contrast) for a stretch: "
+    "fog, a lens cap, a uniform wall.",
+    "camera_blurred": "A camera's frames are far less sharp than its own usual (the variance "
+    "of the Laplacian under a fifth of its median) for a stretch: motion blur, a smeared lens.",
+    "camera_dropout": "A camera delivered no frame for much longer than its usual interval "
+    "(gap_factor × the median, or max_gap_s).",
+    "camera_late_start": "A camera's first frame comes long after the first action "
+    "(camera_edge_seconds): the start of the episode has no images.",
+    "camera_early_stop": "A camera's last frame comes long before the last action: the end of "
+    "the episode has no images.",
+    "camera_corrupt": "Some of a camera's frames do not decode (cut short or damaged); the "
+    "camera's other frames are still judged.",
 }
 BUILTIN_REASONS = frozenset(REASON_TEXT)
 

@@ -38,6 +38,7 @@ from service.events.repository import emit
 from service.events.repository import prune as prune_events
 from service.ingest.metadata import rederive
 from service.jobs import queue
+from service.mcapio.cameras import CameraSampler
 from service.mcapio.decode import DecodeError, decode_episode
 from service.mcapio.reader import Limits
 from service.observability.worker_http import WorkerMetrics
@@ -222,6 +223,7 @@ class Worker:
                 if episode is None:
                     raise LookupError(f"episode {claimed.episode_id} vanished")
                 sha, dataset = episode.sha256, episode.dataset
+                first_scoring = episode.scored_at is None
                 cfg = get_config(s, dataset)
                 mapping = mapping_of(cfg)
                 labels = _relabel(episode, cfg.labels)
@@ -237,7 +239,9 @@ class Worker:
                 policy_version = cfg.policy_version or 1
             with time_limit(self.settings.job_timeout_seconds):
                 with self.blobs.local_file(sha) as path:
-                    decoded = decode_episode(path, mapping, self.limits)
+                    decoded = decode_episode(
+                        path, mapping, self.limits, cameras=CameraSampler(cfg.camera_topics)
+                    )
                 results = [(scorer, scorer.score(decoded, ctx)) for scorer in self.scorers]
         except JobTimeout:
             limit = self.settings.job_timeout_seconds
@@ -261,6 +265,8 @@ class Worker:
             elif won:
                 reasons: list[str] = []
                 for scorer, result in results:
+                    if first_scoring and not (result.metrics or result.flags or result.vectors):
+                        continue  # nothing to replace, nothing to add (no cameras, say)
                     version = f"{scorer.version}.p{policy_version}"
                     store_result(s, claimed.episode_id, dataset, scorer.name, version, result)
                     reasons += [f.reason for f in result.flags]

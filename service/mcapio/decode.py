@@ -7,7 +7,7 @@ import json
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import numpy.typing as npt
@@ -16,6 +16,9 @@ from service.mcapio.fastpath import fixed_layout, json_channel
 from service.mcapio.format import FormatError
 from service.mcapio.reader import Batch, ChannelInfo, Limits, SchemaInfo, read_messages
 from service.mcapio.values import describe_rule, explain, suspicious_dims, vector
+
+if TYPE_CHECKING:
+    from service.mcapio.cameras import CameraSample, CameraSampler
 
 
 class DecodeError(Exception):
@@ -50,6 +53,9 @@ class DecodedEpisode:
     # fields left out and notes on ambiguous dimensions (shown in the episode detail).
     decoding: dict[str, dict[str, Any]] = field(default_factory=dict)
     topics: list[str] = field(default_factory=list)  # every topic of the file
+    # Camera topics sampled for scoring (decode_episode(..., cameras=CameraSampler())).
+    cameras: dict[str, CameraSample] = field(default_factory=dict)
+    cameras_not_scored: dict[str, str] = field(default_factory=dict)  # topic -> why
 
 
 Decoder = Callable[[bytes], Any]
@@ -139,20 +145,41 @@ class Pending:
 class _Collector:
     """Keeps the raw payloads of mapped channels; decoding happens per channel afterwards."""
 
-    def __init__(self, mapping: dict[str, TopicMapping]) -> None:
+    def __init__(
+        self, mapping: dict[str, TopicMapping], cameras: CameraSampler | None = None
+    ) -> None:
         self.topics = {m.topic for m in mapping.values()}
         self.seen: set[str] = set()  # every topic the file has, for "no messages on X"
         self.pending: dict[int, Pending] = {}
+        self.cameras = cameras
 
-    def wanted(self, channel: ChannelInfo) -> bool:
+    def wanted(self, channel: ChannelInfo, schema: SchemaInfo | None) -> bool:
         self.seen.add(channel.topic)
-        return channel.topic in self.topics
+        if channel.topic in self.topics:
+            return True
+        return self.cameras is not None and self.cameras.wants(channel, schema)
 
     def on_batch(self, channel: ChannelInfo, schema: SchemaInfo | None, batch: Batch) -> None:
+        if self.cameras is not None and channel.topic not in self.topics:
+            self.cameras.on_batch(channel, schema, batch, channel_decoder(Pending(channel, schema)))
+            return
         p = self.pending.get(channel.id)
         if p is None:
             p = self.pending[channel.id] = Pending(channel, schema)
-        p.batches.append(batch)
+        p.batches.append(_compact(batch) if self.cameras is not None else batch)
+
+
+def _compact(batch: Batch) -> Batch:
+    """The batch with its payloads copied out of the chunk, when they are a small part of it
+    (camera frames in the same chunk): a kept batch must not keep the whole chunk alive."""
+    starts = np.asarray(batch.starts, dtype=np.int64)
+    stops = np.asarray(batch.stops, dtype=np.int64)
+    sizes = stops - starts
+    if int(sizes.sum()) * 4 >= len(batch.data):
+        return batch
+    data = b"".join(batch.data[a:b] for a, b in zip(starts.tolist(), stops.tolist(), strict=True))
+    new_stops = np.cumsum(sizes)
+    return Batch(data, batch.times, new_stops - sizes, new_stops)
 
 
 @functools.lru_cache(maxsize=128)
@@ -260,13 +287,19 @@ def _channel_values(p: Pending, selector: str | None, fast: bool) -> tuple[F64, 
 
 
 def decode_episode(
-    path: Path, mapping: dict[str, TopicMapping], limits: Limits, *, fast: bool = True
+    path: Path,
+    mapping: dict[str, TopicMapping],
+    limits: Limits,
+    *,
+    fast: bool = True,
+    cameras: CameraSampler | None = None,
 ) -> DecodedEpisode:
-    """Decode only the mapped topics; any failure, from any library, becomes a DecodeError.
+    """Decode only the mapped topics (and sample the camera topics `cameras` wants, in the
+    same pass); any failure, from any library, becomes a DecodeError.
 
     `fast=False` forces the generic decoders (tests compare both paths).
     """
-    collector = _Collector(mapping)
+    collector = _Collector(mapping, cameras)
     try:
         with open(path, "rb") as f:
             read_path = read_messages(f, limits, collector.wanted, collector.on_batch)
@@ -305,4 +338,7 @@ def decode_episode(
         raise DecodeError(f"malformed MCAP: {exc}") from None
     except Exception as exc:
         raise DecodeError(f"cannot read MCAP: {type(exc).__name__}: {exc}") from None
-    return DecodedEpisode(streams, read_path, missing, paths, decoding, sorted(collector.seen))
+    decoded = DecodedEpisode(streams, read_path, missing, paths, decoding, sorted(collector.seen))
+    if cameras is not None:
+        decoded.cameras, decoded.cameras_not_scored = cameras.cameras, cameras.not_scored
+    return decoded

@@ -109,7 +109,7 @@ class _Collector:
         self.topics = set(topics) if topics is not None else None
         self.pending: dict[int, Pending] = {}
 
-    def wanted(self, channel: ChannelInfo) -> bool:
+    def wanted(self, channel: ChannelInfo, schema: SchemaInfo | None) -> bool:
         return self.topics is None or channel.topic in self.topics
 
     def on_batch(self, channel: ChannelInfo, schema: SchemaInfo | None, batch: Batch) -> None:

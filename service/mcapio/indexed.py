@@ -155,7 +155,11 @@ def _indexed_batch(f: BinaryIO, index_offset: int, cid: int, data: bytes) -> Bat
 
 
 def read_indexed(f: BinaryIO, session: ReadSession, refs: list[_ChunkRef]) -> None:
-    wanted_ids = {cid for cid, ch in session.channels.items() if session.wanted(ch)}
+    wanted_ids = {
+        cid
+        for cid, ch in session.channels.items()
+        if session.wanted(ch, session.schemas.get(ch.schema_id))
+    }
     for ref in sorted(refs, key=lambda r: r.offset):
         if not (ref.channel_ids & wanted_ids):
             continue

@@ -76,7 +76,8 @@ class Batch:
 
 # Called with each batch of messages on a wanted channel: (channel, its schema, batch).
 OnMessage = Callable[[ChannelInfo, "SchemaInfo | None", Batch], None]
-Wanted = Callable[[ChannelInfo], bool]
+# Whether a channel's messages are wanted, from the channel and its schema (None if it has none).
+Wanted = Callable[[ChannelInfo, "SchemaInfo | None"], bool]
 
 
 def parse_schema(buf: memoryview) -> SchemaInfo:
@@ -132,7 +133,7 @@ class ReadSession:
                 channel = self.channels.get(cid)
                 if channel is None:
                     raise FormatError(f"Message on channel {cid} before that Channel record")
-                want = self._want[cid] = self.wanted(channel)
+                want = self._want[cid] = self.wanted(channel, self.schemas.get(channel.schema_id))
             if want:
                 channel = self.channels[cid]
                 payload = bytes(body)
@@ -205,7 +206,7 @@ class ReadSession:
                     channel = channels.get(cid)
                     if channel is None:
                         raise FormatError(f"Message on channel {cid} before that Channel record")
-                    w = want[cid] = self.wanted(channel)
+                    w = want[cid] = self.wanted(channel, self.schemas.get(channel.schema_id))
                 if w:
                     batch = batches.get(cid)
                     if batch is None:

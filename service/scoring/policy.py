@@ -38,6 +38,26 @@ class Policy(BaseModel):
         allow_inf_nan=False,
         description="a stream unchanged longer than this: `frozen_stream`",
     )
+    camera_frozen_seconds: float = Field(
+        1.0,
+        gt=0,
+        allow_inf_nan=False,
+        description="a camera image unchanged this long: `camera_frozen`",
+    )
+    camera_bad_seconds: float = Field(
+        1.0,
+        gt=0,
+        allow_inf_nan=False,
+        description="dark, blown-out, flat or blurred camera frames for this long: "
+        "`camera_dark`, `camera_saturated`, `camera_low_contrast`, `camera_blurred`",
+    )
+    camera_edge_seconds: float = Field(
+        1.0,
+        ge=0,
+        allow_inf_nan=False,
+        description="a camera starting this much after the first action, or stopping this "
+        "much before the last: `camera_late_start`, `camera_early_stop`",
+    )
     max_abs_value: float | None = Field(
         1e6,
         gt=0,

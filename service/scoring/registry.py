@@ -55,9 +55,10 @@ class Scorer:
 
 
 def builtin_scorers() -> list[Scorer]:
+    from service.scoring.camera import CAMERA
     from service.scoring.core import CORE
 
-    return [CORE]
+    return [CORE, CAMERA]
 
 
 def _import(ref: str) -> object:

@@ -1,0 +1,159 @@
+"""Camera health: frames sampled in the scoring pass and judged per camera, on files written
+by the real ROS 2 writer with injected defects, beside clean controls that must stay clean."""
+
+from __future__ import annotations
+
+import tempfile
+from collections.abc import Callable
+from pathlib import Path
+
+import httpx
+import numpy as np
+import pytest
+
+from service.mcapio.cameras import CameraSampler
+from service.mcapio.decode import TopicMapping, decode_episode
+from service.mcapio.reader import Limits
+from service.scoring.camera import CAMERA, judge_camera
+from service.scoring.policy import Policy
+from service.scoring.registry import Context
+from tests.cameras import blurred, ros2_camera_episode, textured
+from tests.conftest import Live
+from tests.factory import OCTET
+
+STEPS = 300  # 6 s at 50 Hz
+LIMITS = Limits(1 << 30, 1 << 30)
+MAPPING = {"action": TopicMapping("/action"), "observation": TopicMapping("/observation/state")}
+
+
+def _arrays(seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    return (
+        np.cumsum(rng.normal(0, 0.02, (STEPS, 7)), axis=0),
+        np.cumsum(rng.normal(0, 0.02, (STEPS, 7)), axis=0),
+    )
+
+
+BLACK = np.zeros((48, 64, 3), np.uint8)
+WHITE = np.full((48, 64, 3), 255, np.uint8)
+
+
+def _during(
+    lo: int, hi: int, other: np.ndarray | None, then: Callable[[int], np.ndarray] | None = None
+) -> Callable[[int], np.ndarray | None]:
+    """Frames of the textured scene, with `other` (or then(i)) for steps lo..hi-1."""
+
+    def frame(i: int) -> np.ndarray | None:
+        if lo <= i < hi:
+            return then(i) if then is not None else other
+        return textured(i)
+
+    return frame
+
+
+DEFECTS: dict[str, tuple[Callable[[int], np.ndarray | None], str]] = {
+    "clean": (textured, ""),
+    "frozen": (lambda i: textured(100 if 100 <= i < 200 else i), "camera_frozen"),
+    "black": (_during(150, 250, BLACK), "camera_dark"),
+    "blown out": (_during(200, STEPS, WHITE), "camera_saturated"),
+    "blurred": (_during(100, 200, None, lambda i: blurred(textured(i))), "camera_blurred"),
+    "dropout": (lambda i: None if 120 <= i < 180 else textured(i), "camera_dropout"),
+    "stops early": (lambda i: None if i >= 200 else textured(i), "camera_early_stop"),
+    "starts late": (lambda i: None if i < 100 else textured(i), "camera_late_start"),
+}  # fmt: skip
+
+
+def _score(data: bytes) -> set[str]:
+    with tempfile.NamedTemporaryFile(suffix=".mcap") as f:
+        Path(f.name).write_bytes(data)
+        decoded = decode_episode(Path(f.name), MAPPING, LIMITS, cameras=CameraSampler())
+    result = CAMERA.score(decoded, Context("e", "t", True, Policy()))
+    return {fl.reason for fl in result.flags}
+
+
+@pytest.mark.unit
+@pytest.mark.parametrize("defect", sorted(DEFECTS))
+def test_each_injected_defect_is_flagged_and_the_clean_control_is_not(defect: str) -> None:
+    make, reason = DEFECTS[defect]
+    actions, states = _arrays()
+    data, _ = ros2_camera_episode(actions, states, frame=make)
+    assert _score(data) == ({reason} if reason else set())
+
+
+@pytest.mark.unit
+@pytest.mark.parametrize("camera", ["rgb8", "bgr8", "mono8"])
+def test_raw_image_encodings_are_judged_too(camera: str) -> None:
+    actions, states = _arrays(1)
+    data, _ = ros2_camera_episode(actions, states, camera=camera, frame=textured)
+    assert _score(data) == set()
+    dark = lambda i: np.zeros((48, 64, 3), np.uint8) if i >= 150 else textured(i)  # noqa: E731
+    data, _ = ros2_camera_episode(actions, states, camera=camera, frame=dark)
+    assert _score(data) == {"camera_dark"}
+
+
+@pytest.mark.unit
+def test_corrupt_frames_fail_those_frames_not_the_camera_or_the_episode() -> None:
+    actions, states = _arrays(2)
+    one, _ = ros2_camera_episode(actions, states, frame=textured, corrupt=(37,))
+    assert _score(one) == set()  # a stray bad frame is counted, not flagged
+    data, _ = ros2_camera_episode(actions, states, frame=textured, corrupt=(37, 80, 81, 82, 200))
+    with tempfile.NamedTemporaryFile(suffix=".mcap") as f:
+        Path(f.name).write_bytes(data)
+        decoded = decode_episode(Path(f.name), MAPPING, LIMITS, cameras=CameraSampler())
+    result = CAMERA.score(decoded, Context("e", "t", True, Policy()))
+    assert {fl.reason for fl in result.flags} == {"camera_corrupt"}
+    topic = "/camera/wrist/image_raw/compressed"
+    assert result.metrics[f"camera:{topic}:corrupt_frames"] == 5.0
+    assert result.metrics[f"camera:{topic}:rate_hz"] == pytest.approx(50, rel=0.05)
+    assert decoded.streams["action"].values.shape == (STEPS, 7)  # the episode decodes
+
+
+@pytest.mark.unit
+def test_the_flags_name_the_camera_and_the_time_range() -> None:
+    frames = np.arange(0, 6_000_000_000, 33_333_333, dtype=np.int64)
+    samples = frames[::8]
+    gray = [np.roll(textured(0)[:, :, 0], k, axis=1) for k in range(samples.size)]
+    for k in range(10, 20):
+        gray[k] = np.zeros_like(gray[k])
+    health = judge_camera(
+        "/cam/left", frames, samples.tolist(), gray, 0, (0, 6_000_000_000), Policy()
+    )
+    value, threshold, words = health.problems["camera_dark"]
+    assert value == pytest.approx(2.67, abs=0.05) and threshold == 1.0
+    assert words.startswith("frames are black or nearly for 2.7 s, 2.7 s to 5.3 s")
+    assert health.metrics["dark_fraction"] == pytest.approx(10 / samples.size)
+    assert set(health.problems) == {"camera_dark"}
+
+
+def test_camera_flags_through_the_service_with_the_dataset_choosing_its_cameras(
+    live: Live, api: httpx.Client
+) -> None:
+    actions, states = _arrays(3)
+    ids = {}
+    for defect in ("clean", "frozen", "black"):
+        data, _ = ros2_camera_episode(actions, states, frame=DEFECTS[defect][0],
+                                      metadata={"dataset": "cams", "task": defect})  # fmt: skip
+        ids[defect] = api.post("/episodes", content=data, headers=OCTET).json()["id"]
+    live.drain()
+    for defect, eid in ids.items():
+        ep = api.get(f"/episodes/{eid}").json()
+        assert ep["status"] == "scored", ep
+        camera_flags = {f["reason"] for f in ep["flags"] if f["reason"].startswith("camera_")}
+        assert camera_flags == ({DEFECTS[defect][1]} if DEFECTS[defect][1] else set()), defect
+        if defect == "black":
+            flag = next(f for f in ep["flags"] if f["reason"] == "camera_dark")
+            assert flag["detail"].startswith("/camera/wrist/image_raw/compressed: frames are black")
+    reasons = api.get("/flags/reasons").json()
+    assert (
+        any(r["reason"] == "camera_frozen" for r in reasons)
+        if isinstance(reasons, list)
+        else "camera_frozen" in str(reasons)
+    )
+    # A dataset that names no camera scores none.
+    cfg = api.get("/datasets/cams/config").json()
+    cfg = {k: v for k, v in cfg.items() if k not in ("name", "check")}
+    r = api.put("/datasets/cams/config", json={**cfg, "camera_topics": []})
+    assert r.status_code == 200, r.text
+    live.drain()
+    ep = api.get(f"/episodes/{ids['black']}").json()
+    assert not [f for f in ep["flags"] if f["reason"].startswith("camera_")]
