@@ -39,7 +39,8 @@ best = 1e9
 for _ in range(int(sys.argv[2])):
     t = time.perf_counter()
     d = decode_episode(path, mapping, Limits(1 << 30, 1 << 30), cameras=CameraSampler())
-    flags = [f.reason for s in builtin_scorers() for f in s.score(d, Context("e", "t", True, Policy())).flags]
+    ctx = Context("e", "t", True, Policy())
+    flags = [f.reason for s in builtin_scorers() for f in s.score(d, ctx).flags]
     best = min(best, time.perf_counter() - t)
 print(best, sum(len(c.gray) for c in d.cameras.values()), sorted(set(flags)))
 """
@@ -55,7 +56,8 @@ for _ in range(int(sys.argv[2])):
     t = time.perf_counter()
     frames = 0
     with open(sys.argv[1], "rb") as f:
-        for _s, ch, _m, msg in make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages():
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        for _s, ch, _m, msg in reader.iter_decoded_messages():
             if ch.topic.endswith("compressed"):
                 np.asarray(Image.open(io.BytesIO(bytes(msg.data))).convert("RGB"))
                 frames += 1
@@ -153,16 +155,17 @@ def main() -> int:
         path = Path(t) / "cameras.mcap"
         path.write_bytes(episode(args.seconds))
         size = path.stat().st_size / 2**20
+        frames = args.seconds * 30
         print(
-            f"episode: {args.seconds} s, 3 cameras x {args.seconds * 30} JPEG frames of 640x480, {size:.0f} MiB"
+            f"episode: {args.seconds} s, 3 cameras x {frames} JPEG frames of 640x480, {size:.0f} MiB"
         )
         base_s, base_frames, _, base_rss = run(PILLOW, path, args.repeat)
-        print(
-            f"baseline, Pillow decoding every frame at full size: {base_s:.2f} s ({base_frames} frames), peak RSS {base_rss:.0f} MiB"
-        )
+        print(f"baseline, Pillow decoding every frame at full size: {base_s:.2f} s "
+              f"({base_frames} frames), peak RSS {base_rss:.0f} MiB")  # fmt: skip
         win_s, win_frames, flags, win_rss = run(WINNOW, path, args.repeat)
-        print(f"Winnow scoring pass (decode + sample {win_frames} frames + core and camera scorers): "
-              f"{win_s:.2f} s, {base_s / win_s:.1f}x faster, peak RSS {win_rss:.0f} MiB; flags {flags}")  # fmt: skip
+        print(f"Winnow scoring pass (decode, {win_frames} frames sampled, core and camera "
+              f"scorers): {win_s:.2f} s, {base_s / win_s:.1f}x faster, peak RSS "
+              f"{win_rss:.0f} MiB; flags {flags}")  # fmt: skip
     return 0
 
 

@@ -25,8 +25,8 @@ from service.scoring.registry import Context, Flag, Scorer, ScoreResult
 VERSION = "1"
 DARK, BRIGHT, FLAT = 0.08 * 255, 0.92 * 255, 0.02 * 255  # mean levels and a std floor
 STILL = 0.5  # mean absolute difference (gray levels) below which two samples are one image
-BLUR_RATIO = 0.2
-CORRUPT_SHARE = 0.01  # of a camera's frames not decoding: flagged (a stray one is only counted)  # sharpness below this share of the camera's median: blurred
+BLUR_RATIO = 0.2  # sharpness below this share of the camera's median: blurred
+CORRUPT_SHARE = 0.01  # of a camera's frames not decoding: flagged (a stray one only counted)
 
 
 def laplacian_variance(gray: npt.NDArray[np.uint8]) -> float:
