@@ -156,9 +156,7 @@ def main() -> int:
         path.write_bytes(episode(args.seconds))
         size = path.stat().st_size / 2**20
         frames = args.seconds * 30
-        print(
-            f"episode: {args.seconds} s, 3 cameras x {frames} JPEG frames of 640x480, {size:.0f} MiB"
-        )
+        print(f"episode: {args.seconds} s, 3 cameras x {frames} JPEGs (640x480), {size:.0f} MiB")
         base_s, base_frames, _, base_rss = run(PILLOW, path, args.repeat)
         print(f"baseline, Pillow decoding every frame at full size: {base_s:.2f} s "
               f"({base_frames} frames), peak RSS {base_rss:.0f} MiB")  # fmt: skip
