@@ -48,11 +48,11 @@ def _gray_from_bytes(data: bytes, size: int) -> tuple[npt.NDArray[np.uint8], tup
 
     with Image.open(io.BytesIO(check_encoded(data))) as im:
         full = im.size
-        if im.format == "JPEG":
-            im.draft("L", (size, size))
+        if im.format == "JPEG":  # the largest DCT reduction that keeps `size` pixels across
+            im.draft("L", (size, 1))
         gray = im.convert("L")
-        if max(gray.size) > 2 * size:
-            gray.thumbnail((size * 2, size * 2))
+        if gray.size[0] > 2 * size:
+            gray.thumbnail((size, size * gray.size[1] // gray.size[0] + 1))
         return np.asarray(gray, dtype=np.uint8), full
 
 
