@@ -71,6 +71,7 @@ NEEDS: dict[tuple[str, str], str] = {
     ("GET", "/weight-sets/{name}/versions"): "read",
     ("POST", "/weight-sets/{name}/learn"): "review",
     ("GET", "/weight-sets/{name}/learn/{job_id}"): "read",
+    ("GET", "/episodes/{episode_id}/frames"): "read",
     ("POST", "/mixes/{mix_id}/exports"): "read",
     ("GET", "/mixes/{mix_id}/exports"): "read",
     ("GET", "/exports/{export_id}"): "read",

@@ -3,6 +3,7 @@ by the real ROS 2 writer with injected defects, beside clean controls that must 
 
 from __future__ import annotations
 
+import io
 import tempfile
 from collections.abc import Callable
 from pathlib import Path
@@ -157,3 +158,31 @@ def test_camera_flags_through_the_service_with_the_dataset_choosing_its_cameras(
     live.drain()
     ep = api.get(f"/episodes/{ids['black']}").json()
     assert not [f for f in ep["flags"] if f["reason"].startswith("camera_")]
+
+
+def test_the_frame_nearest_a_time_comes_back_as_a_thumbnail(live: Live, api: httpx.Client) -> None:
+    from PIL import Image
+
+    actions, states = _arrays(4)
+    data, _ = ros2_camera_episode(actions, states, camera_every=2)  # a 25 Hz camera: steps 0, 2, ..
+    eid = api.post("/episodes", content=data, headers=OCTET).json()["id"]
+    live.drain()
+    topic = "/camera/wrist/image_raw/compressed"
+    r = api.get(f"/episodes/{eid}/frames", params={"topic": topic, "t": 1.0, "width": 32})
+    assert r.status_code == 200, r.text
+    assert r.headers["content-type"] == "image/jpeg"
+    assert float(r.headers["Winnow-Frame-Time"]) == pytest.approx(1.0)  # step 50
+    with Image.open(io.BytesIO(r.content)) as im:
+        assert im.size == (32, 24)
+        blue = np.asarray(im.convert("RGB"))[:, :, 2].mean()
+    assert abs(blue - (50 * 11) % 256) < 6  # scene(i) carries i in its blue channel
+    between = api.get(f"/episodes/{eid}/frames", params={"topic": topic, "t": 1.1})
+    assert float(between.headers["Winnow-Frame-Time"]) in (pytest.approx(1.08), pytest.approx(1.12))
+    again = api.get(f"/episodes/{eid}/frames", params={"topic": topic, "t": 1.0, "width": 32})
+    assert again.content == r.content  # from the cache, the same bytes
+    assert api.get(f"/episodes/{eid}/frames", params={"topic": "/nope"}).status_code == 404
+    robot = live.client(live.key("robot"))
+    assert robot.get(f"/episodes/{eid}/frames", params={"topic": topic}).status_code == 403
+    from service.storage.orphans import sweep
+
+    assert not sweep(live.runtime, 0.0).removed  # a cached thumbnail is no orphan

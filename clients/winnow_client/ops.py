@@ -372,6 +372,17 @@ def export(export_id: str) -> Op[dict[str, Any]]:
     return Op("GET", f"/exports/{export_id}", _json)
 
 
+def frame(episode_id: str, topic: str, t: float = 0.0, width: int = 320) -> Op[bytes]:
+    """A camera frame as JPEG: the one nearest `t` seconds after the first action."""
+
+    def parse(r: httpx.Response) -> bytes:
+        raise_for(r)
+        return r.content
+
+    params = {"topic": topic, "t": t, "width": width}
+    return Op("GET", f"/episodes/{episode_id}/frames", parse, params=params)
+
+
 def mix_exports(mix_id: str) -> Op[list[dict[str, Any]]]:
     return Op("GET", f"/mixes/{mix_id}/exports", _json)
 

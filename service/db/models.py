@@ -231,6 +231,24 @@ class WeightSet(Base):
     created_at: Mapped[dt.datetime] = mapped_column(UTCDateTime, default=utcnow)
 
 
+class FrameThumbnail(Base):
+    """A camera frame served as a thumbnail (`GET /episodes/{id}/frames`), kept in the blob
+    store by its own hash: the request's time to a tenth of a second and the width name it."""
+
+    __tablename__ = "frame_thumbnails"
+
+    episode_id: Mapped[str] = mapped_column(
+        ForeignKey("episodes.id", ondelete="CASCADE"), primary_key=True
+    )
+    topic: Mapped[str] = mapped_column(String(500), primary_key=True)
+    tenth: Mapped[int] = mapped_column(BigInteger, primary_key=True)  # requested t, 0.1 s
+    width: Mapped[int] = mapped_column(Integer, primary_key=True)
+    frame_ns: Mapped[int] = mapped_column(BigInteger)  # the frame's log time
+    sha256: Mapped[str] = mapped_column(String(64))
+
+    __table_args__ = (Index("ix_frame_thumbnails_sha256", "sha256"),)
+
+
 class Export(Base):
     """A stored manifest written as a training dataset (LeRobot, robomimic HDF5): a job of the
     queue whose result, a tar, lives in the blob store. The id is a content address of the

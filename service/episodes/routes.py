@@ -5,7 +5,7 @@ from __future__ import annotations
 import datetime as dt
 from typing import Annotated, Literal
 
-from fastapi import APIRouter, Header, Query, Request
+from fastapi import APIRouter, Header, Query, Request, Response
 from fastapi.responses import JSONResponse, StreamingResponse
 from pydantic import BaseModel, Field
 
@@ -22,7 +22,7 @@ from service.api.deps import (
 from service.api.downloads import blob_response
 from service.api.params import aware, csv
 from service.auth import keys
-from service.episodes import editing, repository, service
+from service.episodes import editing, frames, repository, service
 from service.episodes.schemas import (
     BulkEditIn,
     BulkOut,
@@ -225,6 +225,36 @@ def get_series(
 def inspect(rt: RuntimeDep, _: Reader, episode_id: str) -> InspectOut:
     """The same report as `winnow-client inspect FILE.mcap`, for a stored episode."""
     return InspectOut.model_validate(service.inspect(rt, episode_id))
+
+
+@router.get(
+    "/episodes/{episode_id}/frames",
+    summary="A camera frame as a JPEG thumbnail: the one nearest a time on the action plots",
+    response_class=Response,
+    responses={200: {"content": {"image/jpeg": {}}, "description": "the frame"}},
+)
+def get_frame(
+    rt: RuntimeDep,
+    _: Reader,
+    episode: EpisodeDep,
+    topic: Annotated[str, Query(min_length=1, max_length=500, description="a camera topic")],
+    t: Annotated[
+        float, Query(ge=0, le=10_000_000, description="seconds from the first action message")
+    ] = 0.0,
+    width: Annotated[int, Query(ge=32, le=1280, description="at most this many pixels wide")] = 320,
+) -> Response:
+    """`Winnow-Frame-Time` says which frame it is (seconds on the same axis), so a viewer can
+    mark it. Thumbnails are cached in the blob store."""
+    f = frames.frame(rt, episode, topic, t, width)
+    return Response(
+        f.jpeg,
+        media_type="image/jpeg",
+        headers={
+            "Winnow-Frame-Time": f"{f.t_s:.6f}",
+            "Winnow-Frame-Log-Time": str(f.frame_ns),
+            "Cache-Control": "private, max-age=3600",
+        },
+    )
 
 
 @router.get(

@@ -325,6 +325,7 @@ def decode_episode(
             info: dict[str, Any] = {"topic": m.topic, "field": m.field, "names": []}
             if parts:
                 info = _describe(parts[0], m.field)
+                info["first_ns"] = int(times[order[0]])  # the origin of this stream's plots
                 if len(info["names"]) != values.shape[1]:
                     info["names"] = [f"[{i}]" for i in range(values.shape[1])]
                 info["notes"] = suspicious_dims(info["names"], values)

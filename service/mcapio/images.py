@@ -105,9 +105,10 @@ def frame_bytes(schema: str, msg: Any) -> bytes:
 
 
 class _Collector:
-    def __init__(self, topics: Iterable[str] | None) -> None:
+    def __init__(self, topics: Iterable[str] | None, between: tuple[int, int] | None) -> None:
         self.topics = set(topics) if topics is not None else None
         self.pending: dict[int, Pending] = {}
+        self.between = between
 
     def wanted(self, channel: ChannelInfo, schema: SchemaInfo | None) -> bool:
         return self.topics is None or channel.topic in self.topics
@@ -121,12 +122,18 @@ class _Collector:
         p.batches.append(batch)
 
 
-def read_cameras(path: Path, limits: Limits, topics: Iterable[str] | None = None) -> Cameras:
-    """Every image topic of the file (or those of `topics`), frames in log-time order."""
-    collector = _Collector(topics)
+def read_cameras(
+    path: Path,
+    limits: Limits,
+    topics: Iterable[str] | None = None,
+    between: tuple[int, int] | None = None,
+) -> Cameras:
+    """Every image topic of the file (or those of `topics`), frames in log-time order; with
+    `between`, only frames in that span of log times (the others' chunks are skipped)."""
+    collector = _Collector(topics, between)
     try:
         with open(path, "rb") as f:
-            read_messages(f, limits, collector.wanted, collector.on_batch)
+            read_messages(f, limits, collector.wanted, collector.on_batch, between=between)
     except FormatError as exc:
         raise DecodeError(f"malformed MCAP: {exc}") from None
     out = Cameras()
@@ -139,6 +146,9 @@ def read_cameras(path: Path, limits: Limits, topics: Iterable[str] | None = None
         cam = out.cameras.get(topic) or CameraFrames(topic, schema, np.empty(0, np.int64), [])
         times: list[int] = []
         for t, payload in zip(p.times().tolist(), p.payloads(), strict=True):
+            span = collector.between
+            if span is not None and not span[0] <= t <= span[1]:
+                continue
             try:
                 cam.frames.append(frame_bytes(schema, decoder(payload)))
                 times.append(t)

@@ -43,6 +43,8 @@ class _ChunkRef:
     length: int
     channel_ids: frozenset[int]
     index_offsets: dict[int, int]  # channel id -> file offset of its MessageIndex record
+    start_ns: int = 0  # the log times its messages span
+    end_ns: int = 2**64 - 1
 
 
 def read_summary(f: BinaryIO, session: ReadSession) -> list[_ChunkRef] | None:
@@ -106,13 +108,13 @@ def _summary_refs(f: BinaryIO, session: ReadSession) -> list[_ChunkRef] | None:
 
 def _parse_chunk_index(body: memoryview) -> _ChunkRef:
     # start u64, end u64, chunk_start_offset u64, chunk_length u64, then a map<u16,u64>.
-    _s, _e, offset, length, map_len = struct.unpack_from("<QQQQI", body, 0)
+    start, end, offset, length, map_len = struct.unpack_from("<QQQQI", body, 0)
     pos = 36
     offsets: dict[int, int] = {}
     for i in range(map_len // 10):
         cid, index_offset = struct.unpack_from("<HQ", body, pos + i * 10)
         offsets[cid] = index_offset
-    return _ChunkRef(offset, length, frozenset(offsets), offsets)
+    return _ChunkRef(offset, length, frozenset(offsets), offsets, start, end)
 
 
 _INDEX_ENTRY = np.dtype([("log_time", "<u8"), ("offset", "<u8")])
@@ -154,7 +156,14 @@ def _indexed_batch(f: BinaryIO, index_offset: int, cid: int, data: bytes) -> Bat
     return Batch(data, entries["log_time"].astype(np.int64), offsets + first, stops)
 
 
-def read_indexed(f: BinaryIO, session: ReadSession, refs: list[_ChunkRef]) -> None:
+def read_indexed(
+    f: BinaryIO,
+    session: ReadSession,
+    refs: list[_ChunkRef],
+    between: tuple[int, int] | None = None,
+) -> None:
+    """Every chunk holding a wanted channel (and, with `between`, a message in that span of
+    log times: the others are not even read)."""
     wanted_ids = {
         cid
         for cid, ch in session.channels.items()
@@ -162,6 +171,8 @@ def read_indexed(f: BinaryIO, session: ReadSession, refs: list[_ChunkRef]) -> No
     }
     for ref in sorted(refs, key=lambda r: r.offset):
         if not (ref.channel_ids & wanted_ids):
+            continue
+        if between is not None and (ref.end_ns < between[0] or ref.start_ns > between[1]):
             continue
         check_record_size(OP_CHUNK, ref.length, session.limits)
         f.seek(ref.offset)

@@ -285,15 +285,24 @@ def read_stream(f: BinaryIO, session: ReadSession) -> None:
 
 
 def read_messages(
-    f: BinaryIO, limits: Limits, wanted: Wanted, on_message: OnMessage, *, prefer_index: bool = True
+    f: BinaryIO,
+    limits: Limits,
+    wanted: Wanted,
+    on_message: OnMessage,
+    *,
+    prefer_index: bool = True,
+    between: tuple[int, int] | None = None,
 ) -> str:
-    """Feed every message of a wanted channel to `on_message`; returns the path taken."""
+    """Feed every message of a wanted channel to `on_message`; returns the path taken.
+
+    `between` (log times, ns) lets the indexed path skip chunks outside the span; messages
+    outside it may still be fed (the stream path reads everything)."""
     from service.mcapio.indexed import read_indexed, read_summary
 
     session = ReadSession(limits, wanted, on_message)
     refs = read_summary(f, session) if prefer_index else None
     if refs is not None:
-        read_indexed(f, session, refs)
+        read_indexed(f, session, refs, between)
         return "indexed"
     read_stream(f, ReadSession(limits, wanted, on_message))
     return "stream"

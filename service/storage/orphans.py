@@ -1,4 +1,4 @@
-"""Sweeping orphan blobs: published files that no episode row (nor export) names.
+"""Sweeping orphan blobs: published files that no row names (episode, export, thumbnail).
 
 How they arise: an upload publishes its blob before it commits the rows that name it (so a row
 never lacks its blob); a process that dies between the two leaves the blob unreferenced, and so
@@ -17,7 +17,11 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass
 
+from sqlalchemy import select
+from sqlalchemy.orm import Session
+
 from service.db.engine import reading
+from service.db.models import FrameThumbnail
 from service.episodes.repository import ids_by_sha
 from service.exports.repository import shas_in_use
 from service.runtime import Runtime
@@ -33,6 +37,12 @@ class Swept:
     removed: list[str]
 
 
+def _in_use(session: Session, hashes: list[str]) -> set[str]:
+    """Which of `hashes` a row names: an episode's file, an export's archive, a thumbnail."""
+    thumbs = session.scalars(select(FrameThumbnail.sha256).where(FrameThumbnail.sha256.in_(hashes)))
+    return set(ids_by_sha(session, hashes)) | shas_in_use(session, hashes) | set(thumbs)
+
+
 def sweep(rt: Runtime, grace_s: float, *, dry_run: bool = False) -> Swept:
     cutoff = time.time() - grace_s
     checked = young = 0
@@ -42,8 +52,7 @@ def sweep(rt: Runtime, grace_s: float, *, dry_run: bool = False) -> Swept:
     def flush() -> None:
         nonlocal young
         with reading(rt.factory) as s:
-            hashes = [sha for sha, _ in batch]
-            known = set(ids_by_sha(s, hashes)) | shas_in_use(s, hashes)
+            known = _in_use(s, [sha for sha, _ in batch])
         for sha, written in batch:
             if sha in known:
                 continue
@@ -51,7 +60,7 @@ def sweep(rt: Runtime, grace_s: float, *, dry_run: bool = False) -> Swept:
                 young += 1
                 continue
             with reading(rt.factory) as s:  # once more, right before removing it
-                if ids_by_sha(s, [sha]) or shas_in_use(s, [sha]):
+                if _in_use(s, [sha]):
                     continue
             if not dry_run:
                 with storage_errors("removing an orphan blob"):
