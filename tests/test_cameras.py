@@ -121,7 +121,7 @@ def test_the_flags_name_the_camera_and_the_time_range() -> None:
     )
     value, threshold, words = health.problems["camera_dark"]
     assert value == pytest.approx(2.67, abs=0.05) and threshold == 1.0
-    assert words.startswith("frames are black or nearly for 2.7 s, 2.7 s to 5.3 s")
+    assert words.startswith("frames are black or nearly for 2.7 s, 2.7 s to 5.1 s")
     assert health.metrics["dark_fraction"] == pytest.approx(10 / samples.size)
     assert set(health.problems) == {"camera_dark"}
 

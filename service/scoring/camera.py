@@ -57,8 +57,8 @@ def longest_run(mask: npt.NDArray[np.bool_], t_s: npt.NDArray[np.float64], step_
         while j + 1 < n and mask[j + 1]:
             j += 1
         seconds = float(t_s[j] - t_s[i]) + step_s
-        if seconds > best.seconds:
-            best = Run(seconds, float(t_s[i]), float(t_s[j]) + step_s)
+        if seconds > best.seconds:  # from the first bad sample to the last one
+            best = Run(seconds, float(t_s[i]), float(t_s[j]))
         i = j + 1
     return best
 

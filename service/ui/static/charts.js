@@ -111,7 +111,8 @@ function histogramChart(el, hist, label) {
 }
 
 // Every dimension of a stream over time; gaps shaded, jerk hot spots and NaN steps marked.
-function seriesChart(el, stream, title) {
+// `onHover(t)` is called with the time under the cursor (seconds on the chart's axis).
+function seriesChart(el, stream, title, onHover = null) {
   el.replaceChildren();
   const dims = stream.values.length;
   const series = [{ label: "t (s)" }];
@@ -131,6 +132,12 @@ function seriesChart(el, stream, title) {
     series,
     axes: [{ label: "seconds" }, { label: title }],
     hooks: {
+      setCursor: [
+        (u) => {
+          const i = u.cursor.idx;
+          if (onHover && i !== null && i !== undefined) onHover(u.data[0][i]);
+        },
+      ],
       draw: [
         (u) => {
           for (const [a, b] of stream.gaps) band(u, a, b, "rgba(120,120,120,.22)");

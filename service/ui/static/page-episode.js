@@ -2,6 +2,7 @@
 import { api, canAdmin, canReview, metric, reasonLine, reasons } from "./api.js";
 import { seriesChart } from "./charts.js";
 import { badge, banner, fmt, h, pct, table, when } from "./dom.js";
+import { filmstrips } from "./filmstrip.js";
 import { pressButtons, reviewButtons, reviewKeys } from "./review.js";
 
 async function download(ep) {
@@ -14,7 +15,7 @@ async function download(ep) {
   setTimeout(() => URL.revokeObjectURL(url), 10000);
 }
 
-export function streamCharts(series) {
+export function streamCharts(series, onHover = null) {
   const out = [];
   const draw = [];
   for (const role of ["action", "observation"]) {
@@ -35,7 +36,7 @@ export function streamCharts(series) {
         h("div", { class: "legend-note" }, note),
       ),
     );
-    if (st.steps) draw.push(() => seriesChart(el, st, role));
+    if (st.steps) draw.push(() => seriesChart(el, st, role, role === "action" ? onHover : null));
   }
   requestAnimationFrame(() => {
     for (const f of draw) f();
@@ -119,6 +120,13 @@ export async function episodePage(id) {
     ),
   );
   reviewKeys(pressButtons);
+  const duration = series?.streams?.action?.t?.length ? series.streams.action.t.at(-1) : 0;
+  const cams = filmstrips(ep, duration);
+  let hoverTimer = null;
+  const onHover = (t) => {
+    clearTimeout(hoverTimer);
+    hoverTimer = setTimeout(() => cams.show(t), 120); // one request per resting pointer
+  };
   return [
     h("h1", {}, "Episode ", h("code", {}, ep.id)),
     h(
@@ -152,7 +160,8 @@ export async function episodePage(id) {
     ),
     labelsCard(ep, edits),
     seriesError ? h("div", { class: "card" }, `Streams cannot be shown: ${seriesError}`) : null,
-    series ? streamCharts(series) : null,
+    series ? streamCharts(series, cams.cards.length ? onHover : null) : null,
+    cams.cards.length ? cams.cards : null,
     series?.missing.length ? h("p", { class: "muted" }, `Mapped but empty: ${series.missing.join(", ")}`) : null,
     dims.length
       ? h(
