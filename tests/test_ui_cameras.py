@@ -72,4 +72,12 @@ def test_the_frame_under_the_cursor_is_the_frame_the_api_returns(ui: UI, live: L
         "() => Number(document.querySelector('#frame-0').dataset.requested) >= 3.9"
     )
     ui.shot("filmstrip")
+    # The flagged queue shows one frame per episode: the start of its flagged camera range.
+    ui.go("#/flagged", f"#queue tr[data-id='{eid}'] img.queue-thumb[data-frame-time]")
+    at = float(
+        ui.page.get_attribute(f"#queue tr[data-id='{eid}'] img.queue-thumb", "data-frame-time")
+        or "nan"
+    )
+    assert 3.9 <= at <= 4.3
+    ui.shot("queue")
     ui.check_clean()

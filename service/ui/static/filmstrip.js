@@ -107,3 +107,27 @@ export function filmstrips(ep, duration) {
   if (topics.length) showAll(0);
   return { cards, show: showAll, ranges };
 }
+
+// One small frame for a row of the flagged queue: the start of the first flagged camera range,
+// else the middle of the episode; null for an episode without cameras.
+export function queueThumb(ep) {
+  const topics = cameraTopics(ep);
+  if (!topics.length) return null;
+  const ranges = flaggedRanges(ep);
+  const hit = topics.find((t) => ranges[t]);
+  const topic = hit || topics[0];
+  const duration = ep.metrics?.duration_s?.value || 0;
+  const t = hit ? ranges[hit][0].from : duration / 2;
+  const img = h("img", {
+    class: "queue-thumb",
+    alt: `${topic} at ${t.toFixed(1)} s`,
+    title: `${topic} at ${t.toFixed(1)} s`,
+  });
+  frameUrl(ep.id, topic, t, 96)
+    .then((f) => {
+      img.src = f.url;
+      img.dataset.frameTime = String(f.t);
+    })
+    .catch(() => img.remove());
+  return img;
+}

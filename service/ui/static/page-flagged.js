@@ -3,6 +3,7 @@
 // shift-click for bulk verdicts, and a live count of newly flagged episodes.
 import { api, canReview, listen, metric, qs, reasons } from "./api.js";
 import { badge, banner, fmt, h, short } from "./dom.js";
+import { queueThumb } from "./filmstrip.js";
 import { reviewKeys } from "./review.js";
 import { route } from "./router.js";
 
@@ -129,7 +130,7 @@ export async function flaggedPage(params) {
         "tr",
         { "data-id": ep.id, tabindex: "-1" },
         h("td", { class: "pick" }, box),
-        h("td", {}, h("a", { href: `#/episodes/${ep.id}`, title: ep.id }, short(ep.id))),
+        h("td", {}, h("a", { href: `#/episodes/${ep.id}`, title: ep.id }, short(ep.id)), queueThumb(ep)),
         h("td", {}, ep.dataset),
         h("td", {}, ep.task || "—"),
         h(
