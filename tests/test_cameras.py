@@ -186,3 +186,25 @@ def test_the_frame_nearest_a_time_comes_back_as_a_thumbnail(live: Live, api: htt
     from service.storage.orphans import sweep
 
     assert not sweep(live.runtime, 0.0).removed  # a cached thumbnail is no orphan
+
+
+@pytest.mark.unit
+def test_a_camera_whose_schema_does_not_parse_is_not_scored_and_fails_nothing() -> None:
+    from mcap.writer import Writer
+
+    buf = io.BytesIO()
+    w = Writer(buf)
+    w.start()
+    act = w.register_channel("/action", "json", w.register_schema("a", "jsonschema", b"{}"))
+    bad = w.register_schema("sensor_msgs/msg/Image", "ros2msg", b"not a parseable schema {")
+    cam = w.register_channel("/cam", "cdr", bad)
+    for i in range(20):
+        t = 10**18 + i * 20_000_000
+        w.add_message(act, t, b'{"data": [%d, 0]}' % i, t)
+        w.add_message(cam, t, b"\x00\x01\x00\x00garbage", t)
+    w.finish()
+    with tempfile.NamedTemporaryFile(suffix=".mcap") as f:
+        Path(f.name).write_bytes(buf.getvalue())
+        decoded = decode_episode(Path(f.name), MAPPING, LIMITS, cameras=CameraSampler())
+    assert decoded.streams["action"].values.shape == (20, 2)
+    assert decoded.cameras == {} and "cannot be parsed" in decoded.cameras_not_scored["/cam"]

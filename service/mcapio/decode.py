@@ -161,7 +161,14 @@ class _Collector:
 
     def on_batch(self, channel: ChannelInfo, schema: SchemaInfo | None, batch: Batch) -> None:
         if self.cameras is not None and channel.topic not in self.topics:
-            self.cameras.on_batch(channel, schema, batch, channel_decoder(Pending(channel, schema)))
+            if channel.topic in self.cameras.not_scored:
+                return
+            try:
+                decoder = channel_decoder(Pending(channel, schema))
+            except DecodeError as exc:  # an unmapped camera cannot fail the episode
+                self.cameras.not_scored[channel.topic] = str(exc)
+                return
+            self.cameras.on_batch(channel, schema, batch, decoder)
             return
         p = self.pending.get(channel.id)
         if p is None:
