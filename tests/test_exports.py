@@ -377,6 +377,9 @@ def test_export_requests_are_checked(live: Live, api: httpx.Client) -> None:
         {"format": "hdf5", "fps": 0},
         {"format": "hdf5", "validaton": 0.1},
         {"format": "hdf5", "validation": 1.0},
+        {"format": "hdf5", "cameras": [""]},
+        {"format": "hdf5", "cameras": ["/c" * 300]},
+        {"format": "hdf5", "flagged_weight": -0.5},
     ):
         assert api.post("/mixes/" + "0" * 64 + "/exports", json=bad).status_code == 422, bad
 

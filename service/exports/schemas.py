@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import datetime as dt
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
@@ -37,7 +37,7 @@ class ExportIn(TextIn):
         "operator, dataset, task, embodiment, or a metadata key",
     )
     split_seed: int = Field(0, ge=0, le=2**31 - 1)
-    cameras: list[str] | None = Field(
+    cameras: list[Annotated[str, Field(min_length=1, max_length=500)]] | None = Field(
         None,
         max_length=64,
         description="camera topics to include; by default every topic with an image schema, "
