@@ -25,8 +25,8 @@ from winnow_client.export.writer import Planned
 
 from service.datasets.repository import get_config, mapping_of
 from service.db.engine import reading, transaction
-from service.db.models import Episode, Export
-from service.episodes.repository import flags_of, metrics_of, verdicts_of
+from service.db.models import Episode, EpisodeFlag, EpisodeMetric, Export
+from service.episodes.repository import verdicts_of
 from service.exports import repository
 from service.mcapio.decode import DecodeError, decode_episode
 from service.mcapio.images import read_cameras
@@ -38,6 +38,7 @@ KIND = "export"
 WRITER_VERSION = 1  # part of an export's id: a writer that writes other bytes is another export
 LABEL_KEYS = ("robot_id", "operator", "dataset", "task", "embodiment")
 PROGRESS_EVERY_S = 1.0
+BATCH = 500  # episode ids per query
 
 
 def _manifest(session: Session, mix_id: str) -> dict[str, Any]:
@@ -53,11 +54,11 @@ def _group(ep: Episode, split_by: str) -> str:
     return str((ep.extra or {}).get(split_by, ""))
 
 
-def _keep(entry: dict[str, Any], metrics: list[Any]) -> tuple[int, int] | None:
+def _keep(entry: dict[str, Any], values: dict[str, float | None]) -> tuple[int, int] | None:
+    """The manifest's keep range (trim=true manifests carry it), else the stored one."""
     k = entry.get("keep")
     if k and all(isinstance(v, (int, float)) and math.isfinite(v) for v in k):
         return int(k[0]), int(k[1])
-    values = {m.name: m.value for m in metrics}
     lo, hi = values.get("keep_start"), values.get("keep_end")
     if lo is None or hi is None or not (math.isfinite(lo) and math.isfinite(hi)):
         return None
@@ -110,14 +111,28 @@ def plan(
         entry_of.setdefault(e["episode_id"], e)
     ids = list(repeats)
     episodes: dict[str, Episode] = {}
-    for lo in range(0, len(ids), 500):
-        for ep in session.scalars(select(Episode).where(Episode.id.in_(ids[lo : lo + 500]))):
+    reasons_of: dict[str, list[str]] = {}
+    verdicts: dict[str, str] = {}
+    keeps: dict[str, dict[str, float | None]] = {}
+    # In batches: a manifest may list 10^5 episodes, more than one IN (...) may bind.
+    for lo in range(0, len(ids), BATCH):
+        part = ids[lo : lo + BATCH]
+        for ep in session.scalars(select(Episode).where(Episode.id.in_(part))):
             episodes[ep.id] = ep
-    flags, verdicts, metrics = (
-        flags_of(session, ids),
-        verdicts_of(session, ids),
-        metrics_of(session, ids),
-    )
+        for eid, reason in session.execute(
+            select(EpisodeFlag.episode_id, EpisodeFlag.reason).where(
+                EpisodeFlag.episode_id.in_(part)
+            )
+        ):
+            reasons_of.setdefault(eid, []).append(reason)
+        verdicts.update(verdicts_of(session, part))
+        for eid, name, value in session.execute(
+            select(EpisodeMetric.episode_id, EpisodeMetric.name, EpisodeMetric.value).where(
+                EpisodeMetric.episode_id.in_(part),
+                EpisodeMetric.name.in_(("keep_start", "keep_end")),
+            )
+        ):
+            keeps.setdefault(eid, {})[name] = value
     maps = {
         d: mapping_of(get_config(session, d))
         for d in sorted({e.dataset for e in episodes.values()})
@@ -133,7 +148,7 @@ def plan(
             continue
         ep = episodes[eid]
         group = _group(ep, str(o.get("split_by", "robot_id")))
-        reasons = sorted(f.reason for f in flags.get(eid, []))
+        reasons = sorted(reasons_of.get(eid, []))
         verdict = verdicts.get(eid, "")
         weight = float(o.get("flagged_weight", 1.0)) if reasons and not verdict else 1.0
         base: dict[str, Any] = {
@@ -152,7 +167,7 @@ def plan(
                 "flags": reasons,
                 "verdict": verdict,
             },
-            "keep": _keep(entry_of[eid], metrics.get(eid, [])),
+            "keep": _keep(entry_of[eid], keeps.get(eid, {})),
             "repeats": repeats[eid],
             "weight": weight,
             "group": group,
