@@ -208,3 +208,58 @@ def test_a_camera_whose_schema_does_not_parse_is_not_scored_and_fails_nothing() 
         decoded = decode_episode(Path(f.name), MAPPING, LIMITS, cameras=CameraSampler())
     assert decoded.streams["action"].values.shape == (20, 2)
     assert decoded.cameras == {} and "cannot be parsed" in decoded.cameras_not_scored["/cam"]
+
+
+def test_near_duplicates_find_a_recompressed_replay_and_not_another_demonstration(
+    live: Live, api: httpx.Client
+) -> None:
+    from tests.cameras import jpeg
+
+    rng = np.random.default_rng(12)
+    actions, states = _arrays(5)
+    other_actions, _ = _arrays(6)  # another demonstration of the same task
+    meta = {"dataset": "teleop", "task": "pour the water"}
+    original, _ = ros2_camera_episode(actions, states, frame=textured, metadata=meta)
+    replay = actions + rng.normal(0, 0.002, actions.shape)  # recorded again, sensor noise
+    again, _ = ros2_camera_episode(replay, states, frame=textured, metadata=meta)
+    # Re-exported with other compression: the same frames as JPEG quality 40.
+    import tests.cameras as cams
+
+    real = cams.jpeg
+    cams.jpeg = lambda pixels, quality=90: real(pixels, 40)
+    try:
+        recompressed, _ = ros2_camera_episode(actions, states, frame=textured, metadata=meta)
+    finally:
+        cams.jpeg = real
+    assert recompressed != original and jpeg is real
+    different, _ = ros2_camera_episode(other_actions, states, frame=textured, metadata=meta)
+    ids = {}
+    for name, data in (("original", original), ("replay", again),
+                       ("recompressed", recompressed), ("different", different)):  # fmt: skip
+        r = api.post("/episodes", content=data, headers=OCTET)
+        assert r.status_code == 202, r.text
+        ids[name] = r.json()["id"]
+        live.drain()  # in upload order, as a fleet's uploads arrive
+    flags = {
+        name: {f["reason"]: f for f in api.get(f"/episodes/{eid}").json()["flags"]}
+        for name, eid in ids.items()
+    }
+    assert "near_duplicate" not in flags["original"]  # the first of a pair is not flagged
+    assert "near_duplicate" not in flags["different"]
+    for name in ("replay", "recompressed"):
+        flag = flags[name]["near_duplicate"]
+        assert flag["detail"].startswith(f"twin {ids['original']}"), flag
+    # A rescore finds the same pairs (the index is replaced, not appended to).
+    cfg = {
+        k: v
+        for k, v in api.get("/datasets/teleop/config").json().items()
+        if k not in ("name", "check")
+    }
+    assert api.put("/datasets/teleop/config", json=cfg).status_code == 200
+    live.drain()
+    assert "near_duplicate" in {
+        f["reason"] for f in api.get(f"/episodes/{ids['replay']}").json()["flags"]
+    }
+    assert "near_duplicate" not in {
+        f["reason"] for f in api.get(f"/episodes/{ids['original']}").json()["flags"]
+    }

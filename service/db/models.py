@@ -231,6 +231,21 @@ class WeightSet(Base):
     created_at: Mapped[dt.datetime] = mapped_column(UTCDateTime, default=utcnow)
 
 
+class EpisodeSignatureBand(Base):
+    """One 16-bit band of an episode's near-duplicate signature (service/scoring/signature.py):
+    episodes sharing a band are candidates, found by equality, never by a scan."""
+
+    __tablename__ = "episode_signature_bands"
+
+    episode_id: Mapped[str] = mapped_column(
+        ForeignKey("episodes.id", ondelete="CASCADE"), primary_key=True
+    )
+    band: Mapped[int] = mapped_column(Integer, primary_key=True)  # 0..3 trajectory
+    key: Mapped[int] = mapped_column(Integer)
+
+    __table_args__ = (Index("ix_signature_bands_band_key", "band", "key"),)
+
+
 class FrameThumbnail(Base):
     """A camera frame served as a thumbnail (`GET /episodes/{id}/frames`), kept in the blob
     store by its own hash: the request's time to a tenth of a second and the width name it."""

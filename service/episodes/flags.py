@@ -54,6 +54,9 @@ REASON_TEXT: dict[str, str] = {
     "(camera_edge_seconds): the start of the episode has no images.",
     "camera_early_stop": "A camera's last frame comes long before the last action: the end of "
     "the episode has no images.",
+    "near_duplicate": "The episode's trajectory (and first camera) nearly equals an earlier "
+    "episode's: the same demonstration recorded twice, re-exported or replayed. The detail "
+    "names the twin.",
     "camera_corrupt": "Some of a camera's frames do not decode (cut short or damaged); the "
     "camera's other frames are still judged.",
 }

@@ -32,6 +32,7 @@ from service.datasets.repository import (
 from service.db.engine import reading, transaction
 from service.db.models import Episode
 from service.db.types import utcnow
+from service.episodes.neardup import flag_twins as near_duplicates
 from service.episodes.repository import clear_results, mark_scored, relabel, store_result
 from service.errors import Unprocessable
 from service.events.repository import emit
@@ -270,6 +271,8 @@ class Worker:
                     version = f"{scorer.version}.p{policy_version}"
                     store_result(s, claimed.episode_id, dataset, scorer.name, version, result)
                     reasons += [f.reason for f in result.flags]
+                    if scorer.name == "signature":
+                        reasons += near_duplicates(s, claimed.episode_id, version, result)
                 if labels:
                     relabel(s, claimed.episode_id, labels)
                 mark_scored(s, claimed.episode_id, decoded.decoding)

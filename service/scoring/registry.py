@@ -57,8 +57,9 @@ class Scorer:
 def builtin_scorers() -> list[Scorer]:
     from service.scoring.camera import CAMERA
     from service.scoring.core import CORE
+    from service.scoring.signature import SIGNATURE
 
-    return [CORE, CAMERA]
+    return [CORE, CAMERA, SIGNATURE]
 
 
 def _import(ref: str) -> object:

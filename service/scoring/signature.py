@@ -1,0 +1,88 @@
+"""Cheap signatures for near-duplicate episodes (the same demonstration recorded twice,
+re-exported with other compression, replayed), pure numpy.
+
+- Trajectory: the actions resampled to 32 points over the episode, each dimension
+  standardised, hashed by 64 seeded random hyperplanes (SimHash): a replay with small noise or
+  another rate differs in a few bits, another demonstration in about half of them.
+- Frames: a difference hash (dHash, 64 bits) of the middle camera sample: recompression and
+  resizing change a few bits.
+
+Both are split into four 16-bit bands for the index (service/episodes/neardup.py): two
+episodes whose signatures are close share a band with high probability, so candidates come
+from four equality lookups, never a scan.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import numpy.typing as npt
+
+from service.mcapio.decode import DecodedEpisode
+from service.scoring.registry import Context, Scorer, ScoreResult
+
+VERSION = "1"
+POINTS = 32
+NAME = "signature"  # the vector: 4 trajectory bands, 4 frame bands (-1 when none), steps
+
+
+def simhash(x: npt.NDArray[np.float64], seed: int) -> int:
+    planes = np.random.default_rng([seed, x.size]).standard_normal((64, x.size))
+    bits = (planes @ x) > 0
+    return int(sum(1 << i for i in np.flatnonzero(bits).tolist()))
+
+
+def trajectory_hash(actions: npt.NDArray[np.float64]) -> int | None:
+    a = np.asarray(actions, dtype=np.float64)
+    # Absurd values (flagged out_of_range elsewhere) would overflow the moments: no signature.
+    if a.ndim != 2 or a.shape[0] < 4 or not (np.abs(a) < 1e150).all():
+        return None
+    at = np.linspace(0, a.shape[0] - 1, POINTS)
+    r = np.stack([np.interp(at, np.arange(a.shape[0]), a[:, d]) for d in range(a.shape[1])], 1)
+    r = r - r.mean(axis=0)
+    r = r / np.maximum(r.std(axis=0), 1e-9)
+    return simhash(r.ravel(), 0x51D) if np.isfinite(r).all() else None
+
+
+def dhash(gray: npt.NDArray[np.uint8]) -> int:
+    g = np.asarray(gray, dtype=np.float64)
+    h, w = g.shape[:2]
+    ys = np.linspace(0, h, 9).astype(int)
+    xs = np.linspace(0, w, 10).astype(int)
+    cells = np.array(
+        [[g[ys[i] : max(ys[i + 1], ys[i] + 1), xs[j] : max(xs[j + 1], xs[j] + 1)].mean()
+          for j in range(9)] for i in range(8)]
+    )  # fmt: skip
+    bits = (cells[:, 1:] > cells[:, :-1]).ravel()
+    return int(sum(1 << i for i in np.flatnonzero(bits).tolist()))
+
+
+def bands(value: int | None) -> list[float]:
+    if value is None:
+        return [-1.0] * 4
+    return [float((value >> (16 * k)) & 0xFFFF) for k in range(4)]
+
+
+def join(parts: list[float]) -> int | None:
+    if any(p < 0 for p in parts):
+        return None
+    return sum(int(p) << (16 * k) for k, p in enumerate(parts))
+
+
+def hamming(a: int, b: int) -> int:
+    return (a ^ b).bit_count()
+
+
+def _score(decoded: DecodedEpisode, ctx: Context) -> ScoreResult:
+    action = decoded.streams.get("action")
+    traj = trajectory_hash(action.values) if action is not None and len(action) else None
+    frame = None
+    for _topic, cam in sorted(decoded.cameras.items()):
+        if cam.gray:
+            frame = dhash(cam.gray[len(cam.gray) // 2])
+            break
+    if traj is None:
+        return ScoreResult()
+    return ScoreResult(vectors={NAME: [*bands(traj), *bands(frame), float(len(action or ()))]})
+
+
+SIGNATURE = Scorer("signature", VERSION, _score)
