@@ -72,6 +72,7 @@ NEEDS: dict[tuple[str, str], str] = {
     ("POST", "/weight-sets/{name}/learn"): "review",
     ("GET", "/weight-sets/{name}/learn/{job_id}"): "read",
     ("GET", "/episodes/{episode_id}/frames"): "read",
+    ("GET", "/mixes/{mix_id}/overlap"): "read",
     ("POST", "/mixes/{mix_id}/exports"): "read",
     ("GET", "/mixes/{mix_id}/exports"): "read",
     ("GET", "/exports/{export_id}"): "read",
@@ -113,6 +114,8 @@ def test_every_endpoint_by_every_role(live: Live) -> None:
     for (method, template), need in NEEDS.items():
         path = template.format(**PLACEHOLDERS)
         params = {"a": "x", "b": "y"} if path == "/datasets/compare" else {}
+        if path.endswith("/overlap"):
+            params = {"with": "mix_nope"}
         if path == "/events":
             params = {"since": "0"}
         for role in (None, *GRANTS):

@@ -263,3 +263,37 @@ def test_near_duplicates_find_a_recompressed_replay_and_not_another_demonstratio
     assert "near_duplicate" not in {
         f["reason"] for f in api.get(f"/episodes/{ids['original']}").json()["flags"]
     }
+
+
+def test_manifest_overlap_finds_shared_and_near_duplicate_episodes(
+    live: Live, api: httpx.Client
+) -> None:
+    rng = np.random.default_rng(13)
+    base, states = _arrays(7)
+    ids = {}
+    files = {
+        "train-a": (base, "train"),
+        "train-b": (_arrays(8)[0], "train"),
+        "val-twin": (base + rng.normal(0, 0.002, base.shape), "val"),  # the same demo, again
+        "val-other": (_arrays(9)[0], "val"),
+    }
+    for name, (actions, dataset) in files.items():
+        data, _ = ros2_camera_episode(actions, states, frame=textured,
+                                      metadata={"dataset": dataset, "task": "sweep"})  # fmt: skip
+        ids[name] = api.post("/episodes", content=data, headers=OCTET).json()["id"]
+        live.drain()
+    for eid in ids.values():  # keep them all, the twin included, to build the manifests
+        api.post(f"/episodes/{eid}/review", json={"verdict": "keep"})
+    train = api.post("/mixes", params={"datasets": "train", "n": 2, "strategy": "uniform"}).json()
+    val = api.post("/mixes", params={"datasets": "val", "n": 2, "strategy": "uniform"}).json()
+    both = api.post("/mixes", params={"n": 4, "strategy": "uniform"}).json()
+    r = api.get(f"/mixes/{val['id']}/overlap", params={"with": train["id"]})
+    assert r.status_code == 200, r.text
+    out = r.json()
+    assert out["same"] == [] and out["leaks"] == 1
+    assert out["near"] == [{"episode_id": ids["val-twin"], "twin": ids["train-a"],
+                            "trajectory_bits": 0, "frame_bits": 0}]  # fmt: skip
+    shared = api.get(f"/mixes/{train['id']}/overlap", params={"with": both["id"]}).json()
+    assert shared["same"] == sorted([ids["train-a"], ids["train-b"]]) and shared["leaks"] == 2
+    missing = api.get(f"/mixes/{train['id']}/overlap", params={"with": "mix_nope"})
+    assert missing.status_code == 404

@@ -54,6 +54,7 @@ def test_every_client_operation_exists_on_the_server_and_back(tmp_path: Path) ->
         ops.weight_set("w"), ops.weight_set_versions("w"), ops.put_weight_set("w", {}),
         ops.learn_weights("w"), ops.learn_job("w", 7), ops.start_export("m", "hdf5"),
         ops.export("x"), ops.mix_exports("m"), ops.export_archive("x"), ops.frame("e", "/c"),
+        ops.mix_overlap("m", "m2"),
     ]  # fmt: skip
     templates = {
         "e": "{episode_id}", "d": "{name}", "1": "{check_id}", "m": "{mix_id}", "k": "{key_id}",

@@ -397,6 +397,11 @@ def export_archive(export_id: str) -> Op[bytes]:
     return Op("GET", f"/exports/{export_id}/archive", parse)
 
 
+def mix_overlap(mix_id: str, other: str, limit: int = 1000) -> Op[dict[str, Any]]:
+    """Episodes of one stored manifest also in another (the same, or near-duplicates)."""
+    return Op("GET", f"/mixes/{mix_id}/overlap", _json, params={"with": other, "limit": limit})
+
+
 def mix_changes(mix_id: str, limit: int = 1000) -> Op[dict[str, Any]]:
     """A stored manifest's episodes deleted or edited since, with the labels it saw."""
     return Op("GET", f"/mixes/{mix_id}/changes", _json, params={"limit": limit})

@@ -45,8 +45,7 @@ def index_and_find(session: Session, episode_id: str, parts: list[float] | None)
     )
     if not parts:
         return []
-    traj, frame = _signature(parts)
-    if traj is None:
+    if _signature(parts)[0] is None:
         return []
     keys = [int(p) for p in parts[:4]]
     session.execute(
@@ -76,23 +75,11 @@ def index_and_find(session: Session, episode_id: str, parts: list[float] | None)
             EpisodeVector.episode_id.in_(candidates), EpisodeVector.name == NAME
         )
     ).all()
-    steps = parts[8] if len(parts) > 8 else 0.0
     twins = []
     for other, data in rows:
-        o_parts = np.frombuffer(data, dtype="<f8").tolist()
-        o_traj, o_frame = _signature(o_parts)
-        if o_traj is None:
-            continue
-        o_steps = o_parts[8] if len(o_parts) > 8 else 0.0
-        if min(steps, o_steps) <= 0 or max(steps, o_steps) > MAX_LENGTH_RATIO * min(steps, o_steps):
-            continue
-        t_bits = hamming(traj, o_traj)
-        if t_bits > MAX_TRAJECTORY_BITS:
-            continue
-        f_bits = hamming(frame, o_frame) if frame is not None and o_frame is not None else None
-        if f_bits is not None and f_bits > MAX_FRAME_BITS:
-            continue
-        twins.append(Twin(other, t_bits, f_bits))
+        c = close(parts, np.frombuffer(data, dtype="<f8").tolist())
+        if c is not None:
+            twins.append(Twin(other, c[0], c[1]))
     return sorted(twins, key=lambda t: (t.trajectory_bits, t.frame_bits or 0, t.episode_id))
 
 
@@ -118,3 +105,71 @@ def flag_twins(session: Session, episode_id: str, version: str, result: ScoreRes
         )
     )
     return ["near_duplicate"]
+
+
+@dataclass(frozen=True)
+class Pair:
+    a: str
+    b: str
+    trajectory_bits: int
+    frame_bits: int | None
+
+
+def _bands_of(session: Session, ids: list[str]) -> dict[tuple[int, int], list[str]]:
+    out: dict[tuple[int, int], list[str]] = {}
+    for lo in range(0, len(ids), 500):
+        rows = session.execute(
+            select(
+                EpisodeSignatureBand.episode_id, EpisodeSignatureBand.band, EpisodeSignatureBand.key
+            ).where(EpisodeSignatureBand.episode_id.in_(ids[lo : lo + 500]))
+        )
+        for eid, band, key in rows:
+            out.setdefault((band, key), []).append(eid)
+    return out
+
+
+def _signatures(session: Session, ids: set[str]) -> dict[str, list[float]]:
+    out: dict[str, list[float]] = {}
+    wanted = sorted(ids)
+    for lo in range(0, len(wanted), 500):
+        rows = session.execute(
+            select(EpisodeVector.episode_id, EpisodeVector.data).where(
+                EpisodeVector.episode_id.in_(wanted[lo : lo + 500]), EpisodeVector.name == NAME
+            )
+        )
+        for eid, data in rows:
+            out[eid] = np.frombuffer(data, dtype="<f8").tolist()
+    return out
+
+
+def close(p: list[float], q: list[float]) -> tuple[int, int | None] | None:
+    """(trajectory bits, frame bits) when two signatures are twins, else None."""
+    pt, pf = _signature(p)
+    qt, qf = _signature(q)
+    if pt is None or qt is None:
+        return None
+    steps, o_steps = (p[8] if len(p) > 8 else 0.0), (q[8] if len(q) > 8 else 0.0)
+    if min(steps, o_steps) <= 0 or max(steps, o_steps) > MAX_LENGTH_RATIO * min(steps, o_steps):
+        return None
+    t_bits = hamming(pt, qt)
+    if t_bits > MAX_TRAJECTORY_BITS:
+        return None
+    f_bits = hamming(pf, qf) if pf is not None and qf is not None else None
+    if f_bits is not None and f_bits > MAX_FRAME_BITS:
+        return None
+    return t_bits, f_bits
+
+
+def cross_pairs(session: Session, a_ids: list[str], b_ids: list[str]) -> list[Pair]:
+    """Near-duplicate pairs with one episode in each list (the same episode excluded): two
+    band reads and the candidates' signatures, linear in the lists' sizes."""
+    a_bands, b_bands = _bands_of(session, a_ids), _bands_of(session, b_ids)
+    candidates = {
+        (x, y) for key, xs in a_bands.items() for x in xs for y in b_bands.get(key, []) if x != y
+    }
+    sigs = _signatures(session, {e for pair in candidates for e in pair})
+    out = []
+    for x, y in sorted(candidates):
+        if x in sigs and y in sigs and (c := close(sigs[x], sigs[y])) is not None:
+            out.append(Pair(x, y, c[0], c[1]))
+    return out

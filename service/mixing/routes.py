@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, Depends, Query, Request
 from fastapi.responses import Response, StreamingResponse
@@ -136,3 +136,19 @@ def get_changes(
     limit: Annotated[int, Query(ge=1, le=10_000, description="edited episodes to list")] = 1000,
 ) -> MixChangesOut:
     return MixChangesOut.model_validate(service.changes(rt, mix_id, limit))
+
+
+@router.get(
+    "/mixes/{mix_id}/overlap",
+    summary="Episodes of this stored manifest also in another: the same, or near-duplicates",
+)
+def get_overlap(
+    rt: RuntimeDep,
+    _: Reader,
+    mix_id: str,
+    with_: Annotated[str, Query(alias="with", min_length=1, max_length=64)],
+    limit: Annotated[int, Query(ge=1, le=100_000, description="pairs to list")] = 1000,
+) -> dict[str, Any]:
+    """A train/validation leakage check: `leaks` counts this manifest's episodes that are in
+    the other one or have a near-duplicate twin there (docs/scoring.md, near-duplicates)."""
+    return service.overlap(rt, mix_id, with_, limit)

@@ -351,3 +351,43 @@ def _before_deletion(edits: list[Any], episode_id: str) -> dict[str, Any]:
 
 def _episode_ids(manifest_json: bytes) -> set[str]:
     return {e["episode_id"] for e in json.loads(manifest_json)["entries"]}
+
+
+def overlap(rt: Runtime, mix_id: str, other_id: str, limit: int) -> dict[str, Any]:
+    """Which episodes of stored manifest `mix_id` are also in `other_id`: the same episode
+    (the same bytes: sha256 is unique), or a near-duplicate by signature. A train/validation
+    leakage check."""
+    from service.episodes.neardup import cross_pairs
+
+    with reading(rt.factory) as s:
+        rows = [repository.stored(s, m) for m in (mix_id, other_id)]
+        for m, row in zip((mix_id, other_id), rows, strict=True):
+            if row is None:
+                raise NotFound(f"no stored mix {m!r}")
+        a, b = (
+            sorted(_episode_ids(zstandard.ZstdDecompressor().decompress(r.body)))
+            for r in rows
+            if r is not None
+        )
+        same = sorted(set(a) & set(b))
+        near = cross_pairs(s, a, b)
+    return {
+        "mix_id": mix_id,
+        "with": other_id,
+        "episodes": len(a),
+        "other_episodes": len(b),
+        "same": same[:limit],
+        "same_total": len(same),
+        "near": [
+            {
+                "episode_id": p.a,
+                "twin": p.b,
+                "trajectory_bits": p.trajectory_bits,
+                "frame_bits": p.frame_bits,
+            }
+            for p in near[:limit]
+        ],
+        "near_total": len(near),
+        "leaks": len(set(same) | {p.a for p in near}),
+        "truncated": len(same) > limit or len(near) > limit,
+    }
