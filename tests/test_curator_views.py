@@ -85,7 +85,10 @@ def _ids(api: httpx.Client, **params: str) -> set[str]:
 
 def test_every_episode_filter(live: Live, api: httpx.Client) -> None:
     a = upload(api, smooth(30), dataset="f1", embodiment="franka", robot_id="r1", task="pick")
-    b = upload(api, smooth(31), dataset="f1", embodiment="ur5", robot_id="r2", success="false")
+    # Another motion (the same one again would be a near-duplicate of a, and flagged).
+    b = upload(
+        api, smooth(31, seed=1), dataset="f1", embodiment="ur5", robot_id="r2", success="false"
+    )
     c = upload(api, smooth(3), dataset="f2", embodiment="franka", robot_id="r1", success="")
     assert _ids(api, status="queued") == {a, b, c}
     live.drain()
