@@ -231,19 +231,25 @@ class WeightSet(Base):
     created_at: Mapped[dt.datetime] = mapped_column(UTCDateTime, default=utcnow)
 
 
-class EpisodeSignatureBand(Base):
-    """One 16-bit band of an episode's near-duplicate signature (service/scoring/signature.py):
-    episodes sharing a band are candidates, found by equality, never by a scan."""
+class EpisodeSignature(Base):
+    """An episode's near-duplicate signature (service/scoring/signature.py), one row: the
+    trajectory hash as four 16-bit bands, each indexed, so the episodes sharing a band are
+    found by equality lookups, never by a scan; the frame hash and the step count beside."""
 
-    __tablename__ = "episode_signature_bands"
+    __tablename__ = "episode_signatures"
 
     episode_id: Mapped[str] = mapped_column(
         ForeignKey("episodes.id", ondelete="CASCADE"), primary_key=True
     )
-    band: Mapped[int] = mapped_column(Integer, primary_key=True)  # 0..3 trajectory
-    key: Mapped[int] = mapped_column(Integer)
-
-    __table_args__ = (Index("ix_signature_bands_band_key", "band", "key"),)
+    steps: Mapped[int] = mapped_column(Integer)
+    t0: Mapped[int] = mapped_column(Integer, index=True)
+    t1: Mapped[int] = mapped_column(Integer, index=True)
+    t2: Mapped[int] = mapped_column(Integer, index=True)
+    t3: Mapped[int] = mapped_column(Integer, index=True)
+    f0: Mapped[int | None] = mapped_column(Integer, nullable=True)
+    f1: Mapped[int | None] = mapped_column(Integer, nullable=True)
+    f2: Mapped[int | None] = mapped_column(Integer, nullable=True)
+    f3: Mapped[int | None] = mapped_column(Integer, nullable=True)
 
 
 class FrameThumbnail(Base):

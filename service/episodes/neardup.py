@@ -1,21 +1,21 @@
-"""Near-duplicate episodes: index an episode's trajectory signature by its four bands, find
-the earlier episodes that share one, and keep those whose signatures are close.
+"""Near-duplicate episodes: one signature row per episode (its trajectory hash as four indexed
+16-bit bands, its frame hash, its step count), the earlier episodes sharing a band as
+candidates, and those whose signatures are close as twins.
 
-Candidates come from four indexed equality lookups (`ix_signature_bands_band_key`), so the
-cost does not grow with the number of episodes beyond the few that collide by chance; each
-candidate's full signature is then compared. The later episode of a pair is the one flagged
-`near_duplicate`, naming its twin.
+Candidates come from one query over four single-column indexes (`t0 = ? OR t1 = ? OR ...`),
+so the cost does not grow with the number of episodes beyond the few that collide by chance.
+The later episode of a pair is the one flagged `near_duplicate`, naming its twin.
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
-import numpy as np
 from sqlalchemy import delete, insert, or_, select
 from sqlalchemy.orm import Session
 
-from service.db.models import EpisodeFlag, EpisodeSignatureBand, EpisodeVector
+from service.db.models import EpisodeFlag, EpisodeSignature
 from service.scoring.registry import ScoreResult
 from service.scoring.signature import NAME, hamming, join
 
@@ -23,88 +23,18 @@ from service.scoring.signature import NAME, hamming, join
 # in ~20-32, and even near-identical scripted motions (sinusoids of close frequencies) in 6+.
 MAX_TRAJECTORY_BITS = 3
 MAX_FRAME_BITS = 12  # of 64, when both episodes have a camera
-MAX_CANDIDATES = 200
 MAX_LENGTH_RATIO = 1.1  # a replay or a copy has (nearly) the same number of steps
+MAX_CANDIDATES = 200
+BATCH = 500
 
 
 @dataclass(frozen=True)
-class Twin:
+class Sig:
     episode_id: str
-    trajectory_bits: int
-    frame_bits: int | None
-
-
-def _signature(parts: list[float]) -> tuple[int | None, int | None]:
-    return join(parts[:4]), join(parts[4:8]) if len(parts) >= 8 else None
-
-
-def index_and_find(session: Session, episode_id: str, parts: list[float] | None) -> list[Twin]:
-    """Replace the episode's bands and return its earlier near-duplicates, closest first."""
-    session.execute(
-        delete(EpisodeSignatureBand).where(EpisodeSignatureBand.episode_id == episode_id)
-    )
-    if not parts:
-        return []
-    if _signature(parts)[0] is None:
-        return []
-    keys = [int(p) for p in parts[:4]]
-    session.execute(
-        insert(EpisodeSignatureBand),
-        [{"episode_id": episode_id, "band": b, "key": k} for b, k in enumerate(keys)],
-    )
-    candidates = list(
-        session.scalars(
-            select(EpisodeSignatureBand.episode_id)
-            .where(
-                or_(
-                    *[
-                        (EpisodeSignatureBand.band == b) & (EpisodeSignatureBand.key == k)
-                        for b, k in enumerate(keys)
-                    ]
-                ),
-                EpisodeSignatureBand.episode_id < episode_id,  # ids grow with upload time
-            )
-            .distinct()
-            .limit(MAX_CANDIDATES)
-        )
-    )
-    if not candidates:
-        return []
-    rows = session.execute(
-        select(EpisodeVector.episode_id, EpisodeVector.data).where(
-            EpisodeVector.episode_id.in_(candidates), EpisodeVector.name == NAME
-        )
-    ).all()
-    twins = []
-    for other, data in rows:
-        c = close(parts, np.frombuffer(data, dtype="<f8").tolist())
-        if c is not None:
-            twins.append(Twin(other, c[0], c[1]))
-    return sorted(twins, key=lambda t: (t.trajectory_bits, t.frame_bits or 0, t.episode_id))
-
-
-def flag_twins(session: Session, episode_id: str, version: str, result: ScoreResult) -> list[str]:
-    """Index the episode's signature (from the `signature` scorer's result) and flag it
-    `near_duplicate` when an earlier episode is close; returns the reasons it added."""
-    twins = index_and_find(session, episode_id, result.vectors.get(NAME))
-    if not twins:
-        return []
-    best = twins[0]
-    frames = f", frames within {best.frame_bits} bits" if best.frame_bits is not None else ""
-    more = f" (and {len(twins) - 1} more)" if len(twins) > 1 else ""
-    session.execute(
-        insert(EpisodeFlag).values(
-            episode_id=episode_id,
-            reason="near_duplicate",
-            value=float(best.trajectory_bits),
-            threshold=float(MAX_TRAJECTORY_BITS),
-            detail=f"twin {best.episode_id}: trajectory within {best.trajectory_bits} of 64 "
-            f"bits{frames}{more}",
-            scorer="signature",  # replaced with the scorer's other rows on a rescore
-            scorer_version=version,
-        )
-    )
-    return ["near_duplicate"]
+    trajectory: int
+    frame: int | None
+    steps: int
+    bands: tuple[int, int, int, int]
 
 
 @dataclass(frozen=True)
@@ -115,61 +45,106 @@ class Pair:
     frame_bits: int | None
 
 
-def _bands_of(session: Session, ids: list[str]) -> dict[tuple[int, int], list[str]]:
-    out: dict[tuple[int, int], list[str]] = {}
-    for lo in range(0, len(ids), 500):
-        rows = session.execute(
-            select(
-                EpisodeSignatureBand.episode_id, EpisodeSignatureBand.band, EpisodeSignatureBand.key
-            ).where(EpisodeSignatureBand.episode_id.in_(ids[lo : lo + 500]))
-        )
-        for eid, band, key in rows:
-            out.setdefault((band, key), []).append(eid)
-    return out
+def _of_row(r: EpisodeSignature) -> Sig:
+    bands = (r.t0, r.t1, r.t2, r.t3)
+    frame_parts = [r.f0, r.f1, r.f2, r.f3]
+    frame = None if None in frame_parts else join([float(x or 0) for x in frame_parts])
+    trajectory = join([float(b) for b in bands])
+    assert trajectory is not None
+    return Sig(r.episode_id, trajectory, frame, r.steps, bands)
 
 
-def _signatures(session: Session, ids: set[str]) -> dict[str, list[float]]:
-    out: dict[str, list[float]] = {}
-    wanted = sorted(ids)
-    for lo in range(0, len(wanted), 500):
-        rows = session.execute(
-            select(EpisodeVector.episode_id, EpisodeVector.data).where(
-                EpisodeVector.episode_id.in_(wanted[lo : lo + 500]), EpisodeVector.name == NAME
-            )
-        )
-        for eid, data in rows:
-            out[eid] = np.frombuffer(data, dtype="<f8").tolist()
-    return out
-
-
-def close(p: list[float], q: list[float]) -> tuple[int, int | None] | None:
+def close(p: Sig, q: Sig) -> tuple[int, int | None] | None:
     """(trajectory bits, frame bits) when two signatures are twins, else None."""
-    pt, pf = _signature(p)
-    qt, qf = _signature(q)
-    if pt is None or qt is None:
+    if min(p.steps, q.steps) <= 0 or max(p.steps, q.steps) > MAX_LENGTH_RATIO * min(
+        p.steps, q.steps
+    ):
         return None
-    steps, o_steps = (p[8] if len(p) > 8 else 0.0), (q[8] if len(q) > 8 else 0.0)
-    if min(steps, o_steps) <= 0 or max(steps, o_steps) > MAX_LENGTH_RATIO * min(steps, o_steps):
-        return None
-    t_bits = hamming(pt, qt)
+    t_bits = hamming(p.trajectory, q.trajectory)
     if t_bits > MAX_TRAJECTORY_BITS:
         return None
-    f_bits = hamming(pf, qf) if pf is not None and qf is not None else None
+    f_bits = hamming(p.frame, q.frame) if p.frame is not None and q.frame is not None else None
     if f_bits is not None and f_bits > MAX_FRAME_BITS:
         return None
     return t_bits, f_bits
 
 
-def cross_pairs(session: Session, a_ids: list[str], b_ids: list[str]) -> list[Pair]:
-    """Near-duplicate pairs with one episode in each list (the same episode excluded): two
-    band reads and the candidates' signatures, linear in the lists' sizes."""
-    a_bands, b_bands = _bands_of(session, a_ids), _bands_of(session, b_ids)
-    candidates = {
-        (x, y) for key, xs in a_bands.items() for x in xs for y in b_bands.get(key, []) if x != y
-    }
-    sigs = _signatures(session, {e for pair in candidates for e in pair})
+def _sharing(bands: Sequence[int]) -> object:
+    c = EpisodeSignature
+    return or_(c.t0 == bands[0], c.t1 == bands[1], c.t2 == bands[2], c.t3 == bands[3])
+
+
+def flag_twins(session: Session, episode_id: str, version: str, result: ScoreResult) -> list[str]:
+    """Store the episode's signature (the `signature` scorer's result) and flag it
+    `near_duplicate` when an earlier episode is close; returns the reasons it added."""
+    session.execute(delete(EpisodeSignature).where(EpisodeSignature.episode_id == episode_id))
+    parts = result.vectors.get(NAME)
+    if not parts or parts[0] < 0:
+        return []
+    bands = tuple(int(x) for x in parts[:4])
+    frame = [int(x) if x >= 0 else None for x in parts[4:8]]
+    row: dict[str, object] = {"episode_id": episode_id, "steps": int(parts[8])}
+    row.update({f"t{i}": bands[i] for i in range(4)})
+    row.update({f"f{i}": frame[i] for i in range(4)})
+    session.execute(insert(EpisodeSignature), [row])
+    me = _of_row(EpisodeSignature(**row))
+    earlier = session.scalars(
+        select(EpisodeSignature)
+        .where(_sharing(bands), EpisodeSignature.episode_id < episode_id)  # type: ignore[arg-type]
+        .limit(MAX_CANDIDATES)
+    )
+    twins = []
+    for other in earlier:
+        c = close(me, _of_row(other))
+        if c is not None:
+            twins.append(Pair(episode_id, other.episode_id, c[0], c[1]))
+    if not twins:
+        return []
+    best = min(twins, key=lambda t: (t.trajectory_bits, t.frame_bits or 0, t.b))
+    frames = f", frames within {best.frame_bits} bits" if best.frame_bits is not None else ""
+    more = f" (and {len(twins) - 1} more)" if len(twins) > 1 else ""
+    session.execute(
+        insert(EpisodeFlag).values(
+            episode_id=episode_id,
+            reason="near_duplicate",
+            value=float(best.trajectory_bits),
+            threshold=float(MAX_TRAJECTORY_BITS),
+            detail=f"twin {best.b}: trajectory within {best.trajectory_bits} of 64 bits"
+            f"{frames}{more}",
+            scorer="signature",  # replaced with the scorer's other rows on a rescore
+            scorer_version=version,
+        )
+    )
+    return ["near_duplicate"]
+
+
+def _signatures(session: Session, ids: list[str]) -> list[Sig]:
     out = []
-    for x, y in sorted(candidates):
-        if x in sigs and y in sigs and (c := close(sigs[x], sigs[y])) is not None:
-            out.append(Pair(x, y, c[0], c[1]))
+    for lo in range(0, len(ids), BATCH):
+        rows = session.scalars(
+            select(EpisodeSignature).where(EpisodeSignature.episode_id.in_(ids[lo : lo + BATCH]))
+        )
+        out += [_of_row(r) for r in rows]
     return out
+
+
+def cross_pairs(session: Session, a_ids: list[str], b_ids: list[str]) -> list[Pair]:
+    """Near-duplicate pairs with one episode in each list (the same episode excluded): both
+    lists' signatures read once, candidates by shared bands, linear in the lists' sizes."""
+    b_sigs = _signatures(session, b_ids)
+    by_band: dict[tuple[int, int], list[Sig]] = {}
+    for s in b_sigs:
+        for k, v in enumerate(s.bands):
+            by_band.setdefault((k, v), []).append(s)
+    out = []
+    for s in _signatures(session, a_ids):
+        seen: set[str] = set()
+        for k, v in enumerate(s.bands):
+            for o in by_band.get((k, v), []):
+                if o.episode_id == s.episode_id or o.episode_id in seen:
+                    continue
+                seen.add(o.episode_id)
+                c = close(s, o)
+                if c is not None:
+                    out.append(Pair(s.episode_id, o.episode_id, c[0], c[1]))
+    return sorted(out, key=lambda p: (p.a, p.b))

@@ -43,7 +43,7 @@ from service.mcapio.cameras import CameraSampler
 from service.mcapio.decode import DecodeError, decode_episode
 from service.mcapio.reader import Limits
 from service.observability.worker_http import WorkerMetrics
-from service.scoring.registry import Context, Scorer
+from service.scoring.registry import Context, Scorer, ScoreResult
 from service.storage.blobs import BlobStore
 
 log = logging.getLogger("winnow.worker")
@@ -266,13 +266,20 @@ class Worker:
             elif won:
                 reasons: list[str] = []
                 for scorer, result in results:
+                    version = f"{scorer.version}.p{policy_version}"
+                    if scorer.name == "signature":
+                        # Its own row, not a vector (service/episodes/neardup.py); its flag is
+                        # stored with the scorer's name, so a rescore's clearing removes it.
+                        if not first_scoring:
+                            store_result(
+                                s, claimed.episode_id, dataset, scorer.name, version, ScoreResult()
+                            )
+                        reasons += near_duplicates(s, claimed.episode_id, version, result)
+                        continue
                     if first_scoring and not (result.metrics or result.flags or result.vectors):
                         continue  # nothing to replace, nothing to add (no cameras, say)
-                    version = f"{scorer.version}.p{policy_version}"
                     store_result(s, claimed.episode_id, dataset, scorer.name, version, result)
                     reasons += [f.reason for f in result.flags]
-                    if scorer.name == "signature":
-                        reasons += near_duplicates(s, claimed.episode_id, version, result)
                 if labels:
                     relabel(s, claimed.episode_id, labels)
                 mark_scored(s, claimed.episode_id, decoded.decoding)
