@@ -74,10 +74,15 @@ def _sharing(bands: Sequence[int]) -> object:
     return or_(c.t0 == bands[0], c.t1 == bands[1], c.t2 == bands[2], c.t3 == bands[3])
 
 
-def flag_twins(session: Session, episode_id: str, version: str, result: ScoreResult) -> list[str]:
+def flag_twins(
+    session: Session, episode_id: str, version: str, result: ScoreResult, *, first: bool = False
+) -> list[str]:
     """Store the episode's signature (the `signature` scorer's result) and flag it
-    `near_duplicate` when an earlier episode is close; returns the reasons it added."""
-    session.execute(delete(EpisodeSignature).where(EpisodeSignature.episode_id == episode_id))
+    `near_duplicate` when an earlier episode is close; returns the reasons it added. `first`:
+    the episode was never scored, so there is no earlier row to replace (one statement less
+    on the ingest path)."""
+    if not first:
+        session.execute(delete(EpisodeSignature).where(EpisodeSignature.episode_id == episode_id))
     parts = result.vectors.get(NAME)
     if not parts or parts[0] < 0:
         return []

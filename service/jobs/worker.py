@@ -274,7 +274,9 @@ class Worker:
                             store_result(
                                 s, claimed.episode_id, dataset, scorer.name, version, ScoreResult()
                             )
-                        reasons += near_duplicates(s, claimed.episode_id, version, result)
+                        reasons += near_duplicates(
+                            s, claimed.episode_id, version, result, first=first_scoring
+                        )
                         continue
                     if first_scoring and not (result.metrics or result.flags or result.vectors):
                         continue  # nothing to replace, nothing to add (no cameras, say)
