@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from tests.realistic import DT, MSGDEFS, T0, _stamp, ros2_message
+from tests.realistic import DT, MSGDEFS, SEP, T0, TIME, _stamp, ros2_message
 
 
 def scene(i: int, h: int = 48, w: int = 64) -> np.ndarray:
@@ -56,6 +56,10 @@ def _raw(pixels: np.ndarray, encoding: str, i: int) -> dict[str, Any]:
         pixels = pixels[:, :, ::-1]
     if encoding == "mono8":
         pixels = pixels[:, :, 1:2]
+    if encoding == "mono16":  # an infrared camera's 16-bit intensity, little-endian
+        pixels = (
+            (pixels[:, :, 1:2].astype("<u2") * 257).view(np.uint8).reshape(*pixels.shape[:2], 2)
+        )
     h, w, c = pixels.shape
     step = w * c + 4  # padded rows, as many drivers align them
     rows = np.zeros((h, step), np.uint8)
@@ -75,7 +79,7 @@ def ros2_camera_episode(
     actions: np.ndarray,
     states: np.ndarray,
     *,
-    camera: str = "compressed",  # or a raw encoding: rgb8, bgr8, mono8
+    camera: str = "compressed",  # or a raw encoding: rgb8, bgr8, mono8, mono16
     camera_every: int = 1,  # a frame every k action steps (2 = a 25 Hz camera at 50 Hz)
     corrupt: tuple[int, ...] = (),  # frames whose JPEG is cut short
     metadata: dict[str, str] | None = None,
@@ -115,9 +119,9 @@ def ros2_camera_episode(
         else:
             msg = _raw(pixels, camera, i)
             frames[t] = (
-                pixels.tobytes()
-                if camera != "mono8"
-                else np.repeat(pixels[:, :, 1:2], 3, 2).tobytes()
+                np.repeat(pixels[:, :, 1:2], 3, 2).tobytes()
+                if camera.startswith("mono")
+                else pixels.tobytes()
             )
         w.write_message(topic, cam, msg, log_time=t, publish_time=t)
     w.add_metadata("episode", metadata or {"dataset": "cams", "task": "pick the cube"})
@@ -147,5 +151,214 @@ def foxglove_json_camera_episode(actions: np.ndarray, task: str = "wipe") -> byt
         }
         w.add_message(ci, t, json.dumps(body).encode(), t)
     w.add_metadata("episode", {"dataset": "fox", "task": task})
+    w.finish()
+    return buf.getvalue()
+
+
+# -- depth images, video and protobuf images, as their real writers lay them out -------------
+
+FOXGLOVE_ROS2 = {
+    # foxglove_msgs (ROS 2), as `ros2 bag record` stores the definition.
+    "foxglove_msgs/msg/CompressedVideo": "builtin_interfaces/Time timestamp\nstring frame_id\n"
+    "uint8[] data\nstring format\n" + SEP + TIME,
+}
+# foxglove/schemas' .proto field numbers.
+PROTO_FIELDS = {
+    "CompressedImage": (("timestamp", 1), ("frame_id", 4), ("data", 2), ("format", 3)),
+    "CompressedVideo": (("timestamp", 1), ("frame_id", 2), ("data", 3), ("format", 4)),
+}
+
+
+def depth_image(meters: np.ndarray, encoding: str, i: int) -> dict[str, Any]:
+    """A depth frame as a RealSense / ZED ROS 2 driver publishes it: 16UC1 in millimetres
+    (0: no return) or 32FC1 in metres (NaN: no return)."""
+    h, w = meters.shape
+    if encoding == "16UC1":
+        data = np.nan_to_num(meters * 1000.0, nan=0.0).round().astype("<u2").tobytes()
+        step = w * 2
+    else:
+        data = meters.astype("<f4").tobytes()
+        step = w * 4
+    return {
+        "header": _stamp(i),
+        "height": h,
+        "width": w,
+        "encoding": encoding,
+        "is_bigendian": 0,
+        "step": step,
+        "data": data,
+    }
+
+
+def depth_scene(i: int, h: int = 48, w: int = 64) -> np.ndarray:
+    """Frame i of a depth camera over a table (metres), with sensor noise and a few holes."""
+    rng = np.random.default_rng(i)
+    y, x = np.mgrid[0:h, 0:w]
+    d = 0.6 + 0.004 * y + 0.05 * np.sin((x + i) / 7.0) + rng.normal(0, 0.002, (h, w))
+    d[rng.random((h, w)) < 0.05] = np.nan
+    out: np.ndarray = d.astype(np.float32)
+    return out
+
+
+def ros2_depth_episode(
+    actions: np.ndarray, states: np.ndarray, encoding: str, frame: Any = depth_scene
+) -> bytes:
+    from mcap_ros2.writer import Writer
+
+    buf = io.BytesIO()
+    w = Writer(buf)
+    joint = w.register_msgdef("sensor_msgs/msg/JointState", MSGDEFS["sensor_msgs/msg/JointState"])
+    cam = w.register_msgdef("sensor_msgs/msg/Image", MSGDEFS["sensor_msgs/msg/Image"])
+    for i in range(len(actions)):
+        t = T0 + i * DT
+        for topic, rows in (("/action", actions), ("/observation/state", states)):
+            w.write_message(
+                topic, joint, ros2_message("sensor_msgs/msg/JointState", rows[i], i), t, t
+            )
+        if i % 2 == 0 and (meters := frame(i)) is not None:  # a 25 Hz depth camera
+            w.write_message(
+                "/camera/depth/image_rect_raw", cam, depth_image(meters, encoding, i), t, t
+            )
+    w.add_metadata("episode", {"dataset": "depth", "task": "pick the cube"})
+    w.finish()
+    return buf.getvalue()
+
+
+def encode_video(
+    frames: list[np.ndarray | None], codec: str = "h264", gop: int = 25
+) -> list[bytes]:
+    """Each frame's packets, as an encoder feeding foxglove.CompressedVideo writes them: Annex
+    B, one frame per message, no B-frames (Foxglove's schema does not allow them), a keyframe
+    every `gop` frames carrying its parameter sets. A None frame is a dropped one (b"")."""
+    import fractions
+
+    import av
+
+    first = next(f for f in frames if f is not None)
+    h, w = first.shape[:2]
+    ctx = av.CodecContext.create({"h264": "libx264", "h265": "libx265"}[codec], "w")
+    ctx.width, ctx.height, ctx.pix_fmt = w, h, "yuv420p"
+    ctx.time_base = fractions.Fraction(1, 25)
+    ctx.gop_size = gop
+    options = {"preset": "ultrafast", "tune": "zerolatency", "crf": "12"}
+    if codec == "h265":
+        options["x265-params"] = "log-level=none"
+    ctx.options = options
+    out: list[bytes] = []
+    for i, pixels in enumerate(frames):
+        if pixels is None:
+            out.append(b"")
+            continue
+        vf = av.VideoFrame.from_ndarray(np.ascontiguousarray(pixels), format="rgb24")
+        vf.pts = i
+        out.append(b"".join(bytes(p) for p in ctx.encode(vf)))
+    ctx.encode(None)
+    return out
+
+
+def _proto_class(name: str) -> Any:
+    """foxglove.<name> built from a FileDescriptorSet like the one Foxglove's SDK writes into
+    the MCAP schema (the message's file and google/protobuf/timestamp.proto)."""
+    from google.protobuf import descriptor_pb2, descriptor_pool, message_factory, timestamp_pb2
+
+    ts = descriptor_pb2.FileDescriptorProto()
+    timestamp_pb2.DESCRIPTOR.CopyToProto(ts)
+    fdp = descriptor_pb2.FileDescriptorProto(
+        name=f"foxglove/{name}.proto",
+        package="foxglove",
+        syntax="proto3",
+        dependency=["google/protobuf/timestamp.proto"],
+    )
+    msg = fdp.message_type.add(name=name)
+    F = descriptor_pb2.FieldDescriptorProto
+    kinds = {"timestamp": F.TYPE_MESSAGE, "frame_id": F.TYPE_STRING, "data": F.TYPE_BYTES}
+    for field, number in PROTO_FIELDS[name]:
+        f = msg.field.add(name=field, number=number, label=F.LABEL_OPTIONAL)
+        f.type = kinds.get(field, F.TYPE_STRING)
+        if field == "timestamp":
+            f.type_name = ".google.protobuf.Timestamp"
+    pool = descriptor_pool.DescriptorPool()
+    pool.Add(ts)
+    pool.Add(fdp)
+    fds = descriptor_pb2.FileDescriptorSet(file=[ts, fdp])
+    cls = message_factory.GetMessageClass(pool.FindMessageTypeByName(f"foxglove.{name}"))
+    return cls, fds.SerializeToString()
+
+
+def foxglove_camera_episode(
+    actions: np.ndarray,
+    *,
+    kind: str = "video",  # or "image" (foxglove.CompressedImage, JPEG)
+    encoding: str = "protobuf",  # "protobuf", "json" or "ros2" (video only)
+    codec: str = "h264",
+    frame: Any = None,  # step -> pixels (default: `scene`); None drops the frame
+    every: int = 2,  # a camera frame every k action steps
+    gop: int = 25,
+    topic: str = "/camera/front",
+) -> bytes:
+    """JSON actions (as Foxglove's SDK logs a custom type) and a Foxglove camera topic; in
+    "ros2", JointState actions and foxglove_msgs' CompressedVideo, by mcap_ros2's writer."""
+    from mcap.writer import Writer
+
+    steps = range(0, len(actions), every)
+    pictures = [(frame or scene)(i) for i in steps]
+    packets = encode_video(pictures, codec, gop) if kind == "video" else []
+    name = "CompressedVideo" if kind == "video" else "CompressedImage"
+    if encoding == "ros2":
+        return _ros2_video_episode(actions, dict(zip(steps, packets, strict=True)), codec, topic)
+    buf = io.BytesIO()
+    w = Writer(buf)
+    w.start(profile="", library="foxglove-sdk")
+    ca = w.register_channel(
+        "/action", "json", w.register_schema("winnow.Action", "jsonschema", b"{}")
+    )
+    if encoding == "protobuf":
+        cls, fds = _proto_class(name)
+        schema = w.register_schema(f"foxglove.{name}", "protobuf", fds)
+    else:
+        schema = w.register_schema(f"foxglove.{name}", "jsonschema", b"{}")
+    cc = w.register_channel(topic, encoding, schema)
+    by_step = dict(zip(steps, range(len(pictures)), strict=True))
+    for i, row in enumerate(actions):
+        t = T0 + i * DT
+        w.add_message(ca, t, json.dumps({"data": [float(x) for x in row]}).encode(), t)
+        k = by_step.get(i)
+        if k is None or pictures[k] is None:
+            continue
+        data = packets[k] if kind == "video" else jpeg(pictures[k])
+        fmt = codec if kind == "video" else "jpeg"
+        if encoding == "protobuf":
+            msg = cls(frame_id="front", data=data, format=fmt)
+            msg.timestamp.FromNanoseconds(t)
+            payload = msg.SerializeToString()
+        else:
+            stamp = {"sec": t // 10**9, "nsec": t % 10**9}
+            body = {"timestamp": stamp, "frame_id": "front", "format": fmt}
+            payload = json.dumps(body | {"data": base64.b64encode(data).decode()}).encode()
+        w.add_message(cc, t, payload, t)
+    w.add_metadata("episode", {"dataset": "fox", "task": "wipe"})
+    w.finish()
+    return buf.getvalue()
+
+
+def _ros2_video_episode(
+    actions: np.ndarray, packets: dict[int, bytes], codec: str, topic: str
+) -> bytes:
+    from mcap_ros2.writer import Writer
+
+    buf = io.BytesIO()
+    w = Writer(buf)
+    joint = w.register_msgdef("sensor_msgs/msg/JointState", MSGDEFS["sensor_msgs/msg/JointState"])
+    name = "foxglove_msgs/msg/CompressedVideo"
+    video = w.register_msgdef(name, FOXGLOVE_ROS2[name])
+    for i, row in enumerate(actions):
+        t = T0 + i * DT
+        w.write_message("/action", joint, ros2_message("sensor_msgs/msg/JointState", row, i), t, t)
+        data = packets.get(i)
+        if data:
+            stamp = {"sec": t // 10**9, "nanosec": t % 10**9}
+            msg = {"timestamp": stamp, "frame_id": "front", "data": data, "format": codec}
+            w.write_message(topic, video, msg, t, t)
+    w.add_metadata("episode", {"dataset": "fox", "task": "wipe"})
     w.finish()
     return buf.getvalue()

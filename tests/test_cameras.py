@@ -12,13 +12,21 @@ import httpx
 import numpy as np
 import pytest
 
-from service.mcapio.cameras import CameraSampler
-from service.mcapio.decode import TopicMapping, decode_episode
+from service.mcapio.cameras import CameraSampler, resample
+from service.mcapio.decode import DecodedEpisode, TopicMapping, decode_episode
 from service.mcapio.reader import Limits
-from service.scoring.camera import CAMERA, judge_camera
+from service.scoring.camera import CAMERA, edge_windows, judge_camera
 from service.scoring.policy import Policy
-from service.scoring.registry import Context
-from tests.cameras import blurred, ros2_camera_episode, textured
+from service.scoring.registry import Context, ScoreResult
+from tests.cameras import (
+    blurred,
+    depth_scene,
+    foxglove_camera_episode,
+    ros2_camera_episode,
+    ros2_depth_episode,
+    scene,
+    textured,
+)
 from tests.conftest import Live
 from tests.factory import OCTET
 
@@ -64,12 +72,18 @@ DEFECTS: dict[str, tuple[Callable[[int], np.ndarray | None], str]] = {
 }  # fmt: skip
 
 
-def _score(data: bytes) -> set[str]:
+def _scored(data: bytes) -> tuple[DecodedEpisode, ScoreResult]:
     with tempfile.NamedTemporaryFile(suffix=".mcap") as f:
         Path(f.name).write_bytes(data)
         decoded = decode_episode(Path(f.name), MAPPING, LIMITS, cameras=CameraSampler())
-    result = CAMERA.score(decoded, Context("e", "t", True, Policy()))
-    return {fl.reason for fl in result.flags}
+        ctx = Context("e", "t", True, Policy())
+        # As the worker does: the edges of a flagged stretch decoded frame by frame.
+        resample(Path(f.name), LIMITS, decoded.cameras, edge_windows(decoded, ctx))
+    return decoded, CAMERA.score(decoded, ctx)
+
+
+def _score(data: bytes) -> set[str]:
+    return {fl.reason for fl in _scored(data)[1].flags}
 
 
 @pytest.mark.unit
@@ -82,7 +96,7 @@ def test_each_injected_defect_is_flagged_and_the_clean_control_is_not(defect: st
 
 
 @pytest.mark.unit
-@pytest.mark.parametrize("camera", ["rgb8", "bgr8", "mono8"])
+@pytest.mark.parametrize("camera", ["rgb8", "bgr8", "mono8", "mono16"])
 def test_raw_image_encodings_are_judged_too(camera: str) -> None:
     actions, states = _arrays(1)
     data, _ = ros2_camera_episode(actions, states, camera=camera, frame=textured)
@@ -90,6 +104,134 @@ def test_raw_image_encodings_are_judged_too(camera: str) -> None:
     dark = lambda i: np.zeros((48, 64, 3), np.uint8) if i >= 150 else textured(i)  # noqa: E731
     data, _ = ros2_camera_episode(actions, states, camera=camera, frame=dark)
     assert _score(data) == {"camera_dark"}
+
+
+def _nan_frame(i: int) -> np.ndarray:
+    return np.full((48, 64), np.nan, np.float32)
+
+
+@pytest.mark.unit
+@pytest.mark.parametrize("encoding", ["16UC1", "32FC1"])
+def test_depth_cameras_are_judged_on_holes_and_frozen_stretches(encoding: str) -> None:
+    """RealSense-style depth (millimetres in 16UC1, metres in 32FC1): a real sensor's noise is
+    not a frozen image, its few holes are not a bad frame; a stuck driver and a covered
+    sensor are flagged. Brightness and blur rules do not apply to depth."""
+    actions, states = _arrays(5)
+    topic = "/camera/depth/image_rect_raw"
+    decoded, result = _scored(ros2_depth_episode(actions, states, encoding))
+    assert result.flags == [] and decoded.cameras[topic].depth
+    assert result.metrics[f"camera:{topic}:hole_fraction"] == pytest.approx(0.05, abs=0.01)
+    assert result.metrics[f"camera:{topic}:median_depth_m"] == pytest.approx(0.7, abs=0.1)
+    assert f"camera:{topic}:dark_fraction" not in result.metrics
+    stuck = ros2_depth_episode(
+        actions, states, encoding, lambda i: depth_scene(100 if 100 <= i < 200 else i)
+    )
+    assert _score(stuck) == {"camera_frozen"}
+    covered = ros2_depth_episode(
+        actions, states, encoding, lambda i: _nan_frame(i) if 100 <= i < 200 else depth_scene(i)
+    )
+    _, result = _scored(covered)
+    (flag,) = result.flags
+    assert flag.reason == "camera_depth_holes"
+    # At the frame: the first bad frame at 2.0 s, the last at 3.96 s (a 25 Hz camera).
+    assert (
+        flag.detail
+        == f"{topic}: over 50% of the depth image has no return for 2.0 s, 2.0 s to 4.0 s"
+    )
+    assert flag.value == pytest.approx(2.0)
+
+
+@pytest.mark.unit
+@pytest.mark.parametrize("encoding", ["protobuf", "json", "ros2"])
+@pytest.mark.parametrize("codec", ["h264", "h265"])
+def test_video_cameras_are_decoded_in_each_encoding(encoding: str, codec: str) -> None:
+    """foxglove.CompressedVideo as Foxglove's SDK logs it (protobuf with its descriptor set,
+    JSON with base64 data) and as foxglove_msgs in ROS 2, encoded by x264 / x265."""
+    actions, _ = _arrays(6)
+    data = foxglove_camera_episode(actions, encoding=encoding, codec=codec, frame=textured)
+    decoded, result = _scored(data)
+    assert result.flags == [] and decoded.cameras_not_scored == {}
+    assert result.metrics["camera:/camera/front:frames"] == 150.0
+    assert result.metrics["camera:/camera/front:rate_hz"] == pytest.approx(25.0)
+    assert 20 <= len(decoded.cameras["/camera/front"].gray) <= 24  # ~4 samples a second, 6 s
+    assert result.metrics["camera:/camera/front:sharpness"] > 1000  # decoded, not grey mush
+
+
+@pytest.mark.unit
+@pytest.mark.parametrize("defect", ["frozen", "black", "blurred", "dropout", "stops early"])
+def test_video_defects_are_flagged(defect: str) -> None:
+    make, reason = DEFECTS[defect]
+    actions, _ = _arrays(7)
+    assert _score(foxglove_camera_episode(actions, frame=make)) == {reason}
+
+
+def _rewrite_camera(data: bytes, change: Callable[[int, bytes], bytes | None]) -> bytes:
+    """The file again with camera message k's payload replaced by change(k, payload)."""
+    from mcap.reader import make_reader
+    from mcap.writer import Writer
+
+    out = io.BytesIO()
+    w = Writer(out)
+    w.start()
+    channels: dict[int, int] = {}
+    k = 0
+    for schema, channel, msg in make_reader(io.BytesIO(data)).iter_messages():
+        if channel.id not in channels:
+            sid = w.register_schema(schema.name, schema.encoding, schema.data) if schema else 0
+            channels[channel.id] = w.register_channel(channel.topic, channel.message_encoding, sid)
+        payload: bytes | None = msg.data
+        if channel.topic == "/camera/front":
+            payload, k = change(k, msg.data), k + 1
+        if payload is not None:
+            w.add_message(channels[channel.id], msg.log_time, payload, msg.publish_time)
+    w.finish()
+    return out.getvalue()
+
+
+@pytest.mark.unit
+def test_damaged_video_fails_only_its_frames_and_a_mid_stream_start_is_no_damage() -> None:
+    import base64
+    import json
+
+    actions, _ = _arrays(8)
+    data = foxglove_camera_episode(actions, encoding="json", frame=textured)
+
+    def garble(k: int, payload: bytes) -> bytes:
+        if not 40 <= k < 45:
+            return payload
+        body = json.loads(payload)
+        raw = base64.b64decode(body["data"])
+        noise = np.random.default_rng(k).integers(0, 256, len(raw) - 8, dtype=np.uint8)
+        body["data"] = base64.b64encode(raw[:8] + noise.tobytes()).decode()
+        return json.dumps(body).encode()
+
+    decoded, result = _scored(_rewrite_camera(data, garble))
+    assert {f.reason for f in result.flags} == {"camera_corrupt"}
+    assert result.metrics["camera:/camera/front:corrupt_frames"] >= 2
+    assert decoded.streams["action"].values.shape == (STEPS, 7)
+    # A recorder started between two keyframes: the first frames cannot be decoded, and that
+    # is how video works, not a broken camera.
+    decoded, result = _scored(_rewrite_camera(data, lambda k, p: None if k < 10 else p))
+    assert result.flags == []
+    # Frames 10..24 wait for the keyframe at 25 (one every 25 frames).
+    assert result.metrics["camera:/camera/front:frames_before_keyframe"] == 15.0
+    # A codec this build does not decode: the camera is not scored, and says why.
+    vp8 = _rewrite_camera(data, lambda k, p: p.replace(b'"format": "h264"', b'"format": "vp8"'))
+    decoded, result = _scored(vp8)
+    assert (
+        decoded.cameras == {}
+        and "'vp8' is not decoded" in decoded.cameras_not_scored["/camera/front"]
+    )
+
+
+@pytest.mark.unit
+def test_foxglove_protobuf_images_are_judged() -> None:
+    actions, _ = _arrays(9)
+    clean = foxglove_camera_episode(actions, kind="image", encoding="protobuf", frame=textured)
+    assert _score(clean) == set()
+    make, reason = DEFECTS["black"]
+    dark = foxglove_camera_episode(actions, kind="image", encoding="protobuf", frame=make)
+    assert _score(dark) == {reason}
 
 
 @pytest.mark.unit
@@ -186,6 +328,32 @@ def test_the_frame_nearest_a_time_comes_back_as_a_thumbnail(live: Live, api: htt
     from service.storage.orphans import sweep
 
     assert not sweep(live.runtime, 0.0).removed  # a cached thumbnail is no orphan
+
+
+def test_video_and_depth_frames_come_back_as_thumbnails(live: Live, api: httpx.Client) -> None:
+    """The frame at a time of a video stream is decoded from the keyframe before it; a depth
+    frame comes back as a picture of the depth."""
+    from PIL import Image
+
+    actions, states = _arrays(10)
+    video = foxglove_camera_episode(actions, encoding="protobuf", frame=scene, gop=40)
+    vid = api.post("/episodes", content=video, headers=OCTET).json()["id"]
+    depth = ros2_depth_episode(actions, states, "16UC1")
+    did = api.post("/episodes", content=depth, headers=OCTET).json()["id"]
+    live.drain()
+    for t, step in ((1.0, 50), (2.4, 120), (0.0, 0)):  # 120: after the keyframe at frame 40
+        r = api.get(f"/episodes/{vid}/frames", params={"topic": "/camera/front", "t": t})
+        assert r.status_code == 200, r.text
+        assert float(r.headers["Winnow-Frame-Time"]) == pytest.approx(t)
+        with Image.open(io.BytesIO(r.content)) as im:
+            blue = np.asarray(im.convert("RGB"))[:, :, 2].mean()
+        assert abs(blue - (step * 11) % 256) < 8, (t, blue)  # scene(i) has i in its blue
+    r = api.get(f"/episodes/{did}/frames", params={"topic": "/camera/depth/image_rect_raw"})
+    assert r.status_code == 200, r.text
+    with Image.open(io.BytesIO(r.content)) as im:
+        pixels = np.asarray(im.convert("L")).astype(float)
+    assert pixels.std() > 20  # the table's slope, near bright and far dark
+    assert pixels[:8].mean() > pixels[-8:].mean()  # the top rows are nearer (0.6 m)
 
 
 @pytest.mark.unit

@@ -59,6 +59,8 @@ REASON_TEXT: dict[str, str] = {
     "names the twin.",
     "camera_corrupt": "Some of a camera's frames do not decode (cut short or damaged); the "
     "camera's other frames are still judged.",
+    "camera_depth_holes": "Most of a depth camera's image has no return for a stretch: a "
+    "covered or dirty sensor, a target out of range, an emitter that went off.",
 }
 BUILTIN_REASONS = frozenset(REASON_TEXT)
 

@@ -15,7 +15,7 @@ from service.db.engine import reading, transaction
 from service.db.models import Episode, FrameThumbnail
 from service.errors import NotFound, Unprocessable
 from service.mcapio.decode import DecodeError, decode_episode
-from service.mcapio.images import read_cameras
+from service.mcapio.images import NoFrame, frame_near
 from service.mcapio.reader import Limits
 from service.runtime import Runtime
 
@@ -78,18 +78,13 @@ def frame(rt: Runtime, episode: Episode, topic: str, t_s: float, width: int) -> 
         origin = _origin(rt, episode, limits)
         target = origin + int(tenth * 1e8)
         with rt.blobs.local_file(episode.sha256) as path:
-            cams = read_cameras(path, limits, [topic], (target - WINDOW_NS, target + WINDOW_NS))
-            if topic not in cams.cameras:  # nothing near: the whole topic, then
-                cams = read_cameras(path, limits, [topic])
+            found = frame_near(path, limits, topic, target, WINDOW_NS)
     except DecodeError as exc:
         raise Unprocessable(f"episode {episode.id} cannot be decoded: {exc}") from None
-    cam = cams.cameras.get(topic)
-    if cam is None or not cam.frames:
-        why = cams.not_exported.get(topic, "no image frames on that topic")
-        raise NotFound(f"episode {episode.id}: {topic!r}: {why}")
-    i = int(abs(cam.times_ns - target).argmin())
-    jpeg = _thumbnail(cam.frames[i], width)
-    frame_ns = int(cam.times_ns[i])
+    except NoFrame as exc:
+        raise NotFound(f"episode {episode.id}: {topic!r}: {exc}") from None
+    jpeg = _thumbnail(found.data, width)
+    frame_ns = found.frame_ns
     sha = hashlib.sha256(jpeg).hexdigest()
     staged = rt.blobs.stage()
     try:

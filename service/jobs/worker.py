@@ -39,10 +39,11 @@ from service.events.repository import emit
 from service.events.repository import prune as prune_events
 from service.ingest.metadata import rederive
 from service.jobs import queue
-from service.mcapio.cameras import CameraSampler
+from service.mcapio.cameras import CameraSampler, resample
 from service.mcapio.decode import DecodeError, decode_episode
 from service.mcapio.reader import Limits
 from service.observability.worker_http import WorkerMetrics
+from service.scoring.camera import CAMERA, edge_windows
 from service.scoring.registry import Context, Scorer, ScoreResult
 from service.storage.blobs import BlobStore
 
@@ -238,12 +239,18 @@ class Worker:
                     observation_required=cfg.observation_topic != DEFAULT_OBSERVATION_TOPIC,
                 )
                 policy_version = cfg.policy_version or 1
-            with time_limit(self.settings.job_timeout_seconds):
-                with self.blobs.local_file(sha) as path:
-                    decoded = decode_episode(
-                        path, mapping, self.limits, cameras=CameraSampler(cfg.camera_topics)
-                    )
+            with time_limit(self.settings.job_timeout_seconds), self.blobs.local_file(sha) as path:
+                decoded = decode_episode(
+                    path, mapping, self.limits, cameras=CameraSampler(cfg.camera_topics)
+                )
                 results = [(scorer, scorer.score(decoded, ctx)) for scorer in self.scorers]
+                # A flagged camera stretch is placed at the frame: every frame around its
+                # edges is decoded (a few chunks more), then the cameras are judged again.
+                windows = edge_windows(decoded, ctx) if decoded.cameras else {}
+                if windows and resample(path, self.limits, decoded.cameras, windows):
+                    results = [
+                        (sc, sc.score(decoded, ctx) if sc is CAMERA else r) for sc, r in results
+                    ]
         except JobTimeout:
             limit = self.settings.job_timeout_seconds
             return self._failed(

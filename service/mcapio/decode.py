@@ -348,5 +348,6 @@ def decode_episode(
         raise DecodeError(f"cannot read MCAP: {type(exc).__name__}: {exc}") from None
     decoded = DecodedEpisode(streams, read_path, missing, paths, decoding, sorted(collector.seen))
     if cameras is not None:
+        cameras.finish()
         decoded.cameras, decoded.cameras_not_scored = cameras.cameras, cameras.not_scored
     return decoded

@@ -5,14 +5,17 @@ Per camera: frame rate and jitter, the longest gap, a late start or early stop a
 action stream, frozen stretches (consecutive samples that do not change), dark, saturated and
 low-contrast frames, blurred stretches (sharpness — the variance of the Laplacian — far below
 the camera's own median in this episode: lenses and scenes differ, so a camera is judged
-against itself), and frames that do not decode. A camera's flags name it and the time range.
+against itself), and frames that do not decode. A depth camera is judged on what depth can
+show: frozen stretches and stretches where most of the image has no return. A camera's flags
+name it and the time range.
 """
 
 from __future__ import annotations
 
 import itertools
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -22,11 +25,13 @@ from service.scoring import metrics as m
 from service.scoring.policy import Policy
 from service.scoring.registry import Context, Flag, Scorer, ScoreResult
 
-VERSION = "1"
+VERSION = "2"
 DARK, BRIGHT, FLAT = 0.08 * 255, 0.92 * 255, 0.02 * 255  # mean levels and a std floor
 STILL = 0.5  # mean absolute difference (gray levels) below which two samples are one image
 BLUR_RATIO = 0.2  # sharpness below this share of the camera's median: blurred
 CORRUPT_SHARE = 0.01  # of a camera's frames not decoding: flagged (a stray one only counted)
+DEPTH_HOLES = 0.5  # share of a depth image without a return above which the frame is bad
+DEPTH_STILL_M = 1e-4  # mean depth change (m) below which two depth samples are one image
 
 
 def laplacian_variance(gray: npt.NDArray[np.uint8]) -> float:
@@ -42,11 +47,14 @@ class Run:
     seconds: float
     start_s: float
     end_s: float
+    first: int = -1  # sample indices of the stretch
+    last: int = -1
 
 
 def longest_run(mask: npt.NDArray[np.bool_], t_s: npt.NDArray[np.float64], step_s: float) -> Run:
-    """The longest stretch of consecutive True samples, as a duration (one sample counts one
-    sampling period, so a single sample is a stretch of `step_s`)."""
+    """The longest stretch of consecutive True samples, as a duration: from its first sample
+    to the next good one (the last one plus a sampling period at the end), so a single
+    sample is a stretch of one period, and frames decoded around the edges make it exact."""
     best = Run(0.0, 0.0, 0.0)
     i, n = 0, mask.size
     while i < n:
@@ -56,9 +64,10 @@ def longest_run(mask: npt.NDArray[np.bool_], t_s: npt.NDArray[np.float64], step_
         j = i
         while j + 1 < n and mask[j + 1]:
             j += 1
-        seconds = float(t_s[j] - t_s[i]) + step_s
-        if seconds > best.seconds:  # from the first bad sample to the last one
-            best = Run(seconds, float(t_s[i]), float(t_s[j]))
+        until = float(t_s[j + 1]) if j + 1 < n else float(t_s[j]) + step_s
+        seconds = until - float(t_s[i])
+        if seconds > best.seconds:
+            best = Run(seconds, float(t_s[i]), float(t_s[j]), i, j)
         i = j + 1
     return best
 
@@ -67,17 +76,21 @@ def longest_run(mask: npt.NDArray[np.bool_], t_s: npt.NDArray[np.float64], step_
 class CameraHealth:
     metrics: dict[str, float | None]
     problems: dict[str, tuple[float, float, str]]  # reason -> (value, threshold, words)
+    # Log-time spans between each flagged stretch's edge samples and their neighbours: the
+    # frames to decode to place the edges exactly (service/mcapio/cameras.py `resample`).
+    edges: list[tuple[int, int]] = field(default_factory=list)
 
 
 def judge_camera(
     topic: str,
     frame_ns: npt.NDArray[np.int64],
     sample_ns: Sequence[int],
-    gray: Sequence[npt.NDArray[np.uint8]],
+    gray: Sequence[npt.NDArray[Any]],
     errors: int,
     action_span_ns: tuple[int, int] | None,
     p: Policy,
     first_error: str = "",
+    depth: bool = False,
 ) -> CameraHealth:
     """One camera's metrics and what is wrong with it (pure: arrays in, numbers out)."""
     origin = int(action_span_ns[0]) if action_span_ns else int(frame_ns[0]) if frame_ns.size else 0
@@ -90,6 +103,8 @@ def judge_camera(
         "corrupt_frames": float(errors),
     }
     problems: dict[str, tuple[float, float, str]] = {}
+    edges: list[tuple[int, int]] = []
+    samples = np.asarray(sample_ns, dtype=np.int64)
 
     def at(s: float) -> str:
         return f"{s:.1f} s"
@@ -125,7 +140,28 @@ def judge_camera(
                 p.camera_edge_seconds,
                 f"last frame {early:.1f} s before the last action",
             )
-    if len(gray) >= 2:
+    if len(gray) >= 2 and depth:
+        ts = (np.asarray(sample_ns, dtype=np.int64) - origin) / 1e9
+        step = float(np.median(np.diff(ts))) if ts.size > 1 else 0.0
+        holes = np.array([float(np.isnan(g).mean()) if g.size else 1.0 for g in gray])
+        still = np.concatenate([[False], [_same_depth(a, b) for a, b in itertools.pairwise(gray)]])
+        still &= holes < 1.0  # no return at all is that, not a frozen sensor
+        valid = [g[np.isfinite(g)] for g in gray]
+        depths = np.concatenate(valid) if any(v.size for v in valid) else np.empty(0)
+        out.update(
+            hole_fraction=float(holes.mean()),
+            median_depth_m=float(np.median(depths)) if depths.size else None,
+        )
+        for reason, mask, words in (
+            ("camera_frozen", still, "the depth image does not change"),
+            (
+                "camera_depth_holes",
+                holes > DEPTH_HOLES,
+                f"over {DEPTH_HOLES:.0%} of the depth image has no return",
+            ),
+        ):
+            _stretch(out, problems, edges, samples, reason, mask, words, ts, step, p)
+    elif len(gray) >= 2:
         ts = (np.asarray(sample_ns, dtype=np.int64) - origin) / 1e9
         step = float(np.median(np.diff(ts))) if ts.size > 1 else 0.0
         small = [g.astype(np.float32) for g in gray]
@@ -162,29 +198,63 @@ def judge_camera(
                 "frames are blurred (sharpness under a fifth of the camera's median)",
             ),
         ):
-            run = longest_run(mask, ts, step)
-            out[reason.removeprefix("camera_") + "_s"] = run.seconds
-            limit = p.camera_frozen_seconds if reason == "camera_frozen" else p.camera_bad_seconds
-            if run.seconds >= limit and mask.any():
-                problems[reason] = (
-                    run.seconds,
-                    limit,
-                    f"{words} for {run.seconds:.1f} s, {at(run.start_s)} to {at(run.end_s)}",
-                )
-    return CameraHealth({k: v for k, v in out.items()}, problems)
+            _stretch(out, problems, edges, samples, reason, mask, words, ts, step, p)
+    return CameraHealth({k: v for k, v in out.items()}, problems, edges)
 
 
-def _score(decoded: DecodedEpisode, ctx: Context) -> ScoreResult:
-    result = ScoreResult()
+def _same_depth(a: npt.NDArray[np.float32], b: npt.NDArray[np.float32]) -> bool:
+    """Two depth samples are one image: the same holes and the same depths (real sensors
+    differ by millimetres of noise from frame to frame; a stuck driver repeats its buffer)."""
+    if a.shape != b.shape:
+        return False
+    ha, hb = np.isnan(a), np.isnan(b)
+    if not np.array_equal(ha, hb):
+        return False
+    both = ~ha
+    return not both.any() or float(np.abs(a[both] - b[both]).mean()) < DEPTH_STILL_M
+
+
+def _stretch(
+    out: dict[str, float | None],
+    problems: dict[str, tuple[float, float, str]],
+    edges: list[tuple[int, int]],
+    samples: npt.NDArray[np.int64],
+    reason: str,
+    mask: npt.NDArray[np.bool_],
+    words: str,
+    ts: npt.NDArray[np.float64],
+    step: float,
+    p: Policy,
+) -> None:
+    """The longest stretch of `mask` as a metric, and a problem when it lasts long enough."""
+    run = longest_run(mask, ts, step)
+    out[reason.removeprefix("camera_") + "_s"] = run.seconds
+    limit = p.camera_frozen_seconds if reason == "camera_frozen" else p.camera_bad_seconds
+    if run.seconds >= limit and mask.any():
+        problems[reason] = (
+            run.seconds,
+            limit,
+            f"{words} for {run.seconds:.1f} s, {run.start_s:.1f} s to {run.end_s:.1f} s",
+        )
+        period = int(step * 1e9)
+        i, j = run.first, run.last
+        if i > 0 and samples[i] - samples[i - 1] > 1:
+            edges.append((int(samples[i - 1]) + 1, int(samples[i]) - 1))
+        if j + 1 < samples.size and samples[j + 1] - samples[j] > 1:
+            edges.append((int(samples[j]) + 1, int(samples[j + 1]) - 1))
+        elif j + 1 == samples.size:
+            edges.append((int(samples[j]) + 1, int(samples[j]) + period))
+
+
+def _health(decoded: DecodedEpisode, ctx: Context) -> dict[str, CameraHealth]:
     action = decoded.streams.get("action")
     span = (
         (int(action.log_time_ns[0]), int(action.log_time_ns[-1]))
         if action is not None and len(action)
         else None
     )
-    by_reason: dict[str, list[tuple[str, float, float, str]]] = {}
-    for topic, cam in sorted(decoded.cameras.items()):
-        health = judge_camera(
+    return {
+        topic: judge_camera(
             topic,
             cam.times_ns,
             cam.sample_ns,
@@ -193,9 +263,27 @@ def _score(decoded: DecodedEpisode, ctx: Context) -> ScoreResult:
             span,
             ctx.policy,
             cam.first_error,
+            cam.depth,
         )
+        for topic, cam in sorted(decoded.cameras.items())
+    }
+
+
+def edge_windows(decoded: DecodedEpisode, ctx: Context) -> dict[str, list[tuple[int, int]]]:
+    """Per camera, the spans of log time around each flagged stretch's edges where every
+    frame should be decoded (nothing when no stretch is flagged)."""
+    return {t: h.edges for t, h in _health(decoded, ctx).items() if h.edges}
+
+
+def _score(decoded: DecodedEpisode, ctx: Context) -> ScoreResult:
+    result = ScoreResult()
+    by_reason: dict[str, list[tuple[str, float, float, str]]] = {}
+    for topic, health in _health(decoded, ctx).items():
+        cam = decoded.cameras[topic]
         for name, value in health.metrics.items():
             result.metrics[f"camera:{topic}:{name}"] = value
+        if cam.before_keyframe:  # a video recording that began mid-stream
+            result.metrics[f"camera:{topic}:frames_before_keyframe"] = float(cam.before_keyframe)
         for reason, (value, threshold, words) in health.problems.items():
             by_reason.setdefault(reason, []).append((topic, value, threshold, words))
     if decoded.cameras:  # an episode without cameras gets no camera rows at all

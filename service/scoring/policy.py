@@ -48,8 +48,9 @@ class Policy(BaseModel):
         1.0,
         gt=0,
         allow_inf_nan=False,
-        description="dark, blown-out, flat or blurred camera frames for this long: "
-        "`camera_dark`, `camera_saturated`, `camera_low_contrast`, `camera_blurred`",
+        description="dark, blown-out, flat or blurred camera frames (or depth frames mostly "
+        "without returns) for this long: `camera_dark`, `camera_saturated`, "
+        "`camera_low_contrast`, `camera_blurred`, `camera_depth_holes`",
     )
     camera_edge_seconds: float = Field(
         1.0,
