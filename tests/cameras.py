@@ -236,7 +236,7 @@ def encode_video(
 
     first = next(f for f in frames if f is not None)
     h, w = first.shape[:2]
-    ctx = av.CodecContext.create({"h264": "libx264", "h265": "libx265"}[codec], "w")
+    ctx: Any = av.CodecContext.create({"h264": "libx264", "h265": "libx265"}[codec], "w")
     ctx.width, ctx.height, ctx.pix_fmt = w, h, "yuv420p"
     ctx.time_base = fractions.Fraction(1, 25)
     ctx.gop_size = gop

@@ -154,7 +154,7 @@ def test_video_cameras_are_decoded_in_each_encoding(encoding: str, codec: str) -
     assert result.metrics["camera:/camera/front:frames"] == 150.0
     assert result.metrics["camera:/camera/front:rate_hz"] == pytest.approx(25.0)
     assert 20 <= len(decoded.cameras["/camera/front"].gray) <= 24  # ~4 samples a second, 6 s
-    assert result.metrics["camera:/camera/front:sharpness"] > 1000  # decoded, not grey mush
+    assert (result.metrics["camera:/camera/front:sharpness"] or 0) > 1000  # not grey mush
 
 
 @pytest.mark.unit
@@ -207,7 +207,7 @@ def test_damaged_video_fails_only_its_frames_and_a_mid_stream_start_is_no_damage
 
     decoded, result = _scored(_rewrite_camera(data, garble))
     assert {f.reason for f in result.flags} == {"camera_corrupt"}
-    assert result.metrics["camera:/camera/front:corrupt_frames"] >= 2
+    assert (result.metrics["camera:/camera/front:corrupt_frames"] or 0) >= 2
     assert decoded.streams["action"].values.shape == (STEPS, 7)
     # A recorder started between two keyframes: the first frames cannot be decoded, and that
     # is how video works, not a broken camera.

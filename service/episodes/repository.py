@@ -107,10 +107,17 @@ def store_result(
     scorer: str,
     version: str,
     result: ScoreResult,
+    *,
+    replace: bool = True,
 ) -> None:
-    """Replace this scorer's metrics, flags and vectors for the episode."""
-    for table in (EpisodeMetric, EpisodeFlag, EpisodeVector):
-        session.execute(delete(table).where(table.episode_id == episode_id, table.scorer == scorer))
+    """Replace this scorer's metrics, flags and vectors for the episode. `replace=False`: the
+    episode was never scored, so there is nothing to delete (three statements less on the
+    ingest path)."""
+    if replace:
+        for table in (EpisodeMetric, EpisodeFlag, EpisodeVector):
+            session.execute(
+                delete(table).where(table.episode_id == episode_id, table.scorer == scorer)
+            )
     # Core bulk inserts: one statement per table instead of one ORM object per row.
     metrics = [
         {

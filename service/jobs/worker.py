@@ -287,7 +287,15 @@ class Worker:
                         continue
                     if first_scoring and not (result.metrics or result.flags or result.vectors):
                         continue  # nothing to replace, nothing to add (no cameras, say)
-                    store_result(s, claimed.episode_id, dataset, scorer.name, version, result)
+                    store_result(
+                        s,
+                        claimed.episode_id,
+                        dataset,
+                        scorer.name,
+                        version,
+                        result,
+                        replace=not first_scoring,
+                    )
                     reasons += [f.reason for f in result.flags]
                 if labels:
                     relabel(s, claimed.episode_id, labels)

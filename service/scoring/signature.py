@@ -14,6 +14,8 @@ from four equality lookups, never a scan.
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 import numpy.typing as npt
 
@@ -25,10 +27,23 @@ POINTS = 32
 NAME = "signature"  # the vector: 4 trajectory bands, 4 frame bands (-1 when none), steps
 
 
+@functools.lru_cache(maxsize=64)
+def _planes(seed: int, size: int) -> npt.NDArray[np.float64]:
+    # The same hyperplanes for every episode of a width: drawn once per process.
+    planes = np.random.default_rng([seed, size]).standard_normal((64, size))
+    planes.flags.writeable = False
+    return planes
+
+
+_POWERS = np.uint64(1) << np.arange(64, dtype=np.uint64)
+
+
+def _pack(bits: npt.NDArray[np.bool_]) -> int:
+    return int(np.bitwise_or.reduce(np.where(bits, _POWERS[: bits.size], np.uint64(0))))
+
+
 def simhash(x: npt.NDArray[np.float64], seed: int) -> int:
-    planes = np.random.default_rng([seed, x.size]).standard_normal((64, x.size))
-    bits = (planes @ x) > 0
-    return int(sum(1 << i for i in np.flatnonzero(bits).tolist()))
+    return _pack((_planes(seed, x.size) @ x) > 0)
 
 
 def trajectory_hash(actions: npt.NDArray[np.float64]) -> int | None:
@@ -36,8 +51,11 @@ def trajectory_hash(actions: npt.NDArray[np.float64]) -> int | None:
     # Absurd values (flagged out_of_range elsewhere) would overflow the moments: no signature.
     if a.ndim != 2 or a.shape[0] < 4 or not (np.abs(a) < 1e150).all():
         return None
+    # Linear resampling of every dimension at once (np.interp per column, vectorised).
     at = np.linspace(0, a.shape[0] - 1, POINTS)
-    r = np.stack([np.interp(at, np.arange(a.shape[0]), a[:, d]) for d in range(a.shape[1])], 1)
+    lo = np.minimum(at.astype(np.int64), a.shape[0] - 2)
+    frac = (at - lo)[:, None]
+    r = a[lo] * (1 - frac) + a[lo + 1] * frac
     r = r - r.mean(axis=0)
     r = r / np.maximum(r.std(axis=0), 1e-9)
     return simhash(r.ravel(), 0x51D) if np.isfinite(r).all() else None
@@ -52,8 +70,7 @@ def dhash(gray: npt.NDArray[np.uint8]) -> int:
         [[g[ys[i] : max(ys[i + 1], ys[i] + 1), xs[j] : max(xs[j + 1], xs[j] + 1)].mean()
           for j in range(9)] for i in range(8)]
     )  # fmt: skip
-    bits = (cells[:, 1:] > cells[:, :-1]).ravel()
-    return int(sum(1 << i for i in np.flatnonzero(bits).tolist()))
+    return _pack((cells[:, 1:] > cells[:, :-1]).ravel())
 
 
 def bands(value: int | None) -> list[float]:
@@ -77,7 +94,7 @@ def _score(decoded: DecodedEpisode, ctx: Context) -> ScoreResult:
     traj = trajectory_hash(action.values) if action is not None and len(action) else None
     frame = None
     for _topic, cam in sorted(decoded.cameras.items()):
-        if cam.gray:
+        if cam.gray and not cam.depth:  # a picture's hash; a depth map has none
             frame = dhash(cam.gray[len(cam.gray) // 2])
             break
     if traj is None:
