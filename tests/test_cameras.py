@@ -302,6 +302,47 @@ def test_camera_flags_through_the_service_with_the_dataset_choosing_its_cameras(
     assert not [f for f in ep["flags"] if f["reason"].startswith("camera_")]
 
 
+def test_a_camera_missing_from_one_episode_of_a_camera_dataset_is_flagged_everywhere(
+    live: Live, api: httpx.Client
+) -> None:
+    """Six episodes record the wrist camera, one was recorded with it unplugged: it is flagged
+    camera_missing on its page, listed by the reason, and left out of the mix; a dataset
+    without cameras flags nothing."""
+    ids = []
+    for i in range(7):
+        actions, states = _arrays(20 + i)
+        frame = (lambda k: None) if i == 3 else textured  # no frame at all: no camera
+        data, _ = ros2_camera_episode(actions, states, frame=frame,
+                                      metadata={"dataset": "wrist", "task": "pick"})  # fmt: skip
+        ids.append(api.post("/episodes", content=data, headers=OCTET).json()["id"])
+    live.drain()
+    missing = ids[3]
+    flags = {f["reason"]: f for f in api.get(f"/episodes/{missing}").json()["flags"]}
+    assert set(flags) == {"camera_missing"}
+    assert flags["camera_missing"]["relative"] is True
+    assert flags["camera_missing"]["detail"] == (
+        "fewer cameras than 100% of the other 6 baseline episodes"
+    )
+    assert api.get(f"/episodes/{missing}").json()["metrics"]["camera_count"]["value"] == 0.0
+    for other in ids[:3] + ids[4:]:
+        assert "camera_missing" not in {
+            f["reason"] for f in api.get(f"/episodes/{other}").json()["flags"]
+        }
+    listed = api.get("/episodes", params={"dataset": "wrist", "reason": "camera_missing"}).json()
+    assert [e["id"] for e in listed["items"]] == [missing]
+    mix = api.get("/mix", params={"datasets": "wrist", "n": 60}).json()
+    drawn = {e["episode_id"] for e in mix["entries"]}
+    assert missing not in drawn and drawn == set(ids) - {missing}
+    # Seven low-dimensional episodes: nobody has a camera, nobody misses one.
+    for i in range(7):
+        data, _ = ros2_camera_episode(*_arrays(40 + i), frame=lambda k: None,
+                                      metadata={"dataset": "lowdim", "task": "pick"})  # fmt: skip
+        api.post("/episodes", content=data, headers=OCTET)
+    live.drain()
+    listed = api.get("/episodes", params={"dataset": "lowdim", "reason": "camera_missing"}).json()
+    assert listed["items"] == []
+
+
 def test_the_frame_nearest_a_time_comes_back_as_a_thumbnail(live: Live, api: httpx.Client) -> None:
     from PIL import Image
 

@@ -89,6 +89,28 @@ def test_mad_rule_falls_back_to_mean_absolute_deviation_when_mad_is_zero() -> No
     assert j.length_out.tolist() == [False] * 20 + [True]
 
 
+def test_a_missing_camera_is_judged_against_the_other_episodes_camera_counts() -> None:
+    def missing(counts: list[float], member: list[bool] | None = None) -> list[bool]:
+        c = np.array(counts)
+        m_ = np.ones(c.size, dtype=bool) if member is None else np.array(member)
+        out: list[bool] = judge(
+            "d", "sigma", np.full(c.size, 100.0), np.zeros(c.size), m_, c
+        ).camera_out.tolist()
+        return out
+
+    assert missing([3, 3, 3, 3, 3, 2, 3]) == [False] * 5 + [True, False]
+    assert missing([3, 3, 3, 3, 3, 0, 3, 3, 2]) == [False] * 5 + [True, False, False, True]
+    # Too few others to judge by; robots with different camera sets (a third have 2).
+    assert missing([3, 3, 3, 3, 2]) == [False] * 5
+    assert missing([3, 3, 2, 3, 3, 2, 3, 3, 2, 3]) == [False] * 10
+    # Not counted (scored before cameras were) is not judged, and not a baseline episode:
+    # five others remain to judge the last one by.
+    assert missing([3, 3, 3, 3, 3, np.nan, 2]) == [False] * 6 + [True]
+    assert missing([3, 3, 3, 3, np.nan, np.nan, 2]) == [False] * 7
+    # Only baseline members judge and are judged (a too_short upload with no camera is not).
+    assert missing([3] * 6 + [0], [True] * 6 + [False]) == [False] * 7
+
+
 def test_mixed_control_rates_are_judged_on_time_normalised_jerk() -> None:
     def episode(hz: float, amplitude: float) -> tuple[np.ndarray, np.ndarray]:
         t = np.arange(0, 2 * np.pi, 1 / hz)  # the same motion, one period, at either rate

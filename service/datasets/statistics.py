@@ -18,6 +18,7 @@ from service.db.rows import fetch_tuples
 from service.scoring import moments
 from service.scoring.relative import (
     ABSOLUTE_REASONS,
+    CAMERA_METRIC,
     JERK_METRIC,
     RELATIVE_REASONS,
     Judgement,
@@ -48,7 +49,10 @@ class Judged:
         return i if i < self.ids.size and self.ids[i] == key[0] else None
 
     def outliers(self, reason: str) -> list[str]:
-        mask = self.judgement.length_out if reason == "length_outlier" else self.judgement.jerk_out
+        g = self.judgement
+        mask = {"length_outlier": g.length_out, "camera_missing": g.camera_out}.get(
+            reason, g.jerk_out
+        )
         return [e.decode() for e in self.ids[mask & self.scored].tolist()]
 
 
@@ -56,11 +60,13 @@ def judged(session: Session, dataset: str) -> Judged:
     """Read what the relative rules need (one pass over the dataset's episodes and two
     metrics, plus its absolute flags) and judge it."""
     length, jerk = aliased(EpisodeMetric), aliased(EpisodeMetric)
+    cams = aliased(EpisodeMetric)
     rows = fetch_tuples(
         session,
-        select(Episode.id, Episode.status, length.value, jerk.value)
+        select(Episode.id, Episode.status, length.value, jerk.value, cams.value)
         .outerjoin(length, (length.episode_id == Episode.id) & (length.name == "length"))
         .outerjoin(jerk, (jerk.episode_id == Episode.id) & (jerk.name == JERK_METRIC))
+        .outerjoin(cams, (cams.episode_id == Episode.id) & (cams.name == CAMERA_METRIC))
         .where(Episode.dataset == dataset)
         .order_by(Episode.id),
     )
@@ -68,6 +74,7 @@ def judged(session: Session, dataset: str) -> Judged:
     scored = np.array([r[1] == "scored" for r in rows], dtype=bool)
     lengths = np.array([r[2] for r in rows], dtype=np.float64)
     jerks = np.array([r[3] for r in rows], dtype=np.float64)
+    cameras = np.array([r[4] for r in rows], dtype=np.float64)
     absolute = fetch_tuples(
         session,
         select(EpisodeFlag.episode_id)
@@ -81,7 +88,8 @@ def judged(session: Session, dataset: str) -> Judged:
         bad[pos[ids[pos] == want]] = True
     rule = policy_of(get_config(session, dataset)).outlier_rule
     member = scored & ~bad & np.isfinite(lengths)
-    return Judged(ids, scored, judge(dataset, rule, lengths, jerks, member), member, jerks)
+    judgement = judge(dataset, rule, lengths, jerks, member, cameras)
+    return Judged(ids, scored, judgement, member, jerks)
 
 
 def judgements(session: Session, datasets: Sequence[str] | None = None) -> dict[str, Judged]:

@@ -10,7 +10,7 @@ from sqlalchemy.orm import Session
 from service.datasets.statistics import Judged, judgements
 from service.db.models import Episode, EpisodeFlag, EpisodeMetric
 from service.episodes.schemas import FlagOut
-from service.scoring.relative import JERK_METRIC
+from service.scoring.relative import CAMERA_METRIC, JERK_METRIC
 
 # Each built-in reason in plain words, for curators (the UI and `GET /flags/reasons`).
 REASON_TEXT: dict[str, str] = {
@@ -59,6 +59,9 @@ REASON_TEXT: dict[str, str] = {
     "names the twin.",
     "camera_corrupt": "Some of a camera's frames do not decode (cut short or damaged); the "
     "camera's other frames are still judged.",
+    "camera_missing": "The episode has fewer cameras than most of its dataset's other "
+    "episodes (80 % of them have more), judged against the dataset as it is now: a camera "
+    "unplugged, not launched or not recorded.",
     "camera_depth_holes": "Most of a depth camera's image has no return for a stretch: a "
     "covered or dirty sensor, a target out of range, an emitter that went off.",
 }
@@ -80,6 +83,17 @@ def relative_flags(j: Judged, episode_id: str, metrics: dict[str, float | None])
                 value=length,
                 threshold=_num(g.length_hi[i] if above else g.length_lo[i]),
                 detail=f"length beyond {g.length_text()}",
+                scorer_version="relative",
+                relative=True,
+            )
+        )
+    if g.camera_out.size and g.camera_out[i]:
+        out.append(
+            FlagOut(
+                reason="camera_missing",
+                value=metrics.get(CAMERA_METRIC),
+                threshold=None,
+                detail=g.camera_text(i),
                 scorer_version="relative",
                 relative=True,
             )

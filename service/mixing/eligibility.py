@@ -172,7 +172,7 @@ def judgement_of(snap: Snapshot, seg: Segment) -> Judgement:
         scored = np.isin(c["status"], snap.statuses.known(["scored"]))
         absolute = np.uint64(snap.reasons.bits(ABSOLUTE_REASONS))
         member = scored & ((c["flags"] & absolute) == 0) & np.isfinite(c["length"])
-        return judge(seg.dataset, rule, c["length"], c["jerk"], member)
+        return judge(seg.dataset, rule, c["length"], c["jerk"], member, c["cameras"])
 
     return memo(seg, ("judgement", rule), make)
 
@@ -203,6 +203,7 @@ def _pool(session: Session, snap: Snapshot, seg: Segment, f: Filters) -> Pool | 
     j = judgement_of(snap, seg)
     flags[j.length_out] |= np.uint64(1 << reasons.code("length_outlier"))
     flags[j.jerk_out] |= np.uint64(1 << reasons.code("jerk_outlier"))
+    flags[j.camera_out] |= np.uint64(1 << reasons.code("camera_missing"))
     keep_failed = (
         f.keep_failed_fraction
         if f.keep_failed_fraction is not None

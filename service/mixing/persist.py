@@ -32,7 +32,7 @@ if TYPE_CHECKING:
 
 log = logging.getLogger(__name__)
 
-FORMAT = 3  # 2: the jerk column holds jerk_per_s3; 3: robot and operator columns
+FORMAT = 4  # 2: the jerk column holds jerk_per_s3; 3: robot and operator columns; 4: cameras
 FILENAME = "mix-index.npz"
 
 

@@ -286,8 +286,6 @@ def _score(decoded: DecodedEpisode, ctx: Context) -> ScoreResult:
             result.metrics[f"camera:{topic}:frames_before_keyframe"] = float(cam.before_keyframe)
         for reason, (value, threshold, words) in health.problems.items():
             by_reason.setdefault(reason, []).append((topic, value, threshold, words))
-    if decoded.cameras:  # an episode without cameras gets no camera rows at all
-        result.metrics["cameras"] = float(len(decoded.cameras))
     for reason, hits in sorted(by_reason.items()):
         worst = max(hits, key=lambda h: h[1])
         detail = "; ".join(f"{topic}: {words}" for topic, _, _, words in hits)

@@ -23,8 +23,9 @@ from service.scoring.moments import NAME as MOMENTS
 from service.scoring.moments import DimMoments
 from service.scoring.policy import Policy
 from service.scoring.registry import Context, Flag, Scorer, ScoreResult
+from service.scoring.relative import CAMERA_METRIC
 
-VERSION = "3"
+VERSION = "4"
 SAMPLE_ROWS = 32
 MAX_POSITIONS = 100
 
@@ -140,6 +141,9 @@ def _score(episode: DecodedEpisode, ctx: Context) -> ScoreResult:
     # No actions means nothing to imitate: flagged. Missing observations only cost the
     # fingerprint and tracking metrics, and many datasets log no state topic at all.
     out["has_observation"] = 0.0 if "observation" in episode.missing else 1.0
+    # What the relative camera_missing rule compares (service/scoring/relative.py): stored
+    # for every episode, with no camera too, so "none" differs from "scored before cameras".
+    out[CAMERA_METRIC] = float(len(episode.cameras))
     has = ", ".join(episode.topics) or "none"
     if "action" in episode.missing:
         topic = action.topic if action is not None else "the action topic"

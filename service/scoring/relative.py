@@ -14,6 +14,10 @@ inflates the σ it is judged by; with ≤ 10 episodes it could never reach 3σ o
   move a median.
 - `jerk_outlier`: time-normalised jerk (`jerk_per_s3`, from the real timestamps) > mean + 2σ,
   so a dataset that mixes 100 Hz and 10 Hz robots does not flag every slow one.
+- `camera_missing`: the episode has fewer cameras (`camera_count`) than at least
+  `CAMERA_SHARE` of the other baseline episodes: a camera that was unplugged, not launched or
+  not recorded. A dataset whose robots carry different camera sets (under `CAMERA_SHARE` of
+  them with more) judges nothing; episodes scored before cameras were counted are left out.
 
 A baseline of fewer than `MIN_BASELINE` other episodes judges nothing.
 
@@ -23,7 +27,7 @@ calls `judge` on the same arrays, so they agree.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import numpy.typing as npt
@@ -31,10 +35,12 @@ import numpy.typing as npt
 F64 = npt.NDArray[np.float64]
 B = npt.NDArray[np.bool_]
 
-RELATIVE_REASONS = ("length_outlier", "jerk_outlier")
+RELATIVE_REASONS = ("length_outlier", "jerk_outlier", "camera_missing")
 # Episodes with these flags are outside the baseline the relative rules are computed over.
 ABSOLUTE_REASONS = ("nan_or_inf", "too_short", "failed_episode", "out_of_range")
 JERK_METRIC = "jerk_per_s3"
+CAMERA_METRIC = "camera_count"
+CAMERA_SHARE = 0.8
 SIGMA_LENGTH = 3.0
 SIGMA_JERK = 2.0
 MAD_Z = 3.5
@@ -60,6 +66,9 @@ class Judgement:
     length_std: float
     jerk_mean: float
     jerk_std: float
+    camera_out: B = field(default_factory=lambda: np.zeros(0, dtype=bool))
+    camera_share: F64 = field(default_factory=lambda: np.zeros(0))  # of others with more
+    camera_others: F64 = field(default_factory=lambda: np.zeros(0))  # judged against
 
     def length_text(self) -> str:
         if self.rule == "mad":
@@ -67,6 +76,12 @@ class Judgement:
         return (
             f"3σ from the mean of the {self.members} other baseline episodes "
             f"(mean {self.length_mean:.1f}, σ {self.length_std:.1f} with all of them)"
+        )
+
+    def camera_text(self, i: int) -> str:
+        return (
+            f"fewer cameras than {self.camera_share[i]:.0%} of the other "
+            f"{int(self.camera_others[i])} baseline episodes"
         )
 
     def jerk_text(self) -> str:
@@ -136,7 +151,22 @@ def _robust(values: F64, member: B) -> tuple[B, F64, F64]:
     return out, lo, hi
 
 
-def judge(dataset: str, rule: str, lengths: F64, jerks: F64, member: B) -> Judgement:
+def _fewer_cameras(counts: F64, member: B) -> tuple[B, F64, F64]:
+    """Per episode: judged to miss a camera, the share of the other counted members with more
+    cameras, and how many those others are."""
+    ok = member & np.isfinite(counts)
+    x = np.sort(counts[ok])
+    with np.errstate(invalid="ignore"):
+        more = x.size - np.searchsorted(x, np.nan_to_num(counts, nan=np.inf), side="right")
+    others = (x.size - ok.astype(np.int64)).astype(np.float64)
+    share = np.where(others > 0, more / np.maximum(others, 1.0), 0.0)
+    out = ok & (others >= MIN_BASELINE) & (share >= CAMERA_SHARE)
+    return out, share, others
+
+
+def judge(
+    dataset: str, rule: str, lengths: F64, jerks: F64, member: B, cameras: F64 | None = None
+) -> Judgement:
     """Judge every episode of a dataset. `member`: in the baseline (scored, no absolute flag).
     Only members are judged: the course's pipeline applies the relative rules to what passed
     the absolute ones, and an aborted 3-step upload is `too_short`, not also an outlier."""
@@ -148,6 +178,8 @@ def judge(dataset: str, rule: str, lengths: F64, jerks: F64, member: B) -> Judge
     else:
         l_out, l_lo, l_hi = _sigma(lengths, member, SIGMA_LENGTH, two_sided=True)
     j_out, _, j_hi = _sigma(jerks, member, SIGMA_JERK, two_sided=False)
+    counts = np.full(lengths.shape, np.nan) if cameras is None else np.asarray(cameras, np.float64)
+    c_out, c_share, c_others = _fewer_cameras(counts, member)
     l_out &= member
     j_out &= member
     lm, ls = _mean_std(lengths[member & np.isfinite(lengths)])
@@ -165,4 +197,7 @@ def judge(dataset: str, rule: str, lengths: F64, jerks: F64, member: B) -> Judge
         ls,
         jm,
         js,
+        c_out,
+        c_share,
+        c_others,
     )
