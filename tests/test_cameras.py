@@ -343,6 +343,34 @@ def test_a_camera_missing_from_one_episode_of_a_camera_dataset_is_flagged_everyw
     assert listed["items"] == []
 
 
+def test_a_lens_blurred_for_the_whole_episode_is_judged_against_the_dataset(
+    live: Live, api: httpx.Client
+) -> None:
+    """Within one episode a smeared lens is its own normal; against the same camera in the
+    dataset's other episodes it is out of focus."""
+    meta = {"dataset": "focus", "task": "pick"}
+    for i in range(6):
+        data, _ = ros2_camera_episode(*_arrays(60 + i), frame=textured, metadata=meta)
+        api.post("/episodes", content=data, headers=OCTET)
+    live.drain()
+    smeared, _ = ros2_camera_episode(
+        *_arrays(70), frame=lambda i: blurred(textured(i)), metadata=meta
+    )
+    sharp, _ = ros2_camera_episode(*_arrays(71), frame=textured, metadata=meta)
+    bad = api.post("/episodes", content=smeared, headers=OCTET).json()["id"]
+    good = api.post("/episodes", content=sharp, headers=OCTET).json()["id"]
+    live.drain()
+    flags = {f["reason"]: f for f in api.get(f"/episodes/{bad}").json()["flags"]}
+    assert set(flags) == {"camera_out_of_focus"}  # not camera_blurred: no stretch stands out
+    assert flags["camera_out_of_focus"]["detail"].startswith(
+        "/camera/wrist/image_raw/compressed: the whole episode is blurred: sharpness"
+    )
+    metrics = api.get(f"/episodes/{bad}").json()["metrics"]
+    ratio = metrics["camera:/camera/wrist/image_raw/compressed:sharpness_vs_dataset"]["value"]
+    assert ratio < 0.2
+    assert api.get(f"/episodes/{good}").json()["flags"] == []
+
+
 def test_the_frame_nearest_a_time_comes_back_as_a_thumbnail(live: Live, api: httpx.Client) -> None:
     from PIL import Image
 

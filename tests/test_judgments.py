@@ -4,6 +4,8 @@ mean something, and clocks judged on their own stamps."""
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 
 from service.datasets.report import diversity
@@ -90,7 +92,7 @@ def test_mad_rule_falls_back_to_mean_absolute_deviation_when_mad_is_zero() -> No
 
 
 def test_a_missing_camera_is_judged_against_the_other_episodes_camera_counts() -> None:
-    def missing(counts: list[float], member: list[bool] | None = None) -> list[bool]:
+    def missing(counts: Sequence[float], member: list[bool] | None = None) -> list[bool]:
         c = np.array(counts)
         m_ = np.ones(c.size, dtype=bool) if member is None else np.array(member)
         out: list[bool] = judge(

@@ -62,6 +62,9 @@ REASON_TEXT: dict[str, str] = {
     "camera_missing": "The episode has fewer cameras than most of its dataset's other "
     "episodes (80 % of them have more), judged against the dataset as it is now: a camera "
     "unplugged, not launched or not recorded.",
+    "camera_out_of_focus": "A camera's whole episode is far less sharp than the same camera "
+    "in the dataset's other episodes (under a fifth of their median): a smeared, fogged or "
+    "misfocused lens, judged against the dataset when the episode was scored.",
     "camera_depth_holes": "Most of a depth camera's image has no return for a stretch: a "
     "covered or dirty sensor, a target out of range, an emitter that went off.",
 }

@@ -7,6 +7,7 @@ died or hung lets its lease expire.
 
 from __future__ import annotations
 
+import dataclasses
 import datetime as dt
 import logging
 import os
@@ -33,6 +34,7 @@ from service.db.engine import reading, transaction
 from service.db.models import Episode
 from service.db.types import utcnow
 from service.episodes.neardup import flag_twins as near_duplicates
+from service.episodes.references import SharpnessReference
 from service.episodes.repository import clear_results, mark_scored, relabel, store_result
 from service.errors import Unprocessable
 from service.events.repository import emit
@@ -155,6 +157,7 @@ class Worker:
         self.factory = factory
         self.blobs = blobs
         self.scorers = list(scorers)
+        self.sharpness = SharpnessReference()
         self.name = name or f"{socket.gethostname()}:{os.getpid()}"
         self.limits = Limits(settings.max_chunk_bytes, settings.max_record_bytes)
         self._next_reap = 0.0
@@ -243,6 +246,10 @@ class Worker:
                 decoded = decode_episode(
                     path, mapping, self.limits, cameras=CameraSampler(cfg.camera_topics)
                 )
+                if decoded.cameras:
+                    with reading(self.factory) as s:
+                        sharp = self.sharpness.get(s, dataset, decoded.cameras)
+                    ctx = dataclasses.replace(ctx, camera_sharpness=sharp)
                 results = [(scorer, scorer.score(decoded, ctx)) for scorer in self.scorers]
                 # A flagged camera stretch is placed at the frame: every frame around its
                 # edges is decoded (a few chunks more), then the cameras are judged again.

@@ -29,6 +29,7 @@ VERSION = "2"
 DARK, BRIGHT, FLAT = 0.08 * 255, 0.92 * 255, 0.02 * 255  # mean levels and a std floor
 STILL = 0.5  # mean absolute difference (gray levels) below which two samples are one image
 BLUR_RATIO = 0.2  # sharpness below this share of the camera's median: blurred
+FOCUS_RATIO = 0.2  # an episode's sharpness below this share of the dataset's: out of focus
 CORRUPT_SHARE = 0.01  # of a camera's frames not decoding: flagged (a stray one only counted)
 DEPTH_HOLES = 0.5  # share of a depth image without a return above which the frame is bad
 DEPTH_STILL_M = 1e-4  # mean depth change (m) below which two depth samples are one image
@@ -91,6 +92,7 @@ def judge_camera(
     p: Policy,
     first_error: str = "",
     depth: bool = False,
+    reference: float | None = None,
 ) -> CameraHealth:
     """One camera's metrics and what is wrong with it (pure: arrays in, numbers out)."""
     origin = int(action_span_ns[0]) if action_span_ns else int(frame_ns[0]) if frame_ns.size else 0
@@ -180,6 +182,15 @@ def judge_camera(
         still &= ~(dark | bright | flat)  # a black or blank screen is that, not a frozen one
         median_sharp = float(np.median(sharp))
         blurred = (sharp < BLUR_RATIO * median_sharp) & ~dark & ~bright & ~flat
+        if reference:
+            out["sharpness_vs_dataset"] = median_sharp / reference
+            if median_sharp < FOCUS_RATIO * reference:
+                problems["camera_out_of_focus"] = (
+                    median_sharp,
+                    FOCUS_RATIO * reference,
+                    f"the whole episode is blurred: sharpness {median_sharp:.0f}, under a "
+                    f"fifth of the dataset's median for this camera ({reference:.0f})",
+                )
         out.update(
             dark_fraction=float(dark.mean()),
             saturated_fraction=float(bright.mean()),
@@ -264,6 +275,7 @@ def _health(decoded: DecodedEpisode, ctx: Context) -> dict[str, CameraHealth]:
             ctx.policy,
             cam.first_error,
             cam.depth,
+            ctx.camera_sharpness.get(topic),
         )
         for topic, cam in sorted(decoded.cameras.items())
     }

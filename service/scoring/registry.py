@@ -38,6 +38,9 @@ class Context:
     # The dataset maps its own observation topic (not the convention's default): an episode
     # without messages there is flagged, where a dataset that logs no state is not.
     observation_required: bool = False
+    # Per camera topic, the dataset's median sharpness (service/episodes/references.py): a
+    # whole episode far below it is out of focus.
+    camera_sharpness: Mapping[str, float] = field(default_factory=dict)
 
 
 @dataclass
