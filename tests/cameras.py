@@ -362,3 +362,89 @@ def _ros2_video_episode(
     w.add_metadata("episode", {"dataset": "fox", "task": "wipe"})
     w.finish()
     return buf.getvalue()
+
+
+ROS1_HEADER = "MSG: std_msgs/Header\nuint32 seq\ntime stamp\nstring frame_id\n"
+ROS1_CAMERAS = {
+    "sensor_msgs/CompressedImage": "Header header\nstring format\nuint8[] data\n"
+    + SEP
+    + ROS1_HEADER,
+    "sensor_msgs/Image": "Header header\nuint32 height\nuint32 width\nstring encoding\n"
+    "uint8 is_bigendian\nuint32 step\nuint8[] data\n" + SEP + ROS1_HEADER,
+}
+
+
+def ros1_camera_episode(
+    actions: np.ndarray, *, camera: str = "compressed", frame: Any = None
+) -> bytes:
+    """A rosbag-converted ROS 1 file (rosbag2mcap): JointState actions and a camera, either
+    sensor_msgs/CompressedImage (JPEG) or a sensor_msgs/Image depth frame (16UC1), at 25 Hz."""
+    import struct
+
+    from mcap.writer import Writer
+
+    from tests.realistic import ROS1_JOINT_STATE, _ros1_string, ros1_joint_state
+
+    def blob(b: bytes) -> bytes:
+        return struct.pack("<I", len(b)) + b
+
+    buf = io.BytesIO()
+    w = Writer(buf)
+    w.start(profile="ros1", library="rosbag2mcap")
+    js = w.register_schema("sensor_msgs/JointState", "ros1msg", ROS1_JOINT_STATE.encode())
+    act = w.register_channel("/action", "ros1", js)
+    name = "sensor_msgs/CompressedImage" if camera == "compressed" else "sensor_msgs/Image"
+    img = w.register_schema(name, "ros1msg", ROS1_CAMERAS[name].encode())
+    topic = "/usb_cam/image_raw" + ("/compressed" if camera == "compressed" else "")
+    cam = w.register_channel(topic, "ros1", img)
+    for i, row in enumerate(actions):
+        t = T0 + i * DT
+        w.add_message(act, t, ros1_joint_state(row, i), t, sequence=i)
+        if i % 2:
+            continue
+        pixels = (frame or (scene if camera == "compressed" else depth_scene))(i)
+        if pixels is None:
+            continue
+        head = struct.pack("<III", i, t // 10**9, t % 10**9) + _ros1_string("camera")
+        if camera == "compressed":
+            body = _ros1_string("jpeg") + blob(jpeg(pixels))
+        else:
+            msg = depth_image(pixels, "16UC1", i)
+            body = struct.pack("<II", msg["height"], msg["width"]) + _ros1_string("16UC1")
+            body += struct.pack("<BI", 0, msg["step"]) + blob(msg["data"])
+        w.add_message(cam, t, head + body, t, sequence=i)
+    w.add_metadata("episode", {"dataset": "ros1cams", "task": "pick"})
+    w.finish()
+    return buf.getvalue()
+
+
+def foxglove_raw_image_episode(actions: np.ndarray, frame: Any = None) -> bytes:
+    """foxglove.RawImage in JSON (base64 data), rgb8, as Foxglove's SDK logs it."""
+    from mcap.writer import Writer
+
+    buf = io.BytesIO()
+    w = Writer(buf)
+    w.start(profile="", library="foxglove-sdk")
+    act = w.register_channel("/action", "json", w.register_schema("a", "jsonschema", b"{}"))
+    raw = w.register_channel(
+        "/camera/raw", "json", w.register_schema("foxglove.RawImage", "jsonschema", b"{}")
+    )
+    for i, row in enumerate(actions):
+        t = T0 + i * DT
+        w.add_message(act, t, json.dumps({"data": [float(x) for x in row]}).encode(), t)
+        if i % 2:
+            continue
+        pixels = (frame or scene)(i)
+        h, wd = pixels.shape[:2]
+        body = {
+            "timestamp": {"sec": t // 10**9, "nsec": t % 10**9},
+            "frame_id": "cam",
+            "width": wd,
+            "height": h,
+            "encoding": "rgb8",
+            "step": wd * 3,
+            "data": base64.b64encode(np.ascontiguousarray(pixels).tobytes()).decode(),
+        }
+        w.add_message(raw, t, json.dumps(body).encode(), t)
+    w.finish()
+    return buf.getvalue()

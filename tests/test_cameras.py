@@ -22,6 +22,8 @@ from tests.cameras import (
     blurred,
     depth_scene,
     foxglove_camera_episode,
+    foxglove_raw_image_episode,
+    ros1_camera_episode,
     ros2_camera_episode,
     ros2_depth_episode,
     scene,
@@ -222,6 +224,23 @@ def test_damaged_video_fails_only_its_frames_and_a_mid_stream_start_is_no_damage
         decoded.cameras == {}
         and "'vp8' is not decoded" in decoded.cameras_not_scored["/camera/front"]
     )
+
+
+@pytest.mark.unit
+def test_ros1_cameras_and_foxglove_raw_images_are_judged() -> None:
+    """rosbag-converted ROS 1 files (JPEG and 16UC1 depth) and foxglove.RawImage in JSON."""
+    actions, _ = _arrays(11)
+    make, reason = DEFECTS["black"]
+    assert _score(ros1_camera_episode(actions, frame=textured)) == set()
+    assert _score(ros1_camera_episode(actions, frame=make)) == {reason}
+    decoded, result = _scored(ros1_camera_episode(actions, camera="16UC1"))
+    assert result.flags == [] and decoded.cameras["/usb_cam/image_raw"].depth
+    stuck = ros1_camera_episode(
+        actions, camera="16UC1", frame=lambda i: depth_scene(100 if 100 <= i < 200 else i)
+    )
+    assert _score(stuck) == {"camera_frozen"}
+    assert _score(foxglove_raw_image_episode(actions, frame=textured)) == set()
+    assert _score(foxglove_raw_image_episode(actions, frame=make)) == {reason}
 
 
 @pytest.mark.unit

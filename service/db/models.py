@@ -305,6 +305,18 @@ class Counter(Base):
     value: Mapped[int] = mapped_column(BigInteger, default=0)
 
 
+class Tally(Base):
+    """Counts kept by triggers (migration 0020) for /metrics: `jobs:<state>`,
+    `episodes:<status>`, `stored_bytes`, `scoring:le:<bucket>` and `scoring:sum`, each spread
+    over shards that a reader sums."""
+
+    __tablename__ = "tallies"
+
+    name: Mapped[str] = mapped_column(String(64), primary_key=True)
+    shard: Mapped[int] = mapped_column(Integer, primary_key=True)
+    value: Mapped[float] = mapped_column(Float)
+
+
 class Review(Base):
     """A curator's verdict on an episode. Rows are never updated: the history is the audit
     trail, and the latest row is the episode's verdict."""

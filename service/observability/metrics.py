@@ -2,7 +2,8 @@
 
 Upload counters live in the API process. Job and scoring figures are read from the database at
 scrape time: workers are other processes, possibly on other machines, and the database is the
-one place that sees all of them.
+one place that sees all of them. They come from `tallies`, which triggers keep exact in every
+writer's transaction, so a scrape costs the same at 10^3 and 10^7 jobs.
 """
 
 from __future__ import annotations
@@ -18,11 +19,11 @@ from prometheus_client.core import (
     Metric,
 )
 from prometheus_client.registry import Collector
-from sqlalchemy import case, func, select
+from sqlalchemy import func, select
 from sqlalchemy.orm import Session, sessionmaker
 
 from service.db.engine import reading
-from service.db.models import Episode, Job
+from service.db.models import Tally
 
 if TYPE_CHECKING:
     from service.mixing.cache import ResponseCache
@@ -38,24 +39,28 @@ class _DatabaseCollector(Collector):
         self._factory = factory
 
     def collect(self) -> Iterator[Metric]:
+        # Kept by triggers in every writer's own transaction (migration 0020): a scrape
+        # sums a few hundred rows whatever the number of jobs and episodes.
         with reading(self._factory) as s:
-            jobs = {k: n for k, n in s.execute(select(Job.state, func.count()).group_by(Job.state))}
-            episodes = {
-                k: n
-                for k, n in s.execute(select(Episode.status, func.count()).group_by(Episode.status))
-            }
-            stored = s.scalar(select(func.coalesce(func.sum(Episode.size_bytes), 0)))
-            done = (Job.state == "done") & (Job.kind == "score")
-            cols = [
-                func.sum(case((done & (Job.duration_s <= b), 1), else_=0)) for b in SCORING_BUCKETS
-            ]
-            row = s.execute(
-                select(
-                    func.sum(case((done, 1), else_=0)),
-                    func.coalesce(func.sum(case((done, Job.duration_s), else_=0.0)), 0.0),
-                    *cols,
+            tally = {
+                name: float(v or 0)
+                for name, v in s.execute(
+                    select(Tally.name, func.sum(Tally.value)).group_by(Tally.name)
                 )
-            ).one()
+            }
+        jobs = {k.removeprefix("jobs:"): n for k, n in tally.items() if k.startswith("jobs:")}
+        episodes = {
+            k.removeprefix("episodes:"): n for k, n in tally.items() if k.startswith("episodes:")
+        }
+        jobs = {k: n for k, n in jobs.items() if n or k in JOB_STATES}
+        episodes = {k: n for k, n in episodes.items() if n or k in EPISODE_STATUSES}
+        stored = tally.get("stored_bytes", 0.0)
+        cumulative, below = [], 0.0
+        for b in SCORING_BUCKETS:
+            below += tally.get(f"scoring:le:{b!r}", 0.0)
+            cumulative.append(below)
+        count = below + tally.get("scoring:le:inf", 0.0)
+        row = (count, tally.get("scoring:sum", 0.0), *cumulative)
         g = GaugeMetricFamily("winnow_jobs", "Jobs in the queue by state.", labels=["state"])
         for state in sorted(set(JOB_STATES) | set(jobs)):
             g.add_metric([state], float(jobs.get(state, 0)))
