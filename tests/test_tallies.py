@@ -92,8 +92,14 @@ def test_the_migration_counts_what_was_there(tmp_path: Path) -> None:
         from sqlalchemy.orm import Session
 
         with Session(engine) as s:  # rows as the service wrote them before 0020
-            s.add(Episode(id="e1", sha256="a" * 64, size_bytes=100, dataset="d", status="scored"))
-            s.flush()
+            s.execute(  # the columns of 0019 (the model has more since)
+                text(
+                    "INSERT INTO episodes (id, sha256, size_bytes, dataset, task, embodiment, "
+                    "robot_id, extra, status, created_at, change_seq) VALUES ('e1', :h, 100, "
+                    "'d', '', '', '', '{}', 'scored', '2026-01-01 00:00:00', 0)"
+                ),
+                {"h": "a" * 64},
+            )
             for state, dur in [("done", 0.07), ("done", None), ("queued", None)]:
                 s.add(Job(episode_id="e1", kind="score", state=state, duration_s=dur))
             s.commit()

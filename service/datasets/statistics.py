@@ -18,7 +18,6 @@ from service.db.rows import fetch_tuples
 from service.scoring import moments
 from service.scoring.relative import (
     ABSOLUTE_REASONS,
-    CAMERA_METRIC,
     JERK_METRIC,
     RELATIVE_REASONS,
     Judgement,
@@ -60,13 +59,11 @@ def judged(session: Session, dataset: str) -> Judged:
     """Read what the relative rules need (one pass over the dataset's episodes and two
     metrics, plus its absolute flags) and judge it."""
     length, jerk = aliased(EpisodeMetric), aliased(EpisodeMetric)
-    cams = aliased(EpisodeMetric)
     rows = fetch_tuples(
         session,
-        select(Episode.id, Episode.status, length.value, jerk.value, cams.value)
+        select(Episode.id, Episode.status, length.value, jerk.value, Episode.cameras)
         .outerjoin(length, (length.episode_id == Episode.id) & (length.name == "length"))
         .outerjoin(jerk, (jerk.episode_id == Episode.id) & (jerk.name == JERK_METRIC))
-        .outerjoin(cams, (cams.episode_id == Episode.id) & (cams.name == CAMERA_METRIC))
         .where(Episode.dataset == dataset)
         .order_by(Episode.id),
     )

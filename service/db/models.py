@@ -18,6 +18,7 @@ from sqlalchemy import (
     Integer,
     LargeBinary,
     MetaData,
+    SmallInteger,
     String,
     Text,
 )
@@ -72,6 +73,9 @@ class Episode(Base):
     # The eligibility generation of the last write that touched what a mix reads of this
     # episode (service/db/generation.py): the mixing index re-reads only rows above its own.
     change_seq: Mapped[int] = mapped_column(BigInteger, default=0, server_default="0")
+    # Cameras the last scoring found (None: scored before they were counted): the relative
+    # camera_missing rule reads it with the row, not through a metrics join.
+    cameras: Mapped[int | None] = mapped_column(SmallInteger, nullable=True)
     # How the last scoring decoded it (per role: topic, field, rule, dimension names, skipped
     # clock fields, notes), and every Metadata record of the file as [{name, metadata}].
     decoding: Mapped[dict[str, Any] | None] = mapped_column(JSON, nullable=True)

@@ -188,11 +188,16 @@ def relabel(session: Session, episode_id: str, labels: dict[str, Any]) -> None:
     session.flush()
 
 
-def mark_scored(session: Session, episode_id: str, decoding: dict[str, Any] | None = None) -> None:
+def mark_scored(
+    session: Session,
+    episode_id: str,
+    decoding: dict[str, Any] | None = None,
+    cameras: int | None = None,
+) -> None:
     session.execute(
         update(Episode)
         .where(Episode.id == episode_id)
-        .values(status="scored", error=None, scored_at=utcnow(), decoding=decoding)
+        .values(status="scored", error=None, scored_at=utcnow(), decoding=decoding, cameras=cameras)
     )
     generation.bump(session, [episode_id])
 

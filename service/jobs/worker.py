@@ -306,7 +306,7 @@ class Worker:
                     reasons += [f.reason for f in result.flags]
                 if labels:
                     relabel(s, claimed.episode_id, labels)
-                mark_scored(s, claimed.episode_id, decoded.decoding)
+                mark_scored(s, claimed.episode_id, decoded.decoding, len(decoded.cameras))
                 emit(s, "scored", claimed.episode_id, dataset, flags=sorted(set(reasons)))
                 if reasons:
                     emit(s, "flagged", claimed.episode_id, dataset, reasons=sorted(set(reasons)))

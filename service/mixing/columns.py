@@ -26,7 +26,7 @@ COLUMNS: dict[str, tuple[Any, Any]] = {
     "created": (np.int64, 0),  # microseconds since the epoch, UTC
     "length": (np.float64, math.nan),
     "jerk": (np.float64, math.nan),
-    "cameras": (np.float64, math.nan),  # camera_count: the camera_missing rule
+    "cameras": (np.float64, math.nan),  # episodes.cameras: the camera_missing rule
     "flags": (np.uint64, 0),  # one bit per stored flag reason (Vocab.reasons)
     "verdict": (np.int8, 0),  # 0 none, VERDICTS otherwise
     "fail_u": (np.float64, math.nan),  # kept_failure's draw, for flagged failures only

@@ -19,7 +19,7 @@ from service.db.rows import fetch_tuples, iter_tuples
 from service.episodes import audit
 from service.mixing.columns import COLUMNS, FAILED, VERDICTS, Columns, Reasons, Vocab
 from service.scoring.core import failure_draw
-from service.scoring.relative import CAMERA_METRIC, JERK_METRIC
+from service.scoring.relative import JERK_METRIC
 
 LOAD_BATCH = 50_000
 EPOCH = np.datetime64("1970-01-01T00:00:00", "us")
@@ -36,7 +36,6 @@ class Reader:
     def read(self, session: Session, ids: list[str] | None) -> dict[str, Columns]:
         """Every episode (ids None), or those in `ids`, by dataset, sorted by id."""
         length, jerk = aliased(EpisodeMetric), aliased(EpisodeMetric)
-        cams = aliased(EpisodeMetric)
         query = (
             select(
                 Episode.dataset,
@@ -51,13 +50,12 @@ class Reader:
                 _created(session),
                 length.value,
                 jerk.value,
-                cams.value,
+                Episode.cameras,
             )
             # One row per episode: (episode_id, name) is the metrics' primary key.
             .outerjoin(length, (length.episode_id == Episode.id) & (length.name == "length"))
             # The relative jerk rule judges the time-normalised jerk (service/scoring/relative.py).
             .outerjoin(jerk, (jerk.episode_id == Episode.id) & (jerk.name == JERK_METRIC))
-            .outerjoin(cams, (cams.episode_id == Episode.id) & (cams.name == CAMERA_METRIC))
         )
         if ids is None:  # in batches: 10^6 rows as Python tuples would take ~700 MB at once
             batches = iter_tuples(session, query.order_by(Episode.dataset, Episode.id), LOAD_BATCH)

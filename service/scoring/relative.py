@@ -14,10 +14,11 @@ inflates the σ it is judged by; with ≤ 10 episodes it could never reach 3σ o
   move a median.
 - `jerk_outlier`: time-normalised jerk (`jerk_per_s3`, from the real timestamps) > mean + 2σ,
   so a dataset that mixes 100 Hz and 10 Hz robots does not flag every slow one.
-- `camera_missing`: the episode has fewer cameras (`camera_count`) than at least
-  `CAMERA_SHARE` of the other baseline episodes: a camera that was unplugged, not launched or
-  not recorded. A dataset whose robots carry different camera sets (under `CAMERA_SHARE` of
-  them with more) judges nothing; episodes scored before cameras were counted are left out.
+- `camera_missing`: the episode has fewer cameras (`episodes.cameras`, read with the row)
+  than at least `CAMERA_SHARE` of the other baseline episodes: a camera that was unplugged,
+  not launched or not recorded. A dataset whose robots carry different camera sets (under
+  `CAMERA_SHARE` of them with more) judges nothing; episodes scored before cameras were
+  counted (NULL) are left out.
 
 A baseline of fewer than `MIN_BASELINE` other episodes judges nothing.
 
