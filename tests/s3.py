@@ -106,7 +106,11 @@ def server() -> Iterator[S3 | None]:
             f"-master.port={master}",
             f"-volume.port={volume}",
             f"-filer.port={filer}",
-            "-volume.max=0",
+            # Small volumes and a fixed count: with the default (30 GB volumes, as many as
+            # the free disk holds) a machine with < 90 GB free has two, which the filer's own
+            # collection can take before the tests' bucket gets any ("no free volumes left").
+            "-master.volumeSizeLimitMB=256",
+            "-volume.max=32",
             "-s3",
             f"-s3.port={s3}",
             "-s3.port.iceberg=0",

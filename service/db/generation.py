@@ -7,7 +7,9 @@ re-read only the episodes stamped above it.
 
 Why that is safe: the bump is an UPDATE of one row, so it holds that row's lock until commit.
 Writers therefore commit in generation order, and a reader that sees generation G also sees
-every episode stamped at or below G.
+every episode stamped at or below G. The lock is held from the bump to the commit, so a
+writer bumps last, after its other statements: concurrent writers (PostgreSQL) then queue on
+the counter only for the commit itself.
 """
 
 from __future__ import annotations
@@ -23,8 +25,11 @@ ELIGIBILITY = "eligibility"
 DATABASE_TOKEN = "database_token"  # random, set once per database by migration 0009
 
 
-def bump(session: Session, episodes: Iterable[str] = (), name: str = ELIGIBILITY) -> int:
-    """Move the counter on; stamp `episodes` with the new value. Returns it."""
+def bump(
+    session: Session, episodes: Iterable[str] = (), name: str = ELIGIBILITY, **values: object
+) -> int:
+    """Move the counter on; stamp `episodes` with the new value, setting `values` on them in
+    the same statement (a status change and its stamp are one UPDATE). Returns it."""
     value = session.scalar(
         update(Counter)
         .where(Counter.name == name)
@@ -40,7 +45,7 @@ def bump(session: Session, episodes: Iterable[str] = (), name: str = ELIGIBILITY
         session.execute(
             update(Episode)
             .where(Episode.id.in_(ids[lo : lo + 500]))
-            .values(change_seq=value)
+            .values(change_seq=value, **values)
             .execution_options(synchronize_session=False)
         )
     return int(value)

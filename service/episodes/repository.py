@@ -19,7 +19,6 @@ from sqlalchemy import (
     insert,
     null,
     select,
-    update,
 )
 from sqlalchemy.orm import Session, aliased
 
@@ -194,12 +193,17 @@ def mark_scored(
     decoding: dict[str, Any] | None = None,
     cameras: int | None = None,
 ) -> None:
-    session.execute(
-        update(Episode)
-        .where(Episode.id == episode_id)
-        .values(status="scored", error=None, scored_at=utcnow(), decoding=decoding, cameras=cameras)
+    # One statement: the status, what the scoring found and the eligibility stamp. Last in
+    # its transaction (service/jobs/worker.py), so the counter's lock lasts only the commit.
+    generation.bump(
+        session,
+        [episode_id],
+        status="scored",
+        error=None,
+        scored_at=utcnow(),
+        decoding=decoding,
+        cameras=cameras,
     )
-    generation.bump(session, [episode_id])
 
 
 @dataclass(frozen=True)

@@ -237,9 +237,9 @@ def _store(
             s.add(episode)
             s.flush()
             queue.enqueue(s, episode.id, max_attempts=rt.settings.max_attempts)
-            generation.bump(s, [episode.id])
             emit(s, "uploaded", episode.id, episode.dataset, size_bytes=sink.size)
             _remember_key(s, req, sha, episode.id)
+            generation.bump(s, [episode.id])  # last: the counter's lock lasts the commit only
         if not published:
             # An episode of the same bytes was deleted between the check above and this
             # commit and took the blob with it (service/episodes/editing.py): publish ours.

@@ -90,8 +90,7 @@ def claim(session: Session, worker: str, lease_s: float) -> Claimed | None:
         return None
     if row.episode_id is None:
         return Claimed(row.id, "", row.attempts, row.max_attempts, now, row.kind, row.payload)
-    session.execute(update(Episode).where(Episode.id == row.episode_id).values(status="scoring"))
-    generation.bump(session, [row.episode_id])
+    generation.bump(session, [row.episode_id], status="scoring")
     return Claimed(row.id, row.episode_id, row.attempts, row.max_attempts, now, row.kind)
 
 

@@ -306,10 +306,10 @@ class Worker:
                     reasons += [f.reason for f in result.flags]
                 if labels:
                     relabel(s, claimed.episode_id, labels)
-                mark_scored(s, claimed.episode_id, decoded.decoding, len(decoded.cameras))
                 emit(s, "scored", claimed.episode_id, dataset, flags=sorted(set(reasons)))
                 if reasons:
                     emit(s, "flagged", claimed.episode_id, dataset, reasons=sorted(set(reasons)))
+                mark_scored(s, claimed.episode_id, decoded.decoding, len(decoded.cameras))
         if not won:
             # Our lease expired and another worker took the job: its result stands, not ours.
             log.warning("job %s: finished after losing the lease; result dropped", claimed.id)
