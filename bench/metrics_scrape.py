@@ -1,8 +1,8 @@
 """A /metrics scrape's database work at 10^6 jobs: the tallies the triggers keep (migration
-0020) next to the scan the scrape ran before (GROUP BY over jobs and episodes, a sum of stored
-bytes, the scoring histogram by CASE over every done job), measured side by side on one
-database. Also what the triggers cost the writers: bulk-inserting the same rows with them and
-with them dropped.
+0020: folded totals plus the deltas appended since) next to the scan the scrape ran before
+(GROUP BY over jobs and episodes, a sum of stored bytes, the scoring histogram by CASE over
+every done job), measured side by side on one database. Also what the triggers cost the
+writers: bulk-inserting the same rows with them and with them dropped.
 
 Episodes and jobs are bulk-inserted straight in SQL (scored episodes, one done score job each
 with a duration, a few queued and failed), into a temporary SQLite database, or PostgreSQL
@@ -30,6 +30,7 @@ from service.config import Settings  # noqa: E402
 from service.db.engine import reading, transaction  # noqa: E402
 from service.db.models import Episode, Job  # noqa: E402
 from service.observability.metrics import SCORING_BUCKETS, _DatabaseCollector  # noqa: E402
+from service.observability.tallies import fold  # noqa: E402
 from service.runtime import Runtime  # noqa: E402
 
 BATCH = 20_000
@@ -112,6 +113,11 @@ def main() -> int:
         prepare(rt)
         n = args.episodes
         with_triggers = load(rt, n)
+        # The loader's deltas folded once, as the first scrape after them would (timed).
+        t = time.perf_counter()
+        with transaction(rt.factory) as s:
+            fold(s)
+        folded = time.perf_counter() - t
         collector = _DatabaseCollector(rt.factory)
         scrape = timed(lambda: list(collector.collect()), args.repeat)
         baseline = timed(lambda: scan(rt), args.repeat)
@@ -126,7 +132,8 @@ def main() -> int:
         bare = load(rt, k, start=n + k)
         print(f"bulk insert of {k} episodes + jobs: {again:.2f} s with the triggers, "
               f"{bare:.2f} s without ({again / bare:.2f}x)")  # fmt: skip
-        print(f"(loading the first {n}, with the triggers: {with_triggers:.1f} s)")
+        print(f"(loading the first {n}, with the triggers: {with_triggers:.1f} s; folding "
+              f"their deltas once: {folded:.1f} s)")  # fmt: skip
         rt.close()
     return 0
 

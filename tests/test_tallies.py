@@ -11,7 +11,8 @@ from sqlalchemy import case, func, select, text, update
 
 from service.db import migrate
 from service.db.engine import make_engine, reading, transaction
-from service.db.models import Episode, Job, Tally
+from service.db.models import Episode, Job, TallyDelta
+from service.observability import tallies
 from service.observability.metrics import SCORING_BUCKETS
 from tests.conftest import Live
 from tests.factory import smooth, upload
@@ -45,8 +46,7 @@ def _tallies(s: object) -> dict[str, float]:
     from sqlalchemy.orm import Session
 
     assert isinstance(s, Session)
-    rows = s.execute(select(Tally.name, func.sum(Tally.value)).group_by(Tally.name))
-    return {name: float(v) for name, v in rows if abs(v) > 1e-9}
+    return {name: v for name, v in tallies.read(s)[0].items() if abs(v) > 1e-9}
 
 
 def _same(live: Live) -> None:
@@ -68,6 +68,15 @@ def test_tallies_equal_a_scan_after_every_kind_of_write(live: Live, api: httpx.C
     live.drain()
     assert api.delete(f"/episodes/{ids[0]}").status_code in (200, 204)
     _same(live)
+    # Folding moves the deltas into the totals and changes nothing they add up to.
+    with transaction(live.runtime.factory) as s:
+        tallies.fold(s)
+    with reading(live.runtime.factory) as s:
+        assert s.scalar(select(func.count()).select_from(TallyDelta)) == 0
+    _same(live)
+    upload(api, smooth(44, seed=9), dataset="t")
+    live.drain()
+    _same(live)  # new deltas on top of folded totals
     # Straight in SQL: states, kinds and durations changed, a duration gone, rows deleted.
     with transaction(live.runtime.factory) as s:
         some = s.scalars(select(Job.id).order_by(Job.id).limit(3)).all()

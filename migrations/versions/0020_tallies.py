@@ -5,11 +5,13 @@ Revision ID: 0020
 Revises: 0019
 Create Date: 2026-12-17 15:30:00
 
-Every insert, update and delete of a job or an episode adds its change to `tallies` in the
-same transaction, so the figures are exact (they equal a GROUP BY over the tables at every
-commit). Each change goes to one of SHARDS rows per name, picked at random, so concurrent
-writers on PostgreSQL rarely wait on the same row; a scrape sums the shards. The histogram
-keeps one count per bucket (not cumulative): a finished job touches one row, not eleven.
+Every insert, update and delete of a job or an episode appends its change to `tally_deltas`
+in the same transaction, so the figures are exact (they equal a GROUP BY over the tables at
+every commit). Writers only append: no row is updated, so concurrent writers on PostgreSQL
+neither wait on nor deadlock over shared counter rows. A reader sums `tallies` (the folded
+totals) and the deltas since, and folds the deltas into `tallies` when they pile up
+(service/observability/tallies.py). The histogram keeps one count per bucket (not cumulative):
+a finished job appends one row, not eleven.
 """
 
 from __future__ import annotations
@@ -24,7 +26,6 @@ down_revision = '0019'
 branch_labels = None
 depends_on = None
 
-SHARDS = 64
 # service/observability/metrics.py SCORING_BUCKETS: the bucket a duration falls in.
 BUCKETS = (0.05, 0.1, 0.25, 0.5, 1.0, 2.5, 5.0, 10.0, 30.0, 60.0, 300.0)
 
@@ -62,9 +63,7 @@ EPISODE_CHANGED = 'OLD.status IS NOT NEW.status OR OLD.size_bytes IS NOT NEW.siz
 
 def _sqlite_adds(rows: list[tuple[str, str, str]]) -> str:
     return '\n'.join(
-        'INSERT INTO tallies (name, shard, value) '
-        f'SELECT {name}, abs(random()) % {SHARDS}, {delta} WHERE {cond} '
-        'ON CONFLICT (name, shard) DO UPDATE SET value = value + excluded.value;'
+        f'INSERT INTO tally_deltas (name, value) SELECT {name}, {delta} WHERE {cond};'
         for name, delta, cond in rows
     )
 
@@ -81,7 +80,8 @@ def _sqlite(table: str, contrib: Rows, changed: str) -> None:
 
 def _pg_adds(rows: list[tuple[str, str, str]]) -> str:
     return '\n'.join(
-        f'  IF {cond} THEN PERFORM winnow_tally({name}, ({delta})::double precision); END IF;'
+        f'  IF {cond} THEN INSERT INTO tally_deltas (name, value) VALUES ({name}, {delta}); '
+        'END IF;'
         for name, delta, cond in rows
     )
 
@@ -113,31 +113,31 @@ def upgrade() -> None:
     op.create_table(
         'tallies',
         sa.Column('name', sa.String(length=64), primary_key=True),
-        sa.Column('shard', sa.Integer(), primary_key=True),
         sa.Column('value', sa.Float(), nullable=False),
     )
-    dialect = op.get_bind().dialect.name
-    if dialect == 'postgresql':
-        op.execute(
-            f"""
-CREATE FUNCTION winnow_tally(tally text, delta double precision) RETURNS void
-LANGUAGE sql AS $$
-  INSERT INTO tallies (name, shard, value) VALUES (tally, floor(random() * {SHARDS}), delta)
-  ON CONFLICT (name, shard) DO UPDATE SET value = tallies.value + excluded.value
-$$"""
-        )
+    op.create_table(
+        'tally_deltas',
+        sa.Column(
+            'id',
+            sa.BigInteger().with_variant(sa.Integer(), 'sqlite'),
+            primary_key=True,
+            autoincrement=True,
+        ),
+        sa.Column('name', sa.String(length=64), nullable=False),
+        sa.Column('value', sa.Float(), nullable=False),
+    )
+    if op.get_bind().dialect.name == 'postgresql':
         _postgresql('jobs', _job_rows, JOB_CHANGED)
         _postgresql('episodes', _episode_rows, EPISODE_CHANGED)
     else:
         _sqlite('jobs', _job_rows, JOB_CHANGED)
         _sqlite('episodes', _episode_rows, EPISODE_CHANGED)
-    # What is already there, counted once (shard 0); from now on the triggers keep it.
+    # What is already there, counted once; from now on the triggers keep it.
     for table, rows in (('jobs', _job_rows('t', '1')), ('episodes', _episode_rows('t', '1'))):
         for name, delta, cond in rows:
             op.execute(
-                'INSERT INTO tallies (name, shard, value) '
-                f'SELECT {name}, 0, SUM({delta}) FROM {table} t WHERE {cond} GROUP BY 1 '
-                'ON CONFLICT (name, shard) DO UPDATE SET value = tallies.value + excluded.value'
+                'INSERT INTO tally_deltas (name, value) '
+                f'SELECT {name}, SUM({delta}) FROM {table} t WHERE {cond} GROUP BY 1'
             )
 
 
@@ -147,9 +147,9 @@ def downgrade() -> None:
         for table in ('jobs', 'episodes'):
             op.execute(f'DROP TRIGGER IF EXISTS tally_{table} ON {table}')
             op.execute(f'DROP FUNCTION IF EXISTS tally_{table}()')
-        op.execute('DROP FUNCTION IF EXISTS winnow_tally(text, double precision)')
     else:
         for table in ('jobs', 'episodes'):
             for event in ('insert', 'update', 'delete'):
                 op.execute(f'DROP TRIGGER IF EXISTS tally_{table}_{event}')
+    op.drop_table('tally_deltas')
     op.drop_table('tallies')

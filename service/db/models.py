@@ -310,14 +310,25 @@ class Counter(Base):
 
 
 class Tally(Base):
-    """Counts kept by triggers (migration 0020) for /metrics: `jobs:<state>`,
-    `episodes:<status>`, `stored_bytes`, `scoring:le:<bucket>` and `scoring:sum`, each spread
-    over shards that a reader sums."""
+    """Folded totals of what the triggers of migration 0020 append to `tally_deltas`:
+    `jobs:<state>`, `episodes:<status>`, `stored_bytes`, `scoring:le:<bucket>`, `scoring:sum`
+    (service/observability/tallies.py)."""
 
     __tablename__ = "tallies"
 
     name: Mapped[str] = mapped_column(String(64), primary_key=True)
-    shard: Mapped[int] = mapped_column(Integer, primary_key=True)
+    value: Mapped[float] = mapped_column(Float)
+
+
+class TallyDelta(Base):
+    """One change to a tally, appended by a trigger in the writer's own transaction."""
+
+    __tablename__ = "tally_deltas"
+
+    id: Mapped[int] = mapped_column(
+        BigInteger().with_variant(Integer, "sqlite"), primary_key=True, autoincrement=True
+    )
+    name: Mapped[str] = mapped_column(String(64))
     value: Mapped[float] = mapped_column(Float)
 
 

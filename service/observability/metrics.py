@@ -19,11 +19,9 @@ from prometheus_client.core import (
     Metric,
 )
 from prometheus_client.registry import Collector
-from sqlalchemy import func, select
 from sqlalchemy.orm import Session, sessionmaker
 
-from service.db.engine import reading
-from service.db.models import Tally
+from service.observability import tallies
 
 if TYPE_CHECKING:
     from service.mixing.cache import ResponseCache
@@ -40,14 +38,8 @@ class _DatabaseCollector(Collector):
 
     def collect(self) -> Iterator[Metric]:
         # Kept by triggers in every writer's own transaction (migration 0020): a scrape
-        # sums a few hundred rows whatever the number of jobs and episodes.
-        with reading(self._factory) as s:
-            tally = {
-                name: float(v or 0)
-                for name, v in s.execute(
-                    select(Tally.name, func.sum(Tally.value)).group_by(Tally.name)
-                )
-            }
+        # reads a few thousand rows at most, whatever the number of jobs and episodes.
+        tally = tallies.current(self._factory)
         jobs = {k.removeprefix("jobs:"): n for k, n in tally.items() if k.startswith("jobs:")}
         episodes = {
             k.removeprefix("episodes:"): n for k, n in tally.items() if k.startswith("episodes:")
