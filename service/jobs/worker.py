@@ -44,6 +44,7 @@ from service.jobs import queue
 from service.mcapio.cameras import CameraSampler, resample
 from service.mcapio.decode import DecodeError, decode_episode
 from service.mcapio.reader import Limits
+from service.observability import tallies
 from service.observability.worker_http import WorkerMetrics
 from service.scoring.camera import CAMERA, edge_windows
 from service.scoring.registry import Context, Scorer, ScoreResult
@@ -184,6 +185,9 @@ class Worker:
                     - dt.timedelta(seconds=self.settings.event_retention_seconds),
                     keep=self.settings.event_retention_count,
                 )
+                # The /metrics tallies' deltas folded into their totals, so they stay few
+                # even where nothing scrapes (service/observability/tallies.py).
+                tallies.fold(s)
                 self._next_reap = time.monotonic() + self.settings.lease_seconds / 3
             claimed = queue.claim(s, self.name, self.settings.lease_seconds)
         self._idle = claimed is None

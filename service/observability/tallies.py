@@ -3,9 +3,10 @@
 Writers append one `tally_deltas` row per change of a job or an episode; nothing is updated
 in place, so concurrent writers never wait on a counter row. A reader sums the folded
 `tallies` and the deltas since, in one statement (one snapshot). When more than `FOLD_AT`
-deltas have piled up, the reader folds them into `tallies`; on PostgreSQL the rows deleted are
-exactly the rows added (one statement), so a writer committing meanwhile is folded next time,
-never lost, and an advisory lock keeps two replicas from folding at once.
+deltas have piled up, the reader folds them into `tallies`, and every worker folds them each
+third of a lease; on PostgreSQL the rows deleted are exactly the rows added (one statement),
+so a writer committing meanwhile is folded next time, never lost, and an advisory lock keeps
+two processes from folding at once.
 """
 
 from __future__ import annotations
