@@ -64,6 +64,11 @@ def _raw(pixels: np.ndarray, encoding: str, i: int) -> dict[str, Any]:
     step = w * c + 4  # padded rows, as many drivers align them
     rows = np.zeros((h, step), np.uint8)
     rows[:, : w * c] = pixels.reshape(h, w * c)
+    return _image(i, h, w, encoding, step, rows.tobytes())
+
+
+def _image(i: int, h: int, w: int, encoding: str, step: int, data: bytes) -> dict[str, Any]:
+    """A sensor_msgs/Image as a driver fills it (little-endian)."""
     return {
         "header": _stamp(i),
         "height": h,
@@ -71,7 +76,7 @@ def _raw(pixels: np.ndarray, encoding: str, i: int) -> dict[str, Any]:
         "encoding": encoding,
         "is_bigendian": 0,
         "step": step,
-        "data": rows.tobytes(),
+        "data": data,
     }
 
 
@@ -179,15 +184,7 @@ def depth_image(meters: np.ndarray, encoding: str, i: int) -> dict[str, Any]:
     else:
         data = meters.astype("<f4").tobytes()
         step = w * 4
-    return {
-        "header": _stamp(i),
-        "height": h,
-        "width": w,
-        "encoding": encoding,
-        "is_bigendian": 0,
-        "step": step,
-        "data": data,
-    }
+    return _image(i, h, w, encoding, step, data)
 
 
 def depth_scene(i: int, h: int = 48, w: int = 64) -> np.ndarray:
