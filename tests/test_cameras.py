@@ -340,7 +340,8 @@ def test_a_camera_missing_from_one_episode_of_a_camera_dataset_is_flagged_everyw
     assert set(flags) == {"camera_missing"}
     assert flags["camera_missing"]["relative"] is True
     assert flags["camera_missing"]["detail"] == (
-        "fewer cameras than 100% of the other 6 baseline episodes"
+        "fewer cameras than 100% of the other 6 baseline episodes; the others record "
+        "/camera/wrist/image_raw/compressed"
     )
     assert api.get(f"/episodes/{missing}").json()["metrics"]["camera_count"]["value"] == 0.0
     for other in ids[:3] + ids[4:]:

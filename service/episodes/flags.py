@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import Any
 
+from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from service.datasets.statistics import Judged, judgements
@@ -140,6 +142,39 @@ def flags_for_page(
         ]
         if e.status == "scored":
             values = {m.name: m.value for m in metrics.get(e.id, [])}
-            flags += relative_flags(judged[e.dataset], e.id, values)
+            for f in relative_flags(judged[e.dataset], e.id, values):
+                if f.reason == "camera_missing":
+                    missing = missing_cameras(session, e, values)
+                    if missing:
+                        f.detail += f"; the others record {', '.join(missing)}"
+                flags.append(f)
         out[e.id] = flags
     return out
+
+
+SAMPLE_PEERS = 20
+
+
+def missing_cameras(session: Session, episode: Episode, metrics: dict[str, Any]) -> list[str]:
+    """The camera topics recent episodes of the dataset with more cameras recorded and this
+    one did not (from `camera:<topic>:frames`): a bounded sample, two index lookups."""
+    mine = {n.split(":", 1)[1].rsplit(":", 1)[0] for n in metrics if _is_frames(n)}
+    peers = session.scalars(
+        select(Episode.id)
+        .where(Episode.dataset == episode.dataset, Episode.cameras > (episode.cameras or 0))
+        .order_by(Episode.id.desc())
+        .limit(SAMPLE_PEERS)
+    ).all()
+    if not peers:
+        return []
+    names = session.scalars(
+        select(EpisodeMetric.name).where(
+            EpisodeMetric.episode_id.in_(peers), EpisodeMetric.name.like("camera:%:frames")
+        )
+    ).all()
+    theirs = {n.split(":", 1)[1].rsplit(":", 1)[0] for n in names if _is_frames(n)}
+    return sorted(theirs - mine)
+
+
+def _is_frames(name: str) -> bool:
+    return name.startswith("camera:") and name.endswith(":frames")
