@@ -94,6 +94,13 @@ class Settings(BaseModel):
     )
     max_attempts: int = Field(3, ge=1, description="Scoring attempts before a job is failed.")
     poll_seconds: float = Field(0.5, gt=0, description="Idle worker poll interval.")
+    claim_batch: int = Field(
+        16,
+        ge=1,
+        le=500,
+        description="Most scoring jobs a worker claims and commits together (fewer when "
+        "its jobs are slow).",
+    )
     scorers: str = Field(
         "",
         description="Extra scorers, comma-separated `module:attribute`, beside the "

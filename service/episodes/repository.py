@@ -5,7 +5,7 @@ from __future__ import annotations
 import datetime as dt
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -113,47 +113,73 @@ def store_result(
     episode was never scored, so there is nothing to delete (three statements less on the
     ingest path)."""
     if replace:
-        for table in (EpisodeMetric, EpisodeFlag, EpisodeVector):
-            session.execute(
-                delete(table).where(table.episode_id == episode_id, table.scorer == scorer)
-            )
-    # Core bulk inserts: one statement per table instead of one ORM object per row.
-    metrics = [
-        {
-            "episode_id": episode_id,
-            "name": name,
-            "value": _finite(value),
-            "scorer": scorer,
-            "scorer_version": version,
-            "dataset": dataset,
-        }
-        for name, value in result.metrics.items()
-    ]
-    flags = [
-        {
-            "episode_id": episode_id,
-            "reason": f.reason,
-            "value": _finite(f.value),
-            "threshold": _finite(f.threshold),
-            "detail": f.detail,
-            "scorer": scorer,
-            "scorer_version": version,
-        }
-        for f in _dedupe(result.flags)
-    ]
-    vectors = [
-        {
-            "episode_id": episode_id,
-            "name": name,
-            "data": np.asarray(values, dtype="<f8").tobytes(),
-            "scorer": scorer,
-            "dataset": dataset,
-        }
-        for name, values in result.vectors.items()
-    ]
-    for table, rows in ((EpisodeMetric, metrics), (EpisodeFlag, flags), (EpisodeVector, vectors)):
-        if rows:
-            session.execute(insert(table), rows)
+        delete_results(session, episode_id, scorer)
+    rows = ResultRows()
+    rows.add(episode_id, dataset, scorer, version, result)
+    rows.insert(session)
+
+
+def delete_results(session: Session, episode_id: str, scorer: str) -> None:
+    for table in (EpisodeMetric, EpisodeFlag, EpisodeVector):
+        session.execute(delete(table).where(table.episode_id == episode_id, table.scorer == scorer))
+
+
+@dataclass
+class ResultRows:
+    """Scorers' results as rows, gathered over several scorers and episodes and inserted with
+    one Core statement per table (a worker finishes a batch of jobs in one transaction)."""
+
+    metrics: list[dict[str, Any]] = field(default_factory=list)
+    flags: list[dict[str, Any]] = field(default_factory=list)
+    vectors: list[dict[str, Any]] = field(default_factory=list)
+
+    def add(
+        self, episode_id: str, dataset: str, scorer: str, version: str, result: ScoreResult
+    ) -> None:
+        self.metrics += [
+            {
+                "episode_id": episode_id,
+                "name": name,
+                "value": _finite(value),
+                "scorer": scorer,
+                "scorer_version": version,
+                "dataset": dataset,
+            }
+            for name, value in result.metrics.items()
+        ]
+        self.flags += [
+            {
+                "episode_id": episode_id,
+                "reason": f.reason,
+                "value": _finite(f.value),
+                "threshold": _finite(f.threshold),
+                "detail": f.detail,
+                "scorer": scorer,
+                "scorer_version": version,
+            }
+            for f in _dedupe(result.flags)
+        ]
+        self.vectors += [
+            {
+                "episode_id": episode_id,
+                "name": name,
+                "data": np.asarray(values, dtype="<f8").tobytes(),
+                "scorer": scorer,
+                "dataset": dataset,
+            }
+            for name, values in result.vectors.items()
+        ]
+
+    def insert(self, session: Session) -> None:
+        # The connection, not the session: an executemany with no ORM bookkeeping.
+        conn = session.connection()
+        for model, rows in (
+            (EpisodeMetric, self.metrics),
+            (EpisodeFlag, self.flags),
+            (EpisodeVector, self.vectors),
+        ):
+            if rows:
+                conn.execute(insert(model), rows)
 
 
 def clear_results(session: Session, episode_id: str) -> None:
@@ -193,16 +219,25 @@ def mark_scored(
     decoding: dict[str, Any] | None = None,
     cameras: int | None = None,
 ) -> None:
+    mark_scored_many(session, [Scored(episode_id, decoding, cameras)])
+
+
+@dataclass(frozen=True)
+class Scored:
+    episode_id: str
+    decoding: dict[str, Any] | None = None
+    cameras: int | None = None
+
+
+def mark_scored_many(session: Session, episodes: Sequence[Scored]) -> None:
     # One statement: the status, what the scoring found and the eligibility stamp. Last in
     # its transaction (service/jobs/worker.py), so the counter's lock lasts only the commit.
-    generation.bump(
+    generation.bump_each(
         session,
-        [episode_id],
+        [{"id": e.episode_id, "decoding": e.decoding, "cameras": e.cameras} for e in episodes],
         status="scored",
         error=None,
         scored_at=utcnow(),
-        decoding=decoding,
-        cameras=cameras,
     )
 
 

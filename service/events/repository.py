@@ -16,12 +16,22 @@ KINDS = ("uploaded", "scored", "flagged", "failed", "reviewed", "edited", "delet
 
 
 def emit(session: Session, kind: str, episode_id: str, dataset: str, **data: Any) -> None:
-    # A Core insert: no ORM object to track for a row nobody reads back in this transaction.
-    session.execute(
-        insert(Event).values(
-            kind=kind, episode_id=episode_id, dataset=dataset, data=data, created_at=utcnow()
+    emit_many(session, [(kind, episode_id, dataset, data)])
+
+
+def emit_many(session: Session, events: list[tuple[str, str, str, dict[str, Any]]]) -> None:
+    """Events, (kind, episode id, dataset, data) each, in one Core executemany: no ORM object
+    to track for rows nobody reads back in this transaction."""
+    if events:
+        session.flush()  # what they name, if still pending in the session, goes first
+        now = utcnow()
+        session.connection().execute(
+            insert(Event),
+            [
+                {"kind": k, "episode_id": e, "dataset": d, "data": data, "created_at": now}
+                for k, e, d, data in events
+            ],
         )
-    )
 
 
 def after(session: Session, last_id: int, limit: int = 500) -> list[Event]:

@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import anyio.to_thread
+from sqlalchemy import insert
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
@@ -22,6 +23,7 @@ from service.datasets.repository import get_config
 from service.db import generation
 from service.db.engine import reading, transaction
 from service.db.models import Episode, IdempotencyRecord
+from service.db.types import utcnow
 from service.episodes import repository
 from service.errors import (
     ChecksumMismatch,
@@ -207,35 +209,15 @@ def _store(
             published = True
     try:
         with transaction(rt.factory) as s:
-            earlier = _earlier(s, req, sha)
-            if earlier is not None:
-                return _duplicate(earlier, meta, req)
-            extra: dict[str, Any] = dict(meta.extra)
-            if scan.profile:
-                extra["mcap_profile"] = scan.profile
-            if scan.library:
-                extra["mcap_library"] = scan.library
-            if meta.sources:
-                extra["label_sources"] = meta.sources
-            if meta.notes:
-                extra["label_notes"] = meta.notes
-            episode = Episode(
-                id=new_episode_id(),
-                sha256=sha,
-                size_bytes=sink.size,
-                dataset=meta.dataset,
-                task=meta.task,
-                embodiment=meta.embodiment,
-                success=meta.success,
-                robot_id=meta.robot_id,
-                operator=meta.operator,
-                extra=extra,
-                metadata_records=scan.metadata,
-                status="queued",
-                uploaded_by=req.api_key_id,
-            )
-            s.add(episode)
-            s.flush()
+            if req.idempotency_key:
+                # Without a key, a copy committed since the read above is caught by the
+                # unique sha256 index (the IntegrityError below); a key needs its own check.
+                earlier = _earlier(s, req, sha)
+                if earlier is not None:
+                    return _duplicate(earlier, meta, req)
+            episode = _new_episode(scan, meta, sha, sink.size, req.api_key_id)
+            # Core inserts: the ORM's unit of work costs more than the rows on this path.
+            s.connection().execute(insert(Episode), [_columns(episode)])
             queue.enqueue(s, episode.id, max_attempts=rt.settings.max_attempts)
             emit(s, "uploaded", episode.id, episode.dataset, size_bytes=sink.size)
             _remember_key(s, req, sha, episode.id)
@@ -255,6 +237,44 @@ def _store(
             if earlier is None:
                 raise
             return _duplicate(earlier, meta, req)
+
+
+def _new_episode(scan: ScanResult, meta: EpisodeMeta, sha: str, size: int, key: str) -> Episode:
+    """The new episode's row, every column set here (a Core insert applies no ORM default)."""
+    extra: dict[str, Any] = dict(meta.extra)
+    if scan.profile:
+        extra["mcap_profile"] = scan.profile
+    if scan.library:
+        extra["mcap_library"] = scan.library
+    if meta.sources:
+        extra["label_sources"] = meta.sources
+    if meta.notes:
+        extra["label_notes"] = meta.notes
+    return Episode(
+        id=new_episode_id(),
+        sha256=sha,
+        size_bytes=size,
+        dataset=meta.dataset,
+        task=meta.task,
+        embodiment=meta.embodiment,
+        success=meta.success,
+        robot_id=meta.robot_id,
+        operator=meta.operator,
+        extra=extra,
+        metadata_records=scan.metadata,
+        status="queued",
+        error=None,
+        uploaded_by=key,
+        created_at=utcnow(),
+        scored_at=None,
+        change_seq=0,
+        cameras=None,
+        decoding=None,
+    )
+
+
+def _columns(episode: Episode) -> dict[str, Any]:
+    return {c.key: getattr(episode, c.key) for c in Episode.__table__.columns}
 
 
 def _earlier(s: Session, req: UploadRequest, sha: str) -> Episode | None:

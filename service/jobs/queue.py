@@ -32,10 +32,21 @@ class Claimed:
     payload: dict[str, Any] | None = None
 
 
-def enqueue(session: Session, episode_id: str, *, max_attempts: int, kind: str = "score") -> Job:
-    job = Job(episode_id=episode_id, kind=kind, state="queued", max_attempts=max_attempts)
-    session.add(job)
-    return job
+def enqueue(session: Session, episode_id: str, *, max_attempts: int, kind: str = "score") -> None:
+    # A Core insert: nobody reads the job back in this transaction (it is on every upload).
+    session.flush()  # the episode it names must exist first
+    now = utcnow()
+    session.connection().execute(
+        insert(Job).values(
+            episode_id=episode_id,
+            kind=kind,
+            state="queued",
+            attempts=0,
+            max_attempts=max_attempts,
+            run_after=now,
+            created_at=now,
+        )
+    )
 
 
 def enqueue_task(session: Session, kind: str, payload: dict[str, Any], *, max_attempts: int) -> Job:
@@ -69,14 +80,42 @@ def has_claimable(session: Session) -> bool:
 
 
 def claim(session: Session, worker: str, lease_s: float) -> Claimed | None:
+    got = claim_many(session, worker, lease_s, 1)
+    return got[0] if got else None
+
+
+def claim_many(session: Session, worker: str, lease_s: float, limit: int) -> list[Claimed]:
+    """The oldest claimable job and, when it scores an episode, up to `limit - 1` more scoring
+    jobs after it: one lease, one status change and one eligibility bump for all of them.
+
+    Only scoring jobs are batched; a weight-set or export job is claimed alone, so a batch
+    never waits behind one.
+    """
     now = utcnow()
-    claimable = _claimable(now)
-    pick = select(Job.id).where(claimable).order_by(Job.id).limit(1)
+    first = _claim(session, worker, lease_s, now, _claimable(now), 1)
+    if limit > 1 and first and first[0].kind == "score":
+        more = and_(_claimable(now), Job.kind == "score", Job.id > first[0].id)
+        first += _claim(session, worker, lease_s, now, more, limit - 1)
+    episodes = [c.episode_id for c in first if c.episode_id]
+    if episodes:
+        generation.bump(session, episodes, status="scoring")
+    return first
+
+
+def _claim(
+    session: Session,
+    worker: str,
+    lease_s: float,
+    now: dt.datetime,
+    where: ColumnElement[bool],
+    limit: int,
+) -> list[Claimed]:
+    pick = select(Job.id).where(where).order_by(Job.id).limit(limit)
     if session.get_bind().dialect.name == "postgresql":
         pick = pick.with_for_update(skip_locked=True)
-    row = session.execute(
+    rows = session.execute(
         update(Job)
-        .where(Job.id == pick.scalar_subquery())
+        .where(Job.id.in_(pick.scalar_subquery()))
         .values(
             state="running",
             worker=worker,
@@ -85,23 +124,52 @@ def claim(session: Session, worker: str, lease_s: float) -> Claimed | None:
             started_at=now,
         )
         .returning(Job.id, Job.episode_id, Job.attempts, Job.max_attempts, Job.kind, Job.payload)
-    ).one_or_none()
-    if row is None:
-        return None
-    if row.episode_id is None:
-        return Claimed(row.id, "", row.attempts, row.max_attempts, now, row.kind, row.payload)
-    generation.bump(session, [row.episode_id], status="scoring")
-    return Claimed(row.id, row.episode_id, row.attempts, row.max_attempts, now, row.kind)
+        .execution_options(synchronize_session=False)
+    ).all()
+    out = [
+        Claimed(r.id, r.episode_id or "", r.attempts, r.max_attempts, now, r.kind, r.payload)
+        for r in rows
+    ]
+    return sorted(out, key=lambda c: c.id)
 
 
 def renew(session: Session, job_id: int, worker: str, lease_s: float) -> bool:
     """Extend our lease; False means it was lost (expired and taken, or finished elsewhere)."""
+    return renew_many(session, [job_id], worker, lease_s) == 1
+
+
+def renew_many(session: Session, job_ids: Sequence[int], worker: str, lease_s: float) -> int:
+    """Extend our leases; returns how many are still ours."""
     result = session.execute(
         update(Job)
-        .where(Job.id == job_id, Job.state == "running", Job.worker == worker)
+        .where(Job.id.in_(list(job_ids)), Job.state == "running", Job.worker == worker)
         .values(lease_expires_at=utcnow() + dt.timedelta(seconds=lease_s))
+        .execution_options(synchronize_session=False)
     )
-    return bool(result.rowcount)  # type: ignore[attr-defined]
+    return int(result.rowcount)  # type: ignore[attr-defined]
+
+
+def complete_many(
+    session: Session, job_ids: Sequence[int], worker: str, started_at: dt.datetime | None
+) -> set[int]:
+    """Mark jobs claimed together done; returns the ids still ours (the others' leases passed
+    to another worker, whose results stand)."""
+    now = utcnow()
+    duration = (now - started_at).total_seconds() if started_at else None
+    rows = session.execute(
+        update(Job)
+        .where(Job.id.in_(list(job_ids)), Job.state == "running", Job.worker == worker)
+        .values(
+            state="done",
+            last_error=None,
+            finished_at=now,
+            duration_s=duration,
+            lease_expires_at=None,
+        )
+        .returning(Job.id)
+        .execution_options(synchronize_session=False)
+    ).all()
+    return {r.id for r in rows}
 
 
 def _finish(

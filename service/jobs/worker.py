@@ -21,6 +21,7 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Any
 
+from sqlalchemy import select
 from sqlalchemy.orm import Session, sessionmaker
 
 from service.config import Settings
@@ -35,9 +36,16 @@ from service.db.models import Episode
 from service.db.types import utcnow
 from service.episodes.neardup import flag_twins as near_duplicates
 from service.episodes.references import SharpnessReference
-from service.episodes.repository import clear_results, mark_scored, relabel, store_result
+from service.episodes.repository import (
+    ResultRows,
+    clear_results,
+    delete_results,
+    mark_scored_many,
+    relabel,
+)
+from service.episodes.repository import Scored as ScoredEpisode
 from service.errors import Unprocessable
-from service.events.repository import emit
+from service.events.repository import emit, emit_many
 from service.events.repository import prune as prune_events
 from service.ingest.metadata import rederive
 from service.jobs import queue
@@ -116,12 +124,50 @@ class Outcome:
     error: str | None = None
 
 
+@dataclass
+class _Scoring:
+    """One claimed scoring job, read and ready to decode."""
+
+    claimed: queue.Claimed
+    sha: str
+    dataset: str
+    first_scoring: bool
+    mapping: Any
+    camera_topics: Any
+    labels: dict[str, Any] | None
+    ctx: Context
+    policy_version: int
+
+
+@dataclass
+class _Scored:
+    job: _Scoring
+    results: list[tuple[Scorer, ScoreResult]]
+    decoding: dict[str, Any] | None
+    cameras: int
+
+
+# A batch is sized so that its jobs take about this long: large enough to share a claim's and
+# a finish's statements among many small episodes, small enough that a camera episode's
+# seconds of decoding go alone (their results are not held back behind others).
+BATCH_SECONDS = 0.25
+
+
+def batch_for(job_seconds: float | None, most: int) -> int:
+    """How many scoring jobs to claim at once, from the running mean of their time: as many as
+    fit in BATCH_SECONDS, at most `most`; one until a job has been timed."""
+    if job_seconds is None:
+        return 1
+    return max(1, min(most, int(BATCH_SECONDS / max(job_seconds, 1e-4))))
+
+
 class _Heartbeat:
-    def __init__(self, factory: sessionmaker[Session], job_id: int, worker: str, lease_s: float):
+    def __init__(
+        self, factory: sessionmaker[Session], job_ids: list[int], worker: str, lease_s: float
+    ):
         self._stop = threading.Event()
-        self.lost = False
-        self._args = (factory, job_id, worker, lease_s)
-        self._thread = threading.Thread(target=self._run, name=f"lease-{job_id}", daemon=True)
+        self._args = (factory, job_ids, worker, lease_s)
+        self._thread = threading.Thread(target=self._run, name=f"lease-{job_ids[0]}", daemon=True)
 
     def __enter__(self) -> _Heartbeat:
         self._thread.start()
@@ -132,16 +178,18 @@ class _Heartbeat:
         self._thread.join()
 
     def _run(self) -> None:
-        factory, job_id, worker, lease_s = self._args
+        factory, job_ids, worker, lease_s = self._args
         while not self._stop.wait(lease_s / 3):
             try:
                 with transaction(factory) as s:
-                    if not queue.renew(s, job_id, worker, lease_s):
-                        self.lost = True
-                        log.warning("job %s: lease lost; its result will be discarded", job_id)
-                        return
+                    held = queue.renew_many(s, job_ids, worker, lease_s)
+                if held < len(job_ids):
+                    # The finish's guarded UPDATE drops the results of the lost ones.
+                    log.warning("jobs %s: %d lease(s) lost", job_ids, len(job_ids) - held)
+                if held == 0:
+                    return
             except Exception:  # a transient DB error: try again next beat
-                log.exception("job %s: lease renewal failed", job_id)
+                log.exception("jobs %s: lease renewal failed", job_ids)
 
 
 class Worker:
@@ -164,16 +212,23 @@ class Worker:
         self._next_reap = 0.0
         self._idle = False
         self.metrics = metrics
+        self._job_seconds: float | None = None  # a running mean of scoring jobs' time
 
     def run_once(self) -> Outcome | None:
         """Claim and process one job; None when nothing is claimable."""
+        outcomes = self.run_batch(1)
+        return outcomes[0] if outcomes else None
+
+    def run_batch(self, limit: int | None = None) -> list[Outcome]:
+        """Claim up to `limit` jobs (default: `batch_size()`) and process them; their results
+        commit together. Empty when nothing is claimable."""
         if self.metrics is not None:
             self.metrics.polled()
         # While idle, look with a read-only probe first; while busy, claim straight away.
         if self._idle and time.monotonic() < self._next_reap:
             with reading(self.factory) as s:
                 if not queue.has_claimable(s):
-                    return None
+                    return []
         with transaction(self.factory) as s:
             # Reaping scans for dead jobs; once per third of a lease is often enough.
             if time.monotonic() >= self._next_reap:
@@ -189,70 +244,134 @@ class Worker:
                 # even where nothing scrapes (service/observability/tallies.py).
                 tallies.fold(s)
                 self._next_reap = time.monotonic() + self.settings.lease_seconds / 3
-            claimed = queue.claim(s, self.name, self.settings.lease_seconds)
-        self._idle = claimed is None
-        if claimed is None:
-            return None
-        if self.metrics is None:
-            with _Heartbeat(self.factory, claimed.id, self.name, self.settings.lease_seconds):
-                return self._process(claimed)
-        self.metrics.busy.set(1)
+            limit = limit or batch_for(self._job_seconds, self.settings.claim_batch)
+            claims = queue.claim_many(s, self.name, self.settings.lease_seconds, limit)
+        self._idle = not claims
+        if not claims:
+            return []
+        if self.metrics is not None:
+            self.metrics.busy.set(1)
         started = time.monotonic()
         try:
-            with _Heartbeat(self.factory, claimed.id, self.name, self.settings.lease_seconds):
-                outcome = self._process(claimed)
+            ids = [c.id for c in claims]
+            with _Heartbeat(self.factory, ids, self.name, self.settings.lease_seconds):
+                if claims[0].kind != "score":
+                    outcomes = [self._task(claims[0])]
+                else:
+                    outcomes = self._score_all(claims)
         finally:
-            self.metrics.busy.set(0)
-        self.metrics.job_seconds.observe(time.monotonic() - started)
-        label = (
-            "ok" if outcome.ok else ("lease_lost" if outcome.error == "lease lost" else "failed")
-        )
-        self.metrics.jobs.labels(label).inc()
-        return outcome
+            if self.metrics is not None:
+                self.metrics.busy.set(0)
+        each = (time.monotonic() - started) / len(claims)
+        if claims[0].kind == "score":
+            self._job_seconds = (
+                each if self._job_seconds is None else (0.7 * self._job_seconds + 0.3 * each)
+            )
+        if self.metrics is not None:
+            for outcome in outcomes:
+                self.metrics.job_seconds.observe(each)
+                label = (
+                    "ok"
+                    if outcome.ok
+                    else ("lease_lost" if outcome.error == "lease lost" else "failed")
+                )
+                self.metrics.jobs.labels(label).inc()
+        return outcomes
 
     def run(self, *, until_empty: bool = False, stop: threading.Event | None = None) -> int:
         """Loop over jobs; with `until_empty`, return once none is claimable. Returns jobs run."""
         stop = stop or threading.Event()
         done = 0
         while not stop.is_set():
-            if self.run_once() is not None:
-                done += 1
+            outcomes = self.run_batch()
+            if outcomes:
+                done += len(outcomes)
                 continue
             if until_empty:
                 break
             stop.wait(self.settings.poll_seconds)
         return done
 
-    def _process(self, claimed: queue.Claimed) -> Outcome:
-        if claimed.kind != "score":
-            return self._task(claimed)
-        try:
-            with reading(self.factory) as s:
-                episode = s.get(Episode, claimed.episode_id)
-                if episode is None:
-                    raise LookupError(f"episode {claimed.episode_id} vanished")
-                sha, dataset = episode.sha256, episode.dataset
-                first_scoring = episode.scored_at is None
-                cfg = get_config(s, dataset)
-                mapping = mapping_of(cfg)
-                labels = _relabel(episode, cfg.labels)
-                task = labels["task"] if labels else episode.task
-                success = labels["success"] if labels else episode.success
-                ctx = Context(
-                    episode.id,
-                    task,
-                    success,
-                    policy_of(cfg),
-                    observation_required=cfg.observation_topic != DEFAULT_OBSERVATION_TOPIC,
+    def _score_all(self, claims: list[queue.Claimed]) -> list[Outcome]:
+        """Read the claimed episodes, decode and score each, then store every result in one
+        transaction. A job that fails fails alone."""
+        outcomes: dict[int, Outcome] = {}
+        jobs = []
+        with reading(self.factory) as s:
+            episodes = {
+                e.id: e
+                for e in s.scalars(
+                    select(Episode).where(Episode.id.in_([c.episode_id for c in claims]))
                 )
-                policy_version = cfg.policy_version or 1
-            with time_limit(self.settings.job_timeout_seconds), self.blobs.local_file(sha) as path:
+            }
+            configs: dict[str, Any] = {}
+            missing = []
+            for c in claims:
+                episode = episodes.get(c.episode_id)
+                if episode is None:
+                    missing.append(c)
+                    continue
+                if episode.dataset not in configs:
+                    configs[episode.dataset] = get_config(s, episode.dataset)
+                jobs.append(self._prepare(c, episode, configs[episode.dataset]))
+        for c in missing:
+            error = f"LookupError: episode {c.episode_id} vanished"
+            outcomes[c.id] = self._failed(c, error, permanent=False)
+        scored = []
+        for job in jobs:
+            done = self._score(job)
+            if isinstance(done, Outcome):
+                outcomes[job.claimed.id] = done
+            else:
+                scored.append(done)
+        if len(scored) > 1:
+            try:
+                stored = self._store(scored)
+            except Exception:
+                # One episode's rows could not be written: write the others one at a time.
+                log.exception("storing %d results together failed; one at a time", len(scored))
+                stored = [o for one in scored for o in self._store([one])]
+        elif scored:
+            stored = self._store(scored)
+        else:
+            stored = []
+        outcomes.update((o.job_id, o) for o in stored)
+        return [outcomes[c.id] for c in claims]
+
+    def _prepare(self, claimed: queue.Claimed, episode: Episode, cfg: Any) -> _Scoring:
+        labels = _relabel(episode, cfg.labels)
+        return _Scoring(
+            claimed=claimed,
+            sha=episode.sha256,
+            dataset=episode.dataset,
+            first_scoring=episode.scored_at is None,
+            mapping=mapping_of(cfg),
+            camera_topics=cfg.camera_topics,
+            labels=labels,
+            ctx=Context(
+                episode.id,
+                labels["task"] if labels else episode.task,
+                labels["success"] if labels else episode.success,
+                policy_of(cfg),
+                observation_required=cfg.observation_topic != DEFAULT_OBSERVATION_TOPIC,
+            ),
+            policy_version=cfg.policy_version or 1,
+        )
+
+    def _score(self, job: _Scoring) -> _Scored | Outcome:
+        """Decode and score one episode (no database writes); an Outcome when it failed."""
+        claimed, ctx = job.claimed, job.ctx
+        try:
+            with (
+                time_limit(self.settings.job_timeout_seconds),
+                self.blobs.local_file(job.sha) as path,
+            ):
                 decoded = decode_episode(
-                    path, mapping, self.limits, cameras=CameraSampler(cfg.camera_topics)
+                    path, job.mapping, self.limits, cameras=CameraSampler(job.camera_topics)
                 )
                 if decoded.cameras:
                     with reading(self.factory) as s:
-                        sharp = self.sharpness.get(s, dataset, decoded.cameras)
+                        sharp = self.sharpness.get(s, job.dataset, decoded.cameras)
                     ctx = dataclasses.replace(ctx, camera_sharpness=sharp)
                 results = [(scorer, scorer.score(decoded, ctx)) for scorer in self.scorers]
                 # A flagged camera stretch is placed at the frame: every frame around its
@@ -273,52 +392,62 @@ class Worker:
         except Exception as exc:
             log.error("job %s failed:\n%s", claimed.id, traceback.format_exc())
             return self._failed(claimed, f"{type(exc).__name__}: {exc}", permanent=False)
+        return _Scored(job, results, decoded.decoding, len(decoded.cameras))
+
+    def _store(self, batch: list[_Scored]) -> list[Outcome]:
+        """Finish the jobs and store their results, in one transaction."""
+        claims = [b.job.claimed for b in batch]
         with transaction(self.factory) as s:
-            won = queue.complete(s, claimed.id, self.name, claimed.started_at)
-            now = s.get(Episode, claimed.episode_id) if won else None
-            moved = now is not None and now.dataset != dataset
-            if moved:
-                # Moved while it was scored: the move queued a rescore under the new
-                # dataset's policy, whose result is the one that counts.
-                log.info("job %s: episode moved while scored; result dropped", claimed.id)
-            elif won:
+            won = queue.complete_many(s, [c.id for c in claims], self.name, claims[0].started_at)
+            ids = [c.episode_id for c in claims if c.id in won]
+            now = {
+                r.id: r.dataset
+                for r in s.execute(select(Episode.id, Episode.dataset).where(Episode.id.in_(ids)))
+            }
+            rows = ResultRows()
+            events: list[tuple[str, str, str, dict[str, Any]]] = []
+            finished: list[ScoredEpisode] = []
+            for b in batch:
+                job = b.job
+                episode_id, dataset, first = job.claimed.episode_id, job.dataset, job.first_scoring
+                if job.claimed.id not in won:
+                    continue
+                if now.get(episode_id) != dataset:
+                    # Moved while it was scored: the move queued a rescore under the new
+                    # dataset's policy, whose result is the one that counts.
+                    log.info("job %s: episode moved while scored; result dropped", job.claimed.id)
+                    continue
                 reasons: list[str] = []
-                for scorer, result in results:
-                    version = f"{scorer.version}.p{policy_version}"
+                for scorer, result in b.results:
+                    version = f"{scorer.version}.p{job.policy_version}"
+                    if not first:
+                        delete_results(s, episode_id, scorer.name)
                     if scorer.name == "signature":
                         # Its own row, not a vector (service/episodes/neardup.py); its flag is
                         # stored with the scorer's name, so a rescore's clearing removes it.
-                        if not first_scoring:
-                            store_result(
-                                s, claimed.episode_id, dataset, scorer.name, version, ScoreResult()
-                            )
-                        reasons += near_duplicates(
-                            s, claimed.episode_id, version, result, first=first_scoring
-                        )
+                        reasons += near_duplicates(s, episode_id, version, result, first=first)
                         continue
-                    if first_scoring and not (result.metrics or result.flags or result.vectors):
-                        continue  # nothing to replace, nothing to add (no cameras, say)
-                    store_result(
-                        s,
-                        claimed.episode_id,
-                        dataset,
-                        scorer.name,
-                        version,
-                        result,
-                        replace=not first_scoring,
-                    )
+                    rows.add(episode_id, dataset, scorer.name, version, result)
                     reasons += [f.reason for f in result.flags]
-                if labels:
-                    relabel(s, claimed.episode_id, labels)
-                emit(s, "scored", claimed.episode_id, dataset, flags=sorted(set(reasons)))
+                if job.labels:
+                    relabel(s, episode_id, job.labels)
+                flags = sorted(set(reasons))
+                events.append(("scored", episode_id, dataset, {"flags": flags}))
                 if reasons:
-                    emit(s, "flagged", claimed.episode_id, dataset, reasons=sorted(set(reasons)))
-                mark_scored(s, claimed.episode_id, decoded.decoding, len(decoded.cameras))
-        if not won:
-            # Our lease expired and another worker took the job: its result stands, not ours.
-            log.warning("job %s: finished after losing the lease; result dropped", claimed.id)
-            return Outcome(claimed.id, claimed.episode_id, ok=False, error="lease lost")
-        return Outcome(claimed.id, claimed.episode_id, ok=True)
+                    events.append(("flagged", episode_id, dataset, {"reasons": flags}))
+                finished.append(ScoredEpisode(episode_id, b.decoding, b.cameras))
+            rows.insert(s)
+            emit_many(s, events)
+            mark_scored_many(s, finished)  # last: the counter's lock lasts the commit only
+        out = []
+        for c in claims:
+            if c.id in won:
+                out.append(Outcome(c.id, c.episode_id, ok=True))
+            else:
+                # Our lease expired and another worker took the job: its result stands.
+                log.warning("job %s: finished after losing the lease; result dropped", c.id)
+                out.append(Outcome(c.id, c.episode_id, ok=False, error="lease lost"))
+        return out
 
     def _task(self, claimed: queue.Claimed) -> Outcome:
         """A job about no one episode: learning a weight set, or writing an export."""
