@@ -81,6 +81,7 @@ def populate(rt: Runtime, sizes: list[int], flagged_share: float = 0.15) -> None
                         "extra": {"session": f"s{i % 12}"},
                         "status": "scored",
                         "success": True,
+                        "length": 100.0,  # the metric below, as the worker copies it
                     }
                 )
                 mets.append(

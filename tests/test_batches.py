@@ -103,7 +103,14 @@ def test_a_batch_scores_together_and_a_bad_file_fails_alone(live: Live, api: htt
     for eid in good:
         ep = api.get(f"/episodes/{eid}").json()
         assert ep["status"] == "scored" and ep["decoding"], ep
-        assert "length" in ep["metrics"]
+        with reading(live.runtime.factory) as s:
+            row = s.get(Episode, eid)
+            assert row is not None
+            # The metrics the mixing index judges are on the row too (migration 0022).
+            assert (row.length, row.jerk) == (
+                ep["metrics"]["length"]["value"],
+                ep["metrics"]["jerk_per_s3"]["value"],
+            )
     ep = api.get(f"/episodes/{failing}").json()
     assert ep["status"] == "failed" and bad.why.lower() in ep["error"].lower()
     with reading(live.runtime.factory) as s:

@@ -73,3 +73,36 @@ def test_replicas_starting_together_migrate_once(
     assert migrate.current(engines[0]) == migrate.head()
     for e in engines:
         e.dispose()
+
+
+def test_length_and_jerk_are_copied_onto_the_episodes(tmp_path: Path) -> None:
+    """0022: episodes scored before it carry their length and jerk metrics on the row."""
+    from sqlalchemy import text
+
+    engine = make_engine(f"sqlite:///{tmp_path / 'm.db'}")
+    try:
+        migrate.upgrade(engine, "0021")
+        with engine.begin() as conn:
+            for eid in ("e1", "e2"):
+                conn.execute(
+                    text(
+                        "INSERT INTO episodes (id, sha256, size_bytes, dataset, task, embodiment, "
+                        "robot_id, extra, status, created_at, change_seq) VALUES (:id, :h, 1, "
+                        "'d', '', '', '', '{}', 'scored', '2026-01-01 00:00:00', 0)"
+                    ),
+                    {"id": eid, "h": eid * 32},
+                )
+            for name, value in (("length", 120.0), ("jerk_per_s3", 3.5), ("quality", 0.9)):
+                conn.execute(
+                    text(
+                        "INSERT INTO episode_metrics (episode_id, name, value, scorer, "
+                        "scorer_version, dataset) VALUES ('e1', :n, :v, 'core', '4', 'd')"
+                    ),
+                    {"n": name, "v": value},
+                )
+        migrate.upgrade(engine)
+        with engine.connect() as conn:
+            rows = conn.execute(text("SELECT id, length, jerk FROM episodes ORDER BY id")).all()
+        assert [tuple(r) for r in rows] == [("e1", 120.0, 3.5), ("e2", None, None)]
+    finally:
+        engine.dispose()

@@ -94,7 +94,10 @@ def _episode(i: int) -> bytes:
 
 def test_four_workers_score_every_episode_exactly_once(live: Live) -> None:
     files = [_episode(i) for i in range(EPISODES)]
-    with httpx.Client(base_url=live.url, headers={"Authorization": f"Bearer {ADMIN_KEY}"}) as api:
+    headers = {"Authorization": f"Bearer {ADMIN_KEY}"}
+    # 8 uploads at once beside 4 busy workers on 2 cores: an upload may wait longer than
+    # httpx's default 5 s, which this test is not about.
+    with httpx.Client(base_url=live.url, headers=headers, timeout=60) as api:
         # Workers start first, so they score while the uploads stream in. The first one blocks
         # inside its first job (tests/slow_scorer.py), so it is certainly holding a lease when
         # it is killed, however fast the others drain the queue.

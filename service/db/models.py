@@ -76,6 +76,10 @@ class Episode(Base):
     # Cameras the last scoring found (None: scored before they were counted): the relative
     # camera_missing rule reads it with the row, not through a metrics join.
     cameras: Mapped[int | None] = mapped_column(SmallInteger, nullable=True)
+    # The `length` and `jerk_per_s3` metrics of the last scoring, copied here (migration 0022)
+    # so the mixing index loads from this one table: its relative rules judge them.
+    length: Mapped[float | None] = mapped_column(Float, nullable=True)
+    jerk: Mapped[float | None] = mapped_column(Float, nullable=True)
     # How the last scoring decoded it (per role: topic, field, rule, dimension names, skipped
     # clock fields, notes), and every Metadata record of the file as [{name, metadata}].
     decoding: Mapped[dict[str, Any] | None] = mapped_column(JSON, nullable=True)

@@ -19,6 +19,7 @@ from sqlalchemy import (
     insert,
     null,
     select,
+    update,
 )
 from sqlalchemy.orm import Session, aliased
 
@@ -186,6 +187,9 @@ def clear_results(session: Session, episode_id: str) -> None:
     """An episode that cannot be scored keeps no metrics from an earlier scoring."""
     for table in (EpisodeMetric, EpisodeFlag, EpisodeVector):
         session.execute(delete(table).where(table.episode_id == episode_id))
+    session.connection().execute(
+        update(Episode).where(Episode.id == episode_id).values(length=None, jerk=None)
+    )
 
 
 def _dedupe(flags: Sequence[Flag]) -> list[Flag]:
@@ -224,9 +228,13 @@ def mark_scored(
 
 @dataclass(frozen=True)
 class Scored:
+    """What a scoring leaves on the episode's own row."""
+
     episode_id: str
     decoding: dict[str, Any] | None = None
     cameras: int | None = None
+    length: float | None = None  # the `length` metric
+    jerk: float | None = None  # the `jerk_per_s3` metric (JERK_METRIC)
 
 
 def mark_scored_many(session: Session, episodes: Sequence[Scored]) -> None:
@@ -234,7 +242,16 @@ def mark_scored_many(session: Session, episodes: Sequence[Scored]) -> None:
     # its transaction (service/jobs/worker.py), so the counter's lock lasts only the commit.
     generation.bump_each(
         session,
-        [{"id": e.episode_id, "decoding": e.decoding, "cameras": e.cameras} for e in episodes],
+        [
+            {
+                "id": e.episode_id,
+                "decoding": e.decoding,
+                "cameras": e.cameras,
+                "length": _finite(e.length),
+                "jerk": _finite(e.jerk),
+            }
+            for e in episodes
+        ],
         status="scored",
         error=None,
         scored_at=utcnow(),

@@ -56,6 +56,7 @@ from service.observability import tallies
 from service.observability.worker_http import WorkerMetrics
 from service.scoring.camera import CAMERA, edge_windows
 from service.scoring.registry import Context, Scorer, ScoreResult
+from service.scoring.relative import JERK_METRIC
 from service.storage.blobs import BlobStore
 
 log = logging.getLogger("winnow.worker")
@@ -435,7 +436,16 @@ class Worker:
                 events.append(("scored", episode_id, dataset, {"flags": flags}))
                 if reasons:
                     events.append(("flagged", episode_id, dataset, {"reasons": flags}))
-                finished.append(ScoredEpisode(episode_id, b.decoding, b.cameras))
+                metrics = {k: v for _, r in b.results for k, v in r.metrics.items()}
+                finished.append(
+                    ScoredEpisode(
+                        episode_id,
+                        b.decoding,
+                        b.cameras,
+                        length=metrics.get("length"),
+                        jerk=metrics.get(JERK_METRIC),
+                    )
+                )
             rows.insert(s)
             emit_many(s, events)
             mark_scored_many(s, finished)  # last: the counter's lock lasts the commit only

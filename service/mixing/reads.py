@@ -12,14 +12,13 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 from sqlalchemy import BigInteger, ColumnElement, Select, cast, extract, func, select
-from sqlalchemy.orm import Session, aliased
+from sqlalchemy.orm import Session
 
-from service.db.models import Episode, EpisodeFlag, EpisodeMetric, Review
+from service.db.models import Episode, EpisodeFlag, Review
 from service.db.rows import fetch_tuples, iter_tuples
 from service.episodes import audit
 from service.mixing.columns import COLUMNS, FAILED, VERDICTS, Columns, Reasons, Vocab
 from service.scoring.core import failure_draw
-from service.scoring.relative import JERK_METRIC
 
 LOAD_BATCH = 50_000
 EPOCH = np.datetime64("1970-01-01T00:00:00", "us")
@@ -35,27 +34,22 @@ class Reader:
 
     def read(self, session: Session, ids: list[str] | None) -> dict[str, Columns]:
         """Every episode (ids None), or those in `ids`, by dataset, sorted by id."""
-        length, jerk = aliased(EpisodeMetric), aliased(EpisodeMetric)
-        query = (
-            select(
-                Episode.dataset,
-                Episode.id,
-                Episode.sha256,
-                Episode.task,
-                Episode.embodiment,
-                Episode.robot_id,
-                func.coalesce(Episode.operator, ""),
-                Episode.status,
-                Episode.success,
-                _created(session),
-                length.value,
-                jerk.value,
-                Episode.cameras,
-            )
-            # One row per episode: (episode_id, name) is the metrics' primary key.
-            .outerjoin(length, (length.episode_id == Episode.id) & (length.name == "length"))
-            # The relative jerk rule judges the time-normalised jerk (service/scoring/relative.py).
-            .outerjoin(jerk, (jerk.episode_id == Episode.id) & (jerk.name == JERK_METRIC))
+        # One table: the length and jerk the relative rules judge are kept on the episode's
+        # row (migration 0022), so a full load is one scan with no join per episode.
+        query = select(
+            Episode.dataset,
+            Episode.id,
+            Episode.sha256,
+            Episode.task,
+            Episode.embodiment,
+            Episode.robot_id,
+            func.coalesce(Episode.operator, ""),
+            Episode.status,
+            Episode.success,
+            _created(session),
+            Episode.length,
+            Episode.jerk,
+            Episode.cameras,
         )
         if ids is None:  # in batches: 10^6 rows as Python tuples would take ~700 MB at once
             batches = iter_tuples(session, query.order_by(Episode.dataset, Episode.id), LOAD_BATCH)

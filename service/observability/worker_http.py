@@ -28,7 +28,8 @@ class WorkerMetrics:
         )
         self.job_seconds = Histogram(
             "winnow_worker_job_seconds",
-            "Time this worker spent on each job, from claim to finish.",
+            "Time this worker spent on each job, from claim to finish (jobs claimed together "
+            "share their batch's time evenly).",
             buckets=SCORING_BUCKETS,
             registry=self.registry,
         )
