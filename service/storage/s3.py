@@ -87,11 +87,13 @@ class S3StagedBlob:
         assert not self._done, "commit after commit/abort"
         s = self._store
         final = s.key_for(sha256)
-        if s.exists(sha256):
-            self.abort()
-            return
         if self._upload_id is None:
+            # One PUT, no HEAD first: the key names the bytes, so writing a copy that is
+            # already there changes nothing (and every caller has just looked).
             s.client.put_object(Bucket=s.bucket, Key=final, Body=bytes(self._buffer))
+        elif s.exists(sha256):
+            self.abort()  # a large file already stored: skip completing and copying it
+            return
         else:
             if self._buffer:
                 self._send_part(bytes(self._buffer))
