@@ -10,6 +10,7 @@ keys' included, are off for the loading session: `session_replication_role = rep
 At each size a fresh `winnow serve` (no saved index, workers 0) is measured over loopback
 HTTP:
 - the raw-driver read of the eligible ids (psycopg, no SQLAlchemy): the baseline;
+- the index's full load in process, through COPY + pyarrow and through the driver's rows;
 - the first `/mix` (the index built from the database), then warm, with a new seed, and the
   first after a review (a write);
 - the dataset report of the largest dataset, a flagged page, `/metrics`;
@@ -155,6 +156,28 @@ def raw_eligible_ids(dsn: str) -> float:
     return took
 
 
+def index_loads(sa_url: str, tmp: Path) -> dict[str, float]:
+    """The index's full load in process, both ways, alternating: COPY + pyarrow (what a fresh
+    server does on PostgreSQL) and rows through the driver (what it did before)."""
+    from service.db.engine import reading
+    from service.mixing.index import EligibilityIndex
+
+    rt = Runtime.open(
+        Settings(data_dir=tmp / "load", workers=0, bootstrap_admin_key=KEY, database_url=sa_url)
+    )
+    times: dict[str, list[float]] = {"copy": [], "rows": []}
+    try:
+        for _ in range(2):
+            for way in ("rows", "copy"):
+                with reading(rt.factory) as s:
+                    t0 = time.perf_counter()
+                    EligibilityIndex()._reader.read(s, None, copy=way == "copy")
+                    times[way].append(time.perf_counter() - t0)
+    finally:
+        rt.close()
+    return {f"load_{k}": min(v) for k, v in times.items()}
+
+
 def rss_mb(pid: int) -> float:
     for line in Path(f"/proc/{pid}/status").read_text().splitlines():
         if line.startswith("VmRSS:"):
@@ -192,6 +215,7 @@ def measure(dsn: str, sa_url: str, tmp: Path, n: int) -> dict[str, Any]:
     import psycopg
 
     out: dict[str, Any] = {"raw": min(raw_eligible_ids(dsn) for _ in range(2))}
+    out.update(index_loads(sa_url, tmp))
     data = tmp / f"serve-{time.monotonic_ns()}"  # a fresh directory: no saved index
     with (
         serve(data, sa_url) as (url, proc),
@@ -274,9 +298,11 @@ def main() -> int:
         shutil.rmtree(tmp, ignore_errors=True)
     buf = io.StringIO()
     cols = list(results)
-    buf.write(f"{'PostgreSQL, fresh winnow serve':44}" + "".join(f"{c:>14,}" for c in cols) + "\n")
+    buf.write(f"{'PostgreSQL, fresh winnow serve':52}" + "".join(f"{c:>14,}" for c in cols) + "\n")
     rows = [
         ("raw-driver eligible-id read (baseline), s", "raw", 1),
+        ("index load in process, rows through the driver, s", "load_rows", 1),
+        ("index load in process, COPY + pyarrow, s", "load_copy", 1),
         ("first /mix, index built from the database, s", "first", 1),
         ("  ratio to the raw read", None, 1),
         ("warm /mix, s", "warm", 1),
@@ -302,7 +328,7 @@ def main() -> int:
             else:
                 assert key is not None
                 vals.append(f"{r[key]:.3f}" if isinstance(r[key], float) else str(r[key]))
-        buf.write(f"{label:44}" + "".join(f"{v:>14}" for v in vals) + "\n")
+        buf.write(f"{label:52}" + "".join(f"{v:>14}" for v in vals) + "\n")
     print(buf.getvalue())
     return 0
 

@@ -17,6 +17,7 @@ from sqlalchemy.orm import Session
 from service.db.models import Episode, EpisodeFlag, Review
 from service.db.rows import fetch_tuples, iter_tuples
 from service.episodes import audit
+from service.mixing import bulk
 from service.mixing.columns import COLUMNS, FAILED, VERDICTS, Columns, Reasons, Vocab
 from service.scoring.core import failure_draw
 
@@ -32,8 +33,12 @@ class Reader:
         self.statuses = statuses
         self.reasons = reasons
 
-    def read(self, session: Session, ids: list[str] | None) -> dict[str, Columns]:
-        """Every episode (ids None), or those in `ids`, by dataset, sorted by id."""
+    def read(
+        self, session: Session, ids: list[str] | None, *, copy: bool = True
+    ) -> dict[str, Columns]:
+        """Every episode (ids None), or those in `ids`, by dataset, sorted by id. `copy`: load
+        everything with COPY where the database has it (PostgreSQL); False reads rows through
+        the driver (benchmarks compare the two)."""
         # One table: the length and jerk the relative rules judge are kept on the episode's
         # row (migration 0022), so a full load is one scan with no join per episode.
         query = select(
@@ -51,13 +56,23 @@ class Reader:
             Episode.jerk,
             Episode.cameras,
         )
-        if ids is None:  # in batches: 10^6 rows as Python tuples would take ~700 MB at once
-            batches = iter_tuples(session, query.order_by(Episode.dataset, Episode.id), LOAD_BATCH)
+        names = Vocab()
+        ordered = query.order_by(Episode.dataset, Episode.id)
+        parts: list[Columns]
+        if ids is None and copy and session.get_bind().dialect.name == "postgresql":
+            # The full load as CSV through COPY, typed by pyarrow (service/mixing/bulk.py).
+            parts = [
+                self._arrow_columns(b, names) for b in bulk.copy_batches(session, ordered) if b
+            ]
+        elif ids is None:  # in batches: 10^6 rows as Python tuples would take ~700 MB at once
+            parts = [
+                self._columns(rows, names)
+                for rows in iter_tuples(session, ordered, LOAD_BATCH)
+                if rows
+            ]
         else:
             rows = [r for chunk in _chunks(ids) for r in fetch_tuples(session, query.where(chunk))]
-            batches = iter([sorted(rows)])
-        names = Vocab()
-        parts = [self._columns(rows, names) for rows in batches if rows]
+            parts = [self._columns(sorted(rows), names)] if rows else []
         if not parts:
             return {}
         cols = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
@@ -105,6 +120,30 @@ class Reader:
         for name, (dtype, fill) in COLUMNS.items():
             if name not in cols:
                 cols[name] = np.full(len(rows), fill, dtype=dtype)
+        return cols
+
+    def _arrow_columns(self, batch: Any, names: Vocab) -> Columns:
+        """`_columns` for a pyarrow record batch of the same query."""
+        col = batch.column
+        v = self.vocabs
+        cols: Columns = {
+            "dataset": bulk.codes(col(0), names),
+            "id": bulk.fixed(col(1), 32),
+            "sha256": bulk.fixed(col(2), 64),
+            "task": bulk.codes(col(3), v["tasks"]),
+            "embodiment": bulk.codes(col(4), v["embodiments"]),
+            "robot": bulk.codes(col(5), v["robots"]),
+            "operator": bulk.codes(col(6), v["operators"]),
+            "status": bulk.codes(col(7), self.statuses).astype(np.int8),
+            "success": bulk.outcomes(col(8)),
+            "created": col(9).to_numpy(zero_copy_only=False).astype(np.int64),
+            "length": bulk.floats(col(10)),
+            "jerk": bulk.floats(col(11)),
+            "cameras": bulk.floats(col(12)),
+        }
+        for name, (dtype, fill) in COLUMNS.items():
+            if name not in cols:
+                cols[name] = np.full(batch.num_rows, fill, dtype=dtype)
         return cols
 
     def _flags(self, session: Session, out: dict[str, Columns], ids: list[str] | None) -> None:

@@ -1,0 +1,68 @@
+"""PostgreSQL's full load of the mixing index (COPY as CSV, parsed by pyarrow) reads exactly what
+the row-by-row read of the same episodes does, awkward text included."""
+
+from __future__ import annotations
+
+import datetime as dt
+
+import numpy as np
+import pytest
+
+from service.db.engine import reading, transaction
+from service.db.models import Episode
+from service.mixing.index import EligibilityIndex
+from service.runtime import Runtime
+
+POSTGRES = pytest.mark.parametrize("settings", ["postgresql+s3"], indirect=True)
+
+TEXTS = ["", "plain", 'a "quoted", comma', "line\nbreak", "tab\there", "back\\slash", "ünï €", "\\N"]
+
+
+@POSTGRES
+def test_copy_load_equals_the_row_read(runtime: Runtime) -> None:
+    rng = np.random.default_rng(3)
+    with transaction(runtime.factory) as s:
+        for i in range(300):
+            s.add(
+                Episode(
+                    id=f"{i:032x}",
+                    sha256=f"{i * 7919:064x}",
+                    size_bytes=1,
+                    dataset=f"d{i % 3}" if i % 5 else TEXTS[2],
+                    task=TEXTS[i % len(TEXTS)],
+                    embodiment=TEXTS[(i + 1) % len(TEXTS)],
+                    robot_id=f"r{i % 4}",
+                    operator=None if i % 3 == 0 else TEXTS[i % len(TEXTS)],
+                    status=["scored", "queued", "failed"][i % 3],
+                    success=[None, True, False][i % 3],
+                    created_at=dt.datetime(2026, 1, 1, tzinfo=dt.UTC)
+                    + dt.timedelta(microseconds=int(rng.integers(0, 10**12))),
+                    length=None if i % 4 == 0 else float(rng.normal(100, 10)),
+                    jerk=None if i % 6 == 0 else float(rng.gamma(2.0)),
+                    cameras=None if i % 7 == 0 else i % 3,
+                )
+            )
+    with reading(runtime.factory) as s:
+        ids = list(s.scalars(Episode.__table__.select().with_only_columns(Episode.id)))
+        bulk_index, row_index = EligibilityIndex(), EligibilityIndex()
+        copied = bulk_index._reader.read(s, None)  # the COPY path (PostgreSQL, every episode)
+        rowwise = row_index._reader.read(s, ids)  # the same episodes through the driver
+    assert sorted(copied) == sorted(rowwise)
+    for dataset, cols in copied.items():
+        other = rowwise[dataset]
+        assert set(cols) == set(other)
+        for name, values in cols.items():
+            theirs = other[name]
+            if name in ("task", "embodiment", "robot", "operator"):
+                vocab = {"task": "tasks", "embodiment": "embodiments", "robot": "robots"}.get(
+                    name, "operators"
+                )
+                mine = [getattr(bulk_index, vocab).names[c] for c in values]
+                assert mine == [getattr(row_index, vocab).names[c] for c in theirs], name
+            elif name == "status":
+                assert [bulk_index.statuses.names[c] for c in values] == [
+                    row_index.statuses.names[c] for c in theirs
+                ]
+            else:
+                assert values.dtype == theirs.dtype, name
+                np.testing.assert_array_equal(values, theirs, err_msg=name)
