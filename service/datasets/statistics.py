@@ -9,7 +9,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 from sqlalchemy import ColumnElement, and_, case, exists, false, func, or_, select
-from sqlalchemy.orm import Session, aliased
+from sqlalchemy.orm import Session
 
 from service.datasets.report import ReportInput
 from service.datasets.repository import get_config, policy_of
@@ -18,7 +18,6 @@ from service.db.rows import fetch_tuples
 from service.scoring import moments
 from service.scoring.relative import (
     ABSOLUTE_REASONS,
-    JERK_METRIC,
     RELATIVE_REASONS,
     Judgement,
     judge,
@@ -56,14 +55,12 @@ class Judged:
 
 
 def judged(session: Session, dataset: str) -> Judged:
-    """Read what the relative rules need (one pass over the dataset's episodes and two
-    metrics, plus its absolute flags) and judge it."""
-    length, jerk = aliased(EpisodeMetric), aliased(EpisodeMetric)
+    """Read what the relative rules need (one pass over the dataset's episodes, whose rows
+    carry the two metrics they judge since migration 0022, plus its absolute flags) and judge
+    it."""
     rows = fetch_tuples(
         session,
-        select(Episode.id, Episode.status, length.value, jerk.value, Episode.cameras)
-        .outerjoin(length, (length.episode_id == Episode.id) & (length.name == "length"))
-        .outerjoin(jerk, (jerk.episode_id == Episode.id) & (jerk.name == JERK_METRIC))
+        select(Episode.id, Episode.status, Episode.length, Episode.jerk, Episode.cameras)
         .where(Episode.dataset == dataset)
         .order_by(Episode.id),
     )
