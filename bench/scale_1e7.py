@@ -251,6 +251,9 @@ def measure(dsn: str, sa_url: str, tmp: Path, n: int) -> dict[str, Any]:
             assert "winnow_jobs" in r.text
 
         out["metrics"] = min(timed(scrape)[0] for _ in range(3))
+        for line in h.get("/metrics").text.splitlines():
+            if line.startswith("winnow_mix_index_bytes "):
+                out["index_mb"] = float(line.split()[1]) / 2**20
         out["rss_end"] = rss_mb(proc.pid)
         with psycopg.connect(dsn) as conn:
             row = conn.execute(
@@ -312,6 +315,7 @@ def main() -> int:
         ("flagged page (100), s", "flagged", 1),
         ("/metrics scrape, s", "metrics", 1),
         ("server RSS before the index, MB", "rss_start", 1),
+        ("the index's columns (winnow_mix_index_bytes), MB", "index_mb", 1),
         ("server RSS with the index, MB", "rss_index", 1),
         ("  bytes per episode", None, 1),
         ("connections held by the server", "connections", 1),
@@ -327,7 +331,8 @@ def main() -> int:
                 vals.append(f"{(r['rss_index'] - r['rss_start']) * 2**20 / size:.0f}")
             else:
                 assert key is not None
-                vals.append(f"{r[key]:.3f}" if isinstance(r[key], float) else str(r[key]))
+                value = r.get(key, float("nan"))
+                vals.append(f"{value:.3f}" if isinstance(value, float) else str(value))
         buf.write(f"{label:52}" + "".join(f"{v:>14}" for v in vals) + "\n")
     print(buf.getvalue())
     return 0

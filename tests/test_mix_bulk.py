@@ -15,7 +15,16 @@ from service.runtime import Runtime
 
 POSTGRES = pytest.mark.parametrize("settings", ["postgresql+s3"], indirect=True)
 
-TEXTS = ["", "plain", 'a "quoted", comma', "line\nbreak", "tab\there", "back\\slash", "ünï €", "\\N"]
+TEXTS = [
+    "",
+    "plain",
+    'a "quoted", comma',
+    "line\nbreak",
+    "tab\there",
+    "back\\slash",
+    "ünï €",
+    "\\N",
+]
 
 
 @POSTGRES

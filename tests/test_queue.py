@@ -131,3 +131,18 @@ def test_concurrent_claimers_never_share_a_job(runtime: Runtime) -> None:
         t.join(60)
     assert not errors, errors
     assert sorted(claimed) == sorted(ids)  # every job once, none twice
+
+
+def test_an_id_list_longer_than_a_statement_may_bind(runtime: Runtime) -> None:
+    """70,000 ids: past PostgreSQL's 65,535 and SQLite's 32,766 bound parameters."""
+    from sqlalchemy import select
+
+    from service.db.engine import reading
+    from service.db.idlists import in_ids
+
+    ids = _episode(runtime, 3)
+    wanted = [f"x{i:031d}" for i in range(70_000)] + ids[:2]
+    with reading(runtime.factory) as s:
+        got = s.scalars(select(Episode.id).where(in_ids(Episode.id, wanted))).all()
+        few = s.scalars(select(Episode.id).where(in_ids(Episode.id, ids[1:]))).all()
+    assert sorted(got) == ids[:2] and sorted(few) == ids[1:]

@@ -13,6 +13,7 @@ from sqlalchemy.orm import Session
 
 from service.datasets.report import ReportInput
 from service.datasets.repository import get_config, policy_of
+from service.db.idlists import in_ids
 from service.db.models import Episode, EpisodeFlag, EpisodeMetric, EpisodeVector
 from service.db.rows import fetch_tuples
 from service.scoring import moments
@@ -104,7 +105,7 @@ def flag_condition(reasons: Sequence[str], judged_: dict[str, Judged]) -> Column
     # Relative outliers are few by construction: judged in numpy, matched by id.
     ids = sorted({eid for j in judged_.values() for r in relative for eid in j.outliers(r)})
     if ids:
-        parts.append(Episode.id.in_(ids))
+        parts.append(in_ids(Episode.id, ids))  # 10^4+ outliers in a 10^6 dataset
     return or_(*parts) if parts else false()
 
 

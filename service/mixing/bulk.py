@@ -46,6 +46,7 @@ class _CopyStream(io.RawIOBase):
     def __init__(self, copy: Any) -> None:
         self._blocks = iter(copy)
         self._rest = memoryview(b"")
+        self.seen = 0  # bytes handed on
 
     def readable(self) -> bool:
         return True
@@ -59,6 +60,7 @@ class _CopyStream(io.RawIOBase):
         n = min(len(buffer), len(self._rest))
         buffer[:n] = self._rest[:n]
         self._rest = self._rest[n:]
+        self.seen += n
         return n
 
 
@@ -79,21 +81,31 @@ def copy_batches(session: Session, query: Select[Any]) -> Iterator[Any]:
     }
     raw: Any = conn.connection.dbapi_connection  # psycopg's: COPY is its own API
     with raw.cursor() as cur, cur.copy(f"COPY ({sql}) TO STDOUT WITH (FORMAT csv)") as copy:
-        reader = pcsv.open_csv(
-            io.BufferedReader(_CopyStream(copy), buffer_size=1 << 20),
-            read_options=pcsv.ReadOptions(column_names=list(NAMES), block_size=BLOCK),
-            parse_options=pcsv.ParseOptions(newlines_in_values=True),
-            convert_options=pcsv.ConvertOptions(
-                column_types={**{n: pa.string() for n in NAMES if n not in types}, **types},
-                # PostgreSQL's CSV: NULL is an empty unquoted field, "" an empty string.
-                null_values=[""],
-                strings_can_be_null=True,
-                quoted_strings_can_be_null=False,
-                true_values=["t"],
-                false_values=["f"],
-            ),
-        )
+        stream = _CopyStream(copy)
+        try:
+            reader = _open(pcsv, pa, io.BufferedReader(stream, buffer_size=1 << 20), types)
+        except pa.ArrowInvalid:
+            if stream.seen:
+                raise
+            return  # no episodes: pyarrow refuses an empty file
         yield from reader
+
+
+def _open(pcsv: Any, pa: Any, stream: Any, types: dict[str, Any]) -> Any:
+    return pcsv.open_csv(
+        stream,
+        read_options=pcsv.ReadOptions(column_names=list(NAMES), block_size=BLOCK),
+        parse_options=pcsv.ParseOptions(newlines_in_values=True),
+        convert_options=pcsv.ConvertOptions(
+            column_types={**{n: pa.string() for n in NAMES if n not in types}, **types},
+            # PostgreSQL's CSV: NULL is an empty unquoted field, "" an empty string.
+            null_values=[""],
+            strings_can_be_null=True,
+            quoted_strings_can_be_null=False,
+            true_values=["t"],
+            false_values=["f"],
+        ),
+    )
 
 
 def codes(array: Any, vocab: Vocab) -> npt.NDArray[np.int32]:

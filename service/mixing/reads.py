@@ -75,7 +75,9 @@ class Reader:
             parts = [self._columns(sorted(rows), names)] if rows else []
         if not parts:
             return {}
-        cols = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+        # Column by column, each batch's piece dropped once joined: the load's peak is the
+        # index plus one column, not twice the index (1.6 GB of columns at 10^7 episodes).
+        cols = {k: np.concatenate([p.pop(k) for p in parts]) for k in list(parts[0])}
         codes = cols.pop("dataset")
         cuts = (np.flatnonzero(np.diff(codes)) + 1).tolist()  # rows come sorted by dataset
         out: dict[str, Columns] = {}
