@@ -26,12 +26,9 @@ import argparse
 import io
 import json
 import shutil
-import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Iterator
-from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -43,7 +40,7 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "bench"))
 sys.path.insert(0, str(ROOT / "clients"))
 
-from serving import KEY, free_port, server_env, wait_healthy  # noqa: E402
+from serving import KEY, winnow_process  # noqa: E402
 from winnow_client import WinnowClient  # noqa: E402
 
 from service.app import prepare  # noqa: E402
@@ -185,26 +182,6 @@ def rss_mb(pid: int) -> float:
     return float("nan")
 
 
-@contextmanager
-def serve(data_dir: Path, dsn: str) -> Iterator[tuple[str, subprocess.Popen[bytes]]]:
-    port = free_port()
-    env = server_env(data_dir, workers="0", database_url=dsn)
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "service", "serve", "--port", str(port)],
-        env=env,
-        cwd=ROOT,
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-    )
-    url = f"http://127.0.0.1:{port}"
-    try:
-        wait_healthy(url, proc, timeout_s=600)
-        yield url, proc
-    finally:
-        proc.terminate()
-        proc.wait(120)
-
-
 def timed(fn: Any) -> tuple[float, Any]:
     t0 = time.perf_counter()
     out = fn()
@@ -218,7 +195,7 @@ def measure(dsn: str, sa_url: str, tmp: Path, n: int) -> dict[str, Any]:
     out.update(index_loads(sa_url, tmp))
     data = tmp / f"serve-{time.monotonic_ns()}"  # a fresh directory: no saved index
     with (
-        serve(data, sa_url) as (url, proc),
+        winnow_process(data, 600, 120, workers="0", database_url=sa_url) as (url, proc),
         WinnowClient(url, KEY, timeout=1800) as c,
         httpx.Client(base_url=url, headers={"Authorization": f"Bearer {KEY}"}, timeout=1800) as h,
     ):

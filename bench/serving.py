@@ -62,6 +62,15 @@ def wait_drained(client: httpx.Client, timeout_s: float = 900) -> None:
 @contextmanager
 def winnow_server(data_dir: Path, **settings: str) -> Iterator[str]:
     """Yields the base URL; `settings` become WINNOW_* variables."""
+    with winnow_process(data_dir, **settings) as (url, _proc):
+        yield url
+
+
+@contextmanager
+def winnow_process(
+    data_dir: Path, start_s: float = 60, stop_s: float = 30, **settings: str
+) -> Iterator[tuple[str, subprocess.Popen[bytes]]]:
+    """`winnow_server`, yielding the process too (its pid, for its memory)."""
     port = free_port()
     env = server_env(data_dir, **settings)
     proc = subprocess.Popen(
@@ -73,8 +82,8 @@ def winnow_server(data_dir: Path, **settings: str) -> Iterator[str]:
     )
     url = f"http://127.0.0.1:{port}"
     try:
-        wait_healthy(url, proc)
-        yield url
+        wait_healthy(url, proc, start_s)
+        yield url, proc
     finally:
         proc.terminate()
-        proc.wait(30)
+        proc.wait(stop_s)
