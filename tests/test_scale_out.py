@@ -46,7 +46,9 @@ def _env(live: Live, **extra: str) -> dict[str, str]:
         "WINNOW_DATA_DIR": str(live.settings.data_dir),
         "WINNOW_DATABASE_URL": live.settings.database_url,
         "WINNOW_BLOB_URL": live.settings.blob_url,
-        "WINNOW_LEASE_SECONDS": "2",
+        # Short, so the killed worker's job is taken over soon; long enough that a machine
+        # stalled for a second or two (a loaded CI host) does not expire a live worker's lease.
+        "WINNOW_LEASE_SECONDS": "5",
         "WINNOW_POLL_SECONDS": "0.1",
         "WINNOW_LOG_LEVEL": "warning",
         **extra,
