@@ -96,8 +96,12 @@ case "${1:-}" in
         node_modules/.bin/biome ci --colors=off
         "$VENV/bin/mypy" service clients/winnow_client tests
         # The whole suite, with line coverage of service/ and the client; the floor is in
-        # pyproject.toml ([tool.coverage.report] fail_under) and may only rise.
-        exec "$VENV/bin/pytest" --cov --cov-report=term:skip-covered "$@"
+        # pyproject.toml ([tool.coverage.report] fail_under) and may only rise. One pytest
+        # process per core (pytest-xdist), each with its own PostgreSQL cluster, SeaweedFS and
+        # Chromium; idle workers take queued tests from busy ones (worksteal), since a few tests
+        # run for minutes. `./dev.sh test -n 0` runs it in one process.
+        exec "$VENV/bin/pytest" -n "${WINNOW_TEST_PROCESSES:-auto}" --dist worksteal \
+            --cov --cov-report=term:skip-covered "$@"
         ;;
     *)
         echo "usage: ./dev.sh serve [winnow serve options] | ./dev.sh test [pytest options]" >&2
