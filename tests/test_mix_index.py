@@ -14,11 +14,13 @@ from sqlalchemy import update
 
 import service.mixing.reads as reads_module
 from service.app import create_app
+from service.datasets.statistics import Judged
+from service.datasets.statistics import judgements as read_judgements
 from service.db import generation
 from service.db.engine import reading, transaction
 from service.db.models import Counter
 from service.mixing import persist
-from service.mixing.eligibility import Filters, pools
+from service.mixing.eligibility import Filters, judge_with, pools
 from service.mixing.index import EligibilityIndex, Snapshot
 from tests.conftest import Live, running
 from tests.factory import populate_mix, smooth, upload
@@ -306,3 +308,50 @@ def test_a_save_that_fails_is_logged_not_raised(live: Live, tmp_path: Path) -> N
     with reading(live.runtime.factory) as s:
         index.snapshot(s)
     assert index.save() is None and blocked.read_text().startswith("a file")
+
+
+def _same_judgements(a: dict[str, Judged], b: dict[str, Judged]) -> None:
+    assert a.keys() == b.keys()
+    for name in a:
+        x, y = a[name], b[name]
+        assert x.ids.tolist() == y.ids.tolist()
+        assert x.scored.tolist() == y.scored.tolist() and x.member.tolist() == y.member.tolist()
+        assert x.judgement.members == y.judgement.members
+        for field in ("length_out", "jerk_out", "camera_out", "length_lo", "length_hi", "jerk_hi"):
+            np.testing.assert_array_equal(getattr(x.judgement, field), getattr(y.judgement, field))
+
+
+def test_judgements_from_the_index_equal_those_read_from_the_database(
+    live: Live, api: httpx.Client
+) -> None:
+    rng = np.random.default_rng(3)
+    for i, n in enumerate(rng.normal(200, 12, 30).round().astype(int)):
+        upload(api, smooth(int(n), seed=i), dataset="len")
+    for i in range(5):
+        upload(api, smooth(3, seed=100 + i), dataset="len")  # too_short: not in the baseline
+    long = upload(api, smooth(330, seed=7), dataset="len")
+    jerky = smooth(200, seed=8) + rng.normal(0, 0.5, (200, 3))
+    jerky_id = upload(api, jerky, dataset="len")
+    for i in range(4):
+        upload(api, smooth(40 + i, seed=200 + i), dataset="other")
+    live.drain()
+    index: EligibilityIndex = live.app.state.mix_index
+    unloaded = EligibilityIndex()
+    with reading(live.runtime.factory) as s:
+        from_db = read_judgements(s, None)
+        assert unloaded.loaded(s) is None  # a fresh index is not waited for: the database
+        _same_judgements(from_db, judge_with(unloaded)(s, None))
+        _same_judgements(from_db, judge_with(index)(s, None))
+        assert unloaded.loads == 0
+    assert set(from_db["len"].outliers("length_outlier")) == {long}
+    assert jerky_id in from_db["len"].outliers("jerk_outlier")
+    # A change after the index loaded: refreshed from the change sequence, still the same.
+    api.post(f"/episodes/{long}/review", json={"verdict": "keep"}).raise_for_status()
+    later = upload(api, smooth(340, seed=9), dataset="len")
+    live.drain()
+    with reading(live.runtime.factory) as s:
+        _same_judgements(read_judgements(s, ["len"]), judge_with(index)(s, ["len"]))
+    page = api.get("/episodes", params={"dataset": "len", "reason": "length_outlier"}).json()
+    assert {e["id"] for e in page["items"]} == {long, later}
+    report = api.get("/datasets/len/report").json()
+    assert report["relative"]["length_outliers"] == 2

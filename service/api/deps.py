@@ -10,9 +10,11 @@ from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
 from service.api.limits import RateLimiter, retry_after
 from service.auth import keys, repository
+from service.datasets.statistics import Judge
 from service.db.engine import reading
 from service.db.models import ApiKey, Episode
 from service.errors import Forbidden, TooManyRequests, Unauthorized
+from service.mixing.eligibility import judge_with
 from service.observability.metrics import ApiMetrics
 from service.runtime import Runtime
 
@@ -29,8 +31,15 @@ def metrics(request: Request) -> ApiMetrics:
     return m
 
 
+def judge(request: Request) -> Judge:
+    """Relative judgements from this process's mixing index once it is loaded, else from the
+    database: a flagged page at 10^7 episodes reads no dataset whole."""
+    return judge_with(getattr(request.app.state, "mix_index", None))
+
+
 RuntimeDep = Annotated[Runtime, Depends(runtime)]
 MetricsDep = Annotated[ApiMetrics, Depends(metrics)]
+JudgeDep = Annotated[Judge, Depends(judge)]
 
 
 def require(permission: str) -> Callable[..., ApiKey]:

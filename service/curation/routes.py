@@ -7,7 +7,7 @@ from typing import Annotated
 
 from fastapi import APIRouter, Path, Query
 
-from service.api.deps import Reader, Reviewer, RuntimeDep
+from service.api.deps import JudgeDep, Reader, Reviewer, RuntimeDep
 from service.curation import service
 from service.curation.schemas import ReviewIn, ReviewOut, SpotCheckIn, SpotCheckOut, WorstOut
 
@@ -27,8 +27,8 @@ def reviews(rt: RuntimeDep, _: Reader, episode_id: str) -> list[ReviewOut]:
 
 
 @router.get("/flags/summary", summary="Flagged episodes by dataset and reason")
-def flags_summary(rt: RuntimeDep, _: Reader) -> dict[str, dict[str, int]]:
-    return service.flags_summary(rt)
+def flags_summary(rt: RuntimeDep, _: Reader, judge: JudgeDep) -> dict[str, dict[str, int]]:
+    return service.flags_summary(rt, judge)
 
 
 @router.get("/flags/reasons", summary="Every flag reason in plain words")
@@ -50,9 +50,11 @@ def flag_worst(rt: RuntimeDep, _: Reviewer, name: str, fraction: Fraction = 0.1)
 
 
 @router.post("/datasets/{name}/spot-checks", status_code=201, response_model=SpotCheckOut)
-def create_spot_check(rt: RuntimeDep, key: Reviewer, name: str, body: SpotCheckIn) -> SpotCheckOut:
+def create_spot_check(
+    rt: RuntimeDep, key: Reviewer, judge: JudgeDep, name: str, body: SpotCheckIn
+) -> SpotCheckOut:
     """Draw a reproducible uniform sample of the dataset's scored episodes (course 86.5, 6)."""
-    return service.create_spot_check(rt, name, body.fraction, body.seed, key.id)
+    return service.create_spot_check(rt, name, body.fraction, body.seed, key.id, judge)
 
 
 @router.get(
@@ -60,13 +62,16 @@ def create_spot_check(rt: RuntimeDep, key: Reviewer, name: str, body: SpotCheckI
     response_model=list[SpotCheckOut],
     summary="A dataset's spot checks, newest first",
 )
-def list_spot_checks(rt: RuntimeDep, _: Reader, name: str) -> list[SpotCheckOut]:
-    return service.spot_checks(rt, name)
+def list_spot_checks(rt: RuntimeDep, _: Reader, judge: JudgeDep, name: str) -> list[SpotCheckOut]:
+    return service.spot_checks(rt, name, judge)
 
 
 @router.get("/spot-checks/{check_id}", response_model=SpotCheckOut)
 def spot_check(
-    rt: RuntimeDep, _: Reader, check_id: Annotated[int, Path(ge=1, le=2**31 - 1)]
+    rt: RuntimeDep,
+    _: Reader,
+    judge: JudgeDep,
+    check_id: Annotated[int, Path(ge=1, le=2**31 - 1)],
 ) -> SpotCheckOut:
     """Progress, and how the reviews so far compare with the automatic flags."""
-    return service.spot_check(rt, check_id)
+    return service.spot_check(rt, check_id, judge)

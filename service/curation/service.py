@@ -10,7 +10,7 @@ from sqlalchemy.orm import Session
 from service.auth.repository import names_of
 from service.curation import repository, spotcheck
 from service.curation.schemas import Ranked, ReviewOut, SpotCheckOut, WorstOut
-from service.datasets.statistics import dataset_names, flagged_by_reason
+from service.datasets.statistics import Judge, dataset_names, flagged_by_reason, judgements
 from service.db.engine import reading, transaction
 from service.db.models import Review, SpotCheck
 from service.episodes.flags import BUILTIN_REASONS, REASON_TEXT
@@ -39,11 +39,12 @@ def _named(s: Session, rows: Sequence[Review]) -> list[ReviewOut]:
     ]
 
 
-def flags_summary(rt: Runtime) -> dict[str, dict[str, int]]:
+def flags_summary(rt: Runtime, judge: Judge = judgements) -> dict[str, dict[str, int]]:
     with reading(rt.factory) as s:
+        judged = judge(s, dataset_names(s))
         return {
-            name: {r: len(ids) for r, ids in sorted(flagged_by_reason(s, name).items())}
-            for name in dataset_names(s)
+            name: {r: len(ids) for r, ids in sorted(flagged_by_reason(s, name, j).items())}
+            for name, j in judged.items()
         }
 
 
@@ -71,30 +72,39 @@ def worst(rt: Runtime, name: str, fraction: float, *, flag: bool) -> WorstOut:
     )
 
 
-def create_spot_check(rt: Runtime, name: str, fraction: float, seed: int, by: str) -> SpotCheckOut:
+def create_spot_check(
+    rt: Runtime,
+    name: str,
+    fraction: float,
+    seed: int,
+    by: str,
+    judge: Judge = judgements,
+) -> SpotCheckOut:
     with transaction(rt.factory) as s:
         ids = repository.scored_ids(s, name)
         if not ids:
             raise NotFound(f"no scored episodes in dataset {name!r}")
         sample = spotcheck.sample(ids, fraction, seed)
-        return _status(s, repository.add_spot_check(s, name, fraction, seed, sample, by))
+        row = repository.add_spot_check(s, name, fraction, seed, sample, by)
+    with reading(rt.factory) as s:  # judged after the write commits: the index reads it too
+        return _status(s, row, judge)
 
 
-def spot_checks(rt: Runtime, name: str) -> list[SpotCheckOut]:
+def spot_checks(rt: Runtime, name: str, judge: Judge = judgements) -> list[SpotCheckOut]:
     with reading(rt.factory) as s:
-        return [_status(s, row) for row in repository.spot_checks(s, name)]
+        return [_status(s, row, judge) for row in repository.spot_checks(s, name)]
 
 
-def spot_check(rt: Runtime, check_id: int) -> SpotCheckOut:
+def spot_check(rt: Runtime, check_id: int, judge: Judge = judgements) -> SpotCheckOut:
     with reading(rt.factory) as s:
         row = repository.spot_check(s, check_id)
         if row is None:
             raise NotFound(f"no spot check {check_id}")
-        return _status(s, row)
+        return _status(s, row, judge)
 
 
-def _status(s: Session, row: SpotCheck) -> SpotCheckOut:
-    by_reason = flagged_by_reason(s, row.dataset)
+def _status(s: Session, row: SpotCheck, judge: Judge) -> SpotCheckOut:
+    by_reason = flagged_by_reason(s, row.dataset, judge(s, [row.dataset])[row.dataset])
     flagged = set().union(*by_reason.values()) if by_reason else set()
     verdicts = repository.current_verdicts(s, row.dataset)
     return SpotCheckOut.model_validate(

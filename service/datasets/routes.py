@@ -7,7 +7,7 @@ from typing import Annotated, Literal
 from fastapi import APIRouter, Query
 from fastapi.responses import PlainTextResponse
 
-from service.api.deps import Admin, Reader, RuntimeDep
+from service.api.deps import Admin, JudgeDep, Reader, RuntimeDep
 from service.datasets import service
 from service.datasets.report import render_text
 from service.datasets.schemas import (
@@ -46,9 +46,13 @@ def compare_datasets(rt: RuntimeDep, _: Reader, a: str, b: str, seed: int = 0) -
     responses={200: {"content": {"text/plain": {}}}},
 )
 def report(
-    rt: RuntimeDep, _: Reader, name: str, format: Literal["json", "text"] = "json"
+    rt: RuntimeDep,
+    _: Reader,
+    judge: JudgeDep,
+    name: str,
+    format: Literal["json", "text"] = "json",
 ) -> ReportOut | PlainTextResponse:
-    rep = service.report(rt, name)
+    rep = service.report(rt, name, judge)
     if format == "text":
         return PlainTextResponse(render_text(rep))
     return ReportOut.model_validate(rep)

@@ -61,10 +61,12 @@ def _dims(s: Any, name: str) -> int:
     return stacked.shape[1] // 5 if stacked.size else 0
 
 
-def report(rt: Runtime, name: str) -> dict[str, Any]:
+def report(
+    rt: Runtime, name: str, judge: statistics.Judge = statistics.judgements
+) -> dict[str, Any]:
     with reading(rt.factory) as s:
         _exists(s, name)
-        return build_report(statistics.report_input(s, name))
+        return build_report(statistics.report_input(s, name, judge))
 
 
 def normalization(rt: Runtime, name: str) -> dict[str, Any]:

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -88,8 +88,15 @@ def judged(session: Session, dataset: str) -> Judged:
 
 
 def judgements(session: Session, datasets: Sequence[str] | None = None) -> dict[str, Judged]:
+    """Each dataset (every one when None) read from the database and judged."""
     names = list(datasets) if datasets else dataset_names(session)
     return {name: judged(session, name) for name in names}
+
+
+# Where a request's relative judgements come from: `judgements` above, or an API process's
+# mixing index once it is loaded (service/mixing/eligibility.py `judge_with`), which holds
+# them for every dataset without reading one per request.
+Judge = Callable[[Session, Sequence[str] | None], dict[str, Judged]]
 
 
 def flag_condition(reasons: Sequence[str], judged_: dict[str, Judged]) -> ColumnElement[bool]:
@@ -209,7 +216,7 @@ def moments_rows(
     return moments.stacked(rows, legacy)
 
 
-def report_input(session: Session, dataset: str) -> ReportInput:
+def report_input(session: Session, dataset: str, judge: Judge = judgements) -> ReportInput:
     counts = {
         k: int(n)
         for k, n in session.execute(
@@ -227,7 +234,7 @@ def report_input(session: Session, dataset: str) -> ReportInput:
     policy = policy_of(get_config(session, dataset))
     fps, population = vectors(session, dataset, "fingerprint", sample=DIVERSITY_SAMPLE)
     lengths = _values(session, dataset, "length")
-    j = judged(session, dataset)
+    j = judge(session, [dataset])[dataset]
     # Action and jerk statistics over the baseline (episodes that pass the absolute rules):
     # one float32-max buffer must not become the dataset's mean.
     baseline_ids = j.member_ids()

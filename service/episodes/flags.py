@@ -9,7 +9,7 @@ from typing import Any
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
-from service.datasets.statistics import Judged, judgements
+from service.datasets.statistics import Judge, Judged, judgements
 from service.db.models import Episode, EpisodeFlag, EpisodeMetric
 from service.episodes.schemas import FlagOut
 from service.scoring.relative import CAMERA_METRIC, JERK_METRIC
@@ -126,8 +126,9 @@ def flags_for_page(
     episodes: Sequence[Episode],
     stored: dict[str, list[EpisodeFlag]],
     metrics: dict[str, list[EpisodeMetric]],
+    judge: Judge = judgements,
 ) -> dict[str, list[FlagOut]]:
-    judged = judgements(session, sorted({e.dataset for e in episodes})) if episodes else {}
+    judged = judge(session, sorted({e.dataset for e in episodes})) if episodes else {}
     out: dict[str, list[FlagOut]] = {}
     for e in episodes:
         flags = [

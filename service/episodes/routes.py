@@ -13,6 +13,7 @@ from service.api.deps import (
     Admin,
     Authenticated,
     EpisodeDep,
+    JudgeDep,
     MetricsDep,
     Reader,
     Reviewer,
@@ -152,6 +153,7 @@ def known(rt: RuntimeDep, key: Authenticated, body: KnownIn) -> dict[str, str]:
 def list_episodes(
     rt: RuntimeDep,
     _: Reader,
+    judge: JudgeDep,
     dataset: Annotated[str | None, Query(description="comma-separated")] = None,
     status: Annotated[str | None, Query(description="comma-separated")] = None,
     embodiment: Annotated[str | None, Query(description="comma-separated")] = None,
@@ -193,13 +195,20 @@ def list_episodes(
         sha256=[h.lower() for h in csv(sha256)],
     )
     return service.page(
-        rt, f, reasons=csv(reason), flagged=flagged, cursor=cursor, limit=limit, sort=sort
+        rt,
+        f,
+        reasons=csv(reason),
+        flagged=flagged,
+        cursor=cursor,
+        limit=limit,
+        sort=sort,
+        judge=judge,
     )
 
 
 @router.get("/episodes/{episode_id}", response_model=EpisodeOut, summary="One episode")
-def get_episode(rt: RuntimeDep, _: Reader, episode_id: str) -> EpisodeOut:
-    return service.one(rt, episode_id)
+def get_episode(rt: RuntimeDep, _: Reader, judge: JudgeDep, episode_id: str) -> EpisodeOut:
+    return service.one(rt, episode_id, judge)
 
 
 @router.get(
@@ -280,14 +289,14 @@ def download(
     summary="Change an episode's labels (dataset, task, success, embodiment, robot, operator)",
 )
 def patch_episode(
-    rt: RuntimeDep, key: Reviewer, episode_id: str, body: EpisodePatchIn
+    rt: RuntimeDep, key: Reviewer, judge: JudgeDep, episode_id: str, body: EpisodePatchIn
 ) -> EpisodeOut:
     """Each changed label is recorded with who, when, why and its previous value
     (`GET /episodes/{id}/edits`). A new dataset, task or success queues a rescore, so the
     episode is judged under the new dataset's mapping and policy; mixes see the change at once.
     """
     editing.patch(rt, episode_id, body.changes(), body.note, key.id)
-    return service.one(rt, episode_id)
+    return service.one(rt, episode_id, judge)
 
 
 @router.delete(

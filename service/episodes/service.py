@@ -11,7 +11,7 @@ import math
 from typing import Any
 
 from service.datasets.repository import get_config, mapping_of
-from service.datasets.statistics import flag_condition, judgements
+from service.datasets.statistics import Judge, flag_condition, judgements
 from service.db.engine import reading
 from service.db.models import Episode
 from service.episodes import repository, series
@@ -52,6 +52,7 @@ def page(
     cursor: str | None,
     limit: int,
     sort: str,
+    judge: Judge = judgements,
 ) -> EpisodePage:
     with reading(rt.factory) as s:
         if reasons:
@@ -62,7 +63,7 @@ def page(
                     f"{', '.join(sorted(BUILTIN_REASONS | repository.known_reasons(s)))}"
                 )
         if reasons or flagged is not None:
-            judged = judgements(s, f.dataset or None)
+            judged = judge(s, f.dataset or None)
             f = dataclasses.replace(
                 f, flags=flag_condition(reasons, judged), flagged=flagged is not False
             )
@@ -73,7 +74,7 @@ def page(
         items = [e for e, _v in rows[:limit]]
         ids = [e.id for e in items]
         metrics = repository.metrics_of(s, ids)
-        flags = flags_for_page(s, items, repository.flags_of(s, ids), metrics)
+        flags = flags_for_page(s, items, repository.flags_of(s, ids), metrics, judge)
         verdicts = repository.verdicts_of(s, ids)
     return EpisodePage(
         items=[EpisodeOut.of(e, metrics[e.id], flags[e.id], verdicts.get(e.id)) for e in items],
@@ -83,11 +84,12 @@ def page(
     )
 
 
-def one(rt: Runtime, episode_id: str) -> EpisodeOut:
+def one(rt: Runtime, episode_id: str, judge: Judge = judgements) -> EpisodeOut:
     episode = get(rt, episode_id)
     with reading(rt.factory) as s:
         metrics = repository.metrics_of(s, [episode.id])
-        flags = flags_for_page(s, [episode], repository.flags_of(s, [episode.id]), metrics)
+        stored = repository.flags_of(s, [episode.id])
+        flags = flags_for_page(s, [episode], stored, metrics, judge)
         vectors = repository.vectors_of(s, episode.id)
         verdict = repository.verdicts_of(s, [episode.id]).get(episode.id)
     out = EpisodeOut.of(episode, metrics[episode.id], flags[episode.id], verdict)

@@ -27,12 +27,20 @@ from sqlalchemy import ColumnElement, func, select
 from sqlalchemy.orm import Session
 
 from service.datasets.report import diversity as diversity_of
-from service.datasets.statistics import DIVERSITY_SAMPLE, stack_same_width, vectors
+from service.datasets.statistics import (
+    DIVERSITY_SAMPLE,
+    Judge,
+    Judged,
+    judged,
+    stack_same_width,
+    vectors,
+)
+from service.datasets.statistics import judgements as read_judgements
 from service.db.models import Episode, EpisodeMetric
 from service.db.rows import fetch_tuples
 from service.mixing.columns import FAILED, VERDICTS
 from service.mixing.groups import BY_DATASET
-from service.mixing.index import Segment, Snapshot
+from service.mixing.index import EligibilityIndex, Segment, Snapshot
 from service.mixing.manifest import Pool
 from service.mixing.reads import micros_of
 from service.scoring.relative import ABSOLUTE_REASONS, Judgement, judge
@@ -163,18 +171,51 @@ def _empty(name: str, snap: Snapshot) -> Pool:
 
 
 def judgement_of(snap: Snapshot, seg: Segment) -> Judgement:
-    """The relative rules on the index's columns, with the same baseline as every other path:
-    scored episodes without an absolute flag (service/scoring/relative.py)."""
+    return judged_of(snap, seg).judgement
+
+
+def judged_of(snap: Snapshot, seg: Segment) -> Judged:
+    """The relative rules on the index's columns, with the same baseline as every other path
+    (scored episodes without an absolute flag, service/scoring/relative.py) and the same
+    answer as `statistics.judged` reading the dataset from the database."""
     rule = snap.policy(seg.dataset).outlier_rule
 
-    def make() -> Judgement:
+    def make() -> Judged:
         c = seg.cols
         scored = np.isin(c["status"], snap.statuses.known(["scored"]))
         absolute = np.uint64(snap.reasons.bits(ABSOLUTE_REASONS))
         member = scored & ((c["flags"] & absolute) == 0) & np.isfinite(c["length"])
-        return judge(seg.dataset, rule, c["length"], c["jerk"], member, c["cameras"])
+        judgement = judge(seg.dataset, rule, c["length"], c["jerk"], member, c["cameras"])
+        return Judged(c["id"], scored, judgement, member, c["jerk"])
 
-    return memo(seg, ("judgement", rule), make)
+    return memo(seg, ("judged", rule), make)
+
+
+def judgements(
+    session: Session, snap: Snapshot, datasets: Sequence[str] | None
+) -> dict[str, Judged]:
+    """`statistics.judgements` from the index: no read of the datasets' episodes. A dataset
+    the index does not hold (it has no episodes) is read from the database."""
+    names = list(datasets) if datasets else sorted(snap.segments)
+    out: dict[str, Judged] = {}
+    for name in names:
+        seg = snap.segments.get(name)
+        out[name] = judged(session, name) if seg is None else judged_of(snap, seg)
+    return out
+
+
+def judge_with(index: EligibilityIndex | None) -> Judge:
+    """The relative judgements a request uses: from `index` once this process has loaded it
+    (refreshed like a mix, by the episodes stamped since), else read from the database — a
+    curator's page on a fresh replica does not wait for the whole index."""
+
+    def judge(session: Session, datasets: Sequence[str] | None) -> dict[str, Judged]:
+        snap = None if index is None else index.loaded(session)
+        if snap is None:
+            return read_judgements(session, datasets)
+        return judgements(session, snap, datasets)
+
+    return judge
 
 
 def _pool(session: Session, snap: Snapshot, seg: Segment, f: Filters) -> Pool | None:

@@ -116,6 +116,11 @@ class EligibilityIndex:
         thread.start()
         return thread
 
+    def loaded(self, session: Session) -> Snapshot | None:
+        """`snapshot` once a full load has happened (or is restored), else None at once:
+        for readers that can do without the index rather than wait for its first load."""
+        return None if self._snapshot is None else self.snapshot(session)
+
     def snapshot(self, session: Session) -> Snapshot:
         """The index as of the generation now committed, refreshed when it moved."""
         gen = generation.current(session)
