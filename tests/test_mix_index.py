@@ -14,7 +14,7 @@ from sqlalchemy import update
 
 import service.mixing.reads as reads_module
 from service.app import create_app
-from service.datasets.statistics import Judged
+from service.datasets.statistics import Judged, flagged_by_reason
 from service.datasets.statistics import judgements as read_judgements
 from service.db import generation
 from service.db.engine import reading, transaction
@@ -355,3 +355,9 @@ def test_judgements_from_the_index_equal_those_read_from_the_database(
     assert {e["id"] for e in page["items"]} == {long, later}
     report = api.get("/datasets/len/report").json()
     assert report["relative"]["length_outliers"] == 2
+    summary = api.get("/flags/summary").json()
+    with reading(live.runtime.factory) as s:
+        for name in ("len", "other"):
+            by_reason = flagged_by_reason(s, name)
+            assert summary[name] == {r: len(ids) for r, ids in sorted(by_reason.items())}
+    assert summary["len"]["length_outlier"] == 2 and summary["len"]["too_short"] == 5

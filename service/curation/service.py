@@ -10,7 +10,12 @@ from sqlalchemy.orm import Session
 from service.auth.repository import names_of
 from service.curation import repository, spotcheck
 from service.curation.schemas import Ranked, ReviewOut, SpotCheckOut, WorstOut
-from service.datasets.statistics import Judge, dataset_names, flagged_by_reason, judgements
+from service.datasets.statistics import (
+    Judge,
+    flag_counts,
+    flagged_by_reason,
+    judgements,
+)
 from service.db.engine import reading, transaction
 from service.db.models import Review, SpotCheck
 from service.episodes.flags import BUILTIN_REASONS, REASON_TEXT
@@ -41,11 +46,7 @@ def _named(s: Session, rows: Sequence[Review]) -> list[ReviewOut]:
 
 def flags_summary(rt: Runtime, judge: Judge = judgements) -> dict[str, dict[str, int]]:
     with reading(rt.factory) as s:
-        judged = judge(s, dataset_names(s))
-        return {
-            name: {r: len(ids) for r, ids in sorted(flagged_by_reason(s, name, j).items())}
-            for name, j in judged.items()
-        }
+        return flag_counts(s, judge(s, None))  # None: every dataset
 
 
 def flag_reasons(rt: Runtime) -> dict[str, str]:

@@ -63,9 +63,9 @@ def report(
     response_model=NormalizationOut,
     summary="Per-dimension action statistics",
 )
-def normalization(rt: RuntimeDep, _: Reader, name: str) -> NormalizationOut:
+def normalization(rt: RuntimeDep, _: Reader, judge: JudgeDep, name: str) -> NormalizationOut:
     """Mean/std/min/max (exact) and q01/q99 (sampled) over scored, unflagged episodes."""
-    return NormalizationOut.model_validate(service.normalization(rt, name))
+    return NormalizationOut.model_validate(service.normalization(rt, name, judge))
 
 
 @router.get("/datasets/{name}/config", response_model=DatasetConfigOut)

@@ -69,14 +69,21 @@ def report(
         return build_report(statistics.report_input(s, name, judge))
 
 
-def normalization(rt: Runtime, name: str) -> dict[str, Any]:
+def normalization(
+    rt: Runtime, name: str, judge: statistics.Judge = statistics.judgements
+) -> dict[str, Any]:
     """Mean/std/min/max (exact) and q01/q99 (sampled) over scored, unflagged episodes."""
     with reading(rt.factory) as s:
         _exists(s, name)
-        stacked = statistics.moments_rows(s, name, unflagged=True)
+        stacked = statistics.moments_rows(s, name, unflagged=True, judge=judge)
         dims = stacked.shape[1] // 5 if stacked.size else 0
         rows, _n = statistics.vectors(
-            s, name, "action_sample", unflagged=True, sample=statistics.SAMPLE_EPISODES
+            s,
+            name,
+            "action_sample",
+            unflagged=True,
+            sample=statistics.SAMPLE_EPISODES,
+            judge=judge,
         )
         names = statistics.dimension_names(s, name).get("action", [])
     return {"dataset": name, **normalisation(stacked, statistics.stack_samples(rows, dims), names)}

@@ -123,10 +123,10 @@ SAMPLE_EPISODES = 2000
 DIVERSITY_SAMPLE = 1000
 
 
-def _scored_ids(session: Session, dataset: str, unflagged: bool) -> list[str]:
+def _scored_ids(session: Session, dataset: str, unflagged: bool, judge: Judge) -> list[str]:
     q = select(Episode.id).where(Episode.dataset == dataset, Episode.status == "scored")
     if unflagged:
-        q = q.where(~flag_condition([], judgements(session, [dataset])))
+        q = q.where(~flag_condition([], judge(session, [dataset])))
     return list(session.scalars(q.order_by(Episode.id)))
 
 
@@ -139,6 +139,7 @@ def vectors(
     sample: int | None = None,
     seed: int = 0,
     only: Sequence[str] | None = None,
+    judge: Judge = judgements,
 ) -> tuple[list[np.ndarray], int]:
     """Per-episode float vectors of one name, optionally a seeded uniform sample of episodes
     (of the scored unflagged ones, or of the ids in `only`).
@@ -149,7 +150,7 @@ def vectors(
     if only is not None:
         ids = list(only)
     elif unflagged:
-        ids = _scored_ids(session, dataset, unflagged)
+        ids = _scored_ids(session, dataset, unflagged, judge)
     elif sample is not None:
         ids = [
             r[0]
@@ -173,10 +174,12 @@ def vectors(
     if ids is None:
         blobs = [row[0] for row in fetch_tuples(session, q)]
         population = len(blobs)
-    else:
-        for i in range(0, len(ids), 500):
-            part = q.where(EpisodeVector.episode_id.in_(ids[i : i + 500]))
-            blobs += [row[0] for row in fetch_tuples(session, part)]
+    elif ids:
+        # One statement however many ids (the report passes its whole baseline): 500-id
+        # chunks cost 1,200 statements, mostly compiling them, for 3 × 10^5 episodes.
+        blobs = [
+            row[0] for row in fetch_tuples(session, q.where(in_ids(EpisodeVector.episode_id, ids)))
+        ]
     return [np.frombuffer(b, dtype="<f8") for b in blobs], population
 
 
@@ -207,10 +210,11 @@ def moments_rows(
     unflagged: bool = False,
     sample: int | None = None,
     only: Sequence[str] | None = None,
+    judge: Judge = judgements,
 ) -> np.ndarray:
     """Per-episode action moments as one (k, 5d) array (service/scoring/moments.py), read
     from `action_moments` and, for episodes not re-scored since, the legacy `action_stats`."""
-    kw: dict[str, Any] = {"unflagged": unflagged, "sample": sample, "only": only}
+    kw: dict[str, Any] = {"unflagged": unflagged, "sample": sample, "only": only, "judge": judge}
     rows, _ = vectors(session, dataset, moments.NAME, **kw)
     legacy, _ = vectors(session, dataset, moments.LEGACY_NAME, **kw)
     return moments.stacked(rows, legacy)
@@ -282,6 +286,26 @@ def flagged_by_reason(
         if ids:
             out[reason] = set(ids)
     return out
+
+
+def flag_counts(session: Session, judged_: dict[str, Judged]) -> dict[str, dict[str, int]]:
+    """Scored episodes per flag reason, stored and relative, for each judged dataset: one
+    grouped count over the flags, not their ids (`flagged_by_reason` dataset by dataset)."""
+    out: dict[str, dict[str, int]] = {name: {} for name in judged_}
+    for dataset, reason, n in session.execute(
+        select(Episode.dataset, EpisodeFlag.reason, func.count())
+        .join(Episode, Episode.id == EpisodeFlag.episode_id)
+        .where(Episode.status == "scored")
+        .group_by(Episode.dataset, EpisodeFlag.reason)
+    ):
+        if dataset in out:
+            out[dataset][reason] = int(n)
+    for name, j in judged_.items():
+        for reason in RELATIVE_REASONS:
+            k = len(j.outliers(reason))
+            if k:
+                out[name][reason] = k
+    return {name: dict(sorted(counts.items())) for name, counts in out.items()}
 
 
 def dimension_names(session: Session, dataset: str) -> dict[str, list[str]]:
