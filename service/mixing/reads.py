@@ -57,17 +57,17 @@ class Reader:
             Episode.cameras,
         )
         names = Vocab()
-        ordered = query.order_by(Episode.dataset, Episode.id)
         parts: list[Columns]
+        # A full load reads the table in its own order and sorts in numpy below: walking the
+        # (dataset, id) index visits the rows at random, which took 1.9 of the COPY's 4.1 s at
+        # 10^6 episodes on PostgreSQL, and numpy sorts time-ordered ids in milliseconds.
         if ids is None and copy and session.get_bind().dialect.name == "postgresql":
             # The full load as CSV through COPY, typed by pyarrow (service/mixing/bulk.py).
-            parts = [
-                self._arrow_columns(b, names) for b in bulk.copy_batches(session, ordered) if b
-            ]
+            parts = [self._arrow_columns(b, names) for b in bulk.copy_batches(session, query) if b]
         elif ids is None:  # in batches: 10^6 rows as Python tuples would take ~700 MB at once
             parts = [
                 self._columns(rows, names)
-                for rows in iter_tuples(session, ordered, LOAD_BATCH)
+                for rows in iter_tuples(session, query, LOAD_BATCH)
                 if rows
             ]
         else:
@@ -79,12 +79,21 @@ class Reader:
         # index plus one column, not twice the index (1.6 GB of columns at 10^7 episodes).
         cols = {k: np.concatenate([p.pop(k) for p in parts]) for k in list(parts[0])}
         codes = cols.pop("dataset")
+        if ids is None:  # by dataset, then id; a column at a time, so the peak is one column
+            order = np.argsort(cols["id"], kind="stable")
+            order = order[np.argsort(codes[order], kind="stable")]
+            codes = codes[order]
+            for k in cols:
+                cols[k] = cols[k][order]
+        # Flags and verdicts by episode id alone, on the whole columns: no join, no dataset
+        # column read again (each segment below is a view of them).
+        rows = _Locator(cols["id"])
+        self._flags(session, cols, rows, ids)
+        self._verdicts(session, cols, rows, ids)
         cuts = (np.flatnonzero(np.diff(codes)) + 1).tolist()  # rows come sorted by dataset
         out: dict[str, Columns] = {}
         for lo, hi in zip([0, *cuts], [*cuts, codes.size], strict=True):
             out[names.names[int(codes[lo])]] = {k: v[lo:hi] for k, v in cols.items()}
-        self._flags(session, out, ids)
-        self._verdicts(session, out, ids)
         return out
 
     def _columns(self, rows: Sequence[tuple[Any, ...]], names: Vocab) -> Columns:
@@ -148,34 +157,46 @@ class Reader:
                 cols[name] = np.full(batch.num_rows, fill, dtype=dtype)
         return cols
 
-    def _flags(self, session: Session, out: dict[str, Columns], ids: list[str] | None) -> None:
-        q = select(Episode.dataset, EpisodeFlag.episode_id, EpisodeFlag.reason).join(
-            Episode, Episode.id == EpisodeFlag.episode_id
-        )
-        failed_bit = np.uint64(1 << self.reasons.code(FAILED))
-        for name, pairs in _by_dataset(_rows(session, q, EpisodeFlag.episode_id, ids)).items():
-            cols = out.get(name)
-            if cols is None:
-                continue
-            eids, reasons = zip(*pairs, strict=True)
-            pos, ok = _positions(cols["id"], eids)
-            bit = {r: np.uint64(1 << self.reasons.code(r)) for r in set(reasons)}
-            bits = np.fromiter(map(bit.__getitem__, reasons), dtype=np.uint64, count=len(pairs))
-            np.bitwise_or.at(cols["flags"], pos[ok], bits[ok])
-            failed = np.flatnonzero(cols["flags"] & failed_bit)
-            cols["fail_u"][failed] = [failure_draw(e.decode()) for e in cols["id"][failed]]
+    def _flags(
+        self, session: Session, cols: Columns, rows: _Locator, ids: list[str] | None
+    ) -> None:
+        q = select(EpisodeFlag.episode_id, EpisodeFlag.reason)
+        found = _rows(session, q, EpisodeFlag.episode_id, ids)
+        if not found:
+            return
+        eids, reasons = zip(*found, strict=True)
+        pos, ok = rows.find(eids)
+        names, which = np.unique(np.array(reasons, dtype=object), return_inverse=True)
+        table = np.array([1 << self.reasons.code(str(r)) for r in names], dtype=np.uint64)
+        np.bitwise_or.at(cols["flags"], pos[ok], table[which][ok])
+        failed = np.flatnonzero(cols["flags"] & np.uint64(1 << self.reasons.code(FAILED)))
+        cols["fail_u"][failed] = [failure_draw(e.decode()) for e in cols["id"][failed]]
 
-    def _verdicts(self, session: Session, out: dict[str, Columns], ids: list[str] | None) -> None:
+    def _verdicts(
+        self, session: Session, cols: Columns, rows: _Locator, ids: list[str] | None
+    ) -> None:
         # In review order; an episode's reviews all fall in one chunk of ids.
-        q = select(Review.dataset, Review.episode_id, Review.verdict).order_by(Review.id)
-        for name, pairs in _by_dataset(_rows(session, q, Review.episode_id, ids)).items():
-            cols = out.get(name)
-            if cols is None:
-                continue
-            latest = dict(pairs)  # in review order: the last verdict wins
-            pos, ok = _positions(cols["id"], list(latest))
-            codes = np.array([VERDICTS.get(v, 0) for v in latest.values()], dtype=np.int8)
-            cols["verdict"][pos[ok]] = codes[ok]
+        q = select(Review.episode_id, Review.verdict).order_by(Review.id)
+        latest = dict(_rows(session, q, Review.episode_id, ids))  # the last verdict wins
+        if not latest:
+            return
+        pos, ok = rows.find(list(latest))
+        codes = np.array([VERDICTS.get(v, 0) for v in latest.values()], dtype=np.int8)
+        cols["verdict"][pos[ok]] = codes[ok]
+
+
+class _Locator:
+    """Rows of an id column in any order (the load's is by dataset, then id)."""
+
+    def __init__(self, ids: npt.NDArray[Any]) -> None:
+        self._ids = ids
+        self._order = np.argsort(ids, kind="stable")  # a merge of sorted runs: fast
+        self._sorted = ids[self._order]
+
+    def find(self, ids: Sequence[str]) -> tuple[Any, Any]:
+        """Each id's row, and whether it is there at all (0 where not)."""
+        pos, ok = _positions(self._sorted, ids)
+        return np.where(ok, self._order[pos], 0), ok
 
 
 REFRESH_MAX = 50_000  # changed episodes beyond which loading afresh is cheaper
@@ -229,13 +250,6 @@ def _outcomes(values: Sequence[Any]) -> npt.NDArray[np.int8]:
     """success as -1 (unknown), 0 or 1; None becomes NaN on the way."""
     as_float = np.array(values, dtype=np.float64)
     return np.where(np.isnan(as_float), -1, as_float != 0).astype(np.int8)
-
-
-def _by_dataset(rows: Sequence[tuple[Any, ...]]) -> dict[str, list[tuple[Any, Any]]]:
-    out: dict[str, list[tuple[Any, Any]]] = {}
-    for dataset, eid, value in rows:
-        out.setdefault(dataset, []).append((eid, value))
-    return out
 
 
 def _positions(sorted_ids: npt.NDArray[Any], ids: Sequence[str]) -> tuple[Any, Any]:
