@@ -87,9 +87,9 @@ class Reader:
                 cols[k] = cols[k][order]
         # Flags and verdicts by episode id alone, on the whole columns: no join, no dataset
         # column read again (each segment below is a view of them).
-        rows = _Locator(cols["id"])
-        self._flags(session, cols, rows, ids)
-        self._verdicts(session, cols, rows, ids)
+        where = _Locator(cols["id"])
+        self._flags(session, cols, where, ids)
+        self._verdicts(session, cols, where, ids)
         cuts = (np.flatnonzero(np.diff(codes)) + 1).tolist()  # rows come sorted by dataset
         out: dict[str, Columns] = {}
         for lo, hi in zip([0, *cuts], [*cuts, codes.size], strict=True):
