@@ -10,7 +10,8 @@ keys' included, are off for the loading session: `session_replication_role = rep
 At each size a fresh `winnow serve` (no saved index, workers 0) is measured over loopback
 HTTP:
 - the raw-driver read of the eligible ids (psycopg, no SQLAlchemy): the baseline;
-- the index's full load in process, through COPY + pyarrow and through the driver's rows;
+- the index's full load in process, as aggregated columns (what a fresh server does) and
+  through the driver's rows;
 - the first `/mix` (the index built from the database), then warm, with a new seed, and the
   first after a review (a write);
 - the dataset report of the largest dataset, a flagged page, `/metrics`;
@@ -154,7 +155,7 @@ def raw_eligible_ids(dsn: str) -> float:
 
 
 def index_loads(sa_url: str, tmp: Path) -> dict[str, float]:
-    """The index's full load in process, both ways, alternating: COPY + pyarrow (what a fresh
+    """The index's full load in process, both ways, alternating: aggregated columns (what a fresh
     server does on PostgreSQL) and rows through the driver (what it did before)."""
     from service.db.engine import reading
     from service.mixing.index import EligibilityIndex
@@ -162,13 +163,13 @@ def index_loads(sa_url: str, tmp: Path) -> dict[str, float]:
     rt = Runtime.open(
         Settings(data_dir=tmp / "load", workers=0, bootstrap_admin_key=KEY, database_url=sa_url)
     )
-    times: dict[str, list[float]] = {"copy": [], "rows": []}
+    times: dict[str, list[float]] = {"bulk": [], "rows": []}
     try:
         for _ in range(2):
-            for way in ("rows", "copy"):
+            for way in ("rows", "bulk"):
                 with reading(rt.factory) as s:
                     t0 = time.perf_counter()
-                    EligibilityIndex()._reader.read(s, None, copy=way == "copy")
+                    EligibilityIndex()._reader.read(s, None, bulk=way == "bulk")
                     times[way].append(time.perf_counter() - t0)
     finally:
         rt.close()
@@ -282,7 +283,7 @@ def main() -> int:
     rows = [
         ("raw-driver eligible-id read (baseline), s", "raw", 1),
         ("index load in process, rows through the driver, s", "load_rows", 1),
-        ("index load in process, COPY + pyarrow, s", "load_copy", 1),
+        ("index load in process, aggregated columns, s", "load_bulk", 1),
         ("first /mix, index built from the database, s", "first", 1),
         ("  ratio to the raw read", None, 1),
         ("warm /mix, s", "warm", 1),

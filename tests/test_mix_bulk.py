@@ -1,5 +1,6 @@
-"""PostgreSQL's full load of the mixing index (COPY as CSV, parsed by pyarrow) reads exactly what
-the row-by-row read of the same episodes does, awkward text included."""
+"""PostgreSQL's full load of the mixing index (each column of an id range aggregated into one
+value, ranges read at once, split by pyarrow) reads exactly what the row-by-row read of the same
+episodes does, awkward text included."""
 
 from __future__ import annotations
 
@@ -10,6 +11,7 @@ import pytest
 
 from service.db.engine import reading, transaction
 from service.db.models import Episode
+from service.mixing import aggregate
 from service.mixing.index import EligibilityIndex
 from service.runtime import Runtime
 
@@ -28,7 +30,13 @@ TEXTS = [
 
 
 @POSTGRES
-def test_copy_load_equals_the_row_read(runtime: Runtime) -> None:
+@pytest.mark.parametrize("parts", [1, 6])
+def test_bulk_load_equals_the_row_read(
+    runtime: Runtime, parts: int, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    if parts > 1:  # id ranges read on parallel connections, one dataset across several
+        monkeypatch.setattr(aggregate, "SPLIT_FROM", 0)
+        monkeypatch.setattr(aggregate, "PART_ROWS", 300 // parts)
     rng = np.random.default_rng(3)
     with transaction(runtime.factory) as s:
         for i in range(300):
@@ -54,6 +62,7 @@ def test_copy_load_equals_the_row_read(runtime: Runtime) -> None:
     with reading(runtime.factory) as s:
         ids = list(s.scalars(Episode.__table__.select().with_only_columns(Episode.id)))
         bulk_index, row_index = EligibilityIndex(), EligibilityIndex()
+        assert len(aggregate._ranges(s, 2)) == parts
         copied = bulk_index._reader.read(s, None)  # the COPY path (PostgreSQL, every episode)
         rowwise = row_index._reader.read(s, ids)  # the same episodes through the driver
     assert sorted(copied) == sorted(rowwise)

@@ -17,7 +17,7 @@ from sqlalchemy.orm import Session
 from service.db.models import Episode, EpisodeFlag, Review
 from service.db.rows import fetch_tuples, iter_tuples
 from service.episodes import audit
-from service.mixing import bulk
+from service.mixing import aggregate, arrow
 from service.mixing.columns import COLUMNS, FAILED, VERDICTS, Columns, Reasons, Vocab
 from service.scoring.core import failure_draw
 
@@ -34,11 +34,11 @@ class Reader:
         self.reasons = reasons
 
     def read(
-        self, session: Session, ids: list[str] | None, *, copy: bool = True
+        self, session: Session, ids: list[str] | None, *, bulk: bool = True
     ) -> dict[str, Columns]:
-        """Every episode (ids None), or those in `ids`, by dataset, sorted by id. `copy`: load
-        everything with COPY where the database has it (PostgreSQL); False reads rows through
-        the driver (benchmarks compare the two)."""
+        """Every episode (ids None), or those in `ids`, by dataset, sorted by id. `bulk`: load
+        everything as aggregated columns where the database has them (PostgreSQL); False reads
+        rows through the driver (benchmarks compare the two)."""
         # One table: the length and jerk the relative rules judge are kept on the episode's
         # row (migration 0022), so a full load is one scan with no join per episode.
         query = select(
@@ -61,9 +61,10 @@ class Reader:
         # A full load reads the table in its own order and sorts in numpy below: walking the
         # (dataset, id) index visits the rows at random, which took 1.9 of the COPY's 4.1 s at
         # 10^6 episodes on PostgreSQL, and numpy sorts time-ordered ids in milliseconds.
-        if ids is None and copy and session.get_bind().dialect.name == "postgresql":
-            # The full load as CSV through COPY, typed by pyarrow (service/mixing/bulk.py).
-            parts = [self._arrow_columns(b, names) for b in bulk.copy_batches(session, query) if b]
+        if ids is None and bulk and session.get_bind().dialect.name == "postgresql":
+            # Each column of an id range as one aggregated value, several ranges at once
+            # (service/mixing/aggregate.py), typed by pyarrow.
+            parts = [self._arrow_columns(b, names) for b in aggregate.batches(session) if b]
         elif ids is None:  # in batches: 10^6 rows as Python tuples would take ~700 MB at once
             parts = [
                 self._columns(rows, names)
@@ -138,19 +139,19 @@ class Reader:
         col = batch.column
         v = self.vocabs
         cols: Columns = {
-            "dataset": bulk.codes(col(0), names),
-            "id": bulk.fixed(col(1), 32),
-            "sha256": bulk.fixed(col(2), 64),
-            "task": bulk.codes(col(3), v["tasks"]),
-            "embodiment": bulk.codes(col(4), v["embodiments"]),
-            "robot": bulk.codes(col(5), v["robots"]),
-            "operator": bulk.codes(col(6), v["operators"]),
-            "status": bulk.codes(col(7), self.statuses).astype(np.int8),
-            "success": bulk.outcomes(col(8)),
+            "dataset": arrow.codes(col(0), names),
+            "id": arrow.fixed(col(1), 32),
+            "sha256": arrow.fixed(col(2), 64),
+            "task": arrow.codes(col(3), v["tasks"]),
+            "embodiment": arrow.codes(col(4), v["embodiments"]),
+            "robot": arrow.codes(col(5), v["robots"]),
+            "operator": arrow.codes(col(6), v["operators"]),
+            "status": arrow.codes(col(7), self.statuses).astype(np.int8),
+            "success": arrow.outcomes(col(8)),
             "created": col(9).to_numpy(zero_copy_only=False).astype(np.int64),
-            "length": bulk.floats(col(10)),
-            "jerk": bulk.floats(col(11)),
-            "cameras": bulk.floats(col(12)),
+            "length": arrow.floats(col(10)),
+            "jerk": arrow.floats(col(11)),
+            "cameras": arrow.floats(col(12)),
         }
         for name, (dtype, fill) in COLUMNS.items():
             if name not in cols:
