@@ -8,8 +8,9 @@ import datetime as dt
 
 import numpy as np
 import pytest
+from sqlalchemy.orm import sessionmaker
 
-from service.db.engine import reading, transaction
+from service.db.engine import make_engine, reading, transaction
 from service.db.models import Episode
 from service.mixing import aggregate
 from service.mixing.index import EligibilityIndex
@@ -84,3 +85,25 @@ def test_bulk_load_equals_the_row_read(
             else:
                 assert values.dtype == theirs.dtype, name
                 np.testing.assert_array_equal(values, theirs, err_msg=name)
+
+
+@POSTGRES
+def test_a_pool_of_one_connection_loads_on_it_alone(
+    runtime: Runtime, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """WINNOW_DB_POOL_SIZE=1 and no overflow: the ranges are read one after another on the
+    session's own connection, not left waiting for a second one."""
+    monkeypatch.setattr(aggregate, "SPLIT_FROM", 0)
+    monkeypatch.setattr(aggregate, "PART_ROWS", 10)
+    with transaction(runtime.factory) as s:
+        for i in range(40):
+            s.add(Episode(id=f"{i:032x}", sha256=f"{i:064x}", size_bytes=1, dataset=f"d{i % 2}"))
+    engine = make_engine(runtime.settings.database_url, pool_size=1, max_overflow=0)
+    engine.pool._timeout = 2  # type: ignore[attr-defined]  # a wait would fail fast, not hang
+    try:
+        with reading(sessionmaker(engine)) as s:
+            assert len(aggregate._ranges(s, 4)) == 4
+            loaded = EligibilityIndex()._reader.read(s, None)
+    finally:
+        engine.dispose()
+    assert {name: cols["id"].size for name, cols in loaded.items()} == {"d0": 20, "d1": 20}

@@ -21,7 +21,7 @@ from concurrent.futures import Future, ThreadPoolExecutor
 from typing import Any
 
 import numpy as np
-from sqlalchemy import Engine, text
+from sqlalchemy import Engine, QueuePool, text
 from sqlalchemy.orm import Session
 
 from service.mixing.arrow import NAMES
@@ -50,14 +50,23 @@ TEXT_COLUMNS = 8  # dataset .. status
 
 def batches(session: Session, threads: int = THREADS) -> Iterator[Any]:
     """Every episode's NAMES columns as pyarrow record batches, one per id range, in no
-    particular order; at most `threads` ranges read at once and one more waiting."""
+    particular order; at most `threads` ranges read at once (on connections the pool can
+    spare) and one more waiting."""
     bind = session.get_bind()
     engine: Engine = bind if isinstance(bind, Engine) else bind.engine
     ranges = _ranges(session, threads)
-    with ThreadPoolExecutor(max_workers=min(threads, len(ranges))) as pool:
+    threads = min(threads, len(ranges), _spare(engine))
+    if threads <= 1:  # on the session's own connection: a pool of one must not wait on itself
+        raw = session.connection().connection.dbapi_connection
+        for lo, hi in ranges:
+            batch = _part(raw, lo, hi)
+            if batch is not None:
+                yield batch
+        return
+    with ThreadPoolExecutor(max_workers=threads) as pool:
         waiting: deque[Future[Any]] = deque()
         for lo, hi in ranges:
-            waiting.append(pool.submit(_part, engine, lo, hi))
+            waiting.append(pool.submit(_pooled_part, engine, lo, hi))
             if len(waiting) > threads:
                 batch = waiting.popleft().result()
                 if batch is not None:
@@ -66,6 +75,18 @@ def batches(session: Session, threads: int = THREADS) -> Iterator[Any]:
             batch = waiting.popleft().result()
             if batch is not None:
                 yield batch
+
+
+def _spare(engine: Engine) -> int:
+    """Connections the engine's pool can hand out now without waiting (WINNOW_DB_POOL_SIZE
+    and WINNOW_DB_MAX_OVERFLOW may leave none beside the session's)."""
+    pool = engine.pool
+    if not isinstance(pool, QueuePool):
+        return THREADS
+    overflow = int(getattr(pool, "_max_overflow", 0))
+    if overflow < 0:  # unbounded
+        return THREADS
+    return max(0, pool.size() + overflow - pool.checkedout())
 
 
 def _ranges(session: Session, threads: int) -> list[tuple[str | None, str | None]]:
@@ -87,7 +108,15 @@ def _ranges(session: Session, threads: int) -> list[tuple[str | None, str | None
     return list(zip([None, *cuts], [*cuts, None], strict=True))
 
 
-def _part(engine: Engine, lo: str | None, hi: str | None) -> Any:
+def _pooled_part(engine: Engine, lo: str | None, hi: str | None) -> Any:
+    raw = engine.raw_connection()
+    try:
+        return _part(raw, lo, hi)
+    finally:
+        raw.close()  # back to the pool, its transaction rolled back
+
+
+def _part(raw: Any, lo: str | None, hi: str | None) -> Any:
     where, params = [], []
     if lo is not None:
         where.append("id >= %s")
@@ -96,16 +125,12 @@ def _part(engine: Engine, lo: str | None, hi: str | None) -> Any:
         where.append("id < %s")
         params.append(hi)
     sql = f"SELECT {_SELECT} FROM episodes" + (f" WHERE {' AND '.join(where)}" if where else "")
-    raw = engine.raw_connection()
+    cur: Any = raw.cursor(binary=True)  # psycopg's: bytea as bytes, not hex text
     try:
-        cur: Any = raw.cursor(binary=True)  # psycopg's: bytea as bytes, not hex text
-        try:
-            cur.execute(sql, params)
-            row = cur.fetchone()
-        finally:
-            cur.close()
+        cur.execute(sql, params)
+        row = cur.fetchone()
     finally:
-        raw.close()  # back to the pool, its transaction rolled back
+        cur.close()
     if row is None or not row[0]:
         return None
     return _batch(int(row[0]), row[1:])
