@@ -15,6 +15,7 @@ from sqlalchemy import update
 import service.mixing.reads as reads_module
 from service.app import create_app
 from service.datasets.statistics import Judged, flagged_by_reason
+from service.datasets.statistics import _scored_ids as scored_ids
 from service.datasets.statistics import judgements as read_judgements
 from service.db import generation
 from service.db.engine import reading, transaction
@@ -341,8 +342,15 @@ def test_judgements_from_the_index_equal_those_read_from_the_database(
         from_db = read_judgements(s, None)
         assert unloaded.loaded(s) is None  # a fresh index is not waited for: the database
         _same_judgements(from_db, judge_with(unloaded)(s, None))
-        _same_judgements(from_db, judge_with(index)(s, None))
+        from_index = judge_with(index)(s, None)
+        _same_judgements(from_db, from_index)
         assert unloaded.loads == 0
+        # The unflagged episodes (normalisation's population): the index's flags, or SQL.
+        for name in from_db:
+            assert from_db[name].unflagged_ids() is None
+            by_sql = scored_ids(s, name, True, read_judgements)
+            assert from_index[name].unflagged_ids() == by_sql
+            assert scored_ids(s, name, True, judge_with(index)) == by_sql
     assert set(from_db["len"].outliers("length_outlier")) == {long}
     assert jerky_id in from_db["len"].outliers("jerk_outlier")
     # A change after the index loaded: refreshed from the change sequence, still the same.

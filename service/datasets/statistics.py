@@ -38,6 +38,9 @@ class Judged:
     judgement: Judgement
     member: npt.NDArray[np.bool_]  # in the baseline: scored and no absolute flag
     jerks: npt.NDArray[np.float64]  # time-normalised, aligned with ids
+    # Whether each episode has any stored flag, where the source knows without a query (the
+    # mixing index); None: ask the database (`flag_condition`).
+    stored_flags: npt.NDArray[np.bool_] | None = None
 
     def member_ids(self) -> list[str]:
         return [e.decode() for e in self.ids[self.member].tolist()]
@@ -46,6 +49,14 @@ class Judged:
         key = np.array([episode_id], dtype="S32")
         i = int(np.searchsorted(self.ids, key)[0])
         return i if i < self.ids.size and self.ids[i] == key[0] else None
+
+    def unflagged_ids(self) -> list[str] | None:
+        """Scored episodes with no flag, stored or relative (None: stored flags unknown)."""
+        if self.stored_flags is None:
+            return None
+        g = self.judgement
+        keep = self.scored & ~self.stored_flags & ~g.length_out & ~g.jerk_out & ~g.camera_out
+        return [e.decode() for e in self.ids[keep].tolist()]
 
     def outliers(self, reason: str) -> list[str]:
         g = self.judgement
@@ -126,7 +137,11 @@ DIVERSITY_SAMPLE = 1000
 def _scored_ids(session: Session, dataset: str, unflagged: bool, judge: Judge) -> list[str]:
     q = select(Episode.id).where(Episode.dataset == dataset, Episode.status == "scored")
     if unflagged:
-        q = q.where(~flag_condition([], judge(session, [dataset])))
+        judged_ = judge(session, [dataset])
+        known = judged_[dataset].unflagged_ids()
+        if known is not None:  # the index knows every stored flag: no query
+            return known
+        q = q.where(~flag_condition([], judged_))
     return list(session.scalars(q.order_by(Episode.id)))
 
 
