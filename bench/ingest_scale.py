@@ -12,6 +12,8 @@ baseline each figure is compared with is SQLite + files with 1 worker, measured 
   uploads/s is then bounded by the write transaction per upload. Beside it, the database's raw
   commit rate: one-row INSERT + COMMIT in a loop from 1 and from 8 threads, through the same
   engine settings the service uses (PostgreSQL with fsync on, as in production).
+- row-lock waits (PostgreSQL e2e rows): the share of running statements that wait for a lock,
+  and for the eligibility counter's row in particular, sampled from pg_stat_activity.
 
     .venv/bin/python bench/ingest_scale.py [--episodes 60] [--tiny 400]
 """
@@ -65,6 +67,54 @@ def upload_all(url: str, files: list[bytes], threads: int) -> float:
         return time.perf_counter() - start
 
 
+class LockWaits:
+    """Samples pg_stat_activity every SAMPLE_S while a run lasts: how many of the database's
+    backends are running a statement, and how many of those wait for a row lock, above all
+    the eligibility counter's (service/db/generation.py), which every upload, claim and finish
+    updates. A bounded loop: it stops when the run does."""
+
+    SAMPLE_S = 0.02
+
+    def __init__(self, database_url: str) -> None:
+        self.engine = make_engine(database_url, pool_size=1, max_overflow=0)
+        self.samples = self.active = self.waiting = self.on_counter = 0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def __enter__(self) -> LockWaits:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *_: object) -> None:
+        self._stop.set()
+        self._thread.join()
+        self.engine.dispose()
+
+    def _run(self) -> None:
+        query = text(
+            "SELECT wait_event_type, query FROM pg_stat_activity "
+            "WHERE datname = current_database() AND pid <> pg_backend_pid() AND state = 'active'"
+        )
+        with self.engine.connect() as c:
+            while not self._stop.wait(self.SAMPLE_S):
+                rows = c.execute(query).all()
+                c.commit()
+                self.samples += 1
+                self.active += len(rows)
+                locked = [q for kind, q in rows if kind == "Lock"]
+                self.waiting += len(locked)
+                self.on_counter += sum("UPDATE counters" in q for q in locked)
+
+    def summary(self) -> str:
+        if not self.active:
+            return "no statement seen running"
+        return (
+            f"{self.active / max(self.samples, 1):.2f} statements running per sample; "
+            f"{self.waiting / self.active:.1%} of them waiting for a lock, "
+            f"{self.on_counter / self.active:.1%} for the eligibility counter's row"
+        )
+
+
 def e2e(url: str, files: list[bytes]) -> float:
     start_wall = time.time()
     upload_all(url, files, 4)
@@ -79,10 +129,17 @@ def e2e(url: str, files: list[bytes]) -> float:
     return last.timestamp() - start_wall
 
 
-def commit_rate(database_url: str, threads: int, seconds: float = 2.0) -> float:
+def commit_rate(
+    database_url: str, threads: int, seconds: float = 2.0, *, one_row: bool = False
+) -> float:
+    """Commits/s of one-row INSERTs; `one_row`: each transaction also updates one shared row
+    last, as every eligibility bump does (so its lock is held through the commit)."""
     engine = make_engine(database_url, pool_size=threads, max_overflow=0)
     with engine.begin() as c:
         c.execute(text("CREATE TABLE IF NOT EXISTS bench_commits (v INTEGER)"))
+        c.execute(text("CREATE TABLE IF NOT EXISTS bench_counter (v INTEGER)"))
+        if c.execute(text("SELECT count(*) FROM bench_counter")).scalar() == 0:
+            c.execute(text("INSERT INTO bench_counter (v) VALUES (0)"))
     counts = [0] * threads
     stop = time.monotonic() + seconds
 
@@ -90,6 +147,8 @@ def commit_rate(database_url: str, threads: int, seconds: float = 2.0) -> float:
         while time.monotonic() < stop:
             with engine.begin() as c:
                 c.execute(text("INSERT INTO bench_commits (v) VALUES (:v)"), {"v": k})
+                if one_row:
+                    c.execute(text("UPDATE bench_counter SET v = v + 1"))
             counts[k] += 1
 
     workers = [threading.Thread(target=loop, args=(k,)) for k in range(threads)]
@@ -116,6 +175,7 @@ def main() -> int:
         f"write path: {args.tiny} tiny episodes, 8 upload threads\n"
     )
     rows: list[tuple[str, str, float]] = []
+    locks: list[str] = []
     scratch = Path(tempfile.mkdtemp(prefix="winnow-bench-", dir=ROOT / "bench"))
     try:
         with ExitStack() as stack:
@@ -134,9 +194,15 @@ def main() -> int:
                             "database_url": cluster.new_database(),
                             "blob_url": store.new_prefix(),
                         }
-                    with winnow_server(data, **cfg) as url:
+                    with ExitStack() as run:
+                        url = run.enter_context(winnow_server(data, **cfg))
+                        if "database_url" in cfg:
+                            waits = run.enter_context(LockWaits(cfg["database_url"]))
                         took = e2e(url, files)
-                    rows.append((name, f"e2e, {workers} worker{'s' * (workers > 1)}", took))
+                    label = f"e2e, {workers} worker{'s' * (workers > 1)}"
+                    rows.append((name, label, took))
+                    if "database_url" in cfg:
+                        locks.append(f"  {name}, {label}: {waits.summary()}")
                 data = scratch / f"{name}-write"
                 cfg = {"workers": "0"}
                 db_url = f"sqlite:///{scratch / f'{name}-raw.db'}"
@@ -156,13 +222,18 @@ def main() -> int:
                 ref = base.get(one if m.startswith("e2e") else m) if base else None
                 ratio = f"{ref / t:19.2f}x" if ref else f"{'':>20}"
                 print(f"{b:15} {m:26} {n / t:8.1f} ep/s {ratio}")
+            if locks:
+                print(f"\nrow-lock waits, pg_stat_activity sampled every {LockWaits.SAMPLE_S} s:")
+                print("\n".join(locks))
             print("\ndatabase commit rate (one-row INSERT + COMMIT), same engine settings:")
             assert shared is not None
             for name, url in shared.items():
                 one, eight = commit_rate(url, 1), commit_rate(url, 8)
+                hot = commit_rate(url, 8, one_row=True)
                 tiny_rate = args.tiny / next(t for b, m, t in rows if b == name and "tiny" in m)
                 print(
                     f"  {name:15} 1 thread {one:8.0f}/s   8 threads {eight:8.0f}/s   "
+                    f"8 threads bumping one row {hot:8.0f}/s   "
                     f"tiny uploads {tiny_rate:6.0f}/s = {tiny_rate / eight:.0%} of the 8-thread "
                     "commit rate"
                 )

@@ -15,8 +15,9 @@ the counter only for the commit itself.
 from __future__ import annotations
 
 from collections.abc import Iterable, Mapping, Sequence
+from functools import cache
 
-from sqlalchemy import bindparam, select, update
+from sqlalchemy import Executable, bindparam, select, update
 from sqlalchemy.orm import Session
 
 from service.db.models import Counter, Episode
@@ -32,16 +33,25 @@ def bump(
     the same statement (a status change and its stamp are one UPDATE). Returns it."""
     value = _advance(session, name)
     ids = list(episodes)
-    # Statements on the connection: they run on every upload, claim and finish, and the ORM's
-    # bookkeeping would cost more than the UPDATE itself (nothing here is held in the session).
+    # Statements on the connection, built once per set of columns (`_stamp`): they run on
+    # every upload, claim and finish, where building them and the ORM's bookkeeping cost more
+    # than the UPDATE itself (nothing here is held in the session).
     conn = session.connection()
+    stmt = _stamp(tuple(sorted(values)))
+    bound = {f"b_{k}": v for k, v in values.items()}
     for lo in range(0, len(ids), 500):
-        conn.execute(
-            update(Episode)
-            .where(Episode.id.in_(ids[lo : lo + 500]))
-            .values(change_seq=value, **values)
-        )
+        conn.execute(stmt, {"b_ids": ids[lo : lo + 500], "b_seq": value, **bound})
     return value
+
+
+@cache
+def _stamp(columns: tuple[str, ...]) -> Executable:
+    # Bound names differ from the columns': SQLAlchemy reserves those for its own VALUES.
+    return (
+        update(Episode)
+        .where(Episode.id.in_(bindparam("b_ids", expanding=True)))
+        .values(change_seq=bindparam("b_seq"), **{k: bindparam(f"b_{k}") for k in columns})
+    )
 
 
 def bump_each(
@@ -52,25 +62,36 @@ def bump_each(
     if not rows:
         return None
     value = _advance(session, ELIGIBILITY)
-    own = [k for k in rows[0] if k != "id"]
-    # Bound names differ from the columns': SQLAlchemy reserves those for its own VALUES.
-    stmt = (
+    stmt = _stamp_each(tuple(k for k in rows[0] if k != "id"), tuple(sorted(values)))
+    shared = {"b_seq": value, **{f"b_{k}": v for k, v in values.items()}}
+    session.connection().execute(
+        stmt, [{**shared, **{f"b_{k}": v for k, v in r.items()}} for r in rows]
+    )
+    return value
+
+
+@cache
+def _stamp_each(own: tuple[str, ...], shared: tuple[str, ...]) -> Executable:
+    return (
         update(Episode)
         .where(Episode.id == bindparam("b_id"))
-        .values(change_seq=value, **values, **{k: bindparam(f"b_{k}") for k in own})
+        .values(change_seq=bindparam("b_seq"), **{k: bindparam(f"b_{k}") for k in own + shared})
     )
-    session.connection().execute(stmt, [{f"b_{k}": v for k, v in r.items()} for r in rows])
-    return value
+
+
+@cache
+def _step() -> Executable:
+    return (
+        update(Counter)
+        .where(Counter.name == bindparam("b_name"))
+        .values(value=Counter.value + 1)
+        .returning(Counter.value)
+    )
 
 
 def _advance(session: Session, name: str) -> int:
     session.flush()  # rows still pending in the session must exist before they are stamped
-    value = session.connection().scalar(
-        update(Counter)
-        .where(Counter.name == name)
-        .values(value=Counter.value + 1)
-        .returning(Counter.value)
-    )
+    value = session.connection().scalar(_step(), {"b_name": name})
     if value is None:
         session.add(Counter(name=name, value=1))
         session.flush()

@@ -11,8 +11,11 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from functools import cache
+from types import SimpleNamespace
+from typing import Any
 
-from sqlalchemy import delete, insert, or_, select
+from sqlalchemy import Executable, bindparam, delete, insert, or_, select
 from sqlalchemy.orm import Session
 
 from service.db.models import EpisodeFlag, EpisodeSignature
@@ -45,7 +48,8 @@ class Pair:
     frame_bits: int | None
 
 
-def _of_row(r: EpisodeSignature) -> Sig:
+def _of_row(r: Any) -> Sig:
+    """An EpisodeSignature, or a row with its columns."""
     bands = (r.t0, r.t1, r.t2, r.t3)
     frame_parts = [r.f0, r.f1, r.f2, r.f3]
     frame = None if None in frame_parts else join([float(x or 0) for x in frame_parts])
@@ -69,9 +73,23 @@ def close(p: Sig, q: Sig) -> tuple[int, int | None] | None:
     return t_bits, f_bits
 
 
-def _sharing(bands: Sequence[int]) -> object:
+def _sharing(bands: Sequence[Any]) -> Any:
     c = EpisodeSignature
     return or_(c.t0 == bands[0], c.t1 == bands[1], c.t2 == bands[2], c.t3 == bands[3])
+
+
+@cache
+def _candidates() -> Executable:
+    """Earlier episodes sharing a band with `b_t0`..`b_t3`: built once, it runs per episode."""
+    c = EpisodeSignature
+    return (
+        select(*c.__table__.columns)
+        .where(
+            _sharing([bindparam(f"b_t{i}") for i in range(4)]),
+            c.episode_id < bindparam("b_id"),
+        )
+        .limit(MAX_CANDIDATES)
+    )
 
 
 def flag_twins(
@@ -91,12 +109,12 @@ def flag_twins(
     row: dict[str, object] = {"episode_id": episode_id, "steps": int(parts[8])}
     row.update({f"t{i}": bands[i] for i in range(4)})
     row.update({f"f{i}": frame[i] for i in range(4)})
-    session.execute(insert(EpisodeSignature), [row])
-    me = _of_row(EpisodeSignature(**row))
-    earlier = session.scalars(
-        select(EpisodeSignature)
-        .where(_sharing(bands), EpisodeSignature.episode_id < episode_id)  # type: ignore[arg-type]
-        .limit(MAX_CANDIDATES)
+    # Core statements on the connection: this runs once per scored episode.
+    conn = session.connection()
+    conn.execute(insert(EpisodeSignature), [row])
+    me = _of_row(SimpleNamespace(**row))
+    earlier = conn.execute(
+        _candidates(), {"b_id": episode_id, **{f"b_t{i}": bands[i] for i in range(4)}}
     )
     twins = []
     for other in earlier:

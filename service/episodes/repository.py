@@ -6,6 +6,7 @@ import datetime as dt
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from functools import cache
 from typing import Any
 
 import numpy as np
@@ -13,6 +14,7 @@ from sqlalchemy import (
     ColumnElement,
     Float,
     Select,
+    bindparam,
     cast,
     delete,
     func,
@@ -38,7 +40,13 @@ from service.scoring.registry import Flag, ScoreResult
 
 
 def by_sha(session: Session, sha256: str) -> Episode | None:
-    return session.scalar(select(Episode).where(Episode.sha256 == sha256))
+    return session.scalar(_by_sha(), {"b_sha": sha256})
+
+
+@cache
+def _by_sha() -> Select[Episode]:
+    # Built once: every upload asks, and building the statement cost more than running it.
+    return select(Episode).where(Episode.sha256 == bindparam("b_sha"))
 
 
 def idempotency_record(session: Session, api_key_id: str, key: str) -> IdempotencyRecord | None:

@@ -11,9 +11,21 @@ from __future__ import annotations
 import datetime as dt
 from collections.abc import Sequence
 from dataclasses import dataclass
+from functools import cache
 from typing import Any, Literal
 
-from sqlalchemy import ColumnElement, and_, func, insert, literal, or_, select, update
+from sqlalchemy import (
+    ColumnElement,
+    Executable,
+    and_,
+    bindparam,
+    func,
+    insert,
+    literal,
+    or_,
+    select,
+    update,
+)
 from sqlalchemy.orm import Session
 
 from service.db import generation
@@ -36,17 +48,14 @@ def enqueue(session: Session, episode_id: str, *, max_attempts: int, kind: str =
     # A Core insert: nobody reads the job back in this transaction (it is on every upload).
     session.flush()  # the episode it names must exist first
     now = utcnow()
-    session.connection().execute(
-        insert(Job).values(
-            episode_id=episode_id,
-            kind=kind,
-            state="queued",
-            attempts=0,
-            max_attempts=max_attempts,
-            run_after=now,
-            created_at=now,
-        )
-    )
+    row = {"episode_id": episode_id, "kind": kind, "state": "queued", "attempts": 0}
+    row |= {"max_attempts": max_attempts, "run_after": now, "created_at": now}
+    session.connection().execute(_enqueue_stmt(), [row])
+
+
+@cache
+def _enqueue_stmt() -> Executable:
+    return insert(Job)
 
 
 def enqueue_task(session: Session, kind: str, payload: dict[str, Any], *, max_attempts: int) -> Job:
@@ -67,16 +76,27 @@ def set_result(session: Session, job_id: int, result: dict[str, Any]) -> None:
     session.execute(update(Job).where(Job.id == job_id).values(result=result))
 
 
-def _claimable(now: dt.datetime) -> ColumnElement[bool]:
+# The statements every claim, lease renewal and finish runs are built once, with bound
+# parameters, and reused: building one and computing its cache key cost ~0.2 ms each, about a
+# fifth of a worker's CPU per job where each batch holds one job (a worker keeping up with its
+# uploads). Bound names differ from the columns': SQLAlchemy reserves those in UPDATE ... SET.
+
+
+def _claimable(now: Any) -> ColumnElement[bool]:
     return or_(
         and_(Job.state == "queued", Job.run_after <= now),
         and_(Job.state == "running", Job.lease_expires_at < now, Job.attempts < Job.max_attempts),
     )
 
 
+@cache
+def _probe() -> Executable:
+    return select(Job.id).where(_claimable(bindparam("b_now"))).limit(1)
+
+
 def has_claimable(session: Session) -> bool:
     """A read-only probe, so idle workers do not take the write lock just to find nothing."""
-    return session.scalar(select(Job.id).where(_claimable(utcnow())).limit(1)) is not None
+    return session.connection().scalar(_probe(), {"b_now": utcnow()}) is not None
 
 
 def claim(session: Session, worker: str, lease_s: float) -> Claimed | None:
@@ -92,40 +112,51 @@ def claim_many(session: Session, worker: str, lease_s: float, limit: int) -> lis
     never waits behind one.
     """
     now = utcnow()
-    first = _claim(session, worker, lease_s, now, _claimable(now), 1)
+    params = {
+        "b_now": now,
+        "b_worker": worker,
+        "b_until": now + dt.timedelta(seconds=lease_s),
+        "b_after": 0,
+        "b_limit": 1,
+    }
+    postgres = session.get_bind().dialect.name == "postgresql"
+    first = _claim(session, _claim_stmt(postgres, more=False), params, now)
     if limit > 1 and first and first[0].kind == "score":
-        more = and_(_claimable(now), Job.kind == "score", Job.id > first[0].id)
-        first += _claim(session, worker, lease_s, now, more, limit - 1)
+        params |= {"b_after": first[0].id, "b_limit": limit - 1}
+        first += _claim(session, _claim_stmt(postgres, more=True), params, now)
     episodes = [c.episode_id for c in first if c.episode_id]
     if episodes:
         generation.bump(session, episodes, status="scoring")
     return first
 
 
-def _claim(
-    session: Session,
-    worker: str,
-    lease_s: float,
-    now: dt.datetime,
-    where: ColumnElement[bool],
-    limit: int,
-) -> list[Claimed]:
-    pick = select(Job.id).where(where).order_by(Job.id).limit(limit)
-    if session.get_bind().dialect.name == "postgresql":
+@cache
+def _claim_stmt(postgres: bool, *, more: bool) -> Executable:
+    """The oldest claimable jobs (`more`: scoring jobs after `b_after`) leased to `b_worker`."""
+    where = _claimable(bindparam("b_now"))
+    if more:
+        where = and_(where, Job.kind == "score", Job.id > bindparam("b_after"))
+    pick = select(Job.id).where(where).order_by(Job.id).limit(bindparam("b_limit"))
+    if postgres:
         pick = pick.with_for_update(skip_locked=True)
-    rows = session.execute(
+    return (
         update(Job)
         .where(Job.id.in_(pick.scalar_subquery()))
         .values(
             state="running",
-            worker=worker,
+            worker=bindparam("b_worker"),
             attempts=Job.attempts + 1,
-            lease_expires_at=now + dt.timedelta(seconds=lease_s),
-            started_at=now,
+            lease_expires_at=bindparam("b_until"),
+            started_at=bindparam("b_now"),
         )
         .returning(Job.id, Job.episode_id, Job.attempts, Job.max_attempts, Job.kind, Job.payload)
-        .execution_options(synchronize_session=False)
-    ).all()
+    )
+
+
+def _claim(
+    session: Session, stmt: Executable, params: dict[str, Any], now: dt.datetime
+) -> list[Claimed]:
+    rows = session.connection().execute(stmt, params).all()
     out = [
         Claimed(r.id, r.episode_id or "", r.attempts, r.max_attempts, now, r.kind, r.payload)
         for r in rows
@@ -140,13 +171,38 @@ def renew(session: Session, job_id: int, worker: str, lease_s: float) -> bool:
 
 def renew_many(session: Session, job_ids: Sequence[int], worker: str, lease_s: float) -> int:
     """Extend our leases; returns how many are still ours."""
-    result = session.execute(
-        update(Job)
-        .where(Job.id.in_(list(job_ids)), Job.state == "running", Job.worker == worker)
-        .values(lease_expires_at=utcnow() + dt.timedelta(seconds=lease_s))
-        .execution_options(synchronize_session=False)
+    until = utcnow() + dt.timedelta(seconds=lease_s)
+    params = {"b_ids": list(job_ids), "b_worker": worker, "b_until": until}
+    return int(session.connection().execute(_renew_stmt(), params).rowcount)
+
+
+def _ours() -> ColumnElement[bool]:
+    return and_(
+        Job.id.in_(bindparam("b_ids", expanding=True)),
+        Job.state == "running",
+        Job.worker == bindparam("b_worker"),
     )
-    return int(result.rowcount)  # type: ignore[attr-defined]
+
+
+@cache
+def _renew_stmt() -> Executable:
+    return update(Job).where(_ours()).values(lease_expires_at=bindparam("b_until"))
+
+
+@cache
+def _complete_stmt() -> Executable:
+    return (
+        update(Job)
+        .where(_ours())
+        .values(
+            state="done",
+            last_error=None,
+            finished_at=bindparam("b_now"),
+            duration_s=bindparam("b_duration"),
+            lease_expires_at=None,
+        )
+        .returning(Job.id)
+    )
 
 
 def complete_many(
@@ -156,19 +212,8 @@ def complete_many(
     to another worker, whose results stand)."""
     now = utcnow()
     duration = (now - started_at).total_seconds() if started_at else None
-    rows = session.execute(
-        update(Job)
-        .where(Job.id.in_(list(job_ids)), Job.state == "running", Job.worker == worker)
-        .values(
-            state="done",
-            last_error=None,
-            finished_at=now,
-            duration_s=duration,
-            lease_expires_at=None,
-        )
-        .returning(Job.id)
-        .execution_options(synchronize_session=False)
-    ).all()
+    params = {"b_ids": list(job_ids), "b_worker": worker, "b_now": now, "b_duration": duration}
+    rows = session.connection().execute(_complete_stmt(), params).all()
     return {r.id for r in rows}
 
 

@@ -247,6 +247,9 @@ class Worker:
                 self._next_reap = time.monotonic() + self.settings.lease_seconds / 3
             limit = limit or batch_for(self._job_seconds, self.settings.claim_batch)
             claims = queue.claim_many(s, self.name, self.settings.lease_seconds, limit)
+            # What scoring needs is read in the claim's transaction: one transaction less per
+            # batch, which counts where a worker keeping up with uploads claims one at a time.
+            prepared = self._prepare_all(s, claims) if claims and claims[0].kind == "score" else ()
         self._idle = not claims
         if not claims:
             return []
@@ -259,7 +262,7 @@ class Worker:
                 if claims[0].kind != "score":
                     outcomes = [self._task(claims[0])]
                 else:
-                    outcomes = self._score_all(claims)
+                    outcomes = self._score_all(claims, *prepared)
         finally:
             if self.metrics is not None:
                 self.metrics.busy.set(0)
@@ -293,28 +296,34 @@ class Worker:
             stop.wait(self.settings.poll_seconds)
         return done
 
-    def _score_all(self, claims: list[queue.Claimed]) -> list[Outcome]:
-        """Read the claimed episodes, decode and score each, then store every result in one
-        transaction. A job that fails fails alone."""
+    def _prepare_all(
+        self, s: Session, claims: list[queue.Claimed]
+    ) -> tuple[list[_Scoring], list[queue.Claimed]]:
+        """The claimed episodes' scoring jobs, and the claims whose episode is gone."""
+        episodes = {
+            e.id: e
+            for e in s.scalars(
+                select(Episode).where(Episode.id.in_([c.episode_id for c in claims]))
+            )
+        }
+        configs: dict[str, Any] = {}
+        jobs, missing = [], []
+        for c in claims:
+            episode = episodes.get(c.episode_id)
+            if episode is None:
+                missing.append(c)
+                continue
+            if episode.dataset not in configs:
+                configs[episode.dataset] = get_config(s, episode.dataset)
+            jobs.append(self._prepare(c, episode, configs[episode.dataset]))
+        return jobs, missing
+
+    def _score_all(
+        self, claims: list[queue.Claimed], jobs: list[_Scoring], missing: list[queue.Claimed]
+    ) -> list[Outcome]:
+        """Decode and score each claimed episode, then store every result in one transaction.
+        A job that fails fails alone."""
         outcomes: dict[int, Outcome] = {}
-        jobs = []
-        with reading(self.factory) as s:
-            episodes = {
-                e.id: e
-                for e in s.scalars(
-                    select(Episode).where(Episode.id.in_([c.episode_id for c in claims]))
-                )
-            }
-            configs: dict[str, Any] = {}
-            missing = []
-            for c in claims:
-                episode = episodes.get(c.episode_id)
-                if episode is None:
-                    missing.append(c)
-                    continue
-                if episode.dataset not in configs:
-                    configs[episode.dataset] = get_config(s, episode.dataset)
-                jobs.append(self._prepare(c, episode, configs[episode.dataset]))
         for c in missing:
             error = f"LookupError: episode {c.episode_id} vanished"
             outcomes[c.id] = self._failed(c, error, permanent=False)

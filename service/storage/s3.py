@@ -181,7 +181,16 @@ class S3BlobStore:
         os.close(fd)
         path = Path(name)
         try:
-            self.client.download_file(self.bucket, self.key_for(sha256), name)
+            # One streamed GET: the managed download_file first HEADs the object and runs a
+            # thread pool per call, which cost a worker ~6 ms of CPU per standard episode.
+            got = self.client.get_object(Bucket=self.bucket, Key=self.key_for(sha256))
+            body = got["Body"]
+            try:
+                with path.open("wb") as f:
+                    for piece in body.iter_chunks(READ_PIECE):
+                        f.write(piece)
+            finally:
+                body.close()
             yield path
         finally:
             path.unlink(missing_ok=True)
