@@ -149,7 +149,7 @@ def main() -> int:
         finally:
             shutil.rmtree(tmp, ignore_errors=True)
         n = len(files)
-        target = "1x" if encoding == "json" else "3x"
+        target = "4x" if encoding == "json" else "10x"  # issue 16's targets
         print(
             f"{encoding:10} {n / lib:9.1f} ep/s {lib / n * 1000:6.1f} ms/ep "
             f"{n / ours:9.1f} ep/s {ours / n * 1000:6.1f} ms/ep {lib / ours:6.2f}x {target}"

@@ -11,7 +11,9 @@ baseline each figure is compared with is SQLite + files with 1 worker, measured 
 - write path: `winnow serve --workers 0` receives tiny episodes (20 steps) from 8 threads:
   uploads/s is then bounded by the write transaction per upload. Beside it, the database's raw
   commit rate: one-row INSERT + COMMIT in a loop from 1 and from 8 threads, through the same
-  engine settings the service uses (PostgreSQL with fsync on, as in production).
+  engine settings the service uses (PostgreSQL with fsync on, as in production); and from 8
+  threads that also update one shared row last (the one eligibility counter of before) or
+  one of 16 (its stripes, service/db/generation.py).
 - row-lock waits (PostgreSQL e2e rows): the share of running statements that wait for a lock,
   and for the eligibility counter's row in particular, sampled from pg_stat_activity.
 
@@ -24,6 +26,7 @@ import argparse
 import datetime as dt
 import io
 import os
+import random
 import shutil
 import sys
 import tempfile
@@ -129,26 +132,28 @@ def e2e(url: str, files: list[bytes]) -> float:
     return last.timestamp() - start_wall
 
 
-def commit_rate(
-    database_url: str, threads: int, seconds: float = 2.0, *, one_row: bool = False
-) -> float:
-    """Commits/s of one-row INSERTs; `one_row`: each transaction also updates one shared row
-    last, as every eligibility bump does (so its lock is held through the commit)."""
+def commit_rate(database_url: str, threads: int, seconds: float = 2.0, *, rows: int = 0) -> float:
+    """Commits/s of one-row INSERTs; with `rows`, each transaction also updates one of that
+    many shared rows (at random) last, as an eligibility bump does: its lock is held through
+    the commit. rows=1 is the one counter row; 16 the stripes (service/db/generation.py)."""
     engine = make_engine(database_url, pool_size=threads, max_overflow=0)
     with engine.begin() as c:
         c.execute(text("CREATE TABLE IF NOT EXISTS bench_commits (v INTEGER)"))
-        c.execute(text("CREATE TABLE IF NOT EXISTS bench_counter (v INTEGER)"))
-        if c.execute(text("SELECT count(*) FROM bench_counter")).scalar() == 0:
-            c.execute(text("INSERT INTO bench_counter (v) VALUES (0)"))
+        c.execute(text("CREATE TABLE IF NOT EXISTS bench_counter (k INTEGER, v INTEGER)"))
+        c.execute(text("DELETE FROM bench_counter"))
+        for k in range(rows):
+            c.execute(text("INSERT INTO bench_counter (k, v) VALUES (:k, 0)"), {"k": k})
     counts = [0] * threads
     stop = time.monotonic() + seconds
 
     def loop(k: int) -> None:
+        pick = random.Random(k)
         while time.monotonic() < stop:
             with engine.begin() as c:
                 c.execute(text("INSERT INTO bench_commits (v) VALUES (:v)"), {"v": k})
-                if one_row:
-                    c.execute(text("UPDATE bench_counter SET v = v + 1"))
+                if rows:
+                    bump = text("UPDATE bench_counter SET v = v + 1 WHERE k = :k")
+                    c.execute(bump, {"k": pick.randrange(rows)})
             counts[k] += 1
 
     workers = [threading.Thread(target=loop, args=(k,)) for k in range(threads)]
@@ -229,11 +234,11 @@ def main() -> int:
             assert shared is not None
             for name, url in shared.items():
                 one, eight = commit_rate(url, 1), commit_rate(url, 8)
-                hot = commit_rate(url, 8, one_row=True)
+                hot, striped = commit_rate(url, 8, rows=1), commit_rate(url, 8, rows=16)
                 tiny_rate = args.tiny / next(t for b, m, t in rows if b == name and "tiny" in m)
                 print(
                     f"  {name:15} 1 thread {one:8.0f}/s   8 threads {eight:8.0f}/s   "
-                    f"8 threads bumping one row {hot:8.0f}/s   "
+                    f"8 threads bumping one row {hot:6.0f}/s, one of 16 {striped:6.0f}/s   "
                     f"tiny uploads {tiny_rate:6.0f}/s = {tiny_rate / eight:.0%} of the 8-thread "
                     "commit rate"
                 )

@@ -4,7 +4,7 @@ The loader writes rows straight into a throwaway PostgreSQL cluster with COPY (n
 uploads): scored episodes in 20 power-law datasets, their `length` and `jerk_per_s3`
 metrics, a `too_short` flag on 15 %, and one finished scoring job each. The /metrics
 triggers are switched off while it copies and the loaded totals are added to the tallies
-once, the eligibility counter is moved on, then the tables are analysed. (Triggers, foreign
+once, the first eligibility row is moved on, then the tables are analysed. (Triggers, foreign
 keys' included, are off for the loading session: `session_replication_role = replica`.)
 
 At each size a fresh `winnow serve` (no saved index, workers 0) is measured over loopback
@@ -65,13 +65,22 @@ def _copy(cur: Any, table: str, columns: str, lines: list[str]) -> None:
         copy.write("".join(lines))
 
 
-def load(dsn: str, lo: int, hi: int, seq: int) -> dict[str, float]:
+def load(dsn: str, lo: int, hi: int) -> dict[str, float]:
     """Rows lo..hi-1; returns what the tallies gain."""
     import psycopg
+
+    from service.db.generation import STRIPES
 
     gained: dict[str, float] = {}
     p = shares(DATASETS)
     with psycopg.connect(dsn, autocommit=False) as conn, conn.cursor() as cur:
+        # The rows' stamp: the next value of the first eligibility row, as a bump would take
+        # it (service/db/generation.py), committed with them.
+        cur.execute(
+            f"UPDATE counters SET value = (value / {STRIPES} + 1) * {STRIPES} "
+            "WHERE name = 'eligibility' RETURNING value"
+        )
+        seq = cur.fetchone()[0]
         # No triggers while copying: neither the /metrics tallies' (added once below) nor the
         # foreign keys' per-row checks (the loader writes each episode before its rows).
         cur.execute("SET session_replication_role = replica")
@@ -132,7 +141,6 @@ def load(dsn: str, lo: int, hi: int, seq: int) -> dict[str, float]:
                 "DO UPDATE SET value = tallies.value + excluded.value",
                 (name, value),
             )
-        cur.execute("UPDATE counters SET value = %s WHERE name = 'eligibility'", (seq,))
         conn.commit()
     with psycopg.connect(dsn, autocommit=True) as conn:
         conn.execute("VACUUM ANALYZE")
@@ -265,9 +273,9 @@ def main() -> int:
             prepare(rt)
             rt.close()
             loaded, results = 0, {}
-            for seq, size in enumerate(sizes, start=1):
+            for size in sizes:
                 t0 = time.perf_counter()
-                load(dsn, loaded, size, seq)
+                load(dsn, loaded, size)
                 took = time.perf_counter() - t0
                 print(f"loaded {size - loaded:,} episodes in {took:.0f} s "
                       f"({(size - loaded) / took:,.0f}/s, with their metrics, flags and jobs)",

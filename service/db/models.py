@@ -89,6 +89,8 @@ class Episode(Base):
         Index("ix_episodes_dataset_id", "dataset", "id"),
         Index("ix_episodes_status_id", "status", "id"),
         Index("ix_episodes_change_seq", "change_seq"),
+        # PostgreSQL also has ix_episodes_change_stripe on (change_seq % 16, change_seq),
+        # made by migration 0023 alone: an expression index SQLite has no use for.
         Index("ix_episodes_dataset_scored_at", "dataset", "scored_at", "id"),
     )
 

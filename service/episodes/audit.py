@@ -13,6 +13,7 @@ from typing import Any
 from sqlalchemy import func, insert, select
 from sqlalchemy.orm import Session
 
+from service.db import generation
 from service.db.models import EpisodeEdit
 from service.db.types import utcnow
 
@@ -68,11 +69,17 @@ def revision(session: Session, datasets: Collection[str] | None = None) -> int:
     return int(session.scalar(q) or 0)
 
 
-def departures(session: Session, since_seq: int) -> list[tuple[str, str]]:
-    """(episode id, dataset it left) for moves and deletions stamped above `since_seq`."""
+def departures(
+    session: Session, since: generation.Marks, now: generation.Marks
+) -> list[tuple[str, str]]:
+    """(episode id, dataset it left) for moves and deletions stamped above `since` by the
+    eligibility rows that moved on to `now` (service/db/generation.py)."""
+    stamped = generation.any_after(EpisodeEdit.change_seq, since, now)
+    if stamped is None:
+        return []
     rows = session.execute(
         select(EpisodeEdit.episode_id, EpisodeEdit.field, EpisodeEdit.dataset, EpisodeEdit.previous)
-        .where(EpisodeEdit.change_seq > since_seq)
+        .where(stamped)
         .where(EpisodeEdit.field.in_(("dataset", DELETED)))
         .order_by(EpisodeEdit.id)
     ).all()

@@ -26,6 +26,7 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from service.db import generation
 from service.db.engine import reading
+from service.db.generation import Marks
 from service.db.models import DatasetConfig
 from service.mixing import persist, reads
 from service.mixing.columns import CODED, FAILED, Columns, Reasons, Vocab
@@ -53,7 +54,8 @@ class Segment:
 
 @dataclass(frozen=True)
 class Snapshot:
-    generation: int
+    generation: int  # the sum of `marks`: moves whenever they do
+    marks: Marks  # each eligibility row's value it was read at
     segments: dict[str, Segment]
     policies: dict[str, Policy]
     tasks: Vocab
@@ -123,22 +125,24 @@ class EligibilityIndex:
 
     def snapshot(self, session: Session) -> Snapshot:
         """The index as of the generation now committed, refreshed when it moved."""
-        gen = generation.current(session)
+        marks = generation.marks(session)
+        gen = sum(marks)
         current = self._snapshot
         if current is not None and current.generation == gen:
             return current
         with self._lock:
             current = self._snapshot
+            # Two reads of the marks compare the same by sum as row by row (generation.py).
             if current is not None and current.generation >= gen:
                 return current
             if current is None:
-                current = self._restore(session, gen)
-            # Read at or after `gen`: rows stamped above it are read again next time.
-            ids = None if current is None else reads.changed(session, current.generation)
+                current = self._restore(session, marks)
+            # Read at or after `marks`: rows stamped above them are read again next time.
+            ids = None if current is None else reads.changed(session, current.marks, marks)
             batch = self._reader.read(session, ids)
             segments = dict(current.segments) if current is not None and ids is not None else {}
             if current is not None and ids is not None:
-                for name, left in reads.departures(session, current.generation).items():
+                for name, left in reads.departures(session, current.marks, marks).items():
                     old = segments.pop(name, None)
                     kept = None if old is None else _drop(old.cols, left)
                     if kept is not None and kept["id"].size:  # a dataset left empty goes
@@ -155,7 +159,7 @@ class EligibilityIndex:
             else:
                 self.refreshed_rows += len(ids)
                 self._unsaved += len(ids)
-            self._snapshot = self._make(gen, segments, _policies(session))
+            self._snapshot = self._make(marks, segments, _policies(session))
             snap = self._snapshot
         if self._autosave and self._unsaved >= SAVE_AFTER and self._save_dir is not None:
             threading.Thread(
@@ -165,7 +169,7 @@ class EligibilityIndex:
 
     # --- the file ------------------------------------------------------------------------
 
-    def _restore(self, session: Session, gen: int) -> Snapshot | None:
+    def _restore(self, session: Session, marks: generation.Marks) -> Snapshot | None:
         self._token = generation.current(session, generation.DATABASE_TOKEN)
         if self._save_dir is None or not self._token:
             return None
@@ -174,7 +178,7 @@ class EligibilityIndex:
             "statuses": self.statuses,
             "reasons": self.reasons,
         }
-        restored = persist.restore(self._save_dir, self._token, gen, vocabs)
+        restored = persist.restore(self._save_dir, self._token, marks, vocabs)
         if restored is None:
             return None
         at, by_dataset = restored
@@ -189,10 +193,11 @@ class EligibilityIndex:
         return {name: getattr(self, name) for name in CODED.values()}
 
     def _make(
-        self, gen: int, segments: dict[str, Segment], policies: dict[str, Policy]
+        self, marks: generation.Marks, segments: dict[str, Segment], policies: dict[str, Policy]
     ) -> Snapshot:
         return Snapshot(
-            gen,
+            sum(marks),
+            marks,
             segments,
             policies,
             self.tasks,

@@ -2,10 +2,11 @@
 not 10^6 rows.
 
 One `.npz` per data directory: every segment's columns plus a JSON header with the format
-version, the eligibility generation it was taken at, the string tables its codes index, and
-the database's token (a random number migration 0009 stores in `counters`). A file is used only
-when all of these check out: same format, same database, a generation not ahead of the
-database's (a restored backup is older than the file: the file is ignored), and columns of the
+version, the eligibility marks it was taken at (service/db/generation.py), the string tables
+its codes index, and the database's token (a random number migration 0009 stores in
+`counters`). A file is used only when all of these check out: same format, same database,
+marks none of which is ahead of the database's (a restored backup is older than the file: the
+file is ignored), and columns of the
 expected types and lengths, ids sorted. Anything else means a full load, never a wrong index.
 Written to a temporary name and renamed, so a crash mid-write leaves the old file or none.
 """
@@ -25,6 +26,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import numpy.typing as npt
 
+from service.db.generation import Marks
 from service.mixing.columns import CODED, COLUMNS, Columns, Vocab
 
 if TYPE_CHECKING:
@@ -32,7 +34,8 @@ if TYPE_CHECKING:
 
 log = logging.getLogger(__name__)
 
-FORMAT = 4  # 2: the jerk column holds jerk_per_s3; 3: robot and operator columns; 4: cameras
+# 2: the jerk column holds jerk_per_s3; 3: robot and operator columns; 4: cameras; 5: marks
+FORMAT = 5
 FILENAME = "mix-index.npz"
 
 
@@ -43,6 +46,7 @@ def save(directory: Path, snap: Snapshot, token: int) -> Path:
         "format": FORMAT,
         "token": token,
         "generation": snap.generation,
+        "marks": list(snap.marks),
         "datasets": names,
         "columns": list(COLUMNS),
         **{kind: list(snap.vocab(col).names) for col, kind in CODED.items()},
@@ -82,34 +86,37 @@ def sweep(directory: Path, older_than_s: float = 3600) -> None:
 def restore(
     directory: Path,
     token: int,
-    generation_now: int,
+    marks_now: Marks,
     vocabs: dict[str, Vocab],
-) -> tuple[int, dict[str, Columns]] | None:
-    """(generation, columns by dataset) with codes moved into `vocabs`, or None."""
+) -> tuple[Marks, dict[str, Columns]] | None:
+    """(marks, columns by dataset) with codes moved into `vocabs`, or None."""
     path = directory / FILENAME
     if not path.exists():
         return None
     sweep(directory)
     try:
-        return _restore(path, token, generation_now, vocabs)
+        return _restore(path, token, marks_now, vocabs)
     except (OSError, ValueError, KeyError, IndexError, zipfile.BadZipFile) as exc:
         log.warning("ignoring the mixing index file %s: %s", path, exc)
         return None
 
 
 def _restore(
-    path: Path, token: int, generation_now: int, vocabs: dict[str, Vocab]
-) -> tuple[int, dict[str, Columns]] | None:
+    path: Path, token: int, marks_now: Marks, vocabs: dict[str, Vocab]
+) -> tuple[Marks, dict[str, Columns]] | None:
     with np.load(path, allow_pickle=False) as data:
         header = json.loads(bytes(data["header"]))
         if header["format"] != FORMAT or header["columns"] != list(COLUMNS):
             raise ValueError("written by another version")
         if header["token"] != token:
             raise ValueError("written for another database")
-        if header["generation"] > generation_now:
+        marks = tuple(int(m) for m in header["marks"])
+        if len(marks) != len(marks_now):
+            raise ValueError("taken with another number of eligibility rows")
+        if any(m > now for m, now in zip(marks, marks_now, strict=True)):
             raise ValueError(
-                f"ahead of the database (generation {header['generation']} > "
-                f"{generation_now}): restored from a backup?"
+                f"ahead of the database (marks {list(marks)} against {list(marks_now)}): "
+                "restored from a backup?"
             )
         remap = {
             kind: np.array([vocabs[kind].code(n) for n in header[kind]] or [0], dtype=np.int64)
@@ -125,7 +132,7 @@ def _restore(
             cols["status"] = remap["statuses"][cols["status"]].astype(np.int8)
             cols["flags"] = _move_bits(cols["flags"], bits)
             out[name] = cols
-    return int(header["generation"]), out
+    return marks, out
 
 
 def _check(cols: Columns, name: str) -> None:

@@ -14,6 +14,7 @@ import numpy.typing as npt
 from sqlalchemy import BigInteger, ColumnElement, Select, cast, extract, func, select
 from sqlalchemy.orm import Session
 
+from service.db import generation
 from service.db.models import Episode, EpisodeFlag, Review
 from service.db.rows import fetch_tuples, iter_tuples
 from service.episodes import audit
@@ -204,28 +205,32 @@ REFRESH_MAX = 50_000  # changed episodes beyond which loading afresh is cheaper
 CHUNK = 500  # ids per IN (...) list
 
 
-def changed(session: Session, since: int) -> list[str] | None:
-    """Ids stamped above `since`, or None when there are so many that a full load is cheaper.
+def changed(session: Session, since: generation.Marks, now: generation.Marks) -> list[str] | None:
+    """Ids stamped above `since` by the eligibility rows that moved on to `now`
+    (service/db/generation.py), or None when there are so many that a full load is cheaper.
 
-    ORDER BY change_seq with a LIMIT makes every planner walk the change_seq index, even on a
-    PostgreSQL table that has not been analysed since a bulk load.
+    One statement per row that moved, each ordered by its index's columns with a LIMIT: that
+    makes every planner walk the index, even on a PostgreSQL table that has not been analysed
+    since a bulk load.
     """
-    ids = list(
-        session.scalars(
-            select(Episode.id)
-            .where(Episode.change_seq > since)
-            .order_by(Episode.change_seq)
-            .limit(REFRESH_MAX + 1)
+    ids: list[str] = []
+    order = generation.index_order(Episode.change_seq, len(since))
+    for cond in generation.after(Episode.change_seq, since, now):
+        ids += session.scalars(
+            select(Episode.id).where(cond).order_by(*order).limit(REFRESH_MAX + 1 - len(ids))
         )
-    )
-    return None if len(ids) > REFRESH_MAX else ids
+        if len(ids) > REFRESH_MAX:
+            return None
+    return list(dict.fromkeys(ids))  # a row restamped on another row meanwhile comes twice
 
 
-def departures(session: Session, since: int) -> dict[str, list[str]]:
+def departures(
+    session: Session, since: generation.Marks, now: generation.Marks
+) -> dict[str, list[str]]:
     """Dataset -> ids that left it (moved elsewhere or deleted) in writes stamped above
     `since`: rows the index must drop before it reads the changed episodes again."""
     out: dict[str, list[str]] = {}
-    for episode_id, dataset in audit.departures(session, since):
+    for episode_id, dataset in audit.departures(session, since, now):
         out.setdefault(dataset, []).append(episode_id)
     return out
 
