@@ -15,8 +15,8 @@ HTTP:
 - the first `/mix` (the index built from the database), then warm, with a new seed, and the
   first after a review (a write);
 - the dataset report of the largest dataset, a flagged page, `/metrics`;
-- the server's resident memory before and after its index is built, and the connections it
-  holds.
+- the server's resident memory before and after its index is built, its peak while building
+  it, and the connections it holds.
 
     .venv/bin/python bench/scale_1e7.py [--sizes 1000000,10000000] [--n 100000]
 """
@@ -184,9 +184,10 @@ def index_loads(sa_url: str, tmp: Path) -> dict[str, float]:
     return {f"load_{k}": min(v) for k, v in times.items()}
 
 
-def rss_mb(pid: int) -> float:
+def rss_mb(pid: int, field: str = "VmRSS") -> float:
+    """Resident memory now; field="VmHWM": the most the process has held so far."""
     for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-        if line.startswith("VmRSS:"):
+        if line.startswith(f"{field}:"):
             return int(line.split()[1]) / 1024
     return float("nan")
 
@@ -212,6 +213,7 @@ def measure(dsn: str, sa_url: str, tmp: Path, n: int) -> dict[str, Any]:
         ask = {"T": 2.0, "n": n, "seed": 7}
         out["first"], m = timed(lambda: c.mix(**ask))
         out["rss_index"] = rss_mb(proc.pid)
+        out["rss_load_peak"] = rss_mb(proc.pid, "VmHWM")  # the load's ranges in flight
         out["warm"] = min(timed(lambda: c.mix(**ask))[0] for _ in range(3))
         out["new_seed"] = min(timed(lambda i=i: c.mix(**{**ask, "seed": 100 + i}))[0]
                               for i in range(3))  # fmt: skip
@@ -303,6 +305,7 @@ def main() -> int:
         ("server RSS before the index, MB", "rss_start", 1),
         ("the index's columns (winnow_mix_index_bytes), MB", "index_mb", 1),
         ("server RSS with the index, MB", "rss_index", 1),
+        ("server peak RSS while loading it (VmHWM), MB", "rss_load_peak", 1),
         ("  bytes per episode", None, 1),
         ("connections held by the server", "connections", 1),
         ("database size, GB", "db_gb", 1),
