@@ -64,6 +64,19 @@ def test_rows_hand_out_values_of_their_own_residue(runtime: Runtime, stripe: lis
 
 
 @POSTGRES
+def test_a_transaction_that_bumps_twice_holds_one_row(runtime: Runtime, stripe: list[int]) -> None:
+    """Two rows' locks in one transaction could deadlock against another taking them in the
+    other order; so every bump of a transaction goes to the row its first one drew."""
+    stripe += [4, 12]
+    with transaction(runtime.factory) as s:
+        values = [generation.bump(s) for _ in range(3)]
+    assert [v % generation.STRIPES for v in values] == [4, 4, 4]
+    assert values == sorted(set(values))
+    with transaction(runtime.factory) as s:  # the next transaction draws again
+        assert generation.bump(s) % generation.STRIPES == 12
+
+
+@POSTGRES
 def test_writers_on_different_rows_do_not_wait_for_each_other(
     runtime: Runtime, stripe: list[int]
 ) -> None:

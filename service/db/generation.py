@@ -132,6 +132,9 @@ def _stripe_step(count: int, k: int) -> Executable:
     )
 
 
+_STRIPE = "winnow_eligibility_stripe"  # Session.info key: the row this session bumps
+
+
 def _pick(count: int) -> int:
     """The row a transaction bumps: at random, so concurrent writers rarely share one."""
     return random.randrange(count)
@@ -141,7 +144,12 @@ def _advance(session: Session, name: str) -> int:
     session.flush()  # rows still pending in the session must exist before they are stamped
     if name == ELIGIBILITY:
         count = stripes(session)
-        k = _pick(count) if count > 1 else 0
+        # One row per session (our sessions are one transaction each): a transaction that
+        # bumps twice (a reap of several jobs, then a claim) must not hold two rows' locks,
+        # or two such transactions taking them in opposite order would deadlock.
+        if _STRIPE not in session.info:
+            session.info[_STRIPE] = _pick(count) if count > 1 else 0
+        k = session.info[_STRIPE]
         name = stripe_names(count)[k]
         value = session.connection().scalar(_stripe_step(count, k), {"b_name": name})
         if value is None:  # a database whose rows were never made (migration 0023 makes them)
