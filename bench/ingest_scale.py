@@ -14,7 +14,7 @@ baseline each figure is compared with is SQLite + files with 1 worker, measured 
   engine settings the service uses (PostgreSQL with fsync on, as in production); and from 8
   threads that also update one shared row last (the one eligibility counter of before) or
   one of 16 (its stripes, service/db/generation.py).
-- row-lock waits (PostgreSQL e2e rows): the share of running statements that wait for a lock,
+- row-lock waits (PostgreSQL rows): the share of running statements that wait for a lock,
   and for the eligibility counter's row in particular, sampled from pg_stat_activity.
 
     .venv/bin/python bench/ingest_scale.py [--episodes 60] [--tiny 400]
@@ -214,9 +214,14 @@ def main() -> int:
                 if name == "postgresql+s3":
                     db_url = cluster.new_database()
                     cfg |= {"database_url": cluster.new_database(), "blob_url": store.new_prefix()}
-                with winnow_server(data, **cfg) as url:
+                with ExitStack() as run:
+                    url = run.enter_context(winnow_server(data, **cfg))
+                    if "database_url" in cfg:
+                        waits = run.enter_context(LockWaits(cfg["database_url"]))
                     took = upload_all(url, tiny, 8)
                 rows.append((name, "tiny uploads, 0 workers", took))
+                if "database_url" in cfg:
+                    locks.append(f"  {name}, tiny uploads, 0 workers: {waits.summary()}")
                 shared = shared or {}
                 shared[name] = db_url
             print(f"{'backend':15} {'measure':26} {'rate':>12} {'vs sqlite, 1 worker':>20}")
