@@ -1,20 +1,28 @@
-"""SIGKILL a worker process mid-job; another worker completes the job once the lease expires."""
+"""SIGKILL a worker process mid-job; another worker completes the job once the lease expires.
+And a worker whose database fails keeps running."""
 
 from __future__ import annotations
 
+import logging
 import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
 import httpx
+import pytest
+from sqlalchemy import text
+from sqlalchemy.exc import DBAPIError
 
 from service.db.engine import transaction
 from service.db.models import Job
+from service.jobs.worker import Outcome, Worker
+from service.scoring.registry import load_scorers
 from tests.conftest import DEADLINE_S, Live
-from tests.factory import episode_bytes
+from tests.factory import actions, episode_bytes, upload
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -63,3 +71,41 @@ def test_killed_worker_loses_nothing(live: Live, api: httpx.Client, tmp_path: Pa
         job = s.query(Job).one()
         assert (job.state, job.attempts) == ("done", 2)
         assert not job.worker or not job.worker.endswith(f":{proc.pid}")
+
+
+@pytest.mark.parametrize("settings", ["sqlite"], indirect=True)
+def test_a_database_error_does_not_end_the_worker_loop(
+    live: Live, api: httpx.Client, caplog: pytest.LogCaptureFixture
+) -> None:
+    """The first claim fails with a real driver error (a statement the database refuses); the
+    long-running loop logs it, waits and goes on to score the job. `until_empty` (the CLI's
+    one-shot mode) lets the error through instead."""
+    episode_id = upload(api, actions(40))
+    settings = live.settings.model_copy(update={"poll_seconds": 0.01})
+    worker = Worker(settings, live.runtime.factory, live.runtime.blobs, load_scorers())
+    stop = threading.Event()
+    real = worker.run_batch
+    calls = 0
+
+    def flaky(limit: int | None = None) -> list[Outcome]:
+        nonlocal calls
+        calls += 1
+        if calls == 1:
+            with transaction(live.runtime.factory) as s:
+                s.execute(text("SELECT * FROM no_such_table"))
+        outcomes = real(limit)
+        if outcomes:
+            stop.set()
+        return outcomes
+
+    worker.run_batch = flaky  # type: ignore[method-assign]
+    with caplog.at_level(logging.ERROR, logger="winnow.worker"):
+        assert worker.run(stop=stop) == 1
+    assert "the database failed; trying again" in caplog.text
+    assert api.get(f"/episodes/{episode_id}").json()["status"] == "scored"
+
+    calls = 0
+    stop.clear()
+    upload(api, actions(40, seed=1))
+    with pytest.raises(DBAPIError):
+        worker.run(until_empty=True, stop=stop)

@@ -22,6 +22,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from sqlalchemy import select
+from sqlalchemy.exc import DBAPIError
 from sqlalchemy.orm import Session, sessionmaker
 
 from service.config import Settings
@@ -152,6 +153,7 @@ class _Scored:
 # a finish's statements among many small episodes, small enough that a camera episode's
 # seconds of decoding go alone (their results are not held back behind others).
 BATCH_SECONDS = 0.25
+DB_RETRY_MAX_S = 30.0  # the longest wait between tries while the database is failing
 
 
 def batch_for(job_seconds: float | None, most: int) -> int:
@@ -283,11 +285,26 @@ class Worker:
         return outcomes
 
     def run(self, *, until_empty: bool = False, stop: threading.Event | None = None) -> int:
-        """Loop over jobs; with `until_empty`, return once none is claimable. Returns jobs run."""
+        """Loop over jobs; with `until_empty`, return once none is claimable. Returns jobs run.
+
+        A database error (a dropped connection, a failover, a deadlock PostgreSQL broke by
+        aborting this side) ends the loop with `until_empty`; otherwise the worker waits and
+        goes on, backing off up to DB_RETRY_MAX_S: the jobs it held come back to the queue
+        when their leases expire, as if it had died, but the process stays up."""
         stop = stop or threading.Event()
         done = 0
+        wait = self.settings.poll_seconds
         while not stop.is_set():
-            outcomes = self.run_batch()
+            try:
+                outcomes = self.run_batch()
+            except DBAPIError:
+                if until_empty:
+                    raise
+                log.exception("the database failed; trying again in %.1f s", wait)
+                stop.wait(wait)
+                wait = min(DB_RETRY_MAX_S, wait * 2)
+                continue
+            wait = self.settings.poll_seconds
             if outcomes:
                 done += len(outcomes)
                 continue
