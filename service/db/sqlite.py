@@ -8,6 +8,8 @@ transaction, so two writers queue instead of deadlocking on lock upgrade.
 
 from __future__ import annotations
 
+import sqlite3
+import time
 from pathlib import Path
 from typing import Any
 
@@ -28,14 +30,33 @@ def prepare_path(url: str) -> None:
         Path(database).parent.mkdir(parents=True, exist_ok=True)
 
 
+def _to_wal(cur: Any) -> None:
+    """Switch a new database file to WAL (the mode then stays with the file). The switch needs
+    the file to itself, and SQLite answers "database is locked" at once, without its busy
+    handler, while another connection reads it: several processes opening a new database
+    together (replicas starting at once) would fail. So try again, within the busy timeout."""
+    deadline = time.monotonic() + BUSY_TIMEOUT_MS / 1000
+    pause = 0.005
+    while True:
+        try:
+            cur.execute("PRAGMA journal_mode=WAL")
+            return
+        except sqlite3.OperationalError as exc:
+            if "locked" not in str(exc) or time.monotonic() > deadline:
+                raise
+        time.sleep(pause)  # a backoff between tries, not a wait for anything in particular
+        pause = min(0.2, pause * 2)
+
+
 def configure(engine: Engine) -> None:
     @event.listens_for(engine, "connect")
     def _on_connect(dbapi_conn: Any, _record: Any) -> None:
         # Let SQLAlchemy, not the driver, decide where transactions begin.
         dbapi_conn.isolation_level = None
         cur = dbapi_conn.cursor()
-        cur.execute("PRAGMA journal_mode=WAL")
         cur.execute(f"PRAGMA busy_timeout={BUSY_TIMEOUT_MS}")
+        if cur.execute("PRAGMA journal_mode").fetchone()[0] != "wal":
+            _to_wal(cur)
         cur.execute("PRAGMA foreign_keys=ON")
         cur.execute("PRAGMA synchronous=NORMAL")
         cur.close()
