@@ -46,11 +46,17 @@ def prepare(rt: Runtime) -> None:
         log.info("removed %d expired or orphaned resumable uploads", expired)
 
 
-def warm_up() -> None:
-    """Import the heavy numeric modules now, not inside the first report request."""
+def warm_up(database_url: str) -> None:
+    """Import the heavy numeric modules now, not inside the first report request or the
+    mixing index's first load."""
     import scipy.cluster.hierarchy
     import scipy.spatial.distance
     import scipy.stats  # noqa: F401
+
+    if database_url.startswith("postgresql"):
+        # The index's full load splits its columns with pyarrow (service/mixing/aggregate.py);
+        # importing pyarrow.compute took 0.4 s of the first /mix on a fresh server.
+        import pyarrow.compute  # noqa: F401
 
 
 def create_app(settings: Settings, *, runtime: Runtime | None = None) -> FastAPI:
@@ -62,7 +68,7 @@ def create_app(settings: Settings, *, runtime: Runtime | None = None) -> FastAPI
 
         rt = runtime or Runtime.open(settings)
         prepare(rt)
-        warm_up()
+        warm_up(rt.settings.database_url)
         app.state.runtime = rt
         app.state.metrics = ApiMetrics(rt.factory)
         app.state.mix_index = EligibilityIndex(save_dir=rt.settings.data_dir / "mix-index")

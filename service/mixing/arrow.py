@@ -43,6 +43,9 @@ def fixed(array: Any, width: int) -> npt.NDArray[Any]:
     every value has exactly that width."""
     import pyarrow as pa
 
+    if array.type == pa.binary(width) and array.null_count == 0:  # back to back already
+        data = np.frombuffer(array.buffers()[1], dtype=np.uint8)
+        return data[array.offset * width : (array.offset + len(array)) * width].view(f"S{width}")
     binary = array.cast(pa.binary())
     n = len(binary)
     if n and binary.null_count == 0:

@@ -81,17 +81,19 @@ class Reader:
         # index plus one column, not twice the index (1.6 GB of columns at 10^7 episodes).
         cols = {k: np.concatenate([p.pop(k) for p in parts]) for k in list(parts[0])}
         codes = cols.pop("dataset")
+        # Flags and verdicts by episode id alone, on the whole columns: no join, no dataset
+        # column read again (each segment below is a view of them).
+        by_id = np.argsort(cols["id"], kind="stable")  # a merge of sorted runs: fast
+        where = _Locator(cols["id"], by_id)
+        self._flags(session, cols, where, ids)
+        self._verdicts(session, cols, where, ids)
         if ids is None:  # by dataset, then id; a column at a time, so the peak is one column
-            order = np.argsort(cols["id"], kind="stable")
-            order = order[np.argsort(codes[order], kind="stable")]
+            # int16 codes sort by radix, 3x faster than int32 ones
+            small = codes.astype(np.int16) if len(names.names) < 2**15 else codes
+            order = by_id[np.argsort(small[by_id], kind="stable")]
             codes = codes[order]
             for k in cols:
                 cols[k] = cols[k][order]
-        # Flags and verdicts by episode id alone, on the whole columns: no join, no dataset
-        # column read again (each segment below is a view of them).
-        where = _Locator(cols["id"])
-        self._flags(session, cols, where, ids)
-        self._verdicts(session, cols, where, ids)
         cuts = (np.flatnonzero(np.diff(codes)) + 1).tolist()  # rows come sorted by dataset
         out: dict[str, Columns] = {}
         for lo, hi in zip([0, *cuts], [*cuts, codes.size], strict=True):
@@ -162,15 +164,20 @@ class Reader:
     def _flags(
         self, session: Session, cols: Columns, rows: _Locator, ids: list[str] | None
     ) -> None:
-        q = select(EpisodeFlag.episode_id, EpisodeFlag.reason)
-        found = _rows(session, q, EpisodeFlag.episode_id, ids)
-        if not found:
-            return
-        eids, reasons = zip(*found, strict=True)
-        pos, ok = rows.find(eids)
-        names, which = np.unique(np.array(reasons, dtype=object), return_inverse=True)
-        table = np.array([1 << self.reasons.code(str(r)) for r in names], dtype=np.uint64)
-        np.bitwise_or.at(cols["flags"], pos[ok], table[which][ok])
+        by_reason = None
+        if ids is None and session.get_bind().dialect.name == "postgresql":
+            by_reason = aggregate.flagged(session)  # one value per reason, not a row per flag
+        if by_reason is None:
+            q = select(EpisodeFlag.episode_id, EpisodeFlag.reason)
+            found = _rows(session, q, EpisodeFlag.episode_id, ids)
+            grouped: dict[str, list[str]] = {}
+            for eid, reason in found:
+                grouped.setdefault(reason, []).append(eid)
+            by_reason = list(grouped.items())
+        for reason, eids in by_reason:
+            pos, ok = rows.find(eids)
+            # An episode holds a reason once (the flags' key), so no two positions repeat.
+            cols["flags"][pos[ok]] |= np.uint64(1 << self.reasons.code(str(reason)))
         failed = np.flatnonzero(cols["flags"] & np.uint64(1 << self.reasons.code(FAILED)))
         cols["fail_u"][failed] = [failure_draw(e.decode()) for e in cols["id"][failed]]
 
@@ -188,14 +195,14 @@ class Reader:
 
 
 class _Locator:
-    """Rows of an id column in any order (the load's is by dataset, then id)."""
+    """Rows of an id column in any order."""
 
-    def __init__(self, ids: npt.NDArray[Any]) -> None:
-        self._ids = ids
-        self._order = np.argsort(ids, kind="stable")  # a merge of sorted runs: fast
-        self._sorted = ids[self._order]
+    def __init__(self, ids: npt.NDArray[Any], order: npt.NDArray[Any]) -> None:
+        """`order`: the stable argsort of `ids`."""
+        self._order = order
+        self._sorted = ids[order]
 
-    def find(self, ids: Sequence[str]) -> tuple[Any, Any]:
+    def find(self, ids: Sequence[str] | npt.NDArray[Any]) -> tuple[Any, Any]:
         """Each id's row, and whether it is there at all (0 where not)."""
         pos, ok = _positions(self._sorted, ids)
         return np.where(ok, self._order[pos], 0), ok
@@ -258,7 +265,9 @@ def _outcomes(values: Sequence[Any]) -> npt.NDArray[np.int8]:
     return np.where(np.isnan(as_float), -1, as_float != 0).astype(np.int8)
 
 
-def _positions(sorted_ids: npt.NDArray[Any], ids: Sequence[str]) -> tuple[Any, Any]:
+def _positions(
+    sorted_ids: npt.NDArray[Any], ids: Sequence[str] | npt.NDArray[Any]
+) -> tuple[Any, Any]:
     """Where each id sits in `sorted_ids`, and whether it is there at all."""
     want = np.array(ids, dtype="S32")
     pos = np.searchsorted(sorted_ids, want)
