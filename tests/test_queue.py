@@ -146,3 +146,46 @@ def test_an_id_list_longer_than_a_statement_may_bind(runtime: Runtime) -> None:
         got = s.scalars(select(Episode.id).where(in_ids(Episode.id, wanted))).all()
         few = s.scalars(select(Episode.id).where(in_ids(Episode.id, ids[1:]))).all()
     assert sorted(got) == ids[:2] and sorted(few) == ids[1:]
+
+
+def test_a_failure_takes_the_counter_before_the_episode_row(runtime: Runtime) -> None:
+    """Every write path locks in one order, counter row first, then episode rows
+    (service/db/generation.py): a failure that updated the episode and bumped after could
+    deadlock with a claim or review bumping the same row and then that episode."""
+    from sqlalchemy import event
+
+    ids = _episode(runtime, 3, max_attempts=2)
+    seen: list[list[str]] = []
+
+    def record(conn: object, cursor: object, statement: str, *args: object) -> None:
+        words = statement.split()
+        if seen and words and words[0].upper() == "UPDATE":
+            seen[-1].append(words[1].strip('"'))
+
+    engine = runtime.factory.kw["bind"]
+    event.listen(engine, "before_cursor_execute", record)
+    try:
+        with transaction(runtime.factory) as s:
+            claims = [queue.claim(s, "w", 30) for _ in ids]
+        for c, permanent in zip(claims, (False, True), strict=False):
+            assert c is not None
+            seen.append([])
+            with transaction(runtime.factory) as s:
+                queue.fail(s, c, "w", "broken", permanent=permanent)
+        _expire_leases(runtime)
+        with transaction(runtime.factory) as s:
+            s.execute(update(Job).where(Job.state == "running").values(attempts=2))
+        seen.append([])
+        with transaction(runtime.factory) as s:
+            assert queue.reap(s) == 1
+    finally:
+        event.remove(engine, "before_cursor_execute", record)
+    assert len(seen) == 3
+    for updates in seen:
+        assert "episodes" in updates and "counters" in updates
+        assert updates.index("counters") < updates.index("episodes"), updates
+    assert [_state(runtime, e)[:2] for e in ids] == [
+        ("queued", "queued"),
+        ("failed", "failed"),
+        ("failed", "failed"),
+    ]

@@ -20,6 +20,10 @@ its mark (`after`; an expression index on `change_seq % 16` serves it, migration
 generation as one number (`current`) is the sum of the rows: it moves whenever any row moves,
 and since each row only grows, two reads compare the same way by sum as row by row. SQLite
 runs one writer at a time anyway: it keeps the one row.
+
+Lock order: a writer takes its counter row before it updates any episode row (`bump` steps the
+counter, then stamps and changes the episodes in one UPDATE). A writer that updated an episode
+first and bumped after could deadlock with another bumping the same row and then that episode.
 """
 
 from __future__ import annotations

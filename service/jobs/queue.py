@@ -265,23 +265,15 @@ def fail(
         )
         if not result.rowcount:  # type: ignore[attr-defined]
             return "lost"
-        if claimed.episode_id:
-            session.execute(
-                update(Episode).where(Episode.id == claimed.episode_id).values(status="queued")
-            )
-            generation.bump(session, [claimed.episode_id])
+        if claimed.episode_id:  # the status in the stamp's UPDATE: the counter's lock first
+            generation.bump(session, [claimed.episode_id], status="queued")
         return "retry"
     if not _finish(
         session, claimed.id, worker, claimed.started_at, state="failed", last_error=error
     ):
         return "lost"
     if claimed.episode_id:
-        session.execute(
-            update(Episode)
-            .where(Episode.id == claimed.episode_id)
-            .values(status="failed", error=error)
-        )
-        generation.bump(session, [claimed.episode_id])
+        generation.bump(session, [claimed.episode_id], status="failed", error=error)
     return "failed"
 
 
@@ -304,10 +296,7 @@ def reap(session: Session) -> int:
             .values(state="failed", last_error=error, finished_at=now, lease_expires_at=None)
         )
         if result.rowcount and episode_id is not None:  # type: ignore[attr-defined]
-            session.execute(
-                update(Episode).where(Episode.id == episode_id).values(status="failed", error=error)
-            )
-            generation.bump(session, [episode_id])
+            generation.bump(session, [episode_id], status="failed", error=error)
     return len(dead)
 
 
