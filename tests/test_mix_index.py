@@ -148,7 +148,7 @@ def test_many_changes_load_the_index_afresh(
     live: Live, api: httpx.Client, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     index: EligibilityIndex = live.app.state.mix_index
-    monkeypatch.setattr(reads_module, "REFRESH_MAX", 3)
+    monkeypatch.setattr(reads_module, "REFRESH_MIN", 3)  # the index is small: its 5 % is 0
     with reading(live.runtime.factory) as s:
         index.snapshot(s)
     loads = index.loads
@@ -161,6 +161,15 @@ def test_many_changes_load_the_index_afresh(
     with reading(live.runtime.factory) as s:
         after = index.snapshot(s)
     assert index.loads == loads + 1  # one change: read incrementally again
+    assert _decoded(after) == _decoded(fresh_snapshot(live))
+    # The limit is a share of the index: 6 changes > REFRESH_MIN, but < half of 21 episodes.
+    monkeypatch.setattr(reads_module, "REFRESH_SHARE", 0.5)
+    for eid in ids["big"][1:7]:
+        api.post(f"/episodes/{eid}/review", json={"verdict": "drop"}).raise_for_status()
+    refreshed = index.refreshed_rows
+    with reading(live.runtime.factory) as s:
+        after = index.snapshot(s)
+    assert index.loads == loads + 1 and index.refreshed_rows == refreshed + 6
     assert _decoded(after) == _decoded(fresh_snapshot(live))
 
 

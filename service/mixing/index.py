@@ -138,7 +138,16 @@ class EligibilityIndex:
             if current is None:
                 current = self._restore(session, marks)
             # Read at or after `marks`: rows stamped above them are read again next time.
-            ids = None if current is None else reads.changed(session, current.marks, marks)
+            ids = (
+                None
+                if current is None
+                else reads.changed(
+                    session,
+                    current.marks,
+                    marks,
+                    reads.refresh_limit(sum(len(seg) for seg in current.segments.values())),
+                )
+            )
             batch = self._reader.read(session, ids)
             segments = dict(current.segments) if current is not None and ids is not None else {}
             if current is not None and ids is not None:

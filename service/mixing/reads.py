@@ -11,7 +11,19 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
-from sqlalchemy import BigInteger, ColumnElement, Select, cast, extract, func, select
+from sqlalchemy import (
+    ARRAY,
+    BigInteger,
+    ColumnElement,
+    Select,
+    String,
+    any_,
+    bindparam,
+    cast,
+    extract,
+    func,
+    select,
+)
 from sqlalchemy.orm import Session
 
 from service.db import generation
@@ -73,7 +85,11 @@ class Reader:
                 if rows
             ]
         else:
-            rows = [r for chunk in _chunks(ids) for r in fetch_tuples(session, query.where(chunk))]
+            rows = [
+                r
+                for among in _among(session, Episode.id, ids)
+                for r in fetch_tuples(session, query.where(among))
+            ]
             parts = [self._columns(sorted(rows), names)] if rows else []
         if not parts:
             return {}
@@ -208,13 +224,26 @@ class _Locator:
         return np.where(ok, self._order[pos], 0), ok
 
 
-REFRESH_MAX = 50_000  # changed episodes beyond which loading afresh is cheaper
-CHUNK = 500  # ids per IN (...) list
+# Changed episodes beyond which loading afresh is cheaper: a share of the index, since a full
+# load costs ~2 µs an episode and reading a changed one again ~25 µs (PostgreSQL at 10^6:
+# 10^5 changed in 2.4 s, everything in 1.5–2.4 s), and at least REFRESH_MIN.
+REFRESH_SHARE = 0.05
+REFRESH_MIN = 1_000
 
 
-def changed(session: Session, since: generation.Marks, now: generation.Marks) -> list[str] | None:
+def refresh_limit(episodes: int) -> int:
+    return max(REFRESH_MIN, int(episodes * REFRESH_SHARE))
+
+CHUNK = 500  # ids per IN (...) list (SQLite)
+ARRAY_CHUNK = 50_000  # ids per array parameter (PostgreSQL)
+
+
+def changed(
+    session: Session, since: generation.Marks, now: generation.Marks, limit: int
+) -> list[str] | None:
     """Ids stamped above `since` by the eligibility rows that moved on to `now`
-    (service/db/generation.py), or None when there are so many that a full load is cheaper.
+    (service/db/generation.py), or None when there are more than `limit` (`refresh_limit`:
+    a full load is cheaper).
 
     One statement per row that moved, each ordered by its index's columns with a LIMIT: that
     makes every planner walk the index, even on a PostgreSQL table that has not been analysed
@@ -224,9 +253,9 @@ def changed(session: Session, since: generation.Marks, now: generation.Marks) ->
     order = generation.index_order(Episode.change_seq, len(since))
     for cond in generation.after(Episode.change_seq, since, now):
         ids += session.scalars(
-            select(Episode.id).where(cond).order_by(*order).limit(REFRESH_MAX + 1 - len(ids))
+            select(Episode.id).where(cond).order_by(*order).limit(limit + 1 - len(ids))
         )
-        if len(ids) > REFRESH_MAX:
+        if len(ids) > limit:
             return None
     return list(dict.fromkeys(ids))  # a row restamped on another row meanwhile comes twice
 
@@ -242,8 +271,16 @@ def departures(
     return out
 
 
-def _chunks(ids: list[str]) -> list[ColumnElement[bool]]:
-    return [Episode.id.in_(ids[lo : lo + CHUNK]) for lo in range(0, len(ids), CHUNK)]
+def _among(session: Session, key: Any, ids: list[str]) -> list[ColumnElement[bool]]:
+    """Conditions that together select `ids` by `key`, a few statements' worth. PostgreSQL takes
+    them as one array parameter per ARRAY_CHUNK ids: IN lists of 500 bound values each cost
+    SQLAlchemy and the driver ~5 ms a statement to build, 85 µs per id changed."""
+    if session.get_bind().dialect.name == "postgresql":
+        return [
+            key == any_(bindparam(f"b_ids_{lo}", ids[lo : lo + ARRAY_CHUNK], type_=ARRAY(String)))
+            for lo in range(0, len(ids), ARRAY_CHUNK)
+        ]
+    return [key.in_(ids[lo : lo + CHUNK]) for lo in range(0, len(ids), CHUNK)]
 
 
 def _rows(
@@ -253,9 +290,7 @@ def _rows(
     if ids is None:
         return fetch_tuples(session, q)
     return [
-        row
-        for lo in range(0, len(ids), CHUNK)
-        for row in fetch_tuples(session, q.where(key.in_(ids[lo : lo + CHUNK])))
+        row for among in _among(session, key, ids) for row in fetch_tuples(session, q.where(among))
     ]
 
 
