@@ -234,6 +234,7 @@ REFRESH_MIN = 1_000
 def refresh_limit(episodes: int) -> int:
     return max(REFRESH_MIN, int(episodes * REFRESH_SHARE))
 
+
 CHUNK = 500  # ids per IN (...) list (SQLite)
 ARRAY_CHUNK = 50_000  # ids per array parameter (PostgreSQL)
 
