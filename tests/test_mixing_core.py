@@ -162,3 +162,48 @@ def test_task_balanced_realises_equal_task_shares() -> None:
     assert sum(pl.head["counts"].values()) == 4000
     again, _ = plan(pools, MixParams(strategy="task-balanced", n=4000, seed=3))
     assert np.array_equal(again.position, pl.position)
+
+
+def test_a_refresh_shares_unchanged_columns_and_keeps_the_judgement_that_reads_them() -> None:
+    """A review changes only verdicts: the refreshed segment reuses every other column array
+    (no copy of a large dataset) and the relative judgement computed on them; a change to a
+    judged column (a rescore's length) gets a fresh judgement."""
+    from service.mixing import memo
+    from service.mixing.index import Segment, _upsert
+
+    n = 6
+    cols = {
+        "id": np.array([f"{i:032x}" for i in range(n)], dtype="S32"),
+        "status": np.zeros(n, np.int8),
+        "flags": np.zeros(n, np.uint64),
+        "length": np.array([10.0, np.nan, 12.0, 11.0, 9.0, 10.5]),
+        "jerk": np.ones(n),
+        "cameras": np.full(n, np.nan),
+        "verdict": np.zeros(n, np.int8),
+    }
+    old = Segment("d", cols, 1)
+    assert memo.memo(old, ("judged", "mad"), lambda: "judgement") == "judgement"
+    assert memo.memo(old, ("pool", "any"), lambda: "pool") == "pool"
+
+    def row(i: int, **changes: object) -> dict[str, np.ndarray]:
+        return {k: np.array([changes.get(k, v[i])], dtype=v.dtype) for k, v in cols.items()}
+
+    reviewed = _upsert(old.cols, row(1, verdict=2))  # row 1's length is NaN: still "the same"
+    assert reviewed["verdict"].tolist() == [0, 2, 0, 0, 0, 0]
+    assert cols["verdict"].tolist() == [0] * n  # the old snapshot's arrays are untouched
+    assert all(reviewed[k] is cols[k] for k in cols if k != "verdict")
+    new = Segment("d", reviewed, 2)
+    memo.carry(old, new)
+    assert memo.memo(new, ("judged", "mad"), lambda: "again") == "judgement"
+    assert memo.memo(new, ("pool", "any"), lambda: "fresh pool") == "fresh pool"
+
+    rescored = _upsert(reviewed, row(2, length=40.0))
+    assert rescored["length"] is not cols["length"] and rescored["length"][2] == 40.0
+    again = Segment("d", rescored, 3)
+    memo.carry(new, again)
+    assert memo.memo(again, ("judged", "mad"), lambda: "rejudged") == "rejudged"
+
+    inserted = _upsert(old.cols, {k: v[:1] for k, v in row(0).items()} | {
+        "id": np.array([f"{99:032x}"], dtype="S32")
+    })  # fmt: skip
+    assert inserted["id"].size == n + 1 and all(inserted[k] is not cols[k] for k in cols)

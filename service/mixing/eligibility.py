@@ -15,11 +15,9 @@ from __future__ import annotations
 import dataclasses
 import datetime as dt
 import math
-import threading
-from collections import OrderedDict
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any, TypeVar
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -42,12 +40,9 @@ from service.mixing.columns import FAILED, VERDICTS
 from service.mixing.groups import BY_DATASET
 from service.mixing.index import EligibilityIndex, Segment, Snapshot
 from service.mixing.manifest import Pool
+from service.mixing.memo import memo
 from service.mixing.reads import micros_of
 from service.scoring.relative import ABSOLUTE_REASONS, Judgement, judge
-
-MEMO_ENTRIES = 32  # derived results kept per segment (pools for distinct filters)
-_memo_lock = threading.Lock()
-T = TypeVar("T")
 
 
 @dataclass(frozen=True)
@@ -144,21 +139,6 @@ def _metadata(session: Session, seg: Segment, key: str) -> npt.NDArray[Any]:
     return out.astype(str)
 
 
-def memo(seg: Segment, key: Any, make: Callable[[], T]) -> T:
-    """`make()`, kept with the segment: computed again only for a new segment version."""
-    with _memo_lock:
-        memo: OrderedDict[Any, Any] = seg.memo.setdefault("_lru", OrderedDict())
-        if key in memo:
-            memo.move_to_end(key)
-            return memo[key]  # type: ignore[no-any-return]
-    value = make()  # outside the lock: two threads may both compute it, both get the same
-    with _memo_lock:
-        memo[key] = value
-        while len(memo) > MEMO_ENTRIES:
-            memo.popitem(last=False)
-    return value
-
-
 def _empty(name: str, snap: Snapshot) -> Pool:
     return Pool(
         name,
@@ -180,7 +160,7 @@ def judged_of(snap: Snapshot, seg: Segment) -> Judged:
     answer as `statistics.judged` reading the dataset from the database."""
     rule = snap.policy(seg.dataset).outlier_rule
 
-    def make() -> Judged:
+    def make() -> Judged:  # reads memo.COLUMNS_OF["judged"] only: refreshes keep it by them
         c = seg.cols
         scored = np.isin(c["status"], snap.statuses.known(["scored"]))
         absolute = np.uint64(snap.reasons.bits(ABSOLUTE_REASONS))

@@ -28,7 +28,7 @@ from service.db import generation
 from service.db.engine import reading
 from service.db.generation import Marks
 from service.db.models import DatasetConfig
-from service.mixing import persist, reads
+from service.mixing import memo, persist, reads
 from service.mixing.columns import CODED, FAILED, Columns, Reasons, Vocab
 from service.scoring.policy import Policy
 from service.scoring.relative import RELATIVE_REASONS
@@ -162,6 +162,8 @@ class EligibilityIndex:
                 self._versions += 1
                 merged = cols if old is None else _upsert(old.cols, cols)
                 segments[name] = Segment(name, merged, self._versions)
+                if old is not None:
+                    memo.carry(old, segments[name])
             if ids is None:
                 self.loads += 1
                 self._unsaved = SAVE_AFTER  # a full load is worth keeping
@@ -245,18 +247,27 @@ def _drop(cols: Columns, ids: list[str]) -> Columns:
 
 
 def _upsert(old: Columns, new: Columns) -> Columns:
-    """`old` with `new`'s rows replacing those of the same id and the rest inserted in order."""
+    """`old` with `new`'s rows replacing those of the same id and the rest inserted in order.
+    A column the rows leave as it was is `old`'s own array, not a copy: a review changes only
+    the verdicts, and copying a large dataset's every column took most of a refresh."""
     pos = np.searchsorted(old["id"], new["id"])
     hit = pos < old["id"].size
     hit[hit] = old["id"][pos[hit]] == new["id"][hit]
     out: Columns = {}
     for name, col in old.items():
+        if hit.all() and _same(col[pos], new[name]):
+            out[name] = col
+            continue
         col = col.copy()  # copy-on-write: readers of the old snapshot keep their arrays
         col[pos[hit]] = new[name][hit]
         if not hit.all():
             col = np.insert(col, pos[~hit], new[name][~hit])
         out[name] = col
     return out
+
+
+def _same(a: Any, b: Any) -> bool:
+    return bool(np.array_equal(a, b, equal_nan=a.dtype.kind == "f"))
 
 
 def _policies(session: Session) -> dict[str, Policy]:

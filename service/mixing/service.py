@@ -20,8 +20,9 @@ from service.episodes import audit
 from service.errors import NotFound, Unprocessable
 from service.mixing import formats, manifest, normalise, repository
 from service.mixing.cache import ResponseCache
-from service.mixing.eligibility import Filters, memo, pools
+from service.mixing.eligibility import Filters, pools
 from service.mixing.index import EligibilityIndex, Snapshot
+from service.mixing.memo import memo
 from service.mixing.schemas import MixQuery
 from service.runtime import Runtime
 from service.weightsets import repository as weight_sets
