@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import io
 import zlib
+from collections.abc import Iterator
+from contextlib import contextmanager
 from typing import Any
 
 import httpx
@@ -121,3 +123,39 @@ def stored_blobs(live: Live) -> list[str]:
         [o["Key"] for o in objects.get("Contents", [])]
         + [f"multipart:{u['Key']}" for u in uploads.get("Uploads", [])]
     )
+
+
+@contextmanager
+def updates_by_transaction(engine: Any) -> Iterator[list[list[str]]]:
+    """The tables each transaction on `engine` UPDATEs, in order, while the block runs (one
+    list per transaction, kept apart per connection, so concurrent ones do not mix)."""
+    from sqlalchemy import event
+
+    seen: list[list[str]] = []
+    open_: dict[int, list[str]] = {}
+
+    def begin(conn: Any) -> None:
+        open_[id(conn)] = []
+        seen.append(open_[id(conn)])
+
+    def record(conn: Any, cursor: Any, statement: str, *args: Any) -> None:
+        words = statement.split()
+        if words and words[0].upper() == "UPDATE" and id(conn) in open_:
+            open_[id(conn)].append(words[1].strip('"'))
+
+    event.listen(engine, "begin", begin)
+    event.listen(engine, "before_cursor_execute", record)
+    try:
+        yield seen
+    finally:
+        event.remove(engine, "before_cursor_execute", record)
+        event.remove(engine, "begin", begin)
+
+
+def assert_counter_first(seen: list[list[str]]) -> None:
+    """Every transaction that updates episode rows and bumps the eligibility counter takes the
+    counter row first (the one lock order, service/db/generation.py)."""
+    both = [t for t in seen if "episodes" in t and "counters" in t]
+    assert both, seen
+    for tables in both:
+        assert tables.index("counters") < tables.index("episodes"), tables

@@ -10,6 +10,7 @@ from service.db.engine import transaction
 from service.db.models import Episode, Job
 from service.jobs import queue
 from service.runtime import Runtime
+from tests.factory import assert_counter_first, updates_by_transaction
 
 
 def _episode(rt: Runtime, n: int = 1, max_attempts: int = 3) -> list[str]:
@@ -152,38 +153,21 @@ def test_a_failure_takes_the_counter_before_the_episode_row(runtime: Runtime) ->
     """Every write path locks in one order, counter row first, then episode rows
     (service/db/generation.py): a failure that updated the episode and bumped after could
     deadlock with a claim or review bumping the same row and then that episode."""
-    from sqlalchemy import event
-
     ids = _episode(runtime, 3, max_attempts=2)
-    seen: list[list[str]] = []
-
-    def record(conn: object, cursor: object, statement: str, *args: object) -> None:
-        words = statement.split()
-        if seen and words and words[0].upper() == "UPDATE":
-            seen[-1].append(words[1].strip('"'))
-
-    engine = runtime.factory.kw["bind"]
-    event.listen(engine, "before_cursor_execute", record)
-    try:
-        with transaction(runtime.factory) as s:
-            claims = [queue.claim(s, "w", 30) for _ in ids]
+    with transaction(runtime.factory) as s:
+        claims = [queue.claim(s, "w", 30) for _ in ids]
+    with updates_by_transaction(runtime.factory.kw["bind"]) as seen:
         for c, permanent in zip(claims, (False, True), strict=False):
             assert c is not None
-            seen.append([])
             with transaction(runtime.factory) as s:
                 queue.fail(s, c, "w", "broken", permanent=permanent)
         _expire_leases(runtime)
         with transaction(runtime.factory) as s:
             s.execute(update(Job).where(Job.state == "running").values(attempts=2))
-        seen.append([])
         with transaction(runtime.factory) as s:
             assert queue.reap(s) == 1
-    finally:
-        event.remove(engine, "before_cursor_execute", record)
-    assert len(seen) == 3
-    for updates in seen:
-        assert "episodes" in updates and "counters" in updates
-        assert updates.index("counters") < updates.index("episodes"), updates
+    assert_counter_first(seen)
+    assert len([t for t in seen if "counters" in t]) == 3
     assert [_state(runtime, e)[:2] for e in ids] == [
         ("queued", "queued"),
         ("failed", "failed"),

@@ -15,7 +15,7 @@ from winnow_client.dataset import ManifestDataset
 
 from tests import realistic
 from tests.conftest import ADMIN_KEY, Live
-from tests.factory import reasons, smooth, upload
+from tests.factory import assert_counter_first, reasons, smooth, updates_by_transaction, upload
 
 OCTET = {"Content-Type": "application/octet-stream"}
 
@@ -121,7 +121,9 @@ def test_labels_come_from_a_recorders_own_records(live: Live, api: httpx.Client)
     }
     r = api.put("/datasets/teleop/config", json=config)
     assert r.status_code == 200 and r.json()["labels"]["success"]["record"] == "final_metadata"
-    live.drain()  # the rescore re-derives the labels
+    with updates_by_transaction(live.runtime.factory.kw["bind"]) as seen:
+        live.drain()  # the rescore re-derives the labels
+    assert_counter_first(seen)  # the labels change after the bump, as every writer's do
     ep = api.get(f"/episodes/{eid}").json()
     assert (ep["success"], ep["task"], ep["operator"], ep["embodiment"]) == (
         True,

@@ -434,6 +434,7 @@ class Worker:
             rows = ResultRows()
             events: list[tuple[str, str, str, dict[str, Any]]] = []
             finished: list[ScoredEpisode] = []
+            relabels: list[tuple[str, dict[str, Any]]] = []
             for b in batch:
                 job = b.job
                 episode_id, dataset, first = job.claimed.episode_id, job.dataset, job.first_scoring
@@ -457,7 +458,7 @@ class Worker:
                     rows.add(episode_id, dataset, scorer.name, version, result)
                     reasons += [f.reason for f in result.flags]
                 if job.labels:
-                    relabel(s, episode_id, job.labels)
+                    relabels.append((episode_id, job.labels))
                 flags = sorted(set(reasons))
                 events.append(("scored", episode_id, dataset, {"flags": flags}))
                 if reasons:
@@ -474,7 +475,11 @@ class Worker:
                 )
             rows.insert(s)
             emit_many(s, events)
-            mark_scored_many(s, finished)  # last: the counter's lock lasts the commit only
+            mark_scored_many(s, finished)  # late: the counter's lock lasts the commit only
+            # After the bump, as every writer does (the counter row, then episode rows,
+            # service/db/generation.py): labels changed first could deadlock with a review.
+            for episode_id, labels in relabels:
+                relabel(s, episode_id, labels)
         out = []
         for c in claims:
             if c.id in won:
