@@ -247,3 +247,48 @@ def test_client_edits_deletes_and_reads_the_trail(live: Live, api: httpx.Client)
         assert c.bulk_review({"ids": [eid]}, "keep")["changed"] == 1
         assert c.delete(eid, note="dup")["blob_removed"]
         assert [e["field"] for e in c.edits(eid)] == ["task", "deleted"]
+
+
+def test_an_upload_keeps_its_blob_when_a_deletion_of_the_same_bytes_races_it(
+    live: Live, api: httpx.Client, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Upload A has published its blob but not committed its row. Meanwhile an upload B of the
+    same bytes commits, and B's episode is deleted: no committed row names the bytes then, so
+    the deletion removes the blob. A must still end with its blob (service/db/locks.py): it
+    finds the blob gone in its own transaction and publishes its staged copy again."""
+    data = _bytes(seed=11)
+    sha = hashlib.sha256(data).hexdigest()
+    store = live.runtime.blobs
+    stage = store.stage
+    raced: list[dict[str, object]] = []
+
+    def racing_stage() -> object:
+        staged = stage()
+        publish = staged.publish
+
+        def publish_then_race(digest: str) -> None:
+            publish(digest)
+            if digest == sha and not raced:
+                raced.append({})
+                with live.client() as other:
+                    b = other.post("/episodes", content=data, headers=OCTET)
+                    assert b.status_code == 202, b.text  # created, not a duplicate (200)
+                    gone = other.delete(f"/episodes/{b.json()['id']}", params={"note": "race"})
+                    assert gone.status_code == 200, gone.text
+                    raced[0] = gone.json()
+                assert not store.exists(sha)  # the deletion took the blob A published
+
+        staged.publish = publish_then_race  # type: ignore[method-assign,assignment]
+        return staged
+
+    monkeypatch.setattr(store, "stage", racing_stage)
+    a = api.post("/episodes", content=data, headers=OCTET)
+    assert a.status_code == 202, a.text
+    assert raced and raced[0]["blob_removed"] is True
+    assert store.exists(sha)
+    with store.local_file(sha) as path:
+        assert path.read_bytes() == data
+    monkeypatch.undo()
+    live.drain()
+    assert api.get(f"/episodes/{a.json()['id']}").json()["status"] == "scored"
+    assert len(stored_blobs(live)) == 1  # its blob, and no staged copy left behind

@@ -236,3 +236,29 @@ def test_replica_killed_mid_upload_leaves_no_object_and_no_episode(
         ok = api.post("/episodes", content=data)
         assert ok.status_code == 202
         assert _keys(blobs) == [blobs.key_for(hashlib.sha256(data).hexdigest())]
+
+
+@pytest.mark.parametrize("mib", [0, 9])  # one PUT; a multipart upload (one full part and more)
+def test_publish_keeps_the_staged_copy_until_abort(store: s3store.S3BlobStore, mib: int) -> None:
+    """`publish` can run again after the blob was removed (an upload racing a deletion,
+    service/db/locks.py); `abort` then drops the staged copy and never the blob."""
+    data = os.urandom(mib << 20) + b"tail" if mib else b"small blob"
+    sha = hashlib.sha256(data).hexdigest()
+    staged = store.stage()
+    staged.write(data)
+    staged.publish(sha)
+    assert store.exists(sha)
+    with pytest.raises(AssertionError):
+        staged.write(b"more")  # published bytes are final
+    store.delete(sha)
+    staged.publish(sha)  # again, from the staged copy
+    with store.local_file(sha) as path:
+        assert hashlib.sha256(path.read_bytes()).hexdigest() == sha
+    staged.abort()
+    assert _keys(store) == [store.key_for(sha)] and _uploads(store) == []
+    # A large upload whose bytes are already stored skips completing its parts.
+    again = store.stage()
+    again.write(data)
+    again.publish(sha)
+    again.abort()
+    assert _keys(store) == [store.key_for(sha)] and _uploads(store) == []

@@ -22,3 +22,29 @@ def test_a_restart_removes_what_a_dead_uploader_left_at_once(tmp_path: Path) -> 
     assert not left.exists() and foreign.exists()
     assert len(list(store.tmp_dir.glob("upload-*.part"))) == 2
     live.abort()
+
+
+def test_publish_keeps_the_staged_copy_until_abort(tmp_path: Path) -> None:
+    """The local store's `publish` is a second name for the staged file: it can be published
+    again after the blob was removed, and `abort` drops only the staged name."""
+    import hashlib
+
+    import pytest
+
+    store = local.LocalBlobStore(tmp_path / "blobs")
+    data = b"x" * 1000
+    sha = hashlib.sha256(data).hexdigest()
+    staged = store.stage()
+    staged.write(data)
+    staged.publish(sha)
+    staged.publish(sha)  # idempotent
+    assert store.path_for(sha).read_bytes() == data
+    with pytest.raises(AssertionError):
+        staged.write(b"more")
+    store.delete(sha)
+    staged.publish(sha)
+    assert store.path_for(sha).read_bytes() == data
+    staged.abort()
+    staged.abort()
+    assert store.path_for(sha).read_bytes() == data
+    assert list(store.tmp_dir.iterdir()) == []

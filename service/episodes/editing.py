@@ -20,7 +20,7 @@ from sqlalchemy.orm import Session
 from service.auth.repository import names_of
 from service.curation import repository as reviews
 from service.datasets.statistics import flag_condition, judgements
-from service.db import generation
+from service.db import generation, locks
 from service.db.engine import reading, transaction
 from service.db.models import Episode, EpisodeEdit, EpisodeMetric, EpisodeVector, Review
 from service.episodes import audit, repository
@@ -113,17 +113,18 @@ def delete(rt: Runtime, episode_id: str, note: str, editor: str) -> DeleteOut:
         sha = episode.sha256
         s.delete(episode)
     # After the commit, so a failure here leaves an unreferenced blob, never a row without
-    # one. A concurrent upload of the same bytes either committed its row before this check
-    # (and the blob stays) or re-publishes the blob it staged when it finds none.
-    removed = False
+    # one; checked and removed in turn with uploads of the same bytes (service/db/locks.py):
+    # one that commits first keeps the blob, one that commits after finds it gone and
+    # publishes its staged copy again.
+    with transaction(rt.factory) as s:
+        locks.blob(s, sha, exclusive=True)
+        removed = repository.by_sha(s, sha) is None
+        if removed:
+            with storage_errors("removing the deleted episode's file"):
+                rt.blobs.delete(sha)
     with reading(rt.factory) as s:
-        referenced = repository.by_sha(s, sha) is not None
         row = audit.history(s, episode_id)[-1]
         out = _edit_out(s, [row])[0]
-    if not referenced:
-        with storage_errors("removing the deleted episode's file"):
-            rt.blobs.delete(sha)
-        removed = True
     return DeleteOut(episode_id=episode_id, deleted=True, blob_removed=removed, edit=out)
 
 

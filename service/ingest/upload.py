@@ -20,7 +20,7 @@ from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
 from service.datasets.repository import get_config
-from service.db import generation
+from service.db import generation, locks
 from service.db.engine import reading, transaction
 from service.db.models import Episode, IdempotencyRecord
 from service.db.types import utcnow
@@ -164,7 +164,7 @@ async def receive(rt: Runtime, body: AsyncIterator[bytes], req: UploadRequest) -
         meta = merge(scan.episode, req.overrides)
         return await anyio.to_thread.run_sync(_store, rt, sink, scan, meta, sha, req)
     finally:
-        sink.staged.abort()  # a no-op once committed
+        sink.staged.abort()  # the staged copy; a published blob stays
 
 
 def _replay(rt: Runtime, req: UploadRequest, sha: str) -> Episode | None:
@@ -193,7 +193,9 @@ def _store(
     The blob is published first, outside the transaction, so a committed row always has its
     blob and no database lock is held while a remote store copies bytes. Content addressing
     makes publishing idempotent; a crash between the two steps leaves an unreferenced blob,
-    never a row without one.
+    never a row without one. A deletion of an earlier copy of the same bytes may remove the
+    blob in between: the transaction takes its turn with removers (service/db/locks.py) and
+    publishes the staged copy again when the blob is gone.
     """
     with reading(rt.factory) as s:
         earlier = _earlier(s, req, sha)
@@ -202,13 +204,14 @@ def _store(
         meta = merge(scan.episode, req.overrides, records=scan.metadata, labels=labels)
     if earlier is not None:
         return _duplicate(earlier, meta, req)
-    published = False
     with storage_errors("publishing the upload"):
-        if not rt.blobs.exists(sha):
-            sink.staged.commit(sha)
-            published = True
+        sink.staged.publish(sha)  # kept staged until the rows commit: see below
     try:
         with transaction(rt.factory) as s:
+            locks.blob(s, sha, exclusive=False)
+            with storage_errors("publishing the upload"):
+                if not rt.blobs.exists(sha):  # a remover took it since: ours goes back
+                    sink.staged.publish(sha)
             if req.idempotency_key:
                 # Without a key, a copy committed since the read above is caught by the
                 # unique sha256 index (the IntegrityError below); a key needs its own check.
@@ -222,12 +225,6 @@ def _store(
             emit(s, "uploaded", episode.id, episode.dataset, size_bytes=sink.size)
             _remember_key(s, req, sha, episode.id)
             generation.bump(s, [episode.id])  # last: the counter's lock lasts the commit only
-        if not published:
-            # An episode of the same bytes was deleted between the check above and this
-            # commit and took the blob with it (service/episodes/editing.py): publish ours.
-            with storage_errors("publishing the upload"):
-                if not rt.blobs.exists(sha):
-                    sink.staged.commit(sha)
         return UploadResult(episode, created=True)
     except IntegrityError:
         # Two uploads of the same bytes raced (possible where writers do not serialise, as

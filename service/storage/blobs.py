@@ -24,6 +24,11 @@ def is_sha256(value: str) -> bool:
 class StagedBlob(Protocol):
     def write(self, data: bytes) -> None: ...
 
+    def publish(self, sha256: str) -> None:
+        """Publish the staged bytes under `sha256` and keep them staged, so they can be
+        published again (after a deletion raced the writer, service/ingest/upload.py); no
+        more writes. Idempotent; `abort` then drops the staged copy, not the blob."""
+
     def commit(self, sha256: str) -> None:
         """Publish the staged bytes under `sha256`; idempotent if that blob already exists."""
 

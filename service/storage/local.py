@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import shutil
 import socket
 import tempfile
 from collections.abc import Iterator
@@ -49,28 +50,56 @@ class LocalStagedBlob:
         fd, name = tempfile.mkstemp(prefix=prefix, suffix=".part", dir=store.tmp_dir)
         self._path = Path(name)
         self._file: BinaryIO | None = os.fdopen(fd, "wb")
+        self._gone = False  # the staged file was renamed into place or dropped
 
     def write(self, data: bytes) -> None:
         assert self._file is not None, "write after commit/abort"
         self._file.write(data)
 
+    def _seal(self) -> None:
+        if self._file is not None:
+            self._file.flush()
+            os.fsync(self._file.fileno())
+            self._file.close()
+            self._file = None
+
+    def publish(self, sha256: str) -> None:
+        assert not self._gone, "publish after commit/abort"
+        self._seal()
+        final = self._store.path_for(sha256)
+        final.parent.mkdir(parents=True, exist_ok=True)
+        # A second name for the staged file: atomic like rename, and the staged name stays,
+        # so the bytes can be published again.
+        try:
+            os.link(self._path, final)
+        except FileExistsError:
+            return  # the name holds these bytes already (content addressing)
+        except OSError:  # a filesystem without hard links: a copy, renamed into place
+            fd, tmp = tempfile.mkstemp(suffix=".part", dir=self._store.tmp_dir)
+            with os.fdopen(fd, "wb") as out, open(self._path, "rb") as src:
+                shutil.copyfileobj(src, out, READ_PIECE)
+                out.flush()
+                os.fsync(out.fileno())
+            os.replace(tmp, final)
+        _fsync_dir(final.parent)
+
     def commit(self, sha256: str) -> None:
         assert self._file is not None, "commit after commit/abort"
-        self._file.flush()
-        os.fsync(self._file.fileno())
-        self._file.close()
-        self._file = None
+        self._seal()
         final = self._store.path_for(sha256)
         final.parent.mkdir(parents=True, exist_ok=True)
         # rename is atomic within one filesystem: readers see no file or the whole file.
         os.replace(self._path, final)
+        self._gone = True
         _fsync_dir(final.parent)
 
     def abort(self) -> None:
         if self._file is not None:
             self._file.close()
             self._file = None
-        self._path.unlink(missing_ok=True)
+        if not self._gone:
+            self._gone = True
+            self._path.unlink(missing_ok=True)
 
 
 class LocalBlobStore:

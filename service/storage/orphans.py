@@ -7,9 +7,10 @@ than a grace period, which keeps it safe against an upload of the same bytes in 
 
 - a blob younger than the grace period is left alone (an upload commits its rows within
   seconds of publishing);
-- just before a blob is removed, the episodes table is asked again for its hash;
-- and an upload that finds, after committing, that its blob went meanwhile publishes its own
-  staged copy again (service/ingest/upload.py).
+- just before a blob is removed, the tables are asked again for its hash, in a transaction
+  that takes turns with uploads of the same bytes (service/db/locks.py);
+- and an upload that finds, in its transaction, that its blob went meanwhile publishes its
+  own staged copy again (service/ingest/upload.py).
 """
 
 from __future__ import annotations
@@ -20,7 +21,8 @@ from dataclasses import dataclass
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
-from service.db.engine import reading
+from service.db import locks
+from service.db.engine import reading, transaction
 from service.db.models import FrameThumbnail
 from service.episodes.repository import ids_by_sha
 from service.exports.repository import shas_in_use
@@ -59,12 +61,14 @@ def sweep(rt: Runtime, grace_s: float, *, dry_run: bool = False) -> Swept:
             if written > cutoff:
                 young += 1
                 continue
-            with reading(rt.factory) as s:  # once more, right before removing it
+            # Once more right before removing it, in turn with uploads (service/db/locks.py).
+            with transaction(rt.factory) as s:
+                locks.blob(s, sha, exclusive=True)
                 if _in_use(s, [sha]):
                     continue
-            if not dry_run:
-                with storage_errors("removing an orphan blob"):
-                    rt.blobs.delete(sha)
+                if not dry_run:
+                    with storage_errors("removing an orphan blob"):
+                        rt.blobs.delete(sha)
             removed.append(sha)
         batch.clear()
 

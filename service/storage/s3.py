@@ -64,9 +64,11 @@ class S3StagedBlob:
         self._upload_id: str | None = None
         self._parts: list[dict[str, Any]] = []
         self._done = False
+        self._sealed = False  # published: no more writes
+        self._completed = False  # the multipart upload is a whole staged object now
 
     def write(self, data: bytes) -> None:
-        assert not self._done, "write after commit/abort"
+        assert not self._done and not self._sealed, "write after publish/commit/abort"
         self._buffer += data
         while len(self._buffer) >= PART_BYTES:
             self._send_part(bytes(self._buffer[:PART_BYTES]))
@@ -83,20 +85,22 @@ class S3StagedBlob:
         )
         self._parts.append({"ETag": sent["ETag"], "PartNumber": number})
 
-    def commit(self, sha256: str) -> None:
-        assert not self._done, "commit after commit/abort"
+    def publish(self, sha256: str) -> None:
+        assert not self._done, "publish after commit/abort"
+        self._sealed = True
         s = self._store
         final = s.key_for(sha256)
-        if self._upload_id is None:
+        if self._upload_id is None and not self._completed:
             # One PUT, no HEAD first: the key names the bytes, so writing a copy that is
-            # already there changes nothing (and every caller has just looked).
+            # already there changes nothing. The buffer stays for a second publish.
             s.client.put_object(Bucket=s.bucket, Key=final, Body=bytes(self._buffer))
-        elif s.exists(sha256):
-            self.abort()  # a large file already stored: skip completing and copying it
             return
-        else:
+        if not self._completed:
+            if s.exists(sha256):
+                return  # a large file already stored: completing it waits for a second call
             if self._buffer:
                 self._send_part(bytes(self._buffer))
+                self._buffer.clear()
             s.client.complete_multipart_upload(
                 Bucket=s.bucket,
                 Key=self._key,
@@ -104,10 +108,21 @@ class S3StagedBlob:
                 MultipartUpload={"Parts": self._parts},
             )
             self._upload_id = None
-            # A server-side copy is atomic for readers: the final key appears whole or not at
-            # all. The managed copy switches to multipart copy above 5 GiB.
-            s.client.copy({"Bucket": s.bucket, "Key": self._key}, s.bucket, final)
+            self._completed = True  # the staged object is whole: `abort` deletes it
+        # A server-side copy is atomic for readers: the final key appears whole or not at all.
+        # The managed copy switches to multipart copy above 5 GiB.
+        s.client.copy({"Bucket": s.bucket, "Key": self._key}, s.bucket, final)
+
+    def commit(self, sha256: str) -> None:
+        assert not self._done, "commit after commit/abort"
+        s = self._store
+        if self._upload_id is not None and s.exists(sha256):
+            self.abort()  # a large file already stored: skip completing and copying it
+            return
+        self.publish(sha256)
+        if self._completed:
             s.client.delete_object(Bucket=s.bucket, Key=self._key)
+            self._completed = False
         self._buffer.clear()
         self._done = True
 
@@ -117,6 +132,10 @@ class S3StagedBlob:
         self._done = True
         self._buffer.clear()
         s = self._store
+        if self._completed:  # published from a whole staged object: drop that, not the blob
+            with contextlib.suppress(Exception):  # else sweep_stale removes it later
+                s.client.delete_object(Bucket=s.bucket, Key=self._key)
+            self._completed = False
         if self._upload_id is not None:
             # If this fails too, sweep_stale aborts whatever is left.
             with contextlib.suppress(Exception):
