@@ -195,7 +195,8 @@ def _store(
     makes publishing idempotent; a crash between the two steps leaves an unreferenced blob,
     never a row without one. A deletion of an earlier copy of the same bytes may remove the
     blob in between: the transaction takes its turn with removers (service/db/locks.py) and
-    publishes the staged copy again when the blob is gone.
+    publishes the staged copy again when the blob is gone (the one case where bytes move while
+    a transaction is open; otherwise it costs the store one existence check).
     """
     with reading(rt.factory) as s:
         earlier = _earlier(s, req, sha)
