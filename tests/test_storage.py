@@ -1,9 +1,12 @@
-"""The local blob store's crash cleanup."""
+"""The local blob store: crash cleanup, and publishing that keeps the staged copy."""
 
 from __future__ import annotations
 
+import hashlib
 import subprocess
 from pathlib import Path
+
+import pytest
 
 from service.storage import local
 
@@ -27,10 +30,6 @@ def test_a_restart_removes_what_a_dead_uploader_left_at_once(tmp_path: Path) -> 
 def test_publish_keeps_the_staged_copy_until_abort(tmp_path: Path) -> None:
     """The local store's `publish` is a second name for the staged file: it can be published
     again after the blob was removed, and `abort` drops only the staged name."""
-    import hashlib
-
-    import pytest
-
     store = local.LocalBlobStore(tmp_path / "blobs")
     data = b"x" * 1000
     sha = hashlib.sha256(data).hexdigest()
@@ -48,3 +47,25 @@ def test_publish_keeps_the_staged_copy_until_abort(tmp_path: Path) -> None:
     staged.abort()
     assert store.path_for(sha).read_bytes() == data
     assert list(store.tmp_dir.iterdir()) == []
+
+
+def test_publish_copies_where_the_filesystem_has_no_hard_links(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    store = local.LocalBlobStore(tmp_path / "blobs")
+    data = b"y" * 5000
+    sha = hashlib.sha256(data).hexdigest()
+
+    def no_links(src: object, dst: object) -> None:
+        raise PermissionError(1, "Operation not permitted")  # as on some network filesystems
+
+    monkeypatch.setattr("service.storage.local.os.link", no_links)
+    staged = store.stage()
+    staged.write(data)
+    staged.publish(sha)
+    assert store.path_for(sha).read_bytes() == data
+    store.delete(sha)
+    staged.publish(sha)
+    staged.abort()
+    assert store.path_for(sha).read_bytes() == data
+    assert list(store.tmp_dir.iterdir()) == []  # no copy left half-made or staged
