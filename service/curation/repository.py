@@ -11,31 +11,54 @@ from sqlalchemy.orm import Session
 from service.db import generation
 from service.db.models import Episode, EpisodeFlag, EpisodeMetric, Review, SpotCheck
 from service.db.rows import fetch_tuples
+from service.errors import NotFound
 from service.events.repository import emit
 
 VERDICTS = ("keep", "drop")
 
 
 def add(session: Session, episode: Episode, verdict: str, note: str, reviewer: str) -> Review:
-    previous = session.scalar(
-        select(Review.verdict)
-        .where(Review.episode_id == episode.id)
-        .order_by(Review.id.desc())
-        .limit(1)
-    )
-    row = Review(
-        episode_id=episode.id,
-        dataset=episode.dataset,
-        verdict=verdict,
-        previous=previous,
-        note=note,
-        reviewer=reviewer,
-    )
-    session.add(row)
+    rows = add_many(session, [episode], verdict, note, reviewer)
+    if not rows:
+        raise NotFound(f"no episode {episode.id!r} (deleted while this review waited)")
+    return rows[0]
+
+
+def add_many(
+    session: Session, episodes: Sequence[Episode], verdict: str, note: str, reviewer: str
+) -> list[Review]:
+    """One verdict for each of `episodes` that still exists; returns the rows added."""
+    # The counter row first, then the rows that name an episode (the lock order of
+    # service/db/generation.py): inserting a review takes a share lock on its episode, and
+    # one taken before the counter deadlocks with a deletion that holds the counter.
+    generation.bump(session, [e.id for e in episodes])
+    # Stamped above, so locked: a deletion either committed before (the episode is gone
+    # now) or waits for this transaction.
+    ids = [e.id for e in episodes]
+    present = set(session.scalars(select(Episode.id).where(Episode.id.in_(ids))))
+    rows = []
+    for episode in episodes:
+        if episode.id not in present:
+            continue
+        previous = session.scalar(
+            select(Review.verdict)
+            .where(Review.episode_id == episode.id)
+            .order_by(Review.id.desc())
+            .limit(1)
+        )
+        row = Review(
+            episode_id=episode.id,
+            dataset=episode.dataset,
+            verdict=verdict,
+            previous=previous,
+            note=note,
+            reviewer=reviewer,
+        )
+        session.add(row)
+        rows.append(row)
+        emit(session, "reviewed", episode.id, episode.dataset, verdict=verdict, previous=previous)
     session.flush()
-    generation.bump(session, [episode.id])  # a verdict changes what mixes may draw
-    emit(session, "reviewed", episode.id, episode.dataset, verdict=verdict, previous=previous)
-    return row
+    return rows
 
 
 def history(session: Session, episode_id: str) -> list[Review]:
@@ -80,12 +103,21 @@ def replace_worst(
             EpisodeFlag.reason == WORST, EpisodeFlag.episode_id.in_(in_dataset)
         )
     ).all()
+    # Before the flags' rows, which take share locks on their episodes (the lock order of
+    # service/db/generation.py).
+    generation.bump(session, {*before, *(eid for eid, _ in ranked)})
     session.execute(
         delete(EpisodeFlag).where(
             EpisodeFlag.reason == WORST, EpisodeFlag.episode_id.in_(in_dataset)
         )
     )
+    # An episode deleted since the ranking has no row to flag (the stamp above locked the
+    # others: a deletion now waits for this transaction).
+    ids = [eid for eid, _ in ranked]
+    present = set(session.scalars(select(Episode.id).where(Episode.id.in_(ids))))
     for eid, q in ranked:
+        if eid not in present:
+            continue
         session.add(
             EpisodeFlag(
                 episode_id=eid,
@@ -97,7 +129,6 @@ def replace_worst(
                 scorer_version="1",
             )
         )
-    generation.bump(session, {*before, *(eid for eid, _ in ranked)})
 
 
 def scored_ids(session: Session, dataset: str) -> list[str]:

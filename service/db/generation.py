@@ -21,9 +21,14 @@ generation as one number (`current`) is the sum of the rows: it moves whenever a
 and since each row only grows, two reads compare the same way by sum as row by row. SQLite
 runs one writer at a time anyway: it keeps the one row.
 
-Lock order: a writer takes its counter row before it updates any episode row (`bump` steps the
-counter, then stamps and changes the episodes in one UPDATE). A writer that updated an episode
-first and bumped after could deadlock with another bumping the same row and then that episode.
+Lock order, for every writer: job rows, then its counter row, then episode rows, then the rest.
+An episode row is locked by an UPDATE of it and also by inserting a row that names it (a review,
+a flag, a metric: the foreign key's share lock). So `bump` steps the counter, then stamps and
+changes the episodes in one UPDATE; a review or a `worst_fraction` flag bumps before it inserts
+its rows; a deletion locks the episode's jobs before it bumps, since deleting the episode deletes
+them (the cascade) and a worker finishing one holds its job row first; the reaper skips a job a
+worker holds. Two writers taking any two of these in opposite order can deadlock, most of all on
+one counter row (tests/test_lock_order.py).
 """
 
 from __future__ import annotations

@@ -82,8 +82,8 @@ def bulk_review(
         current = repository.verdicts_of(s, [e.id for e in matched])
         touched = [e for e in matched if current.get(e.id) != verdict]
         if not dry_run:
-            for episode in touched:
-                reviews.add(s, episode, verdict, note, reviewer)
+            added = {r.episode_id for r in reviews.add_many(s, touched, verdict, note, reviewer)}
+            touched = [e for e in touched if e.id in added]  # less any deleted meanwhile
     return BulkOut(
         matched=len(matched),
         changed=0 if dry_run else len(touched),
@@ -96,6 +96,9 @@ def delete(rt: Runtime, episode_id: str, note: str, editor: str) -> DeleteOut:
     """Remove the episode's rows (its metrics, flags, vectors, jobs and reviews go with it)
     and record what it was; then its blob, unless another episode's row names the bytes."""
     with transaction(rt.factory) as s:
+        # Its jobs' rows first: deleting the episode deletes them (the cascade), and a worker
+        # finishing one holds its row before it takes the counter (service/db/generation.py).
+        queue.lock_jobs_of(s, episode_id)
         episode = repository.require(s, episode_id)
         was = {
             **{name: getattr(episode, name) for name in audit.LABELS},

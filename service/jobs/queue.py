@@ -280,10 +280,13 @@ def fail(
 def reap(session: Session) -> int:
     """Fail jobs whose lease expired with no attempts left; returns how many."""
     now = utcnow()
+    # Locked up front, before the counter (the lock order of service/db/generation.py), and
+    # skipping a job a worker is finishing right now: locking it later, with the counter held,
+    # could deadlock with that worker, which holds the job and waits for the counter.
     dead = session.execute(
-        select(Job.id, Job.episode_id, Job.attempts).where(
-            Job.state == "running", Job.lease_expires_at < now, Job.attempts >= Job.max_attempts
-        )
+        select(Job.id, Job.episode_id, Job.attempts)
+        .where(Job.state == "running", Job.lease_expires_at < now, Job.attempts >= Job.max_attempts)
+        .with_for_update(skip_locked=True)
     ).all()
     for job_id, episode_id, attempts in dead:
         error = (
@@ -298,6 +301,11 @@ def reap(session: Session) -> int:
         if result.rowcount and episode_id is not None:  # type: ignore[attr-defined]
             generation.bump(session, [episode_id], status="failed", error=error)
     return len(dead)
+
+
+def lock_jobs_of(session: Session, episode_id: str) -> None:
+    """Lock the episode's job rows (PostgreSQL; SQLite's writers take turns anyway)."""
+    session.execute(select(Job.id).where(Job.episode_id == episode_id).with_for_update()).all()
 
 
 def counts_by_state(session: Session) -> dict[str, int]:
