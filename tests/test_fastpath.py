@@ -137,3 +137,70 @@ def test_json_with_nested_fields_nulls_and_bools(tmp_path: Path) -> None:
     assert fast.decoders == {"action": "fast"}  # type: ignore[attr-defined]
     assert fast.streams["action"].values.shape == (100, 9)  # type: ignore[attr-defined]
     assert np.isnan(fast.streams["action"].values[5, 8])  # type: ignore[attr-defined]
+
+
+@pytest.mark.parametrize(
+    "odd",
+    [
+        "NaN",  # a literal the standard library accepts and strict JSON does not
+        "Infinity",
+        "123456789012345678901234567890",  # past 64 bits: orjson reads it as a float
+    ],
+)
+def test_json_the_fast_parser_refuses_or_reads_otherwise_decodes_as_the_generic_path(
+    tmp_path: Path, odd: str
+) -> None:
+    """orjson refuses some text that `json` (and so the generic path) reads; such a channel
+    still decodes on the fast path, through `json.loads`, to the generic arrays."""
+    buf = io.BytesIO()
+    w = Writer(buf)
+    w.start()
+    cid = w.register_channel("/action", "json", w.register_schema("s", "jsonschema", b"{}"))
+    for i in range(50):
+        value = odd if i == 7 else f"{i * 0.1!r}"
+        w.add_message(cid, i * 10**7, f'{{"data": [{value}, {i}]}}'.encode(), i * 10**7)
+    w.finish()
+    path = tmp_path / "odd.mcap"
+    path.write_bytes(buf.getvalue())
+    fast, generic = _both(path, {"action": TopicMapping("/action")})
+    _same(fast, generic)
+    assert fast.decoders == {"action": "fast"}  # type: ignore[attr-defined]
+    values = fast.streams["action"].values  # type: ignore[attr-defined]
+    assert values[7, 0] == float(json.loads(odd)) or np.isnan(values[7, 0])
+    assert values[8].tolist() == [0.8, 8.0]
+
+
+def test_a_layout_found_once_is_reused_and_a_wrong_one_is_found_again(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A worker decodes file after file of one schema: the second file reuses the first's
+    layout (no search), still checked against the generic decoder; a remembered layout that
+    does not fit (here: every offset moved by 8 bytes) is searched for again."""
+    from service.mcapio import fastpath
+
+    monkeypatch.setattr(fastpath, "_LAYOUTS_SEEN", {})
+    searches: list[int] = []
+    find = fastpath._find_layout
+
+    def counting(*args: object) -> object:
+        searches.append(1)
+        return find(*args)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(fastpath, "_find_layout", counting)
+    paths = []
+    for seed in range(2):
+        path = tmp_path / f"{seed}.mcap"
+        _joint_states(path, 40 + seed)  # different message counts, one layout
+        paths.append(path)
+    mapping = {"observation": TopicMapping("/joint_states", "position")}
+    for path in paths:
+        fast, generic = _both(path, mapping)
+        _same(fast, generic)
+        assert fast.decoders == {"observation": "fast"}  # type: ignore[attr-defined]
+    assert len(searches) == 1 and len(fastpath._LAYOUTS_SEEN) == 1
+    ((key, layout),) = fastpath._LAYOUTS_SEEN.items()
+    fastpath._LAYOUTS_SEEN[key] = tuple((offset + 8, dt, size) for offset, dt, size in layout)
+    fast, generic = _both(paths[0], mapping)
+    _same(fast, generic)
+    assert fast.decoders == {"observation": "fast"}  # type: ignore[attr-defined]
+    assert len(searches) == 2 and fastpath._LAYOUTS_SEEN[key] == layout

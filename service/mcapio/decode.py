@@ -287,7 +287,16 @@ def _channel_values(p: Pending, selector: str | None, fast: bool) -> tuple[F64, 
             return _generic(topic, payloads, row), "generic"
         matrix = p.matrix()
         if matrix is not None:
-            values = fixed_layout(matrix, row)
+            # What fixes a layout: the same schema and selector at the same message width.
+            key = (
+                p.channel.message_encoding,
+                schema,
+                p.schema.encoding if p.schema else "",
+                hash(p.schema.data) if p.schema else 0,
+                selector,
+                matrix.shape[1],
+            )
+            values = fixed_layout(matrix, row, key)
             if values is not None:
                 return values, "fast"
     return _generic(topic, p.payloads(), row), "generic"

@@ -7,19 +7,22 @@ time goes. Two shortcuts, each tried first and each falling back to the generic 
   byte length, each value sits at the same offset in every message. The offsets are found once
   by matching a few generically decoded messages against the raw bytes; then all messages are
   read as one numpy view. Another sample is decoded generically and must agree exactly.
-- **JSON**: all payloads are parsed by one `json.loads` call, and a plan of key paths, taken
-  from the first message, extracts the numeric leaves column by column; a sample is checked
-  against the generic flattening.
+- **JSON**: all payloads are parsed by one `orjson.loads` call (`json.loads` where orjson refuses
+  the text), and a plan of key paths, taken from the first message, extracts the numeric
+  leaves column by column; a sample is checked against the generic flattening (the standard
+  library's `json`).
 """
 
 from __future__ import annotations
 
 import json
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Hashable, Sequence
+from functools import lru_cache
 from typing import Any
 
 import numpy as np
 import numpy.typing as npt
+import orjson
 
 from service.mcapio.values import is_clock, select
 
@@ -30,12 +33,18 @@ _SAMPLE = 8  # messages decoded generically to find, and again to verify, the la
 _LAYOUTS = (("<f8", 8), ("<f4", 4))
 
 
+@lru_cache(maxsize=1024)
 def _sample(n: int, k: int, seed: int) -> npt.NDArray[np.int64]:
+    # Cached (read-only): seeding a generator costs ~0.3 ms, more than the sample's use, and
+    # a worker sees the same message counts again and again.
     if n <= k:
-        return np.arange(n)
-    spread = np.linspace(0, n - 1, k // 2).round().astype(np.int64)
-    rand = np.random.default_rng(seed).choice(n, k - spread.size, replace=False)
-    return np.unique(np.concatenate([spread, rand]))
+        out = np.arange(n)
+    else:
+        spread = np.linspace(0, n - 1, k // 2).round().astype(np.int64)
+        rand = np.random.default_rng(seed).choice(n, k - spread.size, replace=False)
+        out = np.unique(np.concatenate([spread, rand]))
+    out.flags.writeable = False
+    return out
 
 
 def _agrees(values: F64, rows: Sequence[list[float]], idx: npt.NDArray[np.int64]) -> bool:
@@ -45,14 +54,38 @@ def _agrees(values: F64, rows: Sequence[list[float]], idx: npt.NDArray[np.int64]
     )
 
 
-def fixed_layout(raw: npt.NDArray[np.uint8], row: Row) -> F64 | None:
-    """`raw` holds every payload of the channel as one (n, width) byte matrix."""
+Layout = tuple[tuple[int, str, int], ...]  # (byte offset, dtype, size) of each value
+_LAYOUTS_SEEN: dict[Hashable, Layout] = {}  # layouts found, by `fixed_layout`'s key
+_SEEN_MAX = 256
+
+
+def fixed_layout(raw: npt.NDArray[np.uint8], row: Row, key: Hashable = None) -> F64 | None:
+    """`raw` holds every payload of the channel as one (n, width) byte matrix.
+
+    `key` names what fixes the layout (the schema, the selector, the width): a layout found
+    for it before is tried first and, like a new one, kept only if a sample decoded
+    generically agrees with it exactly. A worker sees the same schema file after file, and
+    finding a layout costs about as much as reading every value through it.
+    """
     # Arbitrary bytes read as floats are often NaN or out of range: expected, not an error.
     with np.errstate(all="ignore"):
-        return _fixed_layout(raw, row)
+        known = _LAYOUTS_SEEN.get(key) if key is not None else None
+        if known is not None:
+            values = _checked(raw, row, known)
+            if values is not None:
+                return values
+        layout = _find_layout(raw, row)
+        if layout is None:
+            return None
+        values = _checked(raw, row, layout)
+        if values is not None and key is not None:
+            if len(_LAYOUTS_SEEN) >= _SEEN_MAX:
+                _LAYOUTS_SEEN.clear()
+            _LAYOUTS_SEEN[key] = layout
+        return values
 
 
-def _fixed_layout(raw: npt.NDArray[np.uint8], row: Row) -> F64 | None:
+def _find_layout(raw: npt.NDArray[np.uint8], row: Row) -> Layout | None:
     n, width = raw.shape
     if n < 2:
         return None
@@ -89,7 +122,15 @@ def _fixed_layout(raw: npt.NDArray[np.uint8], row: Row) -> F64 | None:
             return None
         layout.append(found)
         next_free = found[0] + found[2]
-    values = np.empty((n, d), dtype=np.float64)
+    return tuple(layout)
+
+
+def _checked(raw: npt.NDArray[np.uint8], row: Row, layout: Layout) -> F64 | None:
+    """Every value read through `layout`, if a sample decoded generically agrees exactly."""
+    n, width = raw.shape
+    if n < 2 or any(offset + size > width for offset, _dt, size in layout):
+        return None
+    values = np.empty((n, len(layout)), dtype=np.float64)
     for k, (offset, dt, size) in enumerate(layout):
         values[:, k] = np.ascontiguousarray(raw[:, offset : offset + size]).view(dt)[:, 0]
     check = _sample(n, _SAMPLE, seed=2)
@@ -131,10 +172,17 @@ def json_channel(payloads: Sequence[bytes], selector: str | None, row: Row) -> F
     n = len(payloads)
     if n == 0:
         return None
+    text = b"[" + b",".join(payloads) + b"]"
     try:
-        messages = json.loads(b"[" + b",".join(payloads) + b"]")
-    except ValueError:
-        return None  # one bad message: the generic path names it
+        # orjson parses numbers ~5x faster than the standard library, with the same
+        # correctly rounded floats; what it refuses that json accepts (NaN and Infinity
+        # literals, integers past 64 bits) goes to json.
+        messages = orjson.loads(text)
+    except orjson.JSONDecodeError:
+        try:
+            messages = json.loads(text)
+        except ValueError:
+            return None  # one bad message: the generic path names it
     if selector:
         try:
             messages = [select(m, selector) for m in messages]
