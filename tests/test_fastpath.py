@@ -5,6 +5,7 @@ from __future__ import annotations
 import io
 import json
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -113,13 +114,26 @@ def test_varying_message_sizes_are_refused_with_the_message_named(tmp_path: Path
         decode_episode(path, mapping, LIMITS)
 
 
-def test_json_with_nested_fields_nulls_and_bools(tmp_path: Path) -> None:
+def _json_fast(path: Path, payloads: list[bytes]) -> Any:
+    """Write `payloads` as JSON messages on /action; decode them on the fast path, which must
+    agree with the generic one."""
     buf = io.BytesIO()
     w = Writer(buf)
     w.start()
-    sid = w.register_schema("s", "jsonschema", b"{}")
-    cid = w.register_channel("/action", "json", sid)
+    cid = w.register_channel("/action", "json", w.register_schema("s", "jsonschema", b"{}"))
+    for i, payload in enumerate(payloads):
+        w.add_message(cid, i * 10**7, payload, i * 10**7)
+    w.finish()
+    path.write_bytes(buf.getvalue())
+    fast, generic = _both(path, {"action": TopicMapping("/action")})
+    _same(fast, generic)
+    assert fast.decoders == {"action": "fast"}  # type: ignore[attr-defined]
+    return fast
+
+
+def test_json_with_nested_fields_nulls_and_bools(tmp_path: Path) -> None:
     rng = np.random.default_rng(1)
+    payloads = []
     for i in range(100):
         msg = {
             "header": {"seq": i},
@@ -128,15 +142,10 @@ def test_json_with_nested_fields_nulls_and_bools(tmp_path: Path) -> None:
             "label": "x",
             "torque": None if i == 5 else 0.5,
         }
-        w.add_message(cid, i * 10**7, json.dumps(msg).encode(), i * 10**7)
-    w.finish()
-    path = tmp_path / "j.mcap"
-    path.write_bytes(buf.getvalue())
-    fast, generic = _both(path, {"action": TopicMapping("/action")})
-    _same(fast, generic)
-    assert fast.decoders == {"action": "fast"}  # type: ignore[attr-defined]
-    assert fast.streams["action"].values.shape == (100, 9)  # type: ignore[attr-defined]
-    assert np.isnan(fast.streams["action"].values[5, 8])  # type: ignore[attr-defined]
+        payloads.append(json.dumps(msg).encode())
+    fast = _json_fast(tmp_path / "j.mcap", payloads)
+    assert fast.streams["action"].values.shape == (100, 9)
+    assert np.isnan(fast.streams["action"].values[5, 8])
 
 
 @pytest.mark.parametrize(
@@ -152,20 +161,10 @@ def test_json_the_fast_parser_refuses_or_reads_otherwise_decodes_as_the_generic_
 ) -> None:
     """orjson refuses some text that `json` (and so the generic path) reads; such a channel
     still decodes on the fast path, through `json.loads`, to the generic arrays."""
-    buf = io.BytesIO()
-    w = Writer(buf)
-    w.start()
-    cid = w.register_channel("/action", "json", w.register_schema("s", "jsonschema", b"{}"))
-    for i in range(50):
-        value = odd if i == 7 else f"{i * 0.1!r}"
-        w.add_message(cid, i * 10**7, f'{{"data": [{value}, {i}]}}'.encode(), i * 10**7)
-    w.finish()
-    path = tmp_path / "odd.mcap"
-    path.write_bytes(buf.getvalue())
-    fast, generic = _both(path, {"action": TopicMapping("/action")})
-    _same(fast, generic)
-    assert fast.decoders == {"action": "fast"}  # type: ignore[attr-defined]
-    values = fast.streams["action"].values  # type: ignore[attr-defined]
+    payloads = [
+        f'{{"data": [{odd if i == 7 else repr(i * 0.1)}, {i}]}}'.encode() for i in range(50)
+    ]
+    values = _json_fast(tmp_path / "odd.mcap", payloads).streams["action"].values
     assert values[7, 0] == float(json.loads(odd)) or np.isnan(values[7, 0])
     assert values[8].tolist() == [0.8, 8.0]
 
