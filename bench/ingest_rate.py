@@ -8,6 +8,7 @@ episodes over loopback HTTP and stores, decodes, scores and writes them to SQLit
 stops when the last episode reads `scored`.
 
     .venv/bin/python bench/ingest_rate.py [--episodes 40] [--encodings json,ros2,protobuf,ros1]
+        [--batch 20]  # a second row per encoding: tar archives of 20 files to /episodes/batch
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ import json
 import os
 import shutil
 import sys
+import tarfile
 import tempfile
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -83,8 +85,22 @@ def library_decode(data: bytes, encoding: str) -> dict[str, np.ndarray]:
     return {topic: np.asarray(r, dtype=np.float64) for topic, r in rows.items()}
 
 
-def winnow_ingest(files: list[bytes], data_dir: Path, workers: int) -> float:
+def tar_of(files: list[bytes], first: int) -> bytes:
+    buf = io.BytesIO()
+    with tarfile.open(fileobj=buf, mode="w", format=tarfile.PAX_FORMAT) as t:
+        for i, data in enumerate(files):
+            info = tarfile.TarInfo(f"episode_{first + i:06d}.mcap")
+            info.size = len(data)
+            t.addfile(info, io.BytesIO(data))
+    return buf.getvalue()
+
+
+def winnow_ingest(files: list[bytes], data_dir: Path, workers: int, batch: int = 0) -> float:
+    """One POST /episodes per file, or (`batch` > 0) tar archives of `batch` files each to
+    POST /episodes/batch, an importer's path; two client threads either way."""
     headers = {"Authorization": f"Bearer {KEY}", "Content-Type": "application/octet-stream"}
+    # Archives are built before the clock starts, as files on an importer's disk would be.
+    archives = [tar_of(files[i : i + batch], i) for i in range(0, len(files), batch or 1)]
     with (
         winnow_server(data_dir, workers=str(workers), poll_seconds="0.05") as url,
         httpx.Client(base_url=url, headers=headers, timeout=120) as client,
@@ -92,14 +108,22 @@ def winnow_ingest(files: list[bytes], data_dir: Path, workers: int) -> float:
         start = time.perf_counter()
         start_wall = time.time()
 
-        def send(data: bytes) -> str:
+        def send(data: bytes) -> list[str]:
             r = client.post("/episodes", content=data)
             r.raise_for_status()
-            episode_id: str = r.json()["id"]
-            return episode_id
+            return [r.json()["id"]]
+
+        def send_archive(data: bytes) -> list[str]:
+            r = client.post(
+                "/episodes/batch", content=data, headers={"Content-Type": "application/x-tar"}
+            )
+            r.raise_for_status()
+            assert r.json()["stored"] == len(r.json()["items"]), r.text[:500]
+            return [item["id"] for item in r.json()["items"]]
 
         with ThreadPoolExecutor(2) as pool:
-            ids = list(pool.map(send, files))
+            sent = pool.map(send_archive, archives) if batch else pool.map(send, files)
+            ids = [i for part in sent for i in part]
         uploaded = time.perf_counter() - start
         wait_drained(client, 600)
         page = client.get("/episodes", params={"limit": 1000})
@@ -127,6 +151,12 @@ def main() -> int:
     ap.add_argument("--episodes", type=int, default=40)
     ap.add_argument("--encodings", default="json,ros2,protobuf,ros1")
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument(
+        "--batch",
+        type=int,
+        default=0,
+        help="also ingest through POST /episodes/batch, this many files an archive",
+    )
     args = ap.parse_args()
     print(
         f"standard episode: 1500 steps @ 50 Hz, 7-dim action, 14-dim state, zstd; "
@@ -143,17 +173,19 @@ def main() -> int:
             arrays = library_decode(data, encoding)
             assert arrays["/action"].shape == (1500, 7), arrays["/action"].shape
         lib = time.perf_counter() - t0
-        tmp = Path(tempfile.mkdtemp(prefix="winnow-bench-", dir=ROOT / "bench"))
-        try:
-            ours = winnow_ingest(files, tmp / "data", args.workers)
-        finally:
-            shutil.rmtree(tmp, ignore_errors=True)
         n = len(files)
         target = "4x" if encoding == "json" else "10x"  # issue 16's targets
-        print(
-            f"{encoding:10} {n / lib:9.1f} ep/s {lib / n * 1000:6.1f} ms/ep "
-            f"{n / ours:9.1f} ep/s {ours / n * 1000:6.1f} ms/ep {lib / ours:6.2f}x {target}"
-        )
+        for batch in [0, args.batch] if args.batch else [0]:
+            tmp = Path(tempfile.mkdtemp(prefix="winnow-bench-", dir=ROOT / "bench"))
+            try:
+                ours = winnow_ingest(files, tmp / "data", args.workers, batch)
+            finally:
+                shutil.rmtree(tmp, ignore_errors=True)
+            how = f"{encoding} tar/{batch}" if batch else encoding
+            print(
+                f"{how:10} {n / lib:9.1f} ep/s {lib / n * 1000:6.1f} ms/ep "
+                f"{n / ours:9.1f} ep/s {ours / n * 1000:6.1f} ms/ep {lib / ours:6.2f}x {target}"
+            )
     return 0
 
 

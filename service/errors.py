@@ -35,6 +35,10 @@ class InvalidMcap(BadRequest):
     code = "invalid_mcap"
 
 
+class InvalidArchive(BadRequest):
+    code = "invalid_archive"
+
+
 class ChecksumMismatch(BadRequest):
     code = "checksum_mismatch"
 

@@ -28,6 +28,7 @@ NEEDS: dict[tuple[str, str], str] = {
     ("GET", "/metrics"): "read",
     ("POST", "/episodes"): "upload",
     ("POST", "/episodes/known"): "upload|read",
+    ("POST", "/episodes/batch"): "upload",
     ("GET", "/episodes"): "read",
     ("GET", "/episodes/{episode_id}"): "read",
     ("GET", "/episodes/{episode_id}/series"): "read",

@@ -16,7 +16,15 @@ from pathlib import Path
 import httpx
 import numpy as np
 import pytest
-from winnow_client import AsyncWinnowClient, Forbidden, NotFound, Unprocessable, WinnowClient, ops
+from winnow_client import (
+    AsyncWinnowClient,
+    Forbidden,
+    NotFound,
+    Unprocessable,
+    WinnowClient,
+    ops,
+    uploader,
+)
 from winnow_client.models import SCHEMAS
 
 from service.app import create_app
@@ -40,7 +48,8 @@ def test_client_models_match_the_server_schema(tmp_path: Path) -> None:
 def test_every_client_operation_exists_on_the_server_and_back(tmp_path: Path) -> None:
     paths = create_app(Settings(data_dir=tmp_path)).openapi()["paths"]
     built: list[ops.Op[typing.Any]] = [
-        ops.upload(b"x"), ops.episode("e"), ops.episodes_page(), ops.series("e"), ops.inspect("e"),
+        ops.upload(b"x"), ops.upload_batch([("a.mcap", b"x")]), ops.episode("e"),
+        ops.episodes_page(), ops.series("e"), ops.inspect("e"),
         ops.review("e", "keep"), ops.reviews("e"), ops.datasets(), ops.report("d"),
         ops.report_text("d"), ops.normalization("d"), ops.flags_summary(), ops.flag_reasons(),
         ops.worst("d"), ops.worst("d", flag=True), ops.spot_check("d"), ops.spot_check_status(1),
@@ -194,6 +203,89 @@ def test_cli_uploads_a_folder_skips_what_is_stored_and_reports(
     proc = _cli(live, "upload", str(logs / "day3"), "--no-progress", key=robot)
     failed = proc.communicate(timeout=120)[0].decode()
     assert proc.returncode == 1 and "pass --dataset ..." in failed and "?dataset=" not in failed
+
+
+@SQLITE
+def test_the_sdk_sends_many_files_in_one_archive(live: Live, tmp_path: Path) -> None:
+    on_disk = tmp_path / "ep.mcap"
+    on_disk.write_bytes(episode_bytes(33, seed=5))
+    with WinnowClient(live.url, ADMIN_KEY) as c:
+        result = c.upload_batch([on_disk, ("mem.mcap", episode_bytes(34, seed=6))], dataset="b")
+    assert (result["stored"], result["refused"]) == (2, 0)
+    assert [i["name"] for i in result["items"]] == [str(on_disk), "mem.mcap"]
+
+    async def again() -> dict[str, typing.Any]:
+        async with AsyncWinnowClient(live.url, ADMIN_KEY) as a:
+            return await a.upload_batch([on_disk, ("bad.mcap", b"not mcap")], dataset="b")
+
+    answer = asyncio.run(again())
+    assert [i["status"] for i in answer["items"]] == [200, 400]
+    assert answer["items"][0]["id"] == result["items"][0]["id"]
+
+
+@SQLITE
+def test_the_uploader_batches_small_files_and_sends_large_ones_over_tus(
+    live: Live, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from tests import hostile
+
+    logs = tmp_path / "logs"
+    logs.mkdir()
+    for i in range(4):
+        (logs / f"ep{i}.mcap").write_bytes(episode_bytes(30 + i, seed=i))
+    (logs / "z_copy.mcap").write_bytes((logs / "ep0.mcap").read_bytes())
+    (logs / "corrupt.mcap").write_bytes(hostile.bad_crc())
+    (logs / "large.mcap").write_bytes(episode_bytes(3000, seed=9))
+    monkeypatch.setattr(uploader, "BATCH_FILE_MAX", 100_000)  # large.mcap is larger
+    monkeypatch.setattr(uploader, "BATCH_FILES", 3)
+    files = uploader.find_files([logs])
+
+    def run() -> tuple[dict[str, uploader.Outcome], list[tuple[str, str]]]:
+        sent: list[tuple[str, str]] = []
+        with WinnowClient(live.url, live.key("robot")) as c:
+            c.http.event_hooks["request"].append(lambda r: sent.append((r.method, r.url.path)))
+            up = uploader.Uploader(
+                c, uploader.Record(tmp_path / "rec.json"), metadata={"dataset": "imp"}
+            )
+            summary = up.run(files, concurrency=2)
+        return {o.path.name: o for o in summary.outcomes}, sent
+
+    outcomes, sent = run()
+    assert {name: o.status for name, o in outcomes.items()} == {
+        "z_copy.mcap": "skipped",  # the same bytes as ep0, in the same archive
+        "corrupt.mcap": "failed",
+        "ep0.mcap": "uploaded",
+        "ep1.mcap": "uploaded",
+        "ep2.mcap": "uploaded",
+        "ep3.mcap": "uploaded",
+        "large.mcap": "uploaded",
+    }
+    assert "invalid_mcap" in outcomes["corrupt.mcap"].reason
+    assert outcomes["z_copy.mcap"].episode_id == outcomes["ep0.mcap"].episode_id
+    assert sent.count(("POST", "/episodes/batch")) == 2  # six small files, three a request
+    assert sent.count(("POST", "/uploads")) == 1  # the large one, resumable
+    # Again: everything stored is skipped without a byte sent; the corrupt file is tried
+    # alone (one file left: tus, as a single upload goes).
+    outcomes, sent = run()
+    assert [o.status for o in outcomes.values()].count("skipped") == 6
+    assert ("POST", "/episodes/batch") not in sent
+    # A server from before batches (its answer: no such route): each file alone, over tus.
+    real = ops.upload_batch
+
+    def old_server(*args: typing.Any, **kw: typing.Any) -> ops.Op[typing.Any]:
+        op = real(*args, **kw)
+        op.path = "/nowhere/batch"
+        return op
+
+    monkeypatch.setattr(ops, "upload_batch", old_server)
+    (tmp_path / "rec.json").unlink()
+    more = [logs / "ep1.mcap", logs / "ep2.mcap"]
+    for i, path in enumerate(more):
+        path.write_bytes(episode_bytes(50 + i, seed=40 + i))
+    files = more
+    outcomes, sent = run()
+    assert [o.status for o in outcomes.values()] == ["uploaded", "uploaded"]
+    assert sent.count(("POST", "/nowhere/batch")) == 1 and sent.count(("POST", "/uploads")) == 2
 
 
 @SQLITE

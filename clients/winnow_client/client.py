@@ -102,6 +102,7 @@ class WinnowClient:
             attempt += 1
 
     upload = _sync(ops.upload)
+    upload_batch = _sync(ops.upload_batch)
     episode = _sync(ops.episode)
     known = _sync(ops.known)
     episodes_page = _sync(ops.episodes_page)
@@ -272,6 +273,7 @@ class AsyncWinnowClient:
             attempt += 1
 
     upload = _async(ops.upload)
+    upload_batch = _async(ops.upload_batch)
     episode = _async(ops.episode)
     known = _async(ops.known)
     episodes_page = _async(ops.episodes_page)

@@ -73,6 +73,24 @@ class Upload(Episode):
     warnings: list[str]
 
 
+class BatchItem(TypedDict, total=False):
+    name: str  # the file's path in the archive
+    status: int  # 202 stored now, 200 stored before (duplicate), 4xx refused (see error)
+    id: str | None
+    sha256: str | None
+    dataset: str | None
+    duplicate: bool | None
+    warnings: list[str]
+    error: dict[str, str] | None  # {"code": ..., "message": ...}
+
+
+class BatchResult(TypedDict):
+    stored: int
+    duplicates: int
+    refused: int
+    items: list[BatchItem]  # one per file, in the order sent
+
+
 class Edit(TypedDict):
     id: int  # the label revision
     episode_id: str
@@ -133,6 +151,8 @@ SCHEMAS: dict[str, type] = {
     "Difference": Difference,
     "EditOut": Edit,
     "BulkOut": BulkResult,
+    "BatchOut": BatchResult,
+    "BatchItem": BatchItem,
     "EpisodePage": EpisodePage,
     "ReviewOut": Review,
     "WhoAmIOut": WhoAmI,

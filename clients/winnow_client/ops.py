@@ -6,7 +6,8 @@ from __future__ import annotations
 
 import hashlib
 import random
-from collections.abc import Callable, Iterator
+import tarfile
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Generic, TypeVar
@@ -17,6 +18,7 @@ from winnow_client import columnar
 from winnow_client.columnar import Manifest
 from winnow_client.errors import error_for
 from winnow_client.models import (
+    BatchResult,
     BulkResult,
     DatasetSummary,
     Edit,
@@ -168,6 +170,59 @@ def upload(source: Path | bytes, **metadata: str | bool | None) -> Op[Upload]:
         },
         body=body,
     )
+
+
+def upload_batch(
+    sources: Sequence[Path | tuple[str, bytes]], **metadata: str | bool | None
+) -> Op[BatchResult]:
+    """Many MCAP episodes in one request: a tar archive, written as it is sent (importers).
+    Each file is judged alone; the answer's `items` follow `sources` in order. A file's name
+    in the archive is its path (or the name given with its bytes)."""
+    members = [_member(source) for source in sources]
+    size = sum(len(head) + n + (-n % TAR_BLOCK) for head, n, _ in members) + 2 * TAR_BLOCK
+    return Op(
+        "POST",
+        "/episodes/batch",
+        _json,
+        params=_params(metadata),
+        headers={"Content-Type": "application/x-tar", "Content-Length": str(size)},
+        body=lambda: _tar_pieces(members),
+    )
+
+
+TAR_BLOCK = 512
+_Member = tuple[bytes, int, Callable[[], Iterator[bytes]]]
+
+
+def _member(source: Path | tuple[str, bytes]) -> _Member:
+    """A tar member's header (pax, so any name fits), its size and its bytes."""
+    if isinstance(source, tuple):
+        name, data = source
+        size, mtime = len(data), 0.0
+
+        def pieces() -> Iterator[bytes]:
+            yield data
+    else:
+        stat = source.stat()
+        name, size, mtime, pieces = str(source), stat.st_size, stat.st_mtime, _file_pieces(source)
+    info = tarfile.TarInfo(name)
+    info.size, info.mtime = size, int(mtime)
+    return info.tobuf(tarfile.PAX_FORMAT, "utf-8", "surrogateescape"), size, pieces
+
+
+def _tar_pieces(members: list[_Member]) -> Iterator[bytes]:
+    for head, size, pieces in members:
+        yield head
+        sent = 0
+        for piece in pieces():
+            sent += len(piece)
+            if sent > size:
+                raise OSError("a file grew while it was sent; send it again")
+            yield piece
+        if sent != size:
+            raise OSError("a file shrank while it was sent; send it again")
+        yield bytes(-size % TAR_BLOCK)
+    yield bytes(2 * TAR_BLOCK)  # the end of the archive
 
 
 def known(sha256: list[str]) -> Op[dict[str, str]]:

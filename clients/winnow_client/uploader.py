@@ -19,17 +19,24 @@ import time
 from collections.abc import Callable, Iterable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
 from typing import Any
 
 import httpx
 
+from winnow_client import ops
 from winnow_client.client import WinnowClient
 from winnow_client.errors import WinnowAPIError
 from winnow_client.ops import raise_for, sha256_file
 
 TUS = {"Tus-Resumable": "1.0.0"}
 CHUNK = 8 << 20
+# Files up to this size go in tar batches (POST /episodes/batch), up to BATCH_FILES or about
+# BATCH_BYTES a request; larger ones go alone over tus, which resumes where a break left off.
+BATCH_FILE_MAX = 16 << 20
+BATCH_FILES = 100
+BATCH_BYTES = 64 << 20
 MAGIC = b"\x89MCAP0\r\n"
 
 
@@ -48,8 +55,12 @@ class Record:
             return dict(self.entries.get(sha, {}))
 
     def set(self, sha: str, **values: str) -> None:
+        self.set_many({sha: values})
+
+    def set_many(self, entries: dict[str, dict[str, str]]) -> None:
+        """Several entries, in one write of the record."""
         with self._lock:
-            self.entries[sha] = values
+            self.entries.update(entries)
             self.path.parent.mkdir(parents=True, exist_ok=True)
             fd, tmp = tempfile.mkstemp(dir=self.path.parent, prefix=".winnow-record-")
             with os.fdopen(fd, "w") as f:
@@ -81,6 +92,20 @@ class Summary:
         ]
         out += [f"  failed: {o.path}: {o.reason}" for o in self.outcomes if o.status == "failed"]
         return out
+
+
+def _groups(paths: list[Path]) -> list[list[Path]]:
+    """Consecutive runs of at most BATCH_FILES files and about BATCH_BYTES."""
+    groups: list[list[Path]] = [[]]
+    size = 0
+    for path in paths:
+        n = path.stat().st_size
+        if groups[-1] and (len(groups[-1]) >= BATCH_FILES or size + n > BATCH_BYTES):
+            groups.append([])
+            size = 0
+        groups[-1].append(path)
+        size += n
+    return [g for g in groups if g]
 
 
 def find_files(paths: Iterable[Path]) -> list[Path]:
@@ -137,32 +162,70 @@ class Uploader:
         return found
 
     def run(self, files: list[Path], concurrency: int = 4) -> Summary:
+        """Upload `files`: small ones together in tar batches (one request and one commit for
+        many), large ones alone over tus (resumable); what the server holds is skipped."""
         hashes = {p: sha256_file(p) for p in files}
         todo = [h for h in hashes.values() if "episode_id" not in self.record.get(h)]
         stored = self.already_stored(todo) if todo else {}
-        summary = Summary()
-
-        def one(path: Path) -> Outcome:
-            outcome = attempt(path)
-            self.on_file(outcome)
-            return outcome
-
-        def attempt(path: Path) -> Outcome:
+        outcomes: dict[Path, Outcome] = {}
+        send: list[Path] = []
+        for path in dict.fromkeys(files):
             sha = hashes[path]
             done = self.record.get(sha).get("episode_id") or stored.get(sha)
-            if done:
-                self.on_bytes(path.stat().st_size)
-                if "episode_id" not in self.record.get(sha):
-                    self.record.set(sha, episode_id=done)
-                return Outcome(path, "skipped", done)
-            try:
-                return Outcome(path, "uploaded", self.upload(path, sha))
-            except (WinnowAPIError, httpx.HTTPError, OSError) as exc:
-                return Outcome(path, "failed", reason=str(exc)[:300])
-
+            if not done:
+                send.append(path)
+                continue
+            self.on_bytes(path.stat().st_size)
+            if "episode_id" not in self.record.get(sha):
+                self.record.set(sha, episode_id=done)
+            outcomes[path] = Outcome(path, "skipped", done)
+            self.on_file(outcomes[path])
+        small = [p for p in send if p.stat().st_size <= BATCH_FILE_MAX]
+        groups = _groups(small) if len(small) > 1 else []
+        grouped = {p for group in groups for p in group}
+        tasks = [partial(self._send_batch, group, hashes) for group in groups]
+        tasks += [partial(self._send_one, p, hashes[p]) for p in send if p not in grouped]
         with ThreadPoolExecutor(max(1, concurrency)) as pool:
-            summary.outcomes = list(pool.map(one, files))
-        return summary
+            for done_now in pool.map(lambda task: task(), tasks):
+                for outcome in done_now:
+                    outcomes[outcome.path] = outcome
+                    self.on_file(outcome)
+        return Summary([outcomes[p] for p in files])
+
+    def _send_one(self, path: Path, sha: str) -> list[Outcome]:
+        try:
+            return [Outcome(path, "uploaded", self.upload(path, sha))]
+        except (WinnowAPIError, httpx.HTTPError, OSError) as exc:
+            return [Outcome(path, "failed", reason=str(exc)[:300])]
+
+    def _send_batch(self, group: list[Path], hashes: dict[Path, str]) -> list[Outcome]:
+        """One tar archive of `group` to POST /episodes/batch; each file's own answer."""
+        try:
+            result = self.client.call(ops.upload_batch(group, **self.metadata))
+        except WinnowAPIError as exc:
+            if exc.status in (404, 405):  # a server from before batches: one at a time
+                return [o for p in group for o in self._send_one(p, hashes[p])]
+            return [Outcome(p, "failed", reason=str(exc)[:300]) for p in group]
+        except (httpx.HTTPError, OSError) as exc:
+            return [Outcome(p, "failed", reason=str(exc)[:300]) for p in group]
+        items = result["items"]
+        if len(items) != len(group):
+            reason = f"the server answered {len(items)} items for {len(group)} files"
+            return [Outcome(p, "failed", reason=reason) for p in group]
+        out, done = [], {}
+        for path, item in zip(group, items, strict=True):
+            episode_id = item.get("id")
+            if item["status"] in (200, 202) and episode_id:
+                done[hashes[path]] = {"episode_id": episode_id}
+                status = "uploaded" if item["status"] == 202 else "skipped"
+                out.append(Outcome(path, status, episode_id))
+            else:
+                error = item.get("error") or {}
+                reason = f"{item['status']} {error.get('code', '')}: {error.get('message', '')}"
+                out.append(Outcome(path, "failed", reason=reason[:300]))
+            self.on_bytes(path.stat().st_size)
+        self.record.set_many(done)
+        return out
 
     def upload(self, path: Path, sha: str) -> str:
         """Send one file over tus, resuming a recorded upload; returns the episode id."""

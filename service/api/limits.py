@@ -59,7 +59,7 @@ class BodyLimit:
     @staticmethod
     def _streams(scope: Scope) -> bool:
         method, path = str(scope.get("method", "")), str(scope.get("path", ""))
-        return (method == "POST" and path == "/episodes") or (
+        return (method == "POST" and path in ("/episodes", "/episodes/batch")) or (
             method == "PATCH" and path.startswith("/uploads/")
         )
 

@@ -49,6 +49,17 @@ def _by_sha() -> Select[Episode]:
     return select(Episode).where(Episode.sha256 == bindparam("b_sha"))
 
 
+def by_shas(session: Session, hashes: Sequence[str]) -> dict[str, Episode]:
+    """sha256 → the episode holding those bytes, for the hashes any episode holds."""
+    found: dict[str, Episode] = {}
+    for lo in range(0, len(hashes), 500):
+        part = hashes[lo : lo + 500]
+        found.update(
+            (e.sha256, e) for e in session.scalars(select(Episode).where(Episode.sha256.in_(part)))
+        )
+    return found
+
+
 def idempotency_record(session: Session, api_key_id: str, key: str) -> IdempotencyRecord | None:
     return session.get(IdempotencyRecord, (api_key_id, key))
 

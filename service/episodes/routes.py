@@ -25,6 +25,7 @@ from service.api.params import aware, csv
 from service.auth import keys
 from service.episodes import editing, frames, repository, service
 from service.episodes.schemas import (
+    BatchOut,
     BulkEditIn,
     BulkOut,
     BulkReviewIn,
@@ -44,6 +45,7 @@ from service.errors import (
     UnsupportedMediaType,
     WinnowError,
 )
+from service.ingest.batch import items_of, receive_batch
 from service.ingest.metadata import parse_success
 from service.ingest.upload import SHA256_HEADER, UploadRequest, receive
 from service.storage.blobs import is_sha256
@@ -129,6 +131,77 @@ async def upload(
         body.model_dump(mode="json"),
         status_code=202 if result.created else 200,
         headers={"Location": f"/episodes/{result.episode.id}"},
+    )
+
+
+@router.post(
+    "/episodes/batch",
+    response_model=BatchOut,
+    summary="Upload many episodes as one tar archive of MCAP files (for importers)",
+    openapi_extra={
+        "requestBody": {
+            "required": True,
+            "content": {"application/x-tar": {"schema": {"type": "string", "format": "binary"}}},
+        }
+    },
+)
+async def upload_batch(
+    request: Request,
+    rt: RuntimeDep,
+    m: MetricsDep,
+    key: Uploader,
+    dataset: str | None = None,
+    task: str | None = None,
+    embodiment: str | None = None,
+    success: str | None = None,
+    robot_id: str | None = None,
+    operator: str | None = None,
+) -> BatchOut:
+    """Each file is checked and judged as `POST /episodes` judges one, and answered in
+    `items`: a bad file is refused alone. The labels given here apply to every file. A
+    damaged archive (a bad header, a body that ends inside a file) stops the request with
+    400 `invalid_archive`; the files stored before it are named in its detail. At most 1,000
+    files, and `WINNOW_MAX_UPLOAD_BYTES` in all."""
+    content_type = (request.headers.get("content-type") or "").split(";")[0].strip().lower()
+    if content_type in _FORM_TYPES:
+        raise UnsupportedMediaType(
+            f"send the tar archive as the raw body (application/x-tar), not {content_type}"
+        )
+    parse_success(success)
+    length = request.headers.get("content-length")
+    req = UploadRequest(
+        api_key_id=key.id,
+        content_length=int(length) if length and length.isdigit() else None,
+        client_sha256=None,
+        idempotency_key=None,
+        overrides={
+            "dataset": dataset,
+            "task": task,
+            "embodiment": embodiment,
+            "success": success,
+            "robot_id": robot_id,
+            "operator": operator,
+        },
+    )
+    try:
+        result = await receive_batch(rt, request.stream(), req)
+    except WinnowError:
+        m.uploads.labels("rejected").inc()
+        raise
+    items = items_of(result.entries)
+    for entry in result.entries:
+        if entry.result is None:
+            m.uploads.labels("rejected").inc()
+        elif entry.result.created:
+            m.uploads.labels("accepted").inc()
+            m.upload_bytes.inc(entry.result.episode.size_bytes)
+        else:
+            m.uploads.labels("duplicate").inc()
+    return BatchOut(
+        stored=sum(i["status"] == 202 for i in items),
+        duplicates=sum(i["status"] == 200 for i in items),
+        refused=sum(i["status"] >= 400 for i in items),
+        items=items,  # dicts, validated into BatchItem
     )
 
 

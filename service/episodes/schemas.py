@@ -126,6 +126,34 @@ class UploadOut(EpisodeOut):
     warnings: list[str] = Field(default_factory=list, description="the differences in words")
 
 
+class BatchItemError(BaseModel):
+    code: str
+    message: str
+
+
+class BatchItem(BaseModel):
+    name: str = Field(description="the file's path in the archive")
+    status: int = Field(
+        description="202: stored now; 200: these bytes were stored before (`duplicate`); "
+        "4xx: refused, `error` says why (the same codes POST /episodes answers)"
+    )
+    id: str | None = Field(None, description="the episode, when stored or known")
+    sha256: str | None = None
+    dataset: str | None = None
+    duplicate: bool | None = None
+    warnings: list[str] = Field(
+        default_factory=list, description="for a duplicate: labels that differ, in words"
+    )
+    error: BatchItemError | None = None
+
+
+class BatchOut(BaseModel):
+    stored: int = Field(description="files stored as new episodes")
+    duplicates: int = Field(description="files whose bytes were stored before")
+    refused: int = Field(description="files refused (see each item's error)")
+    items: list[BatchItem] = Field(description="one per file, in archive order")
+
+
 class EpisodePage(BaseModel):
     items: list[EpisodeOut]
     next_cursor: str | None = Field(description="pass as ?cursor= for the next page")

@@ -79,7 +79,7 @@ class UploadResult:
 _COMPARED = ("dataset", "task", "success", "embodiment", "robot_id", "operator")
 
 
-def _duplicate(episode: Episode, meta: EpisodeMeta | None, req: UploadRequest) -> UploadResult:
+def duplicate_of(episode: Episode, meta: EpisodeMeta | None, req: UploadRequest) -> UploadResult:
     """The stored episode, with the labels this upload gives that differ from it: all of
     them when the file was read (`meta`), else the ones given with the request."""
     if meta is not None:
@@ -96,7 +96,7 @@ def _duplicate(episode: Episode, meta: EpisodeMeta | None, req: UploadRequest) -
     return UploadResult(episode, created=False, differences=diff)
 
 
-class _Sink:
+class Sink:
     """Hash, check and stage one upload; runs in a worker thread."""
 
     def __init__(self, rt: Runtime) -> None:
@@ -109,7 +109,7 @@ class _Sink:
         self.staged: StagedBlob = rt.blobs.stage()
         self.size = 0
 
-    def absorb(self, data: bytes) -> None:
+    def absorb(self, data: bytes | memoryview) -> None:
         try:
             self.scanner.feed(data)
         except FormatError as exc:
@@ -136,9 +136,9 @@ async def receive(rt: Runtime, body: AsyncIterator[bytes], req: UploadRequest) -
         # A retry that names its bytes can be answered without reading them again.
         earlier = await anyio.to_thread.run_sync(_replay, rt, req, req.client_sha256)
         if earlier is not None:
-            return _duplicate(earlier, None, req)
+            return duplicate_of(earlier, None, req)
     with storage_errors("starting the upload"):
-        sink = await anyio.to_thread.run_sync(_Sink, rt)
+        sink = await anyio.to_thread.run_sync(Sink, rt)
     try:
         batch = bytearray()
         async for piece in body:
@@ -162,7 +162,7 @@ async def receive(rt: Runtime, body: AsyncIterator[bytes], req: UploadRequest) -
                 detail={"expected": req.client_sha256, "actual": sha},
             )
         meta = merge(scan.episode, req.overrides)
-        return await anyio.to_thread.run_sync(_store, rt, sink, scan, meta, sha, req)
+        return await anyio.to_thread.run_sync(store_one, rt, sink, scan, meta, sha, req)
     finally:
         sink.staged.abort()  # the staged copy; a published blob stays
 
@@ -185,8 +185,8 @@ def _reused(key: str, earlier: str, now: str) -> IdempotencyKeyReused:
     )
 
 
-def _store(
-    rt: Runtime, sink: _Sink, scan: ScanResult, meta: EpisodeMeta, sha: str, req: UploadRequest
+def store_one(
+    rt: Runtime, sink: Sink, scan: ScanResult, meta: EpisodeMeta, sha: str, req: UploadRequest
 ) -> UploadResult:
     """Publish the blob, then one write transaction adds the rows (or finds an earlier copy).
 
@@ -204,7 +204,7 @@ def _store(
     if labels:  # the dataset says where its recorder writes labels
         meta = merge(scan.episode, req.overrides, records=scan.metadata, labels=labels)
     if earlier is not None:
-        return _duplicate(earlier, meta, req)
+        return duplicate_of(earlier, meta, req)
     with storage_errors("publishing the upload"):
         sink.staged.publish(sha)  # kept staged until the rows commit: see below
     try:
@@ -218,10 +218,10 @@ def _store(
                 # unique sha256 index (the IntegrityError below); a key needs its own check.
                 earlier = _earlier(s, req, sha)
                 if earlier is not None:
-                    return _duplicate(earlier, meta, req)
-            episode = _new_episode(scan, meta, sha, sink.size, req.api_key_id)
+                    return duplicate_of(earlier, meta, req)
+            episode = new_episode(scan, meta, sha, sink.size, req.api_key_id)
             # Core inserts: the ORM's unit of work costs more than the rows on this path.
-            s.connection().execute(insert(Episode), [_columns(episode)])
+            s.connection().execute(insert(Episode), [columns_of(episode)])
             queue.enqueue(s, episode.id, max_attempts=rt.settings.max_attempts)
             emit(s, "uploaded", episode.id, episode.dataset, size_bytes=sink.size)
             _remember_key(s, req, sha, episode.id)
@@ -234,10 +234,10 @@ def _store(
             earlier = _earlier(s, req, sha)
             if earlier is None:
                 raise
-            return _duplicate(earlier, meta, req)
+            return duplicate_of(earlier, meta, req)
 
 
-def _new_episode(scan: ScanResult, meta: EpisodeMeta, sha: str, size: int, key: str) -> Episode:
+def new_episode(scan: ScanResult, meta: EpisodeMeta, sha: str, size: int, key: str) -> Episode:
     """The new episode's row, every column set here (a Core insert applies no ORM default)."""
     extra: dict[str, Any] = dict(meta.extra)
     if scan.profile:
@@ -271,7 +271,7 @@ def _new_episode(scan: ScanResult, meta: EpisodeMeta, sha: str, size: int, key: 
     )
 
 
-def _columns(episode: Episode) -> dict[str, Any]:
+def columns_of(episode: Episode) -> dict[str, Any]:
     return {c.key: getattr(episode, c.key) for c in Episode.__table__.columns}
 
 

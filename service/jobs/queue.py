@@ -45,12 +45,21 @@ class Claimed:
 
 
 def enqueue(session: Session, episode_id: str, *, max_attempts: int, kind: str = "score") -> None:
+    enqueue_many(session, [episode_id], max_attempts=max_attempts, kind=kind)
+
+
+def enqueue_many(
+    session: Session, episode_ids: Sequence[str], *, max_attempts: int, kind: str = "score"
+) -> None:
+    """A queued job for each episode, in one executemany."""
     # A Core insert: nobody reads the job back in this transaction (it is on every upload).
-    session.flush()  # the episode it names must exist first
+    session.flush()  # the episodes they name must exist first
     now = utcnow()
-    row = {"episode_id": episode_id, "kind": kind, "state": "queued", "attempts": 0}
-    row |= {"max_attempts": max_attempts, "run_after": now, "created_at": now}
-    session.connection().execute(_enqueue_stmt(), [row])
+    common = {"kind": kind, "state": "queued", "attempts": 0, "max_attempts": max_attempts}
+    common |= {"run_after": now, "created_at": now}
+    rows = [{"episode_id": episode_id, **common} for episode_id in episode_ids]
+    if rows:
+        session.connection().execute(_enqueue_stmt(), rows)
 
 
 @cache

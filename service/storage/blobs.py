@@ -22,7 +22,7 @@ def is_sha256(value: str) -> bool:
 
 
 class StagedBlob(Protocol):
-    def write(self, data: bytes) -> None: ...
+    def write(self, data: bytes | memoryview) -> None: ...
 
     def publish(self, sha256: str) -> None:
         """Publish the staged bytes under `sha256` and keep them staged, so they can be

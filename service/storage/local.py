@@ -52,7 +52,7 @@ class LocalStagedBlob:
         self._file: BinaryIO | None = os.fdopen(fd, "wb")
         self._gone = False  # the staged file was renamed into place or dropped
 
-    def write(self, data: bytes) -> None:
+    def write(self, data: bytes | memoryview) -> None:
         assert self._file is not None, "write after commit/abort"
         self._file.write(data)
 

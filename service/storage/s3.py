@@ -67,7 +67,7 @@ class S3StagedBlob:
         self._sealed = False  # published: no more writes
         self._completed = False  # the multipart upload is a whole staged object now
 
-    def write(self, data: bytes) -> None:
+    def write(self, data: bytes | memoryview) -> None:
         assert not self._done and not self._sealed, "write after publish/commit/abort"
         self._buffer += data
         while len(self._buffer) >= PART_BYTES:
