@@ -25,7 +25,7 @@ from winnow_client import (
     ops,
     uploader,
 )
-from winnow_client.models import SCHEMAS
+from winnow_client.models import SCHEMAS, BatchResult
 
 from service.app import create_app
 from service.config import Settings
@@ -214,7 +214,7 @@ def test_the_sdk_sends_many_files_in_one_archive(live: Live, tmp_path: Path) -> 
     assert (result["stored"], result["refused"]) == (2, 0)
     assert [i["name"] for i in result["items"]] == [str(on_disk), "mem.mcap"]
 
-    async def again() -> dict[str, typing.Any]:
+    async def again() -> BatchResult:
         async with AsyncWinnowClient(live.url, ADMIN_KEY) as a:
             return await a.upload_batch([on_disk, ("bad.mcap", b"not mcap")], dataset="b")
 
