@@ -215,7 +215,12 @@ class Uploader:
         out, done = [], {}
         for path, item in zip(group, items, strict=True):
             episode_id = item.get("id")
-            if item["status"] in (200, 202) and episode_id:
+            if item["status"] == 202 and item.get("sha256") != hashes[path]:
+                # Changed on the way (an archive has no checksum of its own per file): not
+                # recorded, so the next run sends it again.
+                reason = f"the server stored other bytes (sha256 {item.get('sha256')})"
+                out.append(Outcome(path, "failed", reason=reason))
+            elif item["status"] in (200, 202) and episode_id:
                 done[hashes[path]] = {"episode_id": episode_id}
                 status = "uploaded" if item["status"] == 202 else "skipped"
                 out.append(Outcome(path, status, episode_id))

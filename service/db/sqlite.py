@@ -68,4 +68,33 @@ def configure(engine: Engine) -> None:
         if conn.get_execution_options().get(READ_ONLY):
             conn.exec_driver_sql("BEGIN")
         else:
-            conn.exec_driver_sql("BEGIN IMMEDIATE")
+            begin_immediate(conn.connection.dbapi_connection)
+
+
+# Waits between tries for the write lock: short, so a writer goes on within ~1 ms of the lock
+# coming free. SQLite's own busy handler sleeps 1, 2, 5, 10, 15, 20, 25 ms ... between tries:
+# with an API and two workers writing, the API spent ~30 % of an upload run asleep in it
+# (bench/ingest_rate.py), mostly after the lock was free again.
+_FIRST_PAUSE_S, _LONGEST_PAUSE_S = 0.0001, 0.002
+
+
+def begin_immediate(dbapi_conn: Any) -> None:
+    """BEGIN IMMEDIATE, trying again at short intervals while another connection writes, for
+    up to the busy timeout (which stays set for every other statement)."""
+    deadline = time.monotonic() + BUSY_TIMEOUT_MS / 1000
+    pause = _FIRST_PAUSE_S
+    dbapi_conn.execute("PRAGMA busy_timeout=0")
+    try:
+        while True:
+            try:
+                dbapi_conn.execute("BEGIN IMMEDIATE")
+                return
+            except sqlite3.OperationalError as exc:
+                if "locked" not in str(exc) and "busy" not in str(exc):
+                    raise
+                if time.monotonic() > deadline:
+                    raise
+            time.sleep(pause)  # a backoff between tries for a lock another process holds
+            pause = min(_LONGEST_PAUSE_S, pause * 1.5)
+    finally:
+        dbapi_conn.execute(f"PRAGMA busy_timeout={BUSY_TIMEOUT_MS}")
