@@ -274,3 +274,23 @@ def test_an_upload_of_the_same_bytes_committing_first_turns_a_member_into_a_dupl
     assert [i["status"] for i in items] == [200, 202]
     assert items[0]["id"] == single["id"]
     assert _rows(live) == (2, 2, 2) and _staged(live) == []
+
+
+def test_a_file_without_a_dataset_is_refused_alone_and_bad_query_labels_whole(
+    live: Live, api: httpx.Client
+) -> None:
+    archive = tar_of(
+        [
+            ("labelled.mcap", episode_bytes(20, seed=61)),
+            ("unlabelled.mcap", episode_bytes(20, seed=62, metadata={"task": "wipe"})),
+        ]
+    )
+    r = api.post("/episodes/batch", content=archive, headers=TAR)
+    assert r.status_code == 200, r.text
+    labelled, unlabelled = r.json()["items"]
+    assert labelled["status"] == 202
+    assert unlabelled["status"] == 422 and "dataset is required" in unlabelled["error"]["message"]
+    for params in ({"dataset": "x" * 201}, {"success": "maybe"}):
+        r = api.post("/episodes/batch", content=archive, headers=TAR, params=params)
+        assert r.status_code == 422, r.text
+    assert _rows(live) == (1, 1, 1) and _staged(live) == []

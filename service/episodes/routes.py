@@ -46,7 +46,7 @@ from service.errors import (
     WinnowError,
 )
 from service.ingest.batch import items_of, receive_batch
-from service.ingest.metadata import parse_success
+from service.ingest.metadata import check_overrides, parse_success
 from service.ingest.upload import SHA256_HEADER, UploadRequest, receive
 from service.storage.blobs import is_sha256
 
@@ -167,7 +167,6 @@ async def upload_batch(
         raise UnsupportedMediaType(
             f"send the tar archive as the raw body (application/x-tar), not {content_type}"
         )
-    parse_success(success)
     length = request.headers.get("content-length")
     req = UploadRequest(
         api_key_id=key.id,
@@ -183,6 +182,7 @@ async def upload_batch(
             "operator": operator,
         },
     )
+    check_overrides(req.overrides)
     try:
         result = await receive_batch(rt, request.stream(), req)
     except WinnowError:

@@ -29,7 +29,13 @@ from service.db import generation, locks
 from service.db.engine import reading, transaction
 from service.db.models import Episode
 from service.episodes import repository
-from service.errors import InvalidArchive, InvalidMcap, PayloadTooLarge, WinnowError
+from service.errors import (
+    InvalidArchive,
+    InvalidMcap,
+    PayloadTooLarge,
+    Unprocessable,
+    WinnowError,
+)
 from service.events.repository import emit_many
 from service.ingest.metadata import EpisodeMeta, merge
 from service.ingest.scanner import ScanResult
@@ -127,7 +133,11 @@ class _Batch:
             entry.drop(exc)
             return
         entry.sha = sink.hasher.hexdigest()
-        entry.meta = merge(entry.scan.episode, self.req.overrides)
+        try:
+            entry.meta = merge(entry.scan.episode, self.req.overrides)
+        except Unprocessable as exc:  # this file's labels (no dataset, say): it alone
+            entry.drop(exc)
+            return
         self.group.append(entry)
         self.group_bytes += sink.size
         if self.group_bytes >= GROUP_BYTES or len(self.group) >= GROUP_MEMBERS:
@@ -162,12 +172,16 @@ def store_group(rt: Runtime, group: list[Entry], req: UploadRequest) -> None:
     for entry in group:
         assert entry.scan is not None and entry.meta is not None and entry.sink is not None
         if labels.get(entry.meta.dataset):  # the dataset says where its recorder writes labels
-            entry.meta = merge(
-                entry.scan.episode,
-                req.overrides,
-                records=entry.scan.metadata,
-                labels=labels[entry.meta.dataset],
-            )
+            try:
+                entry.meta = merge(
+                    entry.scan.episode,
+                    req.overrides,
+                    records=entry.scan.metadata,
+                    labels=labels[entry.meta.dataset],
+                )
+            except Unprocessable as exc:
+                entry.drop(exc)
+                continue
         if entry.sha in earlier:
             entry.result = duplicate_of(earlier[entry.sha], entry.meta, req)
         elif entry.sha not in first:
@@ -189,7 +203,7 @@ def store_group(rt: Runtime, group: list[Entry], req: UploadRequest) -> None:
         for entry, episode in zip(fresh, episodes, strict=True):
             entry.result = UploadResult(episode, created=True)
     for entry in group:
-        if entry.result is None:  # the same bytes twice in one archive: the first one stands
+        if entry.result is None and entry.error is None:  # the same bytes twice: the first
             stored = first[entry.sha].result
             assert stored is not None and entry.meta is not None
             entry.result = duplicate_of(stored.episode, entry.meta, req)
@@ -262,10 +276,14 @@ def _feed(reader: TarReader, data: bytes, batch: _Batch, last: bool = False) -> 
     except TarError as exc:
         batch.abort()  # the members of the unfinished group: not stored
         stored = sum(e.result is not None for e in batch.entries)
+        message = str(exc)
+        if batch.entries:
+            message += (
+                f". Files stored before it: {stored} (detail.items); the rest of the archive "
+                "was not stored"
+            )
         raise InvalidArchive(
-            f"{exc}. Files stored before it: {stored} (detail.items); the rest of the archive "
-            "was not stored",
-            detail={"offset": reader.offset, "items": items_of(batch.entries)},
+            message, detail={"offset": reader.offset, "items": items_of(batch.entries)}
         ) from None
 
 

@@ -126,6 +126,15 @@ def merge(
     )
 
 
+def check_overrides(overrides: Mapping[str, str | None]) -> None:
+    """The labels given with a request, checked before any file is read (a batch applies
+    them to every file, so they are refused once, not file by file)."""
+    parse_success(overrides.get("success"))
+    for name in ("dataset", "embodiment", "robot_id", "operator"):
+        if len(overrides.get(name) or "") > _MAX_NAME:
+            raise Unprocessable(f"{name} is longer than {_MAX_NAME} characters")
+
+
 def rederive(
     records: Records,
     dataset: str,
