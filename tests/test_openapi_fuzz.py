@@ -22,9 +22,9 @@ SKIP = {("GET", "/events"), ("GET", "/mix"), ("POST", "/mixes")}
 EXAMPLES = 12
 
 
-@schemathesis.serializer("application/offset+octet-stream")
-def _tus_chunk(ctx: Any, value: Any) -> bytes:
-    """tus PATCH bodies are raw bytes, like application/octet-stream."""
+@schemathesis.serializer("application/offset+octet-stream", "application/x-tar")
+def _raw_bytes(ctx: Any, value: Any) -> bytes:
+    """tus PATCH bodies and batch archives are raw bytes, like application/octet-stream."""
     if isinstance(value, bytes):
         return value
     return str(value).encode()

@@ -19,11 +19,17 @@ def _connect(path: Path) -> sqlite3.Connection:
     return conn
 
 
-def test_a_second_writer_goes_on_once_the_first_commits(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
-) -> None:
+@pytest.fixture
+def writers(tmp_path: Path) -> tuple[sqlite3.Connection, sqlite3.Connection]:
+    """Two connections to one database file, as two processes would hold."""
     db = tmp_path / "w.sqlite"
-    first, second = _connect(db), _connect(db)
+    return _connect(db), _connect(db)
+
+
+def test_a_second_writer_goes_on_once_the_first_commits(
+    writers: tuple[sqlite3.Connection, sqlite3.Connection], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    first, second = writers
     first.execute("CREATE TABLE t (x)")
     first.execute("BEGIN IMMEDIATE")
     first.execute("INSERT INTO t VALUES (1)")
@@ -59,10 +65,9 @@ def test_a_second_writer_goes_on_once_the_first_commits(
 
 
 def test_a_writer_gives_up_after_the_busy_timeout(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+    writers: tuple[sqlite3.Connection, sqlite3.Connection], monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    db = tmp_path / "w.sqlite"
-    first, second = _connect(db), _connect(db)
+    first, second = writers
     first.execute("BEGIN IMMEDIATE")
     monkeypatch.setattr(sqlite, "BUSY_TIMEOUT_MS", 30)
     with pytest.raises(sqlite3.OperationalError, match="locked"):

@@ -5,7 +5,7 @@ from __future__ import annotations
 import datetime as dt
 from typing import Annotated, Literal
 
-from fastapi import APIRouter, Header, Query, Request, Response
+from fastapi import APIRouter, Depends, Header, Query, Request, Response
 from fastapi.responses import JSONResponse, StreamingResponse
 from pydantic import BaseModel, Field
 
@@ -55,6 +55,41 @@ router = APIRouter(tags=["episodes"])
 _FORM_TYPES = ("multipart/form-data", "application/x-www-form-urlencoded", "application/json")
 
 
+def upload_labels(
+    dataset: str | None = None,
+    task: str | None = None,
+    embodiment: str | None = None,
+    success: str | None = None,
+    robot_id: str | None = None,
+    operator: str | None = None,
+) -> dict[str, str | None]:
+    """The labels an upload's query gives, over the file's own `episode` record."""
+    return {
+        "dataset": dataset,
+        "task": task,
+        "embodiment": embodiment,
+        "success": success,
+        "robot_id": robot_id,
+        "operator": operator,
+    }
+
+
+UploadLabels = Annotated[dict[str, str | None], Depends(upload_labels)]
+
+
+def _raw_body(request: Request, what: str, media_type: str) -> None:
+    content_type = (request.headers.get("content-type") or "").split(";")[0].strip().lower()
+    if content_type in _FORM_TYPES:
+        raise UnsupportedMediaType(
+            f"send {what} as the raw body ({media_type}), not {content_type}"
+        )
+
+
+def _declared_length(request: Request) -> int | None:
+    length = request.headers.get("content-length")
+    return int(length) if length and length.isdigit() else None
+
+
 @router.post(
     "/episodes",
     status_code=202,
@@ -75,41 +110,24 @@ async def upload(
     rt: RuntimeDep,
     m: MetricsDep,
     key: Uploader,
-    dataset: str | None = None,
-    task: str | None = None,
-    embodiment: str | None = None,
-    success: str | None = None,
-    robot_id: str | None = None,
-    operator: str | None = None,
+    labels: UploadLabels,
     idempotency_key: Annotated[str | None, Header(max_length=200)] = None,
     x_content_sha256: Annotated[
         str | None, Header(description="hex sha256 of the body; a mismatch stores nothing")
     ] = None,
 ) -> JSONResponse:
-    content_type = (request.headers.get("content-type") or "").split(";")[0].strip().lower()
     try:
-        if content_type in _FORM_TYPES:
-            raise UnsupportedMediaType(
-                f"send the MCAP file as the raw body (application/octet-stream), not {content_type}"
-            )
+        _raw_body(request, "the MCAP file", "application/octet-stream")
         sha = x_content_sha256.strip().lower() if x_content_sha256 else None
         if sha is not None and not is_sha256(sha):
             raise BadRequest(f"{SHA256_HEADER} must be 64 hex characters")
-        parse_success(success)
-        length = request.headers.get("content-length")
+        parse_success(labels["success"])
         req = UploadRequest(
             api_key_id=key.id,
-            content_length=int(length) if length and length.isdigit() else None,
+            content_length=_declared_length(request),
             client_sha256=sha,
             idempotency_key=idempotency_key or None,
-            overrides={
-                "dataset": dataset,
-                "task": task,
-                "embodiment": embodiment,
-                "success": success,
-                "robot_id": robot_id,
-                "operator": operator,
-            },
+            overrides=labels,
         )
         result = await receive(rt, request.stream(), req)
     except WinnowError:
@@ -150,37 +168,20 @@ async def upload_batch(
     rt: RuntimeDep,
     m: MetricsDep,
     key: Uploader,
-    dataset: str | None = None,
-    task: str | None = None,
-    embodiment: str | None = None,
-    success: str | None = None,
-    robot_id: str | None = None,
-    operator: str | None = None,
+    labels: UploadLabels,
 ) -> BatchOut:
     """Each file is checked and judged as `POST /episodes` judges one, and answered in
     `items`: a bad file is refused alone. The labels given here apply to every file. A
     damaged archive (a bad header, a body that ends inside a file) stops the request with
     400 `invalid_archive`; the files stored before it are named in its detail. At most 1,000
     files, and `WINNOW_MAX_UPLOAD_BYTES` in all."""
-    content_type = (request.headers.get("content-type") or "").split(";")[0].strip().lower()
-    if content_type in _FORM_TYPES:
-        raise UnsupportedMediaType(
-            f"send the tar archive as the raw body (application/x-tar), not {content_type}"
-        )
-    length = request.headers.get("content-length")
+    _raw_body(request, "the tar archive", "application/x-tar")
     req = UploadRequest(
         api_key_id=key.id,
-        content_length=int(length) if length and length.isdigit() else None,
+        content_length=_declared_length(request),
         client_sha256=None,
         idempotency_key=None,
-        overrides={
-            "dataset": dataset,
-            "task": task,
-            "embodiment": embodiment,
-            "success": success,
-            "robot_id": robot_id,
-            "operator": operator,
-        },
+        overrides=labels,
     )
     check_overrides(req.overrides)
     try:

@@ -44,6 +44,7 @@ from service.ingest.upload import (
     Sink,
     UploadRequest,
     UploadResult,
+    check_declared_length,
     columns_of,
     duplicate_of,
     new_episode,
@@ -237,12 +238,7 @@ def _commit(rt: Runtime, fresh: list[Entry], req: UploadRequest) -> list[Episode
 
 
 async def receive_batch(rt: Runtime, body: AsyncIterator[bytes], req: UploadRequest) -> BatchResult:
-    limit = rt.settings.max_upload_bytes
-    if req.content_length is not None and req.content_length > limit:
-        raise PayloadTooLarge(
-            f"the body is {req.content_length} bytes; "
-            f"the limit is {limit} (WINNOW_MAX_UPLOAD_BYTES)"
-        )
+    limit = check_declared_length(rt, req)
     batch = _Batch(rt, req)
     reader = TarReader(batch)
     size = 0

@@ -125,13 +125,19 @@ class Sink:
             raise InvalidMcap(str(exc)) from None
 
 
-async def receive(rt: Runtime, body: AsyncIterator[bytes], req: UploadRequest) -> UploadResult:
+def check_declared_length(rt: Runtime, req: UploadRequest) -> int:
+    """The upload limit; 413 at once when the request's Content-Length is past it."""
     limit = rt.settings.max_upload_bytes
     if req.content_length is not None and req.content_length > limit:
         raise PayloadTooLarge(
             f"the body is {req.content_length} bytes; "
             f"the limit is {limit} (WINNOW_MAX_UPLOAD_BYTES)"
         )
+    return limit
+
+
+async def receive(rt: Runtime, body: AsyncIterator[bytes], req: UploadRequest) -> UploadResult:
+    limit = check_declared_length(rt, req)
     if req.idempotency_key and req.client_sha256:
         # A retry that names its bytes can be answered without reading them again.
         earlier = await anyio.to_thread.run_sync(_replay, rt, req, req.client_sha256)
