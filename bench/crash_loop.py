@@ -12,7 +12,7 @@ the end one clean start drains the queue and the checks run:
   answer never arrived) is whole and scored, like any other;
 - every job is done.
 
-    .venv/bin/python bench/crash_loop.py [--cycles 100]
+    .venv/bin/python bench/crash_loop.py [--cycles 100] [--batch]
 """
 
 from __future__ import annotations
@@ -38,11 +38,13 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "bench"))
 
+from ingest_rate import tar_of  # noqa: E402
 from serving import KEY, free_port, server_env, wait_drained, wait_healthy  # noqa: E402
 
 from tests.factory import episode_bytes  # noqa: E402
 
 HEADERS = {"Authorization": f"Bearer {KEY}", "Content-Type": "application/octet-stream"}
+TAR = {**HEADERS, "Content-Type": "application/x-tar"}
 
 
 def start(data: Path, port: int) -> subprocess.Popen[bytes]:
@@ -76,6 +78,12 @@ def main() -> int:
     ap.add_argument("--cycles", type=int, default=100)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--keep", action="store_true", help="keep the data directory for a look")
+    ap.add_argument(
+        "--batch",
+        action="store_true",
+        help="upload through POST /episodes/batch (tar archives; the mid-upload kill cuts an "
+        "archive inside its second file)",
+    )
     args = ap.parse_args()
     scratch = Path(tempfile.mkdtemp(prefix="winnow-bench-", dir=ROOT / "bench"))
     try:
@@ -100,17 +108,38 @@ def run(args: argparse.Namespace, scratch: Path) -> int:
         proc = start(data, port)
         url = f"http://127.0.0.1:{port}"
         with httpx.Client(base_url=url, headers=HEADERS, timeout=30) as c:
+            files = []
             for _ in range(rng.randint(1, 3)):
                 seq += 1
-                body = episode_bytes(rng.randint(200, 3000), seed=seq)
-                attempted.add(hashlib.sha256(body).hexdigest())
-                r = c.post("/episodes", content=body, params={"dataset": f"crash{seq % 3}"})
+                files.append(episode_bytes(rng.randint(200, 3000), seed=seq))
+                attempted.add(hashlib.sha256(files[-1]).hexdigest())
+            if args.batch:  # the files as one archive to POST /episodes/batch
+                r = c.post(
+                    "/episodes/batch",
+                    content=tar_of(files, seq),
+                    headers=TAR,
+                    params={"dataset": f"crash{seq % 3}"},
+                )
                 r.raise_for_status()
-                acked[r.json()["id"]] = r.json()["sha256"]
+                answers = r.json()["items"]
+                assert all(a["status"] == 202 for a in answers), answers
+            else:
+                answers = []
+                for body in files:
+                    r = c.post("/episodes", content=body, params={"dataset": f"crash{seq % 3}"})
+                    r.raise_for_status()
+                    answers.append(r.json())
+            acked.update((a["id"], a["sha256"]) for a in answers)
             if cycle % 2 == 1:
                 seq += 1
                 body = episode_bytes(40_000, compression="none", seed=seq)
                 attempted.add(hashlib.sha256(body).hexdigest())
+                path, headers = "/episodes", HEADERS
+                if args.batch:  # an archive cut inside its second file
+                    seq += 1
+                    small = episode_bytes(500, seed=seq)
+                    attempted.add(hashlib.sha256(small).hexdigest())
+                    body, path, headers = tar_of([small, body], seq), "/episodes/batch", TAR
 
                 def pieces(
                     b: bytes = body, victim: subprocess.Popen[bytes] = proc
@@ -121,7 +150,7 @@ def run(args: argparse.Namespace, scratch: Path) -> int:
                     yield b[half:]
 
                 with contextlib.suppress(httpx.HTTPError):
-                    c.post("/episodes", content=pieces(), params={"dataset": "crash"})
+                    c.post(path, content=pieces(), headers=headers, params={"dataset": "crash"})
                 mid_upload += 1
             else:
                 kill(proc)  # right after the acks: the worker is likely scoring
