@@ -203,3 +203,20 @@ def test_a_layout_found_once_is_reused_and_a_wrong_one_is_found_again(
     _same(fast, generic)
     assert fast.decoders == {"observation": "fast"}  # type: ignore[attr-defined]
     assert len(searches) == 2 and fastpath._LAYOUTS_SEEN[key] == layout
+
+
+def test_payload_rows_evenly_spaced_or_not_are_the_same_bytes() -> None:
+    from service.mcapio.decode import _rows_at
+
+    raw = np.arange(400, dtype=np.int64).astype(np.uint8)
+    for starts in ([3, 40, 77, 114], [3, 40, 90, 114], [5], [0, 12, 24]):
+        idx = np.asarray(starts, dtype=np.int64)
+        got = np.array(_rows_at(raw, idx, 12))
+        assert np.array_equal(got, np.stack([raw[s : s + 12] for s in starts]))
+
+
+def test_a_layout_is_read_in_runs_of_adjacent_values_of_one_type() -> None:
+    from service.mcapio.fastpath import _runs
+
+    layout = ((4, "<f8", 8), (12, "<f8", 8), (20, "<f4", 4), (24, "<f4", 4), (40, "<f8", 8))
+    assert _runs(layout) == ((0, 2, 4, "<f8", 8), (2, 2, 20, "<f4", 4), (4, 1, 40, "<f8", 8))

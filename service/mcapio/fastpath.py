@@ -131,10 +131,26 @@ def _checked(raw: npt.NDArray[np.uint8], row: Row, layout: Layout) -> F64 | None
     if n < 2 or any(offset + size > width for offset, _dt, size in layout):
         return None
     values = np.empty((n, len(layout)), dtype=np.float64)
-    for k, (offset, dt, size) in enumerate(layout):
-        values[:, k] = np.ascontiguousarray(raw[:, offset : offset + size]).view(dt)[:, 0]
+    for k, count, offset, dt, size in _runs(layout):
+        # A run of same-typed values back to back (an array field): one copy and one view.
+        block = np.ascontiguousarray(raw[:, offset : offset + size * count])
+        values[:, k : k + count] = block.view(dt)
     check = _sample(n, _SAMPLE, seed=2)
     return values if _agrees(values, [row(raw[i].tobytes()) for i in check], check) else None
+
+
+@lru_cache(maxsize=256)
+def _runs(layout: Layout) -> tuple[tuple[int, int, int, str, int], ...]:
+    """The layout as runs of adjacent values of one type: (first index, count, offset,
+    dtype, size)."""
+    runs: list[list[Any]] = []
+    for k, (offset, dt, size) in enumerate(layout):
+        last = runs[-1] if runs else None
+        if last is not None and last[3] == dt and last[2] + last[1] * size == offset:
+            last[1] += 1
+        else:
+            runs.append([k, 1, offset, dt, size])
+    return tuple((k, c, o, d, z) for k, c, o, d, z in runs)
 
 
 Path = tuple[Any, ...]
