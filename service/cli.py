@@ -8,7 +8,8 @@ import os
 import signal
 import sys
 import threading
-from collections.abc import Iterator, Sequence
+import time
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -26,16 +27,16 @@ def _exit_on_signal(signum: int, _frame: object) -> None:
     raise SystemExit(128 + signum)
 
 
-def _watch_parent(stop: threading.Event) -> None:
+def _watch_parent(halt: Callable[[], None]) -> None:
     """A supervised worker exits when `winnow serve` is gone, even if it was SIGKILLed."""
     expected = os.environ.get(PARENT_PID_ENV)
     if not expected:
         return
 
     def watch() -> None:
-        while not stop.wait(1.0):
-            if str(os.getppid()) != expected:
-                stop.set()
+        while str(os.getppid()) == expected:
+            time.sleep(1.0)  # a check each second, not a wait for anything in particular
+        halt()
 
     threading.Thread(target=watch, name="parent-watch", daemon=True).start()
 
@@ -113,6 +114,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
 
 
 def cmd_worker(args: argparse.Namespace) -> int:
+    from service.jobs import doorbell
     from service.jobs.worker import Worker
     from service.runtime import Runtime
     from service.scoring.registry import load_scorers
@@ -121,11 +123,19 @@ def cmd_worker(args: argparse.Namespace) -> int:
     _logging(settings)
     _need_database(settings)  # a worker on an empty database would wait for jobs forever
     rt = Runtime.open(settings)
-    stop = threading.Event()
+    stop, wake = threading.Event(), threading.Event()
+
+    def halt(*_: object) -> None:
+        stop.set()
+        wake.set()
+
     # SIGTERM lets the current job finish; its lease keeps it ours until then.
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    signal.signal(signal.SIGINT, lambda *_: stop.set())
-    _watch_parent(stop)
+    signal.signal(signal.SIGTERM, halt)
+    signal.signal(signal.SIGINT, halt)
+    _watch_parent(halt)
+    bell = os.environ.get(doorbell.ENV, "")
+    if bell.isdigit():  # started by `winnow serve`: the API rings when it queues jobs
+        doorbell.listen(int(bell), wake)
     metrics = server = None
     if args.metrics_port is not None:
         from service.observability import worker_http
@@ -141,7 +151,7 @@ def cmd_worker(args: argparse.Namespace) -> int:
             outcome = worker.run_once()
             print("no job" if outcome is None else f"job {outcome.job_id}: ok={outcome.ok}")
         else:
-            n = worker.run(until_empty=args.until_empty, stop=stop)
+            n = worker.run(until_empty=args.until_empty, stop=stop, wake=wake)
             if args.until_empty:
                 print(f"ran {n} jobs; queue empty")
     finally:

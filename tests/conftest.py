@@ -41,6 +41,7 @@ SERVICE_MODULES = frozenset(
     {
         "test_access",
         "test_cli",
+        "test_doorbell",
         "test_migrations",
         "test_openapi_fuzz",
         "test_s3",

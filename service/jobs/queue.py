@@ -31,6 +31,7 @@ from sqlalchemy.orm import Session
 from service.db import generation
 from service.db.models import Episode, Job
 from service.db.types import UTCDateTime, utcnow
+from service.jobs import doorbell
 
 
 @dataclass(frozen=True)
@@ -60,6 +61,7 @@ def enqueue_many(
     rows = [{"episode_id": episode_id, **common} for episode_id in episode_ids]
     if rows:
         session.connection().execute(_enqueue_stmt(), rows)
+        doorbell.queued(session)
 
 
 @cache
@@ -74,6 +76,7 @@ def enqueue_task(session: Session, kind: str, payload: dict[str, Any], *, max_at
     )
     session.add(job)
     session.flush()
+    doorbell.queued(session)
     return job
 
 
@@ -368,4 +371,7 @@ def enqueue_rescore(
         )
         .returning(Job.id)
     )
-    return len(result.all())
+    queued = len(result.all())
+    if queued:
+        doorbell.queued(session)
+    return queued

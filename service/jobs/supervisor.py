@@ -8,6 +8,8 @@ import subprocess
 import sys
 import threading
 
+from service.jobs import doorbell
+
 log = logging.getLogger("winnow.supervisor")
 
 
@@ -17,11 +19,31 @@ class Supervisor:
         self.env = env
         self.check_every_s = check_every_s
         self.procs: list[subprocess.Popen[bytes]] = []
+        self._bells: dict[int, int] = {}  # worker pid -> the write end of its doorbell
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._watch, name="supervisor", daemon=True)
 
     def _spawn(self) -> subprocess.Popen[bytes]:
-        return subprocess.Popen([sys.executable, "-m", "service", "worker"], env=self.env)
+        read, write = doorbell.new_pipe()
+        try:
+            proc = subprocess.Popen(
+                [sys.executable, "-m", "service", "worker"],
+                env={**self.env, doorbell.ENV: str(read)},
+                pass_fds=(read,),
+            )
+        except BaseException:
+            os.close(write)
+            raise
+        finally:
+            os.close(read)  # the worker holds its copy
+        doorbell.attach(write)
+        self._bells[proc.pid] = write
+        return proc
+
+    def _forget(self, proc: subprocess.Popen[bytes]) -> None:
+        write = self._bells.pop(proc.pid, None)
+        if write is not None:
+            doorbell.detach(write)
 
     def start(self) -> None:
         self.procs = [self._spawn() for _ in range(self.count)]
@@ -35,6 +57,7 @@ class Supervisor:
                     log.warning(
                         "worker pid %d exited with %s; restarting", proc.pid, proc.returncode
                     )
+                    self._forget(proc)
                     self.procs[i] = self._spawn()
 
     def stop(self, timeout_s: float = 10.0) -> None:
@@ -50,6 +73,7 @@ class Supervisor:
             except subprocess.TimeoutExpired:
                 proc.kill()
                 proc.wait()
+            self._forget(proc)
 
 
 def worker_env(overrides: dict[str, str]) -> dict[str, str]:

@@ -284,14 +284,24 @@ class Worker:
                 self.metrics.jobs.labels(label).inc()
         return outcomes
 
-    def run(self, *, until_empty: bool = False, stop: threading.Event | None = None) -> int:
+    def run(
+        self,
+        *,
+        until_empty: bool = False,
+        stop: threading.Event | None = None,
+        wake: threading.Event | None = None,
+    ) -> int:
         """Loop over jobs; with `until_empty`, return once none is claimable. Returns jobs run.
 
         A database error (a dropped connection, a failover, a deadlock PostgreSQL broke by
         aborting this side) ends the loop with `until_empty`; otherwise the worker waits and
         goes on, backing off up to DB_RETRY_MAX_S: the jobs it held come back to the queue
-        when their leases expire, as if it had died, but the process stays up."""
+        when their leases expire, as if it had died, but the process stays up.
+
+        While idle it looks again every `poll_seconds`, or as soon as `wake` is set (the API's
+        doorbell, service/jobs/doorbell.py; whoever sets `stop` sets `wake` too)."""
         stop = stop or threading.Event()
+        wake = wake or stop
         done = 0
         wait = self.settings.poll_seconds
         while not stop.is_set():
@@ -310,7 +320,11 @@ class Worker:
                 continue
             if until_empty:
                 break
-            stop.wait(self.settings.poll_seconds)
+            # A ring after this clear is seen at the next wait; one before it came after a
+            # commit the coming claim sees.
+            wake.wait(self.settings.poll_seconds)
+            if wake is not stop:
+                wake.clear()
         return done
 
     def _prepare_all(
