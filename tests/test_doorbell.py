@@ -128,3 +128,19 @@ def test_an_idle_worker_started_by_serve_scores_an_upload_long_before_its_next_p
     finally:
         proc.terminate()
         proc.wait(DEADLINE_S)
+
+
+def test_one_new_job_wakes_one_worker_taking_turns_and_many_wake_all() -> None:
+    pipes = [doorbell.new_pipe() for _ in range(3)]
+    for _, write in pipes:
+        doorbell.attach(write)
+    try:
+        for _ in range(3):
+            doorbell.ring(1)
+        assert [_pending(read) for read, _ in pipes] == [b"\0"] * 3  # one each, in turn
+        doorbell.ring(20)
+        assert [_pending(read) for read, _ in pipes] == [b"\0"] * 3
+    finally:
+        for read, write in pipes:
+            doorbell.detach(write)
+            os.close(read)

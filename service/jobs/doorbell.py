@@ -26,6 +26,7 @@ _RUNG = "winnow_doorbell"  # Session.info key: this transaction queued jobs
 _bells: set[int] = set()  # write ends of the pipes to this process's workers
 _lock = threading.Lock()
 _listening = False
+_turn = 0  # which worker the next ring starts with
 
 
 def new_pipe() -> tuple[int, int]:
@@ -52,21 +53,29 @@ def detach(write_fd: int) -> None:
         os.close(write_fd)
 
 
-def queued(session: Session) -> None:
-    """This transaction queues jobs: ring once it commits (a no-op without workers here)."""
+def queued(session: Session, jobs: int = 1) -> None:
+    """This transaction queues `jobs` jobs: ring once it commits (a no-op without workers)."""
     if _bells:
-        session.info[_RUNG] = True
+        session.info[_RUNG] = session.info.get(_RUNG, 0) + jobs
 
 
 def _after_commit(session: Session) -> None:
-    if session.info.pop(_RUNG, False):
-        ring()
+    jobs = session.info.pop(_RUNG, 0)
+    if jobs:
+        ring(jobs)
 
 
-def ring() -> None:
+def ring(jobs: int | None = None) -> None:
+    """Wake as many workers as there are new jobs (all of them without a count), taking
+    turns: waking every worker for one job cost each of the others a look at the queue, and
+    on 2 cores those looks slowed the uploads (`bench/ingest_rate.py`)."""
+    global _turn
     with _lock:
-        bells = list(_bells)
-    for fd in bells:
+        bells = sorted(_bells)
+        n = len(bells) if jobs is None else min(jobs, len(bells))
+        start, _turn = _turn, _turn + n
+    for k in range(n):
+        fd = bells[(start + k) % len(bells)]
         try:
             os.write(fd, b"\0")
         except BlockingIOError:

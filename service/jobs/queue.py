@@ -61,7 +61,7 @@ def enqueue_many(
     rows = [{"episode_id": episode_id, **common} for episode_id in episode_ids]
     if rows:
         session.connection().execute(_enqueue_stmt(), rows)
-        doorbell.queued(session)
+        doorbell.queued(session, len(rows))
 
 
 @cache
@@ -373,5 +373,5 @@ def enqueue_rescore(
     )
     queued = len(result.all())
     if queued:
-        doorbell.queued(session)
+        doorbell.queued(session, queued)
     return queued
