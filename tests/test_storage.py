@@ -69,3 +69,36 @@ def test_publish_copies_where_the_filesystem_has_no_hard_links(
     staged.abort()
     assert store.path_for(sha).read_bytes() == data
     assert list(store.tmp_dir.iterdir()) == []  # no copy left half-made or staged
+
+
+def test_a_blob_in_new_directories_makes_each_new_entry_durable(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Power loss after a publish must not lose the `ab/` or `ab/cd/` the first blob there
+    created: each new directory's entry is fsynced in its parent, then the blob's in its own."""
+    store = local.LocalBlobStore(tmp_path / "blobs")
+    synced: list[Path] = []
+    real = local._fsync_dir
+
+    def record(path: Path) -> None:
+        synced.append(Path(path))
+        real(path)
+
+    monkeypatch.setattr(local, "_fsync_dir", record)
+    data = b"z" * 100
+    sha = hashlib.sha256(data).hexdigest()
+    staged = store.stage()
+    staged.write(data)
+    staged.publish(sha)
+    final = store.path_for(sha)
+    assert synced == [store.root, final.parent.parent, final.parent]
+    synced.clear()
+    other = next(  # a second blob in the same place (one in 65,536 hashes)
+        b
+        for b in (f"w{i}".encode() for i in range(10**7))
+        if hashlib.sha256(b).hexdigest()[:4] == sha[:4]
+    )
+    staged = store.stage()
+    staged.write(other)
+    staged.commit(hashlib.sha256(other).hexdigest())
+    assert synced == [final.parent]  # the directories were there: only the blob's entry

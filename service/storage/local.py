@@ -42,6 +42,20 @@ def _fsync_dir(path: Path) -> None:
         os.close(fd)
 
 
+def _durable_dirs(path: Path) -> None:
+    """`path` and any missing parents, each new one's entry fsynced in its parent: a blob's
+    name is only as durable as the directories that lead to it (`ab/`, `ab/cd/` are created
+    by the first blob that needs them)."""
+    if path.is_dir():
+        return
+    _durable_dirs(path.parent)
+    try:
+        path.mkdir()
+    except FileExistsError:
+        return  # another writer made it, and fsyncs its parent itself
+    _fsync_dir(path.parent)
+
+
 class LocalStagedBlob:
     def __init__(self, store: LocalBlobStore) -> None:
         self._store = store
@@ -67,7 +81,7 @@ class LocalStagedBlob:
         assert not self._gone, "publish after commit/abort"
         self._seal()
         final = self._store.path_for(sha256)
-        final.parent.mkdir(parents=True, exist_ok=True)
+        _durable_dirs(final.parent)
         # A second name for the staged file: atomic like rename, and the staged name stays,
         # so the bytes can be published again.
         try:
@@ -87,7 +101,7 @@ class LocalStagedBlob:
         assert self._file is not None, "commit after commit/abort"
         self._seal()
         final = self._store.path_for(sha256)
-        final.parent.mkdir(parents=True, exist_ok=True)
+        _durable_dirs(final.parent)
         # rename is atomic within one filesystem: readers see no file or the whole file.
         os.replace(self._path, final)
         self._gone = True
