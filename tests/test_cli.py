@@ -39,8 +39,9 @@ def test_migrate_keys_and_worker(tmp_path: Path) -> None:
     token = created.stdout.strip()
     assert token.startswith("wn_") and "shown only once" in created.stderr
     listed = winnow("keys", "list", data_dir=data).stdout
-    assert "robot" in listed and "arm-3" in listed and token.split("_")[2] not in listed
-    key_id = token.split("_")[1]
+    # The secret is urlsafe base64 and may itself hold "_": split only on the first two.
+    _, key_id, secret = token.split("_", 2)
+    assert "robot" in listed and "arm-3" in listed and secret not in listed
     assert winnow("keys", "revoke", key_id, data_dir=data).stdout.strip() == f"revoked {key_id}"
     assert "revoked" in winnow("keys", "list", data_dir=data).stdout
     assert winnow("keys", "revoke", "nope", data_dir=data).returncode == 1
