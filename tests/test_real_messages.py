@@ -125,6 +125,33 @@ def test_an_ambiguous_clock_is_kept_and_named_in_the_notes(tmp_path: Path) -> No
     assert "t_wall looks like a clock" in notes and "counter counts up by one" in notes
 
 
+def test_suspicious_dims_checks_every_row_of_a_candidate() -> None:
+    from winnow_client.vectors import suspicious_dims
+
+    n = 50
+    t = 1.7e9 + np.arange(n) * 0.02
+    counter = np.arange(n, dtype=float) + 7
+    values = np.column_stack(
+        [
+            t,  # a clock
+            counter,  # a counter
+            np.where(np.arange(n) < 40, t, 5.0),  # starts like a clock, leaves the range
+            np.where(np.arange(n) == 30, counter + 2, counter),  # a counter that skips
+            counter + 0.5,  # steps of one, not whole numbers
+            np.where(np.arange(n) == 10, np.nan, t),  # a clock with a NaN: not judged
+            np.sin(np.arange(n)),  # a signal
+        ]
+    )
+    names = ["a", "b", "c", "d", "e", "f", "g"]
+    notes = suspicious_dims(names, values)
+    assert [note.split()[0] for note in notes] == ["a", "b"]
+    assert "clock" in notes[0] and "counts up" in notes[1]
+    assert suspicious_dims(names[:2], values[:, [6, 1]]) == [
+        "b counts up by one each message (a sequence counter?)"
+    ]
+    assert suspicious_dims(["x"], np.sin(np.arange(n))[:, None]) == []
+
+
 CASES = [
     ("json", "/action", None, lambda: episode_bytes(60, encoding="json")),
     ("cdr", "/action", None, lambda: episode_bytes(60, encoding="ros2")),

@@ -264,18 +264,30 @@ def suspicious_dims(names: Sequence[str], values: npt.NDArray[np.float64]) -> li
     if values.ndim != 2 or values.shape[0] < 3 or values.shape[1] == 0:
         return []
     with np.errstate(all="ignore"):
-        finite = np.isfinite(values).all(axis=0)
-        lo, hi = values.min(axis=0), values.max(axis=0)
-        clock = np.zeros(values.shape[1], dtype=bool)
+        # Only a dimension whose first value lies in an epoch range, or whose first step is
+        # one, can be either; the full checks below run on those few (usually none).
+        first, step = values[0], values[1] - values[0]
+        maybe = step == 1
+        for a, b in _EPOCH_RANGES:
+            maybe |= (first >= a) & (first <= b)
+        dims = np.flatnonzero(maybe)
+        if dims.size == 0:
+            return []
+        picked = values[:, dims]
+        finite = np.isfinite(picked).all(axis=0)
+        lo, hi = picked.min(axis=0), picked.max(axis=0)
+        clock = np.zeros(dims.size, dtype=bool)
         for a, b in _EPOCH_RANGES:
             clock |= (lo >= a) & (hi <= b)
-        steps = np.diff(values, axis=0)
-        counter = (steps == 1).all(axis=0) & (values == np.round(values)).all(axis=0)
+        counter = (np.diff(picked, axis=0) == 1).all(axis=0) & (picked == np.round(picked)).all(
+            axis=0
+        )
     notes: list[str] = []
-    for k in np.flatnonzero(finite & (clock | counter)).tolist():
+    for j in np.flatnonzero(finite & (clock | counter)).tolist():
+        k = int(dims[j])
         name = names[k] if k < len(names) else f"[{k}]"
-        if clock[k]:
-            notes.append(f"{name} looks like a clock (≈ {lo[k]:.4g}); select a field to skip it")
+        if clock[j]:
+            notes.append(f"{name} looks like a clock (≈ {lo[j]:.4g}); select a field to skip it")
         else:
             notes.append(f"{name} counts up by one each message (a sequence counter?)")
     return notes
