@@ -13,6 +13,7 @@ placeholder, success is 1 / 0 / 0.5 for true / false / unknown.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 
 import numpy as np
@@ -122,13 +123,22 @@ def score(episode: DecodedEpisode, ctx: Context) -> ScoreResult:
         return _score(episode, ctx)
 
 
+def _by_column(s: Stream | None) -> Stream | None:
+    """The stream with its values stored column by column. Nearly every metric reduces over
+    steps per dimension; on a (1500, 7) array stored row by row numpy's inner loop runs over
+    7 values, and those reductions cost 5-10x more (one copy here pays for itself)."""
+    if s is None or s.values.ndim != 2 or s.values.flags.f_contiguous:
+        return s
+    return dataclasses.replace(s, values=np.asfortranarray(s.values))
+
+
 def _score(episode: DecodedEpisode, ctx: Context) -> ScoreResult:
     p = ctx.policy
     out: dict[str, float | None] = {}
     flags: list[Flag] = []
     vectors: dict[str, list[float]] = {}
-    action = episode.streams.get("action")
-    obs = episode.streams.get("observation")
+    action = _by_column(episode.streams.get("action"))
+    obs = _by_column(episode.streams.get("observation"))
     main = action if action is not None and len(action) else obs
     for role, s in (("action", action), ("observation", obs)):
         if s is not None and len(s):

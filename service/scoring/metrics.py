@@ -36,7 +36,11 @@ def clock_run(t_ns: I64, jump_s: float) -> tuple[int, int]:
     n = int(t_ns.shape[0])
     if n < 2:
         return 0, n
-    cuts = np.flatnonzero(np.diff(t_ns) > jump_s * 1e9) + 1
+    return _main_run(np.diff(t_ns), n, jump_s)
+
+
+def _main_run(steps: I64, n: int, jump_s: float) -> tuple[int, int]:
+    cuts = np.flatnonzero(steps > jump_s * 1e9) + 1
     if cuts.size == 0:
         return 0, n
     edges = np.concatenate(([0], cuts, [n]))
@@ -44,33 +48,45 @@ def clock_run(t_ns: I64, jump_s: float) -> tuple[int, int]:
     return int(edges[k]), int(edges[k + 1])
 
 
+def _median(x: F64) -> float:
+    """np.median of a NaN-free vector, the same number: a partition, without its overhead."""
+    k = x.size // 2
+    if x.size % 2:
+        return float(np.partition(x, k)[k])
+    part = np.partition(x, [k - 1, k])
+    return float((part[k - 1] + part[k]) / 2)
+
+
 def timing(t_ns: I64, jump_s: float = math.inf) -> Timing:
     n = int(t_ns.shape[0])
     if n == 0:
         return Timing(0, 0.0, None, None, None, None, 0)
-    lo, hi = clock_run(t_ns, jump_s)
+    steps = np.diff(t_ns)  # one difference, shared by the run, the intervals and the jump
+    lo, hi = _main_run(steps, n, jump_s) if n > 1 else (0, n)
     stray = n - (hi - lo)
     jump = 0.0
     if stray:
-        steps = np.diff(t_ns).astype(np.float64) / 1e9
-        jump = float(steps[steps > jump_s].max())
+        seconds = steps.astype(np.float64) / 1e9
+        jump = float(seconds[seconds > jump_s].max())
     core = t_ns[lo:hi]
     m = int(core.shape[0])
     duration = float(core[-1] - core[0]) / 1e9
     if m < 2:
         return Timing(n, duration, None, None, None, None, 0, None, stray, jump)
-    dt = np.diff(core).astype(np.float64) / 1e9
+    dt = steps[lo : hi - 1].astype(np.float64) / 1e9
     gap = int(np.argmax(dt))
     mean = float(dt.mean())
+    dev = dt - mean
+    std = math.sqrt(float((dev * dev).sum()) / dt.size)  # dt.std(), without its overhead
     return Timing(
         length=n,
         duration_s=duration,
         rate_hz=(m - 1) / duration if duration > 0 else None,
-        jitter=float(dt.std()) / mean if mean > 0 else None,
+        jitter=std / mean if mean > 0 else None,
         max_gap_s=float(dt[gap]),
         max_gap_at_s=float(core[gap] - core[0]) / 1e9,
         duplicate_stamps=int(np.count_nonzero(dt == 0)),
-        median_dt_s=float(np.median(dt)),
+        median_dt_s=_median(dt),
         stray_stamps=stray,
         clock_jump_s=jump,
     )
@@ -85,8 +101,16 @@ class NonFinite:
 
 def nonfinite(values: F64) -> NonFinite:
     bad = ~np.isfinite(values)
+    if not bad.any():
+        return NonFinite(0, 0, None)
     rows = np.flatnonzero(bad.any(axis=1)) if values.ndim == 2 else np.flatnonzero(bad)
     return NonFinite(int(bad.sum()), int(rows.size), int(rows[0]) if rows.size else None)
+
+
+def _dims_first(values: F64) -> F64:
+    """(dims, steps), contiguous: reductions over steps then run along memory. Free for the
+    column-major arrays the core scorer passes; a copy otherwise."""
+    return np.ascontiguousarray(np.asarray(values, dtype=np.float64).T)
 
 
 def jerk_per_step(actions: F64) -> float:
@@ -94,7 +118,7 @@ def jerk_per_step(actions: F64) -> float:
     if actions.shape[0] < 4:
         return 0.0
     with np.errstate(all="ignore"):  # absurd values overflow to inf: judged as out of range
-        return float(np.mean(np.abs(np.diff(actions, n=3, axis=0))))
+        return float(np.mean(np.abs(np.diff(_dims_first(actions), n=3, axis=1))))
 
 
 def jerk_per_second(actions: F64, t_ns: I64) -> float | None:
@@ -106,15 +130,16 @@ def jerk_per_second(actions: F64, t_ns: I64) -> float | None:
     if actions.shape[0] < 4:
         return None
     t = (t_ns - t_ns[0]).astype(np.float64) / 1e9
+    a = _dims_first(actions)
     with np.errstate(all="ignore"):
-        d1 = np.diff(actions, axis=0) / np.diff(t)[:, None]
-        d2 = np.diff(d1, axis=0) / (t[2:] - t[:-2])[:, None]
-        d3 = 6.0 * np.diff(d2, axis=0) / (t[3:] - t[:-3])[:, None]
-    finite = np.isfinite(d3).all(axis=1)
+        d1 = np.diff(a, axis=1) / np.diff(t)
+        d2 = np.diff(d1, axis=1) / (t[2:] - t[:-2])
+        d3 = 6.0 * np.diff(d2, axis=1) / (t[3:] - t[:-3])
+    finite = np.isfinite(d3).all(axis=0)
     if not finite.any():
         return None
     with np.errstate(all="ignore"):
-        value = float(np.mean(np.abs(d3[finite])))
+        value = float(np.mean(np.abs(d3 if finite.all() else d3[:, finite])))
     return value if math.isfinite(value) else None
 
 
@@ -137,6 +162,12 @@ def out_of_range(
     None when every value is within. NaN/Inf are the NaN check's business."""
     if values.size == 0 or values.ndim != 2:
         return None
+    if low is None or high is None:
+        if max_abs is None:
+            return None
+        with np.errstate(all="ignore"):
+            if not (np.abs(values) > max_abs).any():
+                return None  # nothing beyond the limit (NaN compares False; Inf goes below)
     v = np.where(np.isfinite(values), values, 0.0)
     with np.errstate(all="ignore"):
         excess = np.zeros_like(v)
@@ -178,7 +209,7 @@ def longest_frozen_s(values: F64, t_ns: I64) -> tuple[float, float]:
     n = values.shape[0]
     if n < 2:
         return 0.0, 0.0
-    same = np.all(np.diff(values, axis=0) == 0, axis=1)
+    same = (np.diff(_dims_first(values), axis=1) == 0).all(axis=0)
     if not same.any():
         return 0.0, 0.0
     # Runs of consecutive unchanged steps: boundaries where `same` switches.
@@ -204,10 +235,12 @@ def idle_head_tail(values: F64, rel_tol: float = 0.01) -> Idle:
     n = values.shape[0]
     if n < 2:
         return Idle(0, 0, 0, n)
-    finite = np.where(np.isfinite(values), values, 0.0)
-    span = finite.max(axis=0) - finite.min(axis=0)
+    v = _dims_first(values)
+    ok = np.isfinite(v)
+    finite = v if ok.all() else np.where(ok, v, 0.0)
+    span = finite.max(axis=1) - finite.min(axis=1)
     tol = np.maximum(span * rel_tol, 1e-9)
-    moving = np.any(np.abs(np.diff(finite, axis=0)) > tol, axis=1)
+    moving = (np.abs(np.diff(finite, axis=1)) > tol[:, None]).any(axis=0)
     idx = np.flatnonzero(moving)
     if idx.size == 0:
         return Idle(n, n, 0, 0)

@@ -52,6 +52,8 @@ class DimMoments:
         if v.ndim != 2:
             v = v.reshape(v.shape[0], -1)
         ok = np.isfinite(v)
+        if v.shape[0] and ok.all():
+            return cls._of_finite(v)
         count = ok.sum(axis=0).astype(np.float64)
         x = np.where(ok, v, 0.0)
         with np.errstate(all="ignore"):
@@ -65,6 +67,19 @@ class DimMoments:
             lo = np.where(count > 0, np.where(ok, v, np.inf).min(axis=0, initial=np.inf), np.nan)
             hi = np.where(count > 0, np.where(ok, v, -np.inf).max(axis=0, initial=-np.inf), np.nan)
         return cls(count, mean, np.where(count > 0, m2, np.nan), lo, hi)
+
+    @classmethod
+    def _of_finite(cls, v: F64) -> DimMoments:
+        """`of` where every value is finite (the usual case): the same arithmetic without the
+        masks, so the same numbers."""
+        n = float(v.shape[0])
+        with np.errstate(all="ignore"):
+            scale = np.abs(v).max(axis=0)
+            scale = np.where(scale > 0, scale, 1.0)
+            mean = (v / scale).sum(axis=0) / n * scale
+            dev = (v - mean) / scale
+            m2 = (dev * dev).sum(axis=0) * scale * scale
+        return cls(np.full(v.shape[1], n), mean, m2, v.min(axis=0), v.max(axis=0))
 
     def encode(self) -> list[float]:
         parts = np.concatenate([self.count, self.mean, self.m2, self.min, self.max])
