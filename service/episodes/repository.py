@@ -18,7 +18,6 @@ from sqlalchemy import (
     cast,
     delete,
     func,
-    insert,
     null,
     select,
     update,
@@ -147,59 +146,69 @@ def delete_results(session: Session, episode_id: str, scorer: str) -> None:
 @dataclass
 class ResultRows:
     """Scorers' results as rows, gathered over several scorers and episodes and inserted with
-    one Core statement per table (a worker finishes a batch of jobs in one transaction)."""
+    one executemany per table (a worker finishes a batch of jobs in one transaction). Rows are
+    tuples in `_COLUMNS` order and go to the driver as they are: Core's per-row parameter
+    handling cost more than the insert itself at ~60 rows an episode."""
 
-    metrics: list[dict[str, Any]] = field(default_factory=list)
-    flags: list[dict[str, Any]] = field(default_factory=list)
-    vectors: list[dict[str, Any]] = field(default_factory=list)
+    metrics: list[tuple[Any, ...]] = field(default_factory=list)
+    flags: list[tuple[Any, ...]] = field(default_factory=list)
+    vectors: list[tuple[Any, ...]] = field(default_factory=list)
 
     def add(
         self, episode_id: str, dataset: str, scorer: str, version: str, result: ScoreResult
     ) -> None:
         self.metrics += [
-            {
-                "episode_id": episode_id,
-                "name": name,
-                "value": _finite(value),
-                "scorer": scorer,
-                "scorer_version": version,
-                "dataset": dataset,
-            }
+            (episode_id, name, _finite(value), scorer, version, dataset)
             for name, value in result.metrics.items()
         ]
         self.flags += [
-            {
-                "episode_id": episode_id,
-                "reason": f.reason,
-                "value": _finite(f.value),
-                "threshold": _finite(f.threshold),
-                "detail": f.detail,
-                "scorer": scorer,
-                "scorer_version": version,
-            }
+            (
+                episode_id,
+                f.reason,
+                _finite(f.value),
+                _finite(f.threshold),
+                f.detail,
+                scorer,
+                version,
+            )
             for f in _dedupe(result.flags)
         ]
         self.vectors += [
-            {
-                "episode_id": episode_id,
-                "name": name,
-                "data": np.asarray(values, dtype="<f8").tobytes(),
-                "scorer": scorer,
-                "dataset": dataset,
-            }
+            (episode_id, name, np.asarray(values, dtype="<f8").tobytes(), scorer, dataset)
             for name, values in result.vectors.items()
         ]
 
     def insert(self, session: Session) -> None:
-        # The connection, not the session: an executemany with no ORM bookkeeping.
         conn = session.connection()
+        mark = "?" if conn.dialect.paramstyle == "qmark" else "%s"
         for model, rows in (
             (EpisodeMetric, self.metrics),
             (EpisodeFlag, self.flags),
             (EpisodeVector, self.vectors),
         ):
             if rows:
-                conn.execute(insert(model), rows)
+                columns = _COLUMNS[model]
+                sql = (
+                    f"INSERT INTO {model.__tablename__} ({', '.join(columns)}) "
+                    f"VALUES ({', '.join([mark] * len(columns))})"
+                )
+                conn.exec_driver_sql(sql, rows)
+
+
+# The order of ResultRows' tuples: every column of each table (tests/test_result_rows.py).
+_COLUMNS: dict[type[Any], tuple[str, ...]] = {
+    EpisodeMetric: ("episode_id", "name", "value", "scorer", "scorer_version", "dataset"),
+    EpisodeFlag: (
+        "episode_id",
+        "reason",
+        "value",
+        "threshold",
+        "detail",
+        "scorer",
+        "scorer_version",
+    ),
+    EpisodeVector: ("episode_id", "name", "data", "scorer", "dataset"),
+}
 
 
 def clear_results(session: Session, episode_id: str) -> None:
