@@ -177,3 +177,70 @@ def test_report_matches_the_course_dataset_report() -> None:
     fps = np.stack([np.concatenate([a[0], a[-1]]) for a in episodes])
     assert rep["diversity"]["mean"] == pytest.approx(np.mean(pdist(fps)))
     assert rep["diversity"]["sample_size"] == 25
+
+
+def _glitched(rng: np.random.Generator, n: int, d: int, kind: str) -> np.ndarray:
+    v = rng.normal(0, 1, (n, d)) * rng.uniform(1e-3, 1e3, d)
+    if kind == "nan":
+        v[rng.integers(0, n, 3), rng.integers(0, d, 3)] = np.nan
+    elif kind == "inf":
+        v[rng.integers(0, n), rng.integers(0, d)] = -np.inf
+    elif kind == "frozen":
+        v[n // 3 : n // 2] = v[n // 3]
+    elif kind == "absurd":
+        v[rng.integers(0, n), rng.integers(0, d)] = 3e38
+    return v
+
+
+@pytest.mark.parametrize("kind", ["clean", "nan", "inf", "frozen", "absurd"])
+def test_metrics_agree_on_row_and_column_major_values(kind: str) -> None:
+    # The core scorer passes column-major arrays and the fast paths skip masks when all is
+    # finite: both must give what row-major input through the full paths gives.
+    rng = np.random.default_rng(len(kind))
+    t = np.cumsum(rng.integers(15_000_000, 25_000_000, 300)).astype(np.int64)
+    rows = _glitched(rng, 300, 7, kind)
+    cols = np.asfortranarray(rows)
+
+    def same(a: object, b: object) -> None:
+        if isinstance(a, float) and isinstance(b, float):
+            assert a == pytest.approx(b, rel=1e-12, nan_ok=True)
+        else:
+            assert a == b
+
+    with np.errstate(all="ignore"):
+        same(m.jerk_per_step(rows), m.jerk_per_step(cols))
+        same(m.jerk_per_second(rows, t), m.jerk_per_second(cols, t))
+        assert m.idle_head_tail(rows) == m.idle_head_tail(cols)
+        assert m.longest_frozen_s(rows, t) == m.longest_frozen_s(cols, t)
+        assert m.nonfinite(rows) == m.nonfinite(cols)
+        for limit in (None, 1e6, 0.5):
+            assert m.out_of_range(rows, limit) == m.out_of_range(cols, limit)
+        low, high = -np.ones(7), np.ones(7)
+        assert m.out_of_range(rows, 1e6, low, high) == m.out_of_range(cols, 1e6, low, high)
+        a, b = DimMoments.of(rows), DimMoments.of(cols)
+        for part in ("count", "mean", "m2", "min", "max"):
+            np.testing.assert_allclose(getattr(a, part), getattr(b, part), rtol=1e-12)
+    if kind == "clean":  # the unmasked path against the masked one (a NaN row added)
+        masked = DimMoments.of(np.vstack([rows, np.full((1, 7), np.nan)]))
+        fast = DimMoments.of(rows)
+        for part in ("count", "mean", "m2", "min", "max"):
+            np.testing.assert_allclose(getattr(fast, part), getattr(masked, part), rtol=1e-12)
+
+
+def test_out_of_range_finds_a_finite_value_past_the_limit_beside_an_inf() -> None:
+    v = np.zeros((10, 3))
+    v[2, 1] = np.inf  # the NaN check's business, not this one's
+    assert m.out_of_range(v, 100.0) is None
+    v[5, 2] = -250.0
+    found = m.out_of_range(v, 100.0)
+    assert found is not None and (found.count, found.worst, found.dim) == (1, -250.0, 2)
+
+
+def test_timing_median_and_jitter_match_numpy() -> None:
+    rng = np.random.default_rng(5)
+    for n in (2, 3, 4, 101, 1000):
+        t = np.cumsum(rng.integers(0, 30_000_000, n)).astype(np.int64)
+        got = m.timing(t)
+        dt = np.diff(t).astype(np.float64) / 1e9
+        assert got.median_dt_s == float(np.median(dt))
+        assert got.jitter == (float(dt.std()) / float(dt.mean()) if dt.mean() > 0 else None)
