@@ -294,3 +294,36 @@ def test_a_file_without_a_dataset_is_refused_alone_and_bad_query_labels_whole(
         r = api.post("/episodes/batch", content=archive, headers=TAR, params=params)
         assert r.status_code == 422, r.text
     assert _rows(live) == (1, 1, 1) and _staged(live) == []
+
+
+def test_a_group_whose_blobs_cannot_be_made_durable_is_not_committed(
+    live: Live, api: httpx.Client, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    blobs = live.runtime.blobs
+    made = blobs.barrier
+
+    class Lost:
+        """The store's own barrier, whose flush reports a lost write (EIO)."""
+
+        def __init__(self) -> None:
+            self.inner = made()
+
+        def publish(self, staged: Any, sha256: str) -> None:
+            self.inner.publish(staged, sha256)
+
+        def close(self) -> None:
+            self.inner.release()
+            raise OSError(5, "Input/output error")
+
+        def release(self) -> None:
+            self.inner.release()
+
+    monkeypatch.setattr(blobs, "barrier", Lost)
+    files = [(f"ep{i}.mcap", episode_bytes(20, seed=40 + i)) for i in range(3)]
+    r = api.post("/episodes/batch", content=tar_of(files), headers=TAR)
+    assert r.status_code == 503, r.text
+    assert r.json()["error"]["code"] == "storage_unavailable"
+    assert _rows(live) == (0, 0, 0) and _staged(live) == []
+    monkeypatch.setattr(blobs, "barrier", made)
+    again = api.post("/episodes/batch", content=tar_of(files), headers=TAR)
+    assert [i["status"] for i in again.json()["items"]] == [202, 202, 202]

@@ -102,3 +102,75 @@ def test_a_blob_in_new_directories_makes_each_new_entry_durable(
     staged.write(other)
     staged.commit(hashlib.sha256(other).hexdigest())
     assert synced == [final.parent]  # the directories were there: only the blob's entry
+
+
+def _staged(store: local.LocalBlobStore, data: bytes) -> tuple[local.LocalStagedBlob, str]:
+    staged = store.stage()
+    staged.write(data)
+    return staged, hashlib.sha256(data).hexdigest()
+
+
+def test_a_barrier_makes_a_group_durable_with_one_syncfs(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """On Linux a batch's group is published without a flush per file and per directory; one
+    syncfs(2) of the store's filesystem, before any row names the blobs, makes all durable."""
+    if local._syncfs() is None:
+        pytest.skip("no syncfs(2) here")
+    store = local.LocalBlobStore(tmp_path / "blobs")
+    flushes: list[str] = []
+    real_syncfs = local._syncfs()
+    assert real_syncfs is not None
+    monkeypatch.setattr(local.os, "fsync", lambda fd: flushes.append("fsync"))
+
+    def syncfs(fd: int) -> int:
+        flushes.append("syncfs")
+        return real_syncfs(fd)
+
+    barrier = local.SyncfsBarrier(store.root, syncfs)
+    blobs = [_staged(store, f"episode {i}".encode() * 100) for i in range(5)]
+    for staged, sha in blobs:
+        barrier.publish(staged, sha)
+    assert flushes == []  # nothing flushed yet, the names are in place
+    barrier.close()
+    assert flushes == ["syncfs"]
+    for staged, sha in blobs:
+        assert store.path_for(sha).is_file()
+        staged.abort()
+    barrier.close()  # spent: a second close flushes nothing
+    barrier.release()
+    assert flushes == ["syncfs"]
+
+
+def test_a_failed_syncfs_fails_the_group(tmp_path: Path) -> None:
+    import errno
+
+    store = local.LocalBlobStore(tmp_path / "blobs")
+
+    def failing(fd: int) -> int:
+        local.ctypes.set_errno(errno.EIO)
+        return -1
+
+    barrier = local.SyncfsBarrier(store.root, failing)
+    staged, sha = _staged(store, b"bytes the disk lost")
+    barrier.publish(staged, sha)
+    with pytest.raises(OSError) as raised:
+        barrier.close()
+    assert raised.value.errno == errno.EIO
+    staged.abort()
+
+
+def test_without_syncfs_each_publish_flushes_itself(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(local, "_syncfs", lambda: None)
+    store = local.LocalBlobStore(tmp_path / "blobs")
+    barrier = store.barrier()
+    assert not isinstance(barrier, local.SyncfsBarrier)
+    synced: list[Path] = []
+    monkeypatch.setattr(local, "_fsync_dir", lambda path: synced.append(Path(path)))
+    staged, sha = _staged(store, b"on its own")
+    barrier.publish(staged, sha)
+    barrier.close()
+    assert synced[-1] == store.path_for(sha).parent
+    staged.abort()

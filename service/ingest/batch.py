@@ -52,7 +52,7 @@ from service.ingest.upload import (
 )
 from service.jobs import queue
 from service.runtime import Runtime
-from service.storage.blobs import storage_errors
+from service.storage.blobs import Barrier, storage_errors
 
 MAX_MEMBERS = 1000
 # A group commits once it holds this many bytes or members: big enough that a commit's cost
@@ -96,6 +96,8 @@ class _Batch:
         self.entries: list[Entry] = []
         self.group: list[Entry] = []
         self.group_bytes = 0
+        # Opened at the group's first member, before its first staged write (see Barrier).
+        self.barrier: Barrier | None = None
 
     def begin(self, member: Member) -> None:
         if len(self.entries) >= MAX_MEMBERS:
@@ -110,6 +112,8 @@ class _Batch:
             entry.error = InvalidMcap(f"{member.not_a_file}, not an MCAP file")
         else:
             with storage_errors("starting the upload"):
+                if self.barrier is None:
+                    self.barrier = self.rt.blobs.barrier()
                 entry.sink = Sink(self.rt)
 
     def data(self, piece: memoryview) -> None:
@@ -146,25 +150,33 @@ class _Batch:
 
     def flush(self) -> None:
         group, self.group, self.group_bytes = self.group, [], 0
+        barrier, self.barrier = self.barrier, None
         try:
             if group:
-                store_group(self.rt, group, self.req)
+                assert barrier is not None
+                store_group(self.rt, group, self.req, barrier)
         finally:
+            if barrier is not None:
+                barrier.release()
             for entry in group:
                 if entry.sink is not None:
                     entry.sink.staged.abort()  # the staged copy; a published blob stays
                     entry.sink = None
 
     def abort(self) -> None:
+        if self.barrier is not None:
+            self.barrier.release()
+            self.barrier = None
         for entry in self.entries:
             if entry.sink is not None:
                 entry.sink.staged.abort()
                 entry.sink = None
 
 
-def store_group(rt: Runtime, group: list[Entry], req: UploadRequest) -> None:
+def store_group(rt: Runtime, group: list[Entry], req: UploadRequest, barrier: Barrier) -> None:
     """Store the group's members (checked, staged, hashed): one read for earlier copies and
-    labels, the new blobs published, then one transaction for every new member's rows."""
+    labels, the new blobs published through the barrier and made durable together, then one
+    transaction for every new member's rows."""
     with reading(rt.factory) as s:
         earlier = repository.by_shas(s, sorted({e.sha for e in group}))
         labels = {ds: get_config(s, ds).labels for ds in {e.meta.dataset for e in group if e.meta}}
@@ -191,7 +203,8 @@ def store_group(rt: Runtime, group: list[Entry], req: UploadRequest) -> None:
     with storage_errors("publishing the upload"):
         for entry in fresh:
             assert entry.sink is not None
-            entry.sink.staged.publish(entry.sha)  # kept staged until the rows commit
+            barrier.publish(entry.sink.staged, entry.sha)  # kept staged until the rows commit
+        barrier.close()  # durable before any row names them
     try:
         episodes = _commit(rt, fresh, req)
     except IntegrityError:

@@ -36,8 +36,38 @@ class StagedBlob(Protocol):
         """Drop the staged bytes; safe to call after commit or twice."""
 
 
+class Barrier(Protocol):
+    """Publishes a group of staged blobs that become durable together, at `close`: where the
+    store can make many files durable at once (one `syncfs` on Linux) that replaces a file
+    and a directory flush per blob. Opened before the group's first staged write."""
+
+    def publish(self, staged: StagedBlob, sha256: str) -> None: ...
+
+    def close(self) -> None:
+        """Return once every blob published through this barrier is durable (raises OSError
+        when that cannot be known); then the barrier is spent."""
+
+    def release(self) -> None:
+        """Spend the barrier without flushing (the group was given up); safe after close."""
+
+
+class EachDurable:
+    """The barrier for a store whose every publish is durable on its own."""
+
+    def publish(self, staged: StagedBlob, sha256: str) -> None:
+        staged.publish(sha256)
+
+    def close(self) -> None:
+        pass
+
+    def release(self) -> None:
+        pass
+
+
 class BlobStore(Protocol):
     def stage(self) -> StagedBlob: ...
+
+    def barrier(self) -> Barrier: ...
 
     def exists(self, sha256: str) -> bool: ...
 

@@ -2,16 +2,19 @@
 
 from __future__ import annotations
 
+import ctypes
+import functools
 import os
 import shutil
 import socket
+import sys
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from typing import BinaryIO
 
-from service.storage.blobs import is_sha256
+from service.storage.blobs import Barrier, EachDurable, StagedBlob, is_sha256
 
 READ_PIECE = 1 << 20
 _HOST = socket.gethostname().replace("-", "_")
@@ -42,18 +45,68 @@ def _fsync_dir(path: Path) -> None:
         os.close(fd)
 
 
-def _durable_dirs(path: Path) -> None:
+def _durable_dirs(path: Path, sync: bool = True) -> None:
     """`path` and any missing parents, each new one's entry fsynced in its parent: a blob's
     name is only as durable as the directories that lead to it (`ab/`, `ab/cd/` are created
-    by the first blob that needs them)."""
+    by the first blob that needs them). `sync=False`: a barrier flushes them later."""
     if path.is_dir():
         return
-    _durable_dirs(path.parent)
+    _durable_dirs(path.parent, sync)
     try:
         path.mkdir()
     except FileExistsError:
         return  # another writer made it, and fsyncs its parent itself
-    _fsync_dir(path.parent)
+    if sync:
+        _fsync_dir(path.parent)
+
+
+@functools.cache
+def _syncfs() -> Callable[[int], int] | None:
+    """Linux's syncfs(2), or None elsewhere (then each publish flushes itself)."""
+    if not sys.platform.startswith("linux"):
+        return None
+    try:
+        fn = ctypes.CDLL(None, use_errno=True).syncfs
+    except (OSError, AttributeError):
+        return None
+    fn.argtypes, fn.restype = [ctypes.c_int], ctypes.c_int
+    return fn
+
+
+class SyncfsBarrier:
+    """Blobs published without their own flushes, then one syncfs(2) of the store's
+    filesystem makes all of them durable (their data, their names and any new directories).
+
+    The descriptor is opened before the group's first staged write: syncfs reports a
+    writeback error that happened on the filesystem since its descriptor was opened, so a
+    failed write of any of the group's bytes fails the group (503, nothing committed)."""
+
+    def __init__(self, root: Path, syncfs: Callable[[int], int]) -> None:
+        self._syncfs = syncfs
+        self._fd: int | None = os.open(root, os.O_RDONLY)
+
+    def publish(self, staged: StagedBlob, sha256: str) -> None:
+        assert self._fd is not None, "publish after close"
+        if isinstance(staged, LocalStagedBlob):
+            staged.publish(sha256, sync=False)
+        else:
+            staged.publish(sha256)
+
+    def close(self) -> None:
+        fd, self._fd = self._fd, None
+        if fd is None:
+            return
+        try:
+            if self._syncfs(fd) != 0:
+                err = ctypes.get_errno()
+                raise OSError(err, os.strerror(err))
+        finally:
+            os.close(fd)
+
+    def release(self) -> None:
+        fd, self._fd = self._fd, None
+        if fd is not None:
+            os.close(fd)
 
 
 class LocalStagedBlob:
@@ -70,18 +123,21 @@ class LocalStagedBlob:
         assert self._file is not None, "write after commit/abort"
         self._file.write(data)
 
-    def _seal(self) -> None:
+    def _seal(self, sync: bool = True) -> None:
         if self._file is not None:
             self._file.flush()
-            os.fsync(self._file.fileno())
+            if sync:
+                os.fsync(self._file.fileno())
             self._file.close()
             self._file = None
 
-    def publish(self, sha256: str) -> None:
+    def publish(self, sha256: str, sync: bool = True) -> None:
+        """`sync=False`: no flushes of its own; only through a SyncfsBarrier, whose close makes
+        the blob durable before anything refers to it."""
         assert not self._gone, "publish after commit/abort"
-        self._seal()
+        self._seal(sync)
         final = self._store.path_for(sha256)
-        _durable_dirs(final.parent)
+        _durable_dirs(final.parent, sync)
         # A second name for the staged file: atomic like rename, and the staged name stays,
         # so the bytes can be published again.
         try:
@@ -95,7 +151,8 @@ class LocalStagedBlob:
                 out.flush()
                 os.fsync(out.fileno())
             os.replace(tmp, final)
-        _fsync_dir(final.parent)
+        if sync:
+            _fsync_dir(final.parent)
 
     def commit(self, sha256: str) -> None:
         assert self._file is not None, "commit after commit/abort"
@@ -130,6 +187,10 @@ class LocalBlobStore:
 
     def stage(self) -> LocalStagedBlob:
         return LocalStagedBlob(self)
+
+    def barrier(self) -> Barrier:
+        syncfs = _syncfs()
+        return SyncfsBarrier(self.root, syncfs) if syncfs is not None else EachDurable()
 
     def exists(self, sha256: str) -> bool:
         return self.path_for(sha256).is_file()

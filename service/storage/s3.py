@@ -25,7 +25,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
-from service.storage.blobs import is_sha256
+from service.storage.blobs import EachDurable, is_sha256
 
 PART_BYTES = 8 << 20  # S3's minimum part is 5 MiB (except the last)
 READ_PIECE = 1 << 20
@@ -157,6 +157,9 @@ class S3BlobStore:
         if not is_sha256(sha256):
             raise ValueError(f"not a sha256 hex digest: {sha256!r}")
         return f"{self.prefix}{sha256[:2]}/{sha256[2:4]}/{sha256}"
+
+    def barrier(self) -> EachDurable:
+        return EachDurable()  # a completed PUT is durable; nothing to flush
 
     def stage(self) -> S3StagedBlob:
         return S3StagedBlob(self)
