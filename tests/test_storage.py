@@ -121,7 +121,7 @@ def test_a_barrier_makes_a_group_durable_with_one_syncfs(
     flushes: list[str] = []
     real_syncfs = local._syncfs()
     assert real_syncfs is not None
-    monkeypatch.setattr(local.os, "fsync", lambda fd: flushes.append("fsync"))
+    monkeypatch.setattr("service.storage.local.os.fsync", lambda fd: flushes.append("fsync"))
 
     def syncfs(fd: int) -> int:
         flushes.append("syncfs")
@@ -143,12 +143,13 @@ def test_a_barrier_makes_a_group_durable_with_one_syncfs(
 
 
 def test_a_failed_syncfs_fails_the_group(tmp_path: Path) -> None:
+    import ctypes
     import errno
 
     store = local.LocalBlobStore(tmp_path / "blobs")
 
     def failing(fd: int) -> int:
-        local.ctypes.set_errno(errno.EIO)
+        ctypes.set_errno(errno.EIO)
         return -1
 
     barrier = local.SyncfsBarrier(store.root, failing)
