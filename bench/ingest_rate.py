@@ -1,11 +1,12 @@
 """Ingest end to end vs the mcap library's own decode-only rate, per encoding.
 
 The standard episode: 1,500 steps at 50 Hz, a 7-dim action and a 14-dim joint state, zstd
-chunks. Baseline, measured side by side in this run: the library's reader with its decoder
-factories, turning each topic's messages into a numpy array (decode only: no upload, no
-storage, no scoring, no database). Winnow: a real `winnow serve` (API + 2 workers) receives the
-episodes over loopback HTTP and stores, decodes, scores and writes them to SQLite; the clock
-stops when the last episode reads `scored`.
+chunks. Baseline, measured side by side in this run (before and after Winnow's rows, the
+mean of the two): the library's reader with its decoder factories, turning each topic's
+messages into a numpy array (decode only: no upload, no storage, no scoring, no database).
+Winnow: a real `winnow serve` (API + 2 workers) receives the episodes over loopback HTTP and
+stores, decodes, scores and writes them to SQLite; the clock stops when the last episode reads
+`scored`.
 
     .venv/bin/python bench/ingest_rate.py [--episodes 40] [--encodings json,ros2,protobuf,ros1]
         [--batch 20]  # a second row per encoding: tar archives of 20 files to /episodes/batch
@@ -143,6 +144,15 @@ def winnow_ingest(files: list[bytes], data_dir: Path, workers: int, batch: int =
         return elapsed
 
 
+def library_rate(files: list[bytes], encoding: str) -> float:
+    """Seconds for the library to decode every file (the baseline)."""
+    t0 = time.perf_counter()
+    for data in files:
+        arrays = library_decode(data, encoding)
+        assert arrays["/action"].shape == (1500, 7), arrays["/action"].shape
+    return time.perf_counter() - t0
+
+
 ENC: list[str] = []
 
 
@@ -168,24 +178,31 @@ def main() -> int:
     for encoding in args.encodings.split(","):
         ENC[:] = [encoding]
         files = [standard_episode(encoding, seed) for seed in range(args.episodes)]
-        t0 = time.perf_counter()
-        for data in files:
-            arrays = library_decode(data, encoding)
-            assert arrays["/action"].shape == (1500, 7), arrays["/action"].shape
-        lib = time.perf_counter() - t0
         n = len(files)
         target = "4x" if encoding == "json" else "10x"  # issue 16's targets
+        rows = []
+        lib_runs = [library_rate(files, encoding)]
         for batch in [0, args.batch] if args.batch else [0]:
             tmp = Path(tempfile.mkdtemp(prefix="winnow-bench-", dir=ROOT / "bench"))
             try:
-                ours = winnow_ingest(files, tmp / "data", args.workers, batch)
+                rows.append((batch, winnow_ingest(files, tmp / "data", args.workers, batch)))
             finally:
                 shutil.rmtree(tmp, ignore_errors=True)
+        # The baseline again after Winnow's rows, and their mean: on a shared machine the
+        # speed drifts within minutes, and one baseline before would carry that into the ratio.
+        lib_runs.append(library_rate(files, encoding))
+        lib = sum(lib_runs) / len(lib_runs)
+        for batch, ours in rows:
             how = f"{encoding} tar/{batch}" if batch else encoding
             print(
                 f"{how:10} {n / lib:9.1f} ep/s {lib / n * 1000:6.1f} ms/ep "
                 f"{n / ours:9.1f} ep/s {ours / n * 1000:6.1f} ms/ep {lib / ours:6.2f}x {target}"
             )
+        print(
+            f"{'':10} (library before / after: "
+            + " / ".join(f"{t / n * 1000:.1f}" for t in lib_runs)
+            + " ms/ep)"
+        )
     return 0
 
 
