@@ -233,7 +233,7 @@ def test_the_uploader_batches_small_files_and_sends_large_ones_over_tus(
     logs.mkdir()
     for i in range(4):
         (logs / f"ep{i}.mcap").write_bytes(episode_bytes(30 + i, seed=i))
-    (logs / "z_copy.mcap").write_bytes((logs / "ep0.mcap").read_bytes())
+    (logs / "ep0_copy.mcap").write_bytes((logs / "ep0.mcap").read_bytes())
     (logs / "corrupt.mcap").write_bytes(hostile.bad_crc())
     (logs / "large.mcap").write_bytes(episode_bytes(3000, seed=9))
     monkeypatch.setattr(uploader, "BATCH_FILE_MAX", 100_000)  # large.mcap is larger
@@ -252,7 +252,7 @@ def test_the_uploader_batches_small_files_and_sends_large_ones_over_tus(
 
     outcomes, sent = run()
     assert {name: o.status for name, o in outcomes.items()} == {
-        "z_copy.mcap": "skipped",  # the same bytes as ep0, in the same archive
+        "ep0_copy.mcap": "skipped",  # the same bytes as ep0, after it in the same archive
         "corrupt.mcap": "failed",
         "ep0.mcap": "uploaded",
         "ep1.mcap": "uploaded",
@@ -261,8 +261,9 @@ def test_the_uploader_batches_small_files_and_sends_large_ones_over_tus(
         "large.mcap": "uploaded",
     }
     assert "invalid_mcap" in outcomes["corrupt.mcap"].reason
-    assert outcomes["z_copy.mcap"].episode_id == outcomes["ep0.mcap"].episode_id
-    assert sent.count(("POST", "/episodes/batch")) == 2  # six small files, three a request
+    assert outcomes["ep0_copy.mcap"].episode_id == outcomes["ep0.mcap"].episode_id
+    # Six small files, three a request, in name order: ep0 and its copy share the first.
+    assert sent.count(("POST", "/episodes/batch")) == 2
     assert sent.count(("POST", "/uploads")) == 1  # the large one, resumable
     # Again: everything stored is skipped without a byte sent; the corrupt file is tried
     # alone (one file left: tus, as a single upload goes).
