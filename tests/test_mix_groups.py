@@ -217,9 +217,10 @@ def test_group_by_labels_and_metadata_keys(live: Live, api: httpx.Client) -> Non
 
 
 def test_weight_sets_are_versioned_and_old_manifests_stay(live: Live, api: httpx.Client) -> None:
-    for name in ("bridge", "kuka", "toto"):
+    for k, name in enumerate(("bridge", "kuka", "toto")):
         for i in range(2):
-            upload(api, smooth(30, seed=hash(name) % 100 + i), dataset=name)
+            # Distinct seeds: equal bytes would be one episode (str hash() varies per process).
+            upload(api, smooth(30, seed=10 * k + i), dataset=name)
     live.drain()
     body = {"weights": {"bridge": 2, "kuka": 1, "toto": 1}, "source": "hand-set", "notes": "v1"}
     v1 = api.put("/weight-sets/rtx", json=body)
