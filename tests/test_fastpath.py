@@ -206,12 +206,12 @@ def test_a_layout_found_once_is_reused_and_a_wrong_one_is_found_again(
 
 
 def test_payload_rows_evenly_spaced_or_not_are_the_same_bytes() -> None:
-    from service.mcapio.decode import _rows_at
+    from service.mcapio.gather import rows_at
 
     raw = np.arange(400, dtype=np.int64).astype(np.uint8)
     for starts in ([3, 40, 77, 114], [3, 40, 90, 114], [5], [0, 12, 24]):
         idx = np.asarray(starts, dtype=np.int64)
-        got = np.array(_rows_at(raw, idx, 12))
+        got = np.array(rows_at(raw, idx, 12))
         assert np.array_equal(got, np.stack([raw[s : s + 12] for s in starts]))
 
 
@@ -220,3 +220,58 @@ def test_a_layout_is_read_in_runs_of_adjacent_values_of_one_type() -> None:
 
     layout = ((4, "<f8", 8), (12, "<f8", 8), (20, "<f4", 4), (24, "<f4", 4), (40, "<f8", 8))
     assert _runs(layout) == ((0, 2, 4, "<f8", 8), (2, 2, 20, "<f4", 4), (4, 1, 40, "<f8", 8))
+
+
+def test_record_heads_evenly_spaced_or_not_are_the_file_bytes() -> None:
+    import struct
+
+    from service.mcapio.indexed import _heads
+
+    buf = bytearray(2000)
+    offsets = [7, 261, 515, 769]  # a steady stream
+    for k, off in enumerate([*offsets, 1200]):
+        struct.pack_into("<BQH", buf, off, 5, 22 + k, 3 + k)
+    data = bytes(buf)
+    raw = np.frombuffer(data, dtype=np.uint8)
+    for starts in (offsets, [*offsets, 1200], [1200], []):
+        op, length, channel = _heads(data, raw, np.asarray(starts, dtype=np.int64))
+        want = [struct.unpack_from("<BQH", data, s) for s in starts]
+        assert op.tolist() == [w[0] for w in want]
+        assert length.tolist() == [w[1] for w in want] and length.dtype == np.int64
+        assert channel.tolist() == [w[2] for w in want]
+
+
+def test_a_message_index_that_lies_sends_the_chunk_to_the_record_scan(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """An entry pointing one byte off: the checks catch it, and the chunk is read record by
+    record, so the arrays are those of the honest file."""
+    import struct
+
+    from tests import hostile
+
+    rng = np.random.default_rng(8)
+    honest = tmp_path / "honest.mcap"
+    with open(honest, "wb") as f:
+        write_episode(f, actions=rng.normal(size=(300, 7)), observations=rng.normal(size=(300, 14)))
+    data = honest.read_bytes()
+    index = next(i for i, (op, _, _) in enumerate(hostile.records(data)) if op == 0x07)
+    body = bytearray(hostile.body_of(data, index))
+    (offset,) = struct.unpack_from("<Q", body, 6 + 16 * 10 + 8)  # the 11th entry's offset
+    struct.pack_into("<Q", body, 6 + 16 * 10 + 8, offset + 1)
+    lying = tmp_path / "lying.mcap"
+    lying.write_bytes(hostile.replace_record(data, index, 0x07, bytes(body)))
+    from service.mcapio.reader import ReadSession
+
+    scanned: list[int] = []
+    scan = ReadSession.records
+
+    def counted(session: ReadSession, data: bytes) -> None:
+        scanned.append(1)
+        scan(session, data)
+
+    monkeypatch.setattr(ReadSession, "records", counted)
+    want = decode_episode(honest, DEFAULT, LIMITS)
+    assert scanned == []  # the honest index is used
+    _same(decode_episode(lying, DEFAULT, LIMITS), want)
+    assert scanned  # the lying one is not

@@ -14,6 +14,7 @@ import numpy.typing as npt
 
 from service.mcapio.fastpath import fixed_layout, json_channel
 from service.mcapio.format import FormatError
+from service.mcapio.gather import rows_at
 from service.mcapio.reader import Batch, ChannelInfo, Limits, SchemaInfo, read_messages
 from service.mcapio.values import describe_rule, explain, suspicious_dims, vector
 
@@ -138,22 +139,8 @@ class Pending:
             if width == 0 or np.any(sizes != width):
                 return None
             raw = np.frombuffer(b.data, dtype=np.uint8)
-            parts.append(_rows_at(raw, starts, width))
+            parts.append(rows_at(raw, starts, width))
         return np.concatenate(parts) if parts else None
-
-
-def _rows_at(raw: npt.NDArray[np.uint8], starts: npt.NDArray[np.int64], width: int) -> Any:
-    """`raw[start : start + width]` for each start, as rows. Where the starts are evenly
-    spaced (one channel, or channels interleaved at one rate, as recorders write them) the
-    rows are a strided view of `raw`: no index array of n × width to build and gather."""
-    if len(starts) > 1:
-        stride = int(starts[1] - starts[0])
-        if stride >= width and bool((np.diff(starts) == stride).all()):
-            view = np.lib.stride_tricks.as_strided(
-                raw[int(starts[0]) :], shape=(len(starts), width), strides=(stride, 1)
-            )
-            return view  # a view of `raw`: concatenate (or the caller) copies it
-    return raw[starts[:, None] + np.arange(width)]
 
 
 class _Collector:

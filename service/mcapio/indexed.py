@@ -11,6 +11,7 @@ from dataclasses import dataclass
 from typing import BinaryIO
 
 import numpy as np
+import numpy.typing as npt
 
 from service.mcapio.format import (
     FOOTER_LEN,
@@ -25,6 +26,7 @@ from service.mcapio.format import (
     RECORD_PREFIX,
     FormatError,
 )
+from service.mcapio.gather import rows_at
 from service.mcapio.reader import (
     MESSAGE_HEAD,
     Batch,
@@ -120,6 +122,27 @@ def _parse_chunk_index(body: memoryview) -> _ChunkRef:
 _INDEX_ENTRY = np.dtype([("log_time", "<u8"), ("offset", "<u8")])
 
 
+# A record's opcode, length and (for a Message) channel id, packed as the file has them.
+_HEAD = np.dtype([("op", "u1"), ("length", "<u8"), ("channel", "<u2")])
+
+
+def _heads(
+    data: bytes, raw: npt.NDArray[np.uint8], offsets: npt.NDArray[np.int64]
+) -> tuple[npt.NDArray[np.uint8], npt.NDArray[np.int64], npt.NDArray[np.uint16]]:
+    """(opcode, length, channel id) of the records at `offsets` (each within `data`). Evenly
+    spaced records (a recorder's steady stream) are read through a strided view, no copy."""
+    if len(offsets) > 1:
+        stride = int(offsets[1] - offsets[0])
+        if stride >= _HEAD.itemsize and bool((np.diff(offsets) == stride).all()):
+            heads = np.ndarray(
+                (len(offsets),), _HEAD, buffer=data, offset=int(offsets[0]), strides=(stride,)
+            )
+            return heads["op"], heads["length"].astype(np.int64), heads["channel"]
+    rows = np.ascontiguousarray(rows_at(raw, offsets, _HEAD.itemsize))
+    heads = rows.view(_HEAD)[:, 0]
+    return heads["op"], heads["length"].astype(np.int64), heads["channel"]
+
+
 def _indexed_batch(f: BinaryIO, index_offset: int, cid: int, data: bytes) -> Batch | None:
     """The channel's messages in one decompressed chunk, located through its MessageIndex.
 
@@ -142,16 +165,11 @@ def _indexed_batch(f: BinaryIO, index_offset: int, cid: int, data: bytes) -> Bat
     first = RECORD_PREFIX.size + MESSAGE_HEAD.size
     if offsets.size and (offsets.min() < 0 or offsets.max() + first > raw.size):
         return None
-    opcodes = raw[offsets]
-    lengths = (raw[offsets[:, None] + np.arange(1, 9)].copy().view("<u8")[:, 0]).astype(np.int64)
-    channel = raw[offsets[:, None] + np.arange(9, 11)].copy().view("<u2")[:, 0]
+    opcodes, lengths, channel = _heads(data, raw, offsets)
     stops = offsets + RECORD_PREFIX.size + lengths
-    if (
-        np.any(opcodes != OP_MESSAGE)
-        or np.any(channel != cid)
-        or np.any(lengths < MESSAGE_HEAD.size)
-        or (stops.size and stops.max() > raw.size)
-    ):
+    # One combined test: on arrays of a few thousand entries each call's overhead dominates.
+    bad = (opcodes != OP_MESSAGE) | (channel != cid) | (lengths < MESSAGE_HEAD.size)
+    if bad.any() or (stops.size and stops.max() > raw.size):
         return None
     return Batch(data, entries["log_time"].astype(np.int64), offsets + first, stops)
 
