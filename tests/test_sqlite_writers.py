@@ -83,3 +83,17 @@ def test_other_errors_are_not_retried(tmp_path: Path) -> None:
     with pytest.raises(sqlite3.OperationalError, match="within a transaction"):
         sqlite.begin_immediate(conn)
     conn.execute("ROLLBACK")
+
+
+def test_a_commit_waits_for_the_wal_on_disk(tmp_path: Path) -> None:
+    """synchronous=FULL on every connection Winnow opens: an acknowledged upload's rows
+    survive a power loss, not only a killed process (NORMAL loses the last commits there)."""
+    from service.db.engine import make_engine
+
+    engine = make_engine(f"sqlite:///{tmp_path / 'winnow.sqlite'}")
+    try:
+        with engine.connect() as conn:
+            assert conn.exec_driver_sql("PRAGMA synchronous").scalar() == 2  # FULL
+            assert conn.exec_driver_sql("PRAGMA journal_mode").scalar() == "wal"
+    finally:
+        engine.dispose()

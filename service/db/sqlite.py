@@ -58,7 +58,10 @@ def configure(engine: Engine) -> None:
         if cur.execute("PRAGMA journal_mode").fetchone()[0] != "wal":
             _to_wal(cur)
         cur.execute("PRAGMA foreign_keys=ON")
-        cur.execute("PRAGMA synchronous=NORMAL")
+        # FULL: a commit returns once the WAL is on disk. NORMAL survives a killed process but
+        # may lose the last commits to a power loss, and an upload's 2xx promises its rows
+        # (the blob is flushed before them, service/storage/local.py).
+        cur.execute("PRAGMA synchronous=FULL")
         cur.close()
 
     @event.listens_for(engine, "begin")
