@@ -78,13 +78,13 @@ def test_a_blob_in_new_directories_makes_each_new_entry_durable(
     created: each new directory's entry is fsynced in its parent, then the blob's in its own."""
     store = local.LocalBlobStore(tmp_path / "blobs")
     synced: list[Path] = []
-    real = local._fsync_dir
+    real = local._fsync
 
     def record(path: Path) -> None:
         synced.append(Path(path))
         real(path)
 
-    monkeypatch.setattr(local, "_fsync_dir", record)
+    monkeypatch.setattr(local, "_fsync", record)
     data = b"z" * 100
     sha = hashlib.sha256(data).hexdigest()
     staged = store.stage()
@@ -169,9 +169,29 @@ def test_without_syncfs_each_publish_flushes_itself(
     barrier = store.barrier()
     assert not isinstance(barrier, local.SyncfsBarrier)
     synced: list[Path] = []
-    monkeypatch.setattr(local, "_fsync_dir", lambda path: synced.append(Path(path)))
+    monkeypatch.setattr(local, "_fsync", lambda path: synced.append(Path(path)))
     staged, sha = _staged(store, b"on its own")
     barrier.publish(staged, sha)
     barrier.close()
     assert synced[-1] == store.path_for(sha).parent
     staged.abort()
+
+
+def test_a_publish_finding_its_name_taken_flushes_what_is_there(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A batch group may have linked the same bytes a moment ago, flushes pending until its
+    syncfs: an upload finding the name must not commit its rows on bytes not yet on disk."""
+    store = local.LocalBlobStore(tmp_path / "blobs")
+    barrier = local.SyncfsBarrier(store.root, lambda fd: 0)  # its flush never comes
+    early, sha = _staged(store, b"the same bytes")
+    barrier.publish(early, sha)
+    synced: list[Path] = []
+    monkeypatch.setattr(local, "_fsync", lambda path: synced.append(Path(path)))
+    late, _ = _staged(store, b"the same bytes")
+    late.publish(sha)
+    final = store.path_for(sha)
+    assert synced == [final, final.parent]
+    for staged in (early, late):
+        staged.abort()
+    barrier.release()

@@ -37,7 +37,8 @@ def _owner_gone(name: str) -> bool:
     return False
 
 
-def _fsync_dir(path: Path) -> None:
+def _fsync(path: Path) -> None:
+    """fsync a file or a directory by its path."""
     fd = os.open(path, os.O_RDONLY)
     try:
         os.fsync(fd)
@@ -57,7 +58,7 @@ def _durable_dirs(path: Path, sync: bool = True) -> None:
     except FileExistsError:
         return  # another writer made it, and fsyncs its parent itself
     if sync:
-        _fsync_dir(path.parent)
+        _fsync(path.parent)
 
 
 @functools.cache
@@ -143,7 +144,12 @@ class LocalStagedBlob:
         try:
             os.link(self._path, final)
         except FileExistsError:
-            return  # the name holds these bytes already (content addressing)
+            # The name holds these bytes already (content addressing), but a batch group may
+            # have linked them a moment ago and not flushed yet: flush them before our rows.
+            if sync:
+                _fsync(final)
+                _fsync(final.parent)
+            return
         except OSError:  # a filesystem without hard links: a copy, renamed into place
             fd, tmp = tempfile.mkstemp(suffix=".part", dir=self._store.tmp_dir)
             with os.fdopen(fd, "wb") as out, open(self._path, "rb") as src:
@@ -152,7 +158,7 @@ class LocalStagedBlob:
                 os.fsync(out.fileno())
             os.replace(tmp, final)
         if sync:
-            _fsync_dir(final.parent)
+            _fsync(final.parent)
 
     def commit(self, sha256: str) -> None:
         assert self._file is not None, "commit after commit/abort"
@@ -162,7 +168,7 @@ class LocalStagedBlob:
         # rename is atomic within one filesystem: readers see no file or the whole file.
         os.replace(self._path, final)
         self._gone = True
-        _fsync_dir(final.parent)
+        _fsync(final.parent)
 
     def abort(self) -> None:
         if self._file is not None:
