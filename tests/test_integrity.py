@@ -163,3 +163,58 @@ def test_crc_zero_chunks_are_accepted(live: Live, api: httpx.Client) -> None:
     assert zlib.crc32(data) != zlib.crc32(good)
     r = api.post("/episodes", content=data, headers=OCTET)
     assert r.status_code == 202, r.text
+
+
+def _message_deep_in_the_chunk(change: Callable[[bytearray, int], None]) -> Callable[..., bytes]:
+    """A chunk with no CRC (only the parse protects it) whose 301st Message is changed by
+    `change(records, its start)`: far inside the steady run of a recorder's fixed-size
+    messages, which the upload check compares many at a time."""
+
+    def mutate(head: bytes, compression: str, payload: bytes) -> bytes:
+        raw = bytearray(zstandard.ZstdDecompressor().decompress(payload))
+        pos, seen = 0, 0
+        while True:
+            op, length = struct.unpack_from("<BQ", raw, pos)
+            if op == 0x05:
+                if seen == 300:
+                    break
+                seen += 1
+            pos += 9 + length
+        change(raw, pos)
+        out = zstandard.ZstdCompressor().compress(bytes(raw))
+        return hostile.chunk(hostile._declared(head, len(raw), 0), compression, out)
+
+    return mutate
+
+
+def _unknown_channel(raw: bytearray, pos: int) -> None:
+    struct.pack_into("<H", raw, pos + 9, 9)
+
+
+def _not_a_message(raw: bytearray, pos: int) -> None:
+    raw[pos] = 0x42
+
+
+@pytest.mark.parametrize(
+    ("change", "why"),
+    [
+        (_unknown_channel, "a Message names Channel 9, which no earlier record defines"),
+        (
+            _not_a_message,
+            "opcode 0x42 inside a chunk (only Schema, Channel and Message records belong there)",
+        ),
+    ],
+)
+def test_a_wrong_message_deep_in_a_ros2_chunk_is_refused(
+    live: Live, api: httpx.Client, change: Callable[[bytearray, int], None], why: str
+) -> None:
+    from tests.factory import episode_bytes
+
+    good = episode_bytes(400, encoding="ros2", metadata={"dataset": "d", "task": "pick"})
+    index = hostile.first(good, 0x06)
+    offset = hostile.records(good)[index][1]
+    bad = _mutate(good, index, _message_deep_in_the_chunk(change))
+    r = api.post("/episodes", content=bad, headers=OCTET)
+    assert r.status_code == 400, r.text
+    assert r.json()["error"]["message"] == f"chunk at offset {offset}: {why}"
+    assert _episodes(live) == 0

@@ -17,6 +17,8 @@ import zlib
 from collections.abc import Callable
 
 import lz4.frame
+import numpy as np
+import numpy.typing as npt
 import zstandard
 
 from service.mcapio.format import (
@@ -32,6 +34,16 @@ from service.mcapio.reader import parse_channel, parse_schema
 MESSAGE_HEAD = 22  # channel_id u16, sequence u32, log_time u64, publish_time u64
 _MESSAGE_START = struct.Struct("<BQH")
 _PIECE = 1 << 18  # decompressed bytes handed on at a time
+# A Message record's first 11 bytes: opcode, length and channel id. Records that repeat a
+# pattern (a recorder's fixed-size messages, channels interleaved in a steady order) are
+# compared 11 bytes at a time through a strided view, one numpy call per place in the pattern.
+_START = _MESSAGE_START.size
+_PROBE = 16  # records stepped over one by one before a pattern is looked for
+_LONGEST_PATTERN = 8
+_LEAST_REPEATS = 4  # fewer repeats than this left in the data: not worth the numpy calls
+# Bytes stepped over one by one after a look that found no pattern: growing fourfold, within
+# these.
+_LEAST_GAP, _MOST_GAP = 16 << 10, 1 << 20
 
 
 class References:
@@ -80,6 +92,8 @@ class RecordStream:
         self._state = "prefix"  # prefix | body | head | skip
         self._opcode = 0
         self._rest = 0  # bytes of a message payload still to skip
+        self._gap = 0  # bytes between two looks for a pattern (`_whole_messages`)
+        self._plain = 0  # bytes still to step over before the next look
 
     def feed(self, data: bytes | memoryview) -> None:
         view = memoryview(data)
@@ -104,11 +118,31 @@ class RecordStream:
 
     def _whole_messages(self, view: memoryview, pos: int, end: int) -> int:
         """Step over complete Message records straight from the buffer (most of a chunk);
-        return where the first record that needs the general path starts."""
+        return where the first record that needs the general path starts. A few records
+        are stepped over one by one; where their starts repeat a pattern, the records after
+        them are checked against it all at once (`_leap`). Where they do not (messages of
+        varying sizes, as JSON's), ever more bytes go one by one before the next look."""
+        while True:
+            start, until = pos, min(end, pos + self._plain)
+            pos = self._step(view, pos, end, until)
+            self._plain = max(0, self._plain - (pos - start))
+            if pos < until:
+                return pos  # the data ended, or a record needs the general path
+            seen: list[bytes] = []
+            pos = self._probe(view, pos, end, seen)
+            if len(seen) < _PROBE:
+                return pos
+            leapt = _leap(view, pos, end, seen)
+            self._gap = 0 if leapt > pos else min(max(4 * self._gap, _LEAST_GAP), _MOST_GAP)
+            self._plain = self._gap
+            pos = leapt
+
+    def _step(self, view: memoryview, pos: int, end: int, until: int) -> int:
+        """Past the whole Message records of known channels that start before `until`."""
         unpack = _MESSAGE_START.unpack_from  # opcode, length and channel id in one call
         channels = self.refs.channels
         prefix = RECORD_PREFIX.size
-        last = end - prefix - MESSAGE_HEAD
+        last = min(end - prefix - MESSAGE_HEAD, until - 1)
         while pos <= last:
             opcode, length, channel = unpack(view, pos)
             stop = pos + prefix + length
@@ -116,6 +150,24 @@ class RecordStream:
                 break
             if channel not in channels:
                 break  # the general path names the error
+            pos = stop
+        return pos
+
+    def _probe(self, view: memoryview, pos: int, end: int, seen: list[bytes]) -> int:
+        """`_step` over at most _PROBE records, adding the first 11 bytes of each to `seen`
+        (a loop of its own: counting in `_step` would slow every record it steps over)."""
+        unpack = _MESSAGE_START.unpack_from
+        channels = self.refs.channels
+        prefix = RECORD_PREFIX.size
+        last = end - prefix - MESSAGE_HEAD
+        while pos <= last and len(seen) < _PROBE:
+            opcode, length, channel = unpack(view, pos)
+            stop = pos + prefix + length
+            if opcode != OP_MESSAGE or length < MESSAGE_HEAD or stop > end:
+                break
+            if channel not in channels:
+                break
+            seen.append(bytes(view[pos : pos + _START]))
             pos = stop
         return pos
 
@@ -163,6 +215,38 @@ class RecordStream:
             else:
                 self.refs.channel(buf, self.where)
             self._expect_prefix()
+
+
+def _leap(view: memoryview, pos: int, end: int, seen: list[bytes]) -> int:
+    """Past the records from `pos` on that go on repeating the shortest pattern in `seen`
+    (the starts of the records just before `pos`, each already checked one by one): each
+    start is compared byte for byte with the one a pattern's length earlier, so a record
+    passes only with the opcode, length and channel of a record already checked. Returns
+    `pos` unchanged where `seen` has no pattern or too few repeats would fit."""
+    period = next((p for p in range(1, _LONGEST_PATTERN + 1) if seen[p:] == seen[:-p]), 0)
+    if not period:
+        return pos
+    pattern = seen[-period:]
+    sizes = [RECORD_PREFIX.size + int(_MESSAGE_START.unpack_from(head)[1]) for head in pattern]
+    stride = sum(sizes)
+    if (end - pos) // stride < _LEAST_REPEATS:
+        return pos
+    # The index of the first record from `pos` that breaks the pattern or does not fit.
+    first_bad: int | None = None
+    offset = 0
+    for place, (head, size) in enumerate(zip(pattern, sizes, strict=True)):
+        fits = (end - pos - offset - size) // stride + 1  # whole records at this place
+        starts = np.ndarray(
+            (fits,), f"V{_START}", buffer=view, offset=pos + offset, strides=(stride,)
+        )
+        same: npt.NDArray[np.bool_] = starts == np.void(head)
+        repeats = fits if same.all() else int(same.argmin())
+        index = repeats * period + place
+        first_bad = index if first_bad is None else min(first_bad, index)
+        offset += size
+    assert first_bad is not None
+    whole, part = divmod(first_bad, period)
+    return pos + whole * stride + sum(sizes[:part])
 
 
 class ChunkCheck:
