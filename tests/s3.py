@@ -99,6 +99,7 @@ def server() -> Iterator[S3 | None]:
     proc = subprocess.Popen(
         [
             weed,
+            f"-logdir={root}",  # its logs and sockets stay in its directory, not in /tmp
             "server",
             f"-dir={root}",
             "-ip=127.0.0.1",
@@ -150,3 +151,10 @@ def server() -> Iterator[S3 | None]:
         proc.wait(30)
         log.close()
         shutil.rmtree(root, ignore_errors=True)
+        # weed puts a Unix socket per service in /tmp whatever TMPDIR says, named by port
+        # (a gRPC port is its service's port + 10000), and leaves them when killed.
+        for port in (master, volume, filer, s3):
+            for stale in Path("/tmp").glob(f"seaweedfs-*-{port}.sock"):
+                stale.unlink(missing_ok=True)
+            for stale in Path("/tmp").glob(f"seaweedfs-*-{port + 10000}.sock"):
+                stale.unlink(missing_ok=True)
