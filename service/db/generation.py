@@ -27,8 +27,10 @@ a flag, a metric: the foreign key's share lock). So `bump` steps the counter, th
 changes the episodes in one UPDATE; a review or a `worst_fraction` flag bumps before it inserts
 its rows; a deletion locks the episode's jobs before it bumps, since deleting the episode deletes
 them (the cascade) and a worker finishing one holds its job row first; the reaper skips a job a
-worker holds. Two writers taking any two of these in opposite order can deadlock, most of all on
-one counter row (tests/test_lock_order.py).
+worker holds. A worker flags a later twin of an episode it scored (service/episodes/neardup.py)
+after its bump, and its near-duplicate signature bands' advisory locks come before the bump
+(no writer holding a counter row waits for one). Two writers taking any two of these in
+opposite order can deadlock, most of all on one counter row (tests/test_lock_order.py).
 """
 
 from __future__ import annotations

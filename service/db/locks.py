@@ -27,6 +27,27 @@ def blob(session: Session, sha256: str, *, exclusive: bool) -> None:
         session.connection().execute(_lock(exclusive), {"b_sha": sha256})
 
 
+def signature_bands(session: Session, bands: list[tuple[int, int]]) -> None:
+    """Hold the locks of these (band index, value) pairs of near-duplicate signatures until
+    the transaction ends (service/episodes/neardup.py): two twins share a band, so the second
+    to store its signature waits for the first to commit and then finds it. Taken in sorted
+    order, so two batches that share bands cannot wait for each other in a circle; on
+    SQLite writers already take turns."""
+    if bands and session.get_bind().dialect.name == "postgresql":
+        keys = sorted({f"signature band {k} {value}" for k, value in bands})
+        session.connection().execute(_band_locks(), {"b_keys": keys})
+
+
+@cache
+def _band_locks() -> TextClause:
+    # One statement for all of them, in one order every transaction shares (the keys' hashes,
+    # sorted in the inner query, are locked one after another as the outer one reads them).
+    return text(
+        "SELECT pg_advisory_xact_lock(h) FROM (SELECT hashtextextended(k, 0) AS h "
+        "FROM unnest(CAST(:b_keys AS text[])) AS k ORDER BY h) AS sorted_keys"
+    )
+
+
 @cache
 def _lock(exclusive: bool) -> TextClause:
     fn = "pg_advisory_xact_lock" if exclusive else "pg_advisory_xact_lock_shared"

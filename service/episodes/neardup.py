@@ -4,7 +4,8 @@ candidates, and those whose signatures are close as twins.
 
 Candidates come from one query over four single-column indexes (`t0 = ? OR t1 = ? OR ...`),
 so the cost does not grow with the number of episodes beyond the few that collide by chance.
-The later episode of a pair is the one flagged `near_duplicate`, naming its twin.
+The later episode of a pair (by id, that is upload order) is the one flagged `near_duplicate`,
+naming its twin, whichever of the two is scored first.
 """
 
 from __future__ import annotations
@@ -18,7 +19,8 @@ from typing import Any
 from sqlalchemy import Executable, bindparam, delete, insert, or_, select
 from sqlalchemy.orm import Session
 
-from service.db.models import EpisodeFlag, EpisodeSignature
+from service.db import locks
+from service.db.models import Episode, EpisodeFlag, EpisodeSignature
 from service.scoring.registry import ScoreResult
 from service.scoring.signature import NAME, hamming, join
 
@@ -80,65 +82,130 @@ def _sharing(bands: Sequence[Any]) -> Any:
 
 @cache
 def _candidates() -> Executable:
-    """Earlier episodes sharing a band with `b_t0`..`b_t3`: built once, it runs per episode."""
+    """Other episodes sharing a band with `b_t0`..`b_t3`: built once, it runs per episode."""
     c = EpisodeSignature
     return (
         select(*c.__table__.columns)
         .where(
             _sharing([bindparam(f"b_t{i}") for i in range(4)]),
-            c.episode_id < bindparam("b_id"),
+            c.episode_id != bindparam("b_id"),
         )
         .limit(MAX_CANDIDATES)
     )
 
 
-def flag_twins(
-    session: Session, episode_id: str, version: str, result: ScoreResult, *, first: bool = False
-) -> list[str]:
-    """Store the episode's signature (the `signature` scorer's result) and flag it
-    `near_duplicate` when an earlier episode is close; returns the reasons it added. `first`:
-    the episode was never scored, so there is no earlier row to replace (one statement less
-    on the ingest path)."""
-    if not first:
-        session.execute(delete(EpisodeSignature).where(EpisodeSignature.episode_id == episode_id))
-    parts = result.vectors.get(NAME)
-    if not parts or parts[0] < 0:
-        return []
-    bands = tuple(int(x) for x in parts[:4])
-    frame = [int(x) if x >= 0 else None for x in parts[4:8]]
-    row: dict[str, object] = {"episode_id": episode_id, "steps": int(parts[8])}
-    row.update({f"t{i}": bands[i] for i in range(4)})
-    row.update({f"f{i}": frame[i] for i in range(4)})
+@dataclass
+class Twins:
+    """What storing a batch's signatures found: the batch's episodes flagged (the later of a
+    pair), and for episodes stored before with an earlier twin in the batch, that twin."""
+
+    flagged: set[str]
+    # An episode stored before -> its closest earlier twin in the batch, and that one's
+    # scorer version.
+    later: dict[str, tuple[Pair, str]]
+
+
+def store_signatures(
+    session: Session, items: Sequence[tuple[str, str, ScoreResult, bool]]
+) -> Twins:
+    """Store each (episode id, scorer version, `signature` result, first scoring) episode's
+    signature and flag it `near_duplicate` when an earlier episode is close.
+
+    The later episode (by id: upload order) of a pair is the one flagged, whichever is scored
+    first: a batch's signatures are all inserted before any is compared, so twins in one batch
+    find each other; an episode that finds a twin stored before it but uploaded after comes
+    back in `later`, for `flag_later`. On PostgreSQL the bands' locks make twins scored at once
+    by two workers take turns (service/db/locks.py). `first`: never scored, so there is no
+    earlier row to replace."""
+    stale = [episode_id for episode_id, _, _, first in items if not first]
+    if stale:
+        session.execute(delete(EpisodeSignature).where(EpisodeSignature.episode_id.in_(stale)))
+    rows: list[dict[str, object]] = []
+    versions: list[str] = []
+    for episode_id, version, result, _ in items:
+        parts = result.vectors.get(NAME)
+        if not parts or parts[0] < 0:
+            continue
+        frame = [int(x) if x >= 0 else None for x in parts[4:8]]
+        row: dict[str, object] = {"episode_id": episode_id, "steps": int(parts[8])}
+        row.update({f"t{i}": int(parts[i]) for i in range(4)})
+        row.update({f"f{i}": frame[i] for i in range(4)})
+        rows.append(row)
+        versions.append(version)
+    found = Twins(set(), {})
+    if not rows:
+        return found
+    sigs = [_of_row(SimpleNamespace(**row)) for row in rows]
+    locks.signature_bands(session, [(k, b) for sig in sigs for k, b in enumerate(sig.bands)])
     # Core statements on the connection: this runs once per scored episode.
     conn = session.connection()
-    conn.execute(insert(EpisodeSignature), [row])
-    me = _of_row(SimpleNamespace(**row))
-    earlier = conn.execute(
-        _candidates(), {"b_id": episode_id, **{f"b_t{i}": bands[i] for i in range(4)}}
-    )
-    twins = []
-    for other in earlier:
-        c = close(me, _of_row(other))
-        if c is not None:
-            twins.append(Pair(episode_id, other.episode_id, c[0], c[1]))
-    if not twins:
+    conn.execute(insert(EpisodeSignature), rows)
+    flags = []
+    for me, version in zip(sigs, versions, strict=True):
+        near = conn.execute(
+            _candidates(), {"b_id": me.episode_id, **{f"b_t{i}": me.bands[i] for i in range(4)}}
+        )
+        earlier = []
+        for other in near:
+            c = close(me, _of_row(other))
+            if c is None:
+                continue
+            pair = Pair(me.episode_id, other.episode_id, c[0], c[1])
+            if other.episode_id < me.episode_id:
+                earlier.append(pair)
+            else:  # `other` is the later one: it names its closest earlier twin
+                mine = Pair(other.episode_id, me.episode_id, c[0], c[1])
+                known = found.later.get(other.episode_id)
+                if known is None or _rank(mine) < _rank(known[0]):
+                    found.later[other.episode_id] = (mine, version)
+        if earlier:
+            flags.append(_flag(min(earlier, key=_rank), len(earlier) - 1, version))
+            found.flagged.add(me.episode_id)
+    if flags:
+        session.execute(insert(EpisodeFlag), flags)
+    for episode_id in found.flagged:
+        found.later.pop(episode_id, None)  # flagged already, naming a twin of its own batch
+    return found
+
+
+def flag_later(session: Session, later: dict[str, tuple[Pair, str]]) -> list[str]:
+    """Flag the episodes stored before that an earlier twin of theirs has just joined (from
+    `store_signatures`), unless they carry the flag already; returns the ones flagged. Call
+    it after the transaction's bump, and stamp what it returns: the rows are other episodes'
+    (the counter first, then episode rows, as every writer orders them)."""
+    if not later:
         return []
-    best = min(twins, key=lambda t: (t.trajectory_bits, t.frame_bits or 0, t.b))
-    frames = f", frames within {best.frame_bits} bits" if best.frame_bits is not None else ""
-    more = f" (and {len(twins) - 1} more)" if len(twins) > 1 else ""
-    session.execute(
-        insert(EpisodeFlag).values(
-            episode_id=episode_id,
-            reason="near_duplicate",
-            value=float(best.trajectory_bits),
-            threshold=float(MAX_TRAJECTORY_BITS),
-            detail=f"twin {best.b}: trajectory within {best.trajectory_bits} of 64 bits"
-            f"{frames}{more}",
-            scorer="signature",  # replaced with the scorer's other rows on a rescore
-            scorer_version=version,
+    have = set(
+        session.scalars(
+            select(EpisodeFlag.episode_id).where(
+                EpisodeFlag.episode_id.in_(list(later)), EpisodeFlag.reason == "near_duplicate"
+            )
         )
     )
-    return ["near_duplicate"]
+    alive = set(session.scalars(select(Episode.id).where(Episode.id.in_(list(later)))))
+    todo = sorted(e for e in later if e not in have and e in alive)
+    if todo:
+        session.execute(insert(EpisodeFlag), [_flag(later[e][0], 0, later[e][1]) for e in todo])
+    return todo
+
+
+def _rank(pair: Pair) -> tuple[int, int, str]:
+    return (pair.trajectory_bits, pair.frame_bits or 0, pair.b)
+
+
+def _flag(best: Pair, more: int, version: str) -> dict[str, object]:
+    frames = f", frames within {best.frame_bits} bits" if best.frame_bits is not None else ""
+    also = f" (and {more} more)" if more else ""
+    return {
+        "episode_id": best.a,
+        "reason": "near_duplicate",
+        "value": float(best.trajectory_bits),
+        "threshold": float(MAX_TRAJECTORY_BITS),
+        "detail": f"twin {best.b}: trajectory within {best.trajectory_bits} of 64 bits"
+        f"{frames}{also}",
+        "scorer": "signature",  # replaced with the scorer's other rows on a rescore
+        "scorer_version": version,
+    }
 
 
 def _signatures(session: Session, ids: list[str]) -> list[Sig]:

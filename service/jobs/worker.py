@@ -32,10 +32,11 @@ from service.datasets.repository import (
     mapping_of,
     policy_of,
 )
+from service.db import generation
 from service.db.engine import reading, transaction
 from service.db.models import Episode
 from service.db.types import utcnow
-from service.episodes.neardup import flag_twins as near_duplicates
+from service.episodes import neardup
 from service.episodes.references import SharpnessReference
 from service.episodes.repository import (
     ResultRows,
@@ -449,26 +450,40 @@ class Worker:
             events: list[tuple[str, str, str, dict[str, Any]]] = []
             finished: list[ScoredEpisode] = []
             relabels: list[tuple[str, dict[str, Any]]] = []
+            kept = []
             for b in batch:
                 job = b.job
-                episode_id, dataset, first = job.claimed.episode_id, job.dataset, job.first_scoring
                 if job.claimed.id not in won:
                     continue
-                if now.get(episode_id) != dataset:
+                if now.get(job.claimed.episode_id) != job.dataset:
                     # Moved while it was scored: the move queued a rescore under the new
                     # dataset's policy, whose result is the one that counts.
                     log.info("job %s: episode moved while scored; result dropped", job.claimed.id)
                     continue
-                reasons: list[str] = []
+                kept.append(b)
+            signatures = []
+            for b in kept:
+                job = b.job
                 for scorer, result in b.results:
-                    version = f"{scorer.version}.p{job.policy_version}"
-                    if not first:
-                        delete_results(s, episode_id, scorer.name)
+                    if not job.first_scoring:
+                        delete_results(s, job.claimed.episode_id, scorer.name)
                     if scorer.name == "signature":
-                        # Its own row, not a vector (service/episodes/neardup.py); its flag is
-                        # stored with the scorer's name, so a rescore's clearing removes it.
-                        reasons += near_duplicates(s, episode_id, version, result, first=first)
+                        version = f"{scorer.version}.p{job.policy_version}"
+                        signatures.append(
+                            (job.claimed.episode_id, version, result, job.first_scoring)
+                        )
+            # Its own rows, not a vector, stored for the whole batch at once so that twins in
+            # one batch find each other (service/episodes/neardup.py); its flags are stored
+            # with the scorer's name, so a rescore's clearing removes them.
+            twins = neardup.store_signatures(s, signatures)
+            for b in kept:
+                job = b.job
+                episode_id, dataset = job.claimed.episode_id, job.dataset
+                reasons: list[str] = ["near_duplicate"] if episode_id in twins.flagged else []
+                for scorer, result in b.results:
+                    if scorer.name == "signature":
                         continue
+                    version = f"{scorer.version}.p{job.policy_version}"
                     rows.add(episode_id, dataset, scorer.name, version, result)
                     reasons += [f.reason for f in result.flags]
                 if job.labels:
@@ -494,6 +509,16 @@ class Worker:
             # service/db/generation.py): labels changed first could deadlock with a review.
             for episode_id, labels in relabels:
                 relabel(s, episode_id, labels)
+            # Episodes stored before whose earlier twin this batch brought: flagged now, and
+            # stamped so that the mixing index reads their flags again.
+            if later := neardup.flag_later(s, twins.later):
+                generation.bump(s, later)
+                query = select(Episode.id, Episode.dataset).where(Episode.id.in_(later))
+                datasets = {r.id: r.dataset for r in s.execute(query)}
+                emit_many(
+                    s,
+                    [("flagged", e, datasets[e], {"reasons": ["near_duplicate"]}) for e in later],
+                )
         out = []
         for c in claims:
             if c.id in won:
