@@ -21,17 +21,19 @@ from service.runtime import Runtime
 _bearer = HTTPBearer(auto_error=False, description="An API key: `Authorization: Bearer wn_...`")
 
 
-def runtime(request: Request) -> Runtime:
+# Dependencies that do no I/O are `async def`: FastAPI runs a plain `def` dependency in a
+# worker thread, and each such trip cost ~0.2 ms of CPU per request on a 2-core machine.
+async def runtime(request: Request) -> Runtime:
     rt: Runtime = request.app.state.runtime
     return rt
 
 
-def metrics(request: Request) -> ApiMetrics:
+async def metrics(request: Request) -> ApiMetrics:
     m: ApiMetrics = request.app.state.metrics
     return m
 
 
-def judge(request: Request) -> Judge:
+async def judge(request: Request) -> Judge:
     """Relative judgements from this process's mixing index once it is loaded, else from the
     database: a flagged page at 10^7 episodes reads no dataset whole."""
     return judge_with(getattr(request.app.state, "mix_index", None))

@@ -55,7 +55,7 @@ router = APIRouter(tags=["episodes"])
 _FORM_TYPES = ("multipart/form-data", "application/x-www-form-urlencoded", "application/json")
 
 
-def upload_labels(
+async def upload_labels(  # async: no I/O, so no worker-thread trip (service/api/deps.py)
     dataset: str | None = None,
     task: str | None = None,
     embodiment: str | None = None,

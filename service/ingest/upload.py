@@ -143,22 +143,51 @@ async def receive(rt: Runtime, body: AsyncIterator[bytes], req: UploadRequest) -
         earlier = await anyio.to_thread.run_sync(_replay, rt, req, req.client_sha256)
         if earlier is not None:
             return duplicate_of(earlier, None, req)
-    with storage_errors("starting the upload"):
-        sink = await anyio.to_thread.run_sync(Sink, rt)
+    upload = _Receiving(rt)
     try:
         batch = bytearray()
+        size = 0
         async for piece in body:
-            sink.size += len(piece)
-            if sink.size > limit:
+            size += len(piece)
+            if size > limit:
                 raise PayloadTooLarge(
                     f"the body exceeds the limit of {limit} bytes (WINNOW_MAX_UPLOAD_BYTES)"
                 )
             batch += piece
             if len(batch) >= _BATCH:
-                await anyio.to_thread.run_sync(sink.absorb, bytes(batch))
+                await anyio.to_thread.run_sync(upload.absorb, bytes(batch))
                 batch.clear()
-        if batch:
-            await anyio.to_thread.run_sync(sink.absorb, bytes(batch))
+        # The rest of the body, the checks' verdict and the rows in one trip to a worker
+        # thread: most uploads are smaller than one piece, and each trip costs the event loop
+        # and a thread a wake-up (one upload made seven trips, a third of its CPU).
+        return await anyio.to_thread.run_sync(upload.store, bytes(batch), req)
+    finally:
+        upload.abort()
+
+
+class _Receiving:
+    """One upload's Sink, made at its first bytes (in the worker thread: staging a blob is
+    I/O), and what becomes of it."""
+
+    def __init__(self, rt: Runtime) -> None:
+        self.rt = rt
+        self.sink: Sink | None = None
+
+    def _sink(self) -> Sink:
+        if self.sink is None:
+            with storage_errors("starting the upload"):
+                self.sink = Sink(self.rt)
+        return self.sink
+
+    def absorb(self, data: bytes) -> None:
+        sink = self._sink()
+        sink.absorb(data)
+        sink.size += len(data)
+
+    def store(self, rest: bytes, req: UploadRequest) -> UploadResult:
+        if rest:
+            self.absorb(rest)
+        sink = self._sink()
         scan = sink.finish()
         sha = sink.hasher.hexdigest()
         if req.client_sha256 is not None and req.client_sha256 != sha:
@@ -168,9 +197,11 @@ async def receive(rt: Runtime, body: AsyncIterator[bytes], req: UploadRequest) -
                 detail={"expected": req.client_sha256, "actual": sha},
             )
         meta = merge(scan.episode, req.overrides)
-        return await anyio.to_thread.run_sync(store_one, rt, sink, scan, meta, sha, req)
-    finally:
-        sink.staged.abort()  # the staged copy; a published blob stays
+        return store_one(self.rt, sink, scan, meta, sha, req)
+
+    def abort(self) -> None:
+        if self.sink is not None:
+            self.sink.staged.abort()  # the staged copy; a published blob stays
 
 
 def _replay(rt: Runtime, req: UploadRequest, sha: str) -> Episode | None:
