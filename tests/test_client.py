@@ -27,9 +27,10 @@ from winnow_client import (
 )
 from winnow_client.models import SCHEMAS, BatchResult
 
-from service.app import create_app
+from service.app import create_app, prepare
 from service.config import Settings
-from tests.conftest import ADMIN_KEY, DEADLINE_S, Live
+from service.runtime import Runtime
+from tests.conftest import ADMIN_KEY, DEADLINE_S, Live, running
 from tests.factory import episode_bytes, smooth, upload
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -156,6 +157,37 @@ def _run(live: Live, *args: str, key: str = ADMIN_KEY) -> str:
     out, _ = proc.communicate(timeout=120)
     assert proc.returncode == 0, out.decode()
     return out.decode()
+
+
+@SQLITE
+def test_a_folder_uploaded_to_one_server_is_sent_to_another(live: Live, tmp_path: Path) -> None:
+    """The folder's record names the first server's episodes; a second server holds none of
+    them, so they are sent to it, not skipped as if it did (staging, then production)."""
+    logs = tmp_path / "robot_logs"
+    logs.mkdir()
+    for i in range(2):
+        (logs / f"ep{i}.mcap").write_bytes(episode_bytes(30 + i, seed=i))
+    first = _run(live, "upload", str(logs), "--dataset", "fleet", "--no-progress")
+    assert "uploaded 2, skipped 0" in first
+    other = Settings(data_dir=tmp_path / "other", workers=0, bootstrap_admin_key=ADMIN_KEY)
+    rt = Runtime.open(other)
+    try:
+        prepare(rt)
+        with running(create_app(other, runtime=rt)) as url:
+            second = Live(url, rt, other)
+            out = _run(second, "upload", str(logs), "--dataset", "fleet", "--no-progress")
+            assert "uploaded 2, skipped 0" in out, out
+            with second.client() as c:
+                assert len(c.get("/episodes", params={"dataset": "fleet"}).json()["items"]) == 2
+            assert "uploaded 0, skipped 2" in _run(
+                second, "upload", str(logs), "--dataset", "fleet", "--no-progress"
+            )
+    finally:
+        rt.close()
+    # Back on the first server: it is asked, and it holds them.
+    assert "uploaded 0, skipped 2" in _run(
+        live, "upload", str(logs), "--dataset", "fleet", "--no-progress"
+    )
 
 
 @SQLITE

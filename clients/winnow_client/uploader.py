@@ -1,10 +1,12 @@
 """Resumable uploads of many files: tus against `/uploads`, a record on disk, skip by sha256.
 
 The record (JSON, written atomically after every step) maps each file's sha256 to where its
-upload stands: the tus URL while unfinished, the episode id once done. After a crash or a lost
-network the same command picks up there: finished files are skipped, unfinished ones resume
-from the offset the server reports (HEAD), and files the server already holds (by sha256,
-whoever uploaded them) are skipped without sending a byte.
+upload stands: the tus URL while unfinished, the episode id (and the server's URL) once done.
+After a crash or a lost network the same command picks up there: files finished on this server
+are skipped, unfinished ones resume from the offset the server reports (HEAD), and files the
+server already holds (by sha256, whoever uploaded them) are skipped without sending a byte. A
+file the record has done on another server is asked about like any other: the folder uploaded
+to a staging server, then to production, is sent to production.
 """
 
 from __future__ import annotations
@@ -41,7 +43,9 @@ MAGIC = b"\x89MCAP0\r\n"
 
 
 class Record:
-    """sha256 → {"url": tus upload URL} or {"episode_id": ...}; thread-safe, saved atomically."""
+    """sha256 → {"url": tus upload URL} or {"episode_id": ..., "server": base URL}; thread-safe,
+    saved atomically. Records written before entries named their server count as done nowhere
+    (the server is asked)."""
 
     def __init__(self, path: Path) -> None:
         self.path = path
@@ -153,6 +157,15 @@ class Uploader:
         self.chunk_size = chunk_size
         self.on_bytes = on_bytes
         self.on_file = on_file
+        self.server = str(client.http.base_url).rstrip("/")
+
+    def _done(self, sha: str) -> str | None:
+        """The episode id the record has for `sha` on this server."""
+        entry = self.record.get(sha)
+        return entry.get("episode_id") if entry.get("server") == self.server else None
+
+    def _finished(self, sha: str, episode_id: str) -> None:
+        self.record.set(sha, episode_id=episode_id, server=self.server)
 
     def already_stored(self, shas: list[str]) -> dict[str, str]:
         """sha256 → episode id for the hashes the server already holds."""
@@ -165,19 +178,19 @@ class Uploader:
         """Upload `files`: small ones together in tar batches (one request and one commit for
         many), large ones alone over tus (resumable); what the server holds is skipped."""
         hashes = {p: sha256_file(p) for p in files}
-        todo = [h for h in hashes.values() if "episode_id" not in self.record.get(h)]
+        todo = [h for h in hashes.values() if not self._done(h)]
         stored = self.already_stored(todo) if todo else {}
         outcomes: dict[Path, Outcome] = {}
         send: list[Path] = []
         for path in dict.fromkeys(files):
             sha = hashes[path]
-            done = self.record.get(sha).get("episode_id") or stored.get(sha)
+            done = self._done(sha) or stored.get(sha)
             if not done:
                 send.append(path)
                 continue
             self.on_bytes(path.stat().st_size)
-            if "episode_id" not in self.record.get(sha):
-                self.record.set(sha, episode_id=done)
+            if not self._done(sha):
+                self._finished(sha, done)
             outcomes[path] = Outcome(path, "skipped", done)
             self.on_file(outcomes[path])
         small = [p for p in send if p.stat().st_size <= BATCH_FILE_MAX]
@@ -221,7 +234,7 @@ class Uploader:
                 reason = f"the server stored other bytes (sha256 {item.get('sha256')})"
                 out.append(Outcome(path, "failed", reason=reason))
             elif item["status"] in (200, 202) and episode_id:
-                done[hashes[path]] = {"episode_id": episode_id}
+                done[hashes[path]] = {"episode_id": episode_id, "server": self.server}
                 status = "uploaded" if item["status"] == 202 else "skipped"
                 out.append(Outcome(path, status, episode_id))
             else:
@@ -244,7 +257,7 @@ class Uploader:
                 offset = int(head.headers["Upload-Offset"])
                 if "Winnow-Episode-Id" in head.headers:
                     eid = head.headers["Winnow-Episode-Id"]
-                    self.record.set(sha, episode_id=eid)
+                    self._finished(sha, eid)
                     return eid
             else:
                 url = None  # expired or gone: start again
@@ -276,7 +289,7 @@ class Uploader:
                 self.on_bytes(len(piece))
                 if "Winnow-Episode-Id" in r.headers:
                     eid = r.headers["Winnow-Episode-Id"]
-                    self.record.set(sha, episode_id=eid)
+                    self._finished(sha, eid)
                     return eid
                 if offset >= size:
                     raise WinnowAPIError(500, "incomplete", "the server did not ingest the file")
