@@ -159,7 +159,7 @@ async def receive(rt: Runtime, body: AsyncIterator[bytes], req: UploadRequest) -
                 batch.clear()
         # The rest of the body, the checks' verdict and the rows in one trip to a worker
         # thread: most uploads are smaller than one piece, and each trip costs the event loop
-        # and a thread a wake-up (one upload made seven trips, a third of its CPU).
+        # and a thread a wake-up, ~0.2 ms of CPU on a 2-core machine (an upload made seven).
         return await anyio.to_thread.run_sync(upload.store, bytes(batch), req)
     finally:
         upload.abort()
