@@ -190,6 +190,44 @@ def ros1_episode(rows: np.ndarray, topic: str = "/joint_states") -> bytes:
     return buf.getvalue()
 
 
+def shared_joint_states(
+    arm: np.ndarray,
+    gripper: np.ndarray,
+    *,
+    every: int = 5,
+    reorder_every: int = 0,
+    metadata: dict[str, str] | None = None,
+) -> bytes:
+    """One `/joint_states` fed by two drivers, as on many real robots: the arm's driver at
+    50 Hz (its joints, velocities and efforts) and the gripper's at a fifth of that, 1 ms
+    later, with its one joint and empty velocity and effort. `reorder_every`: every so many
+    arm messages list the joints in reverse (with their values), as a merging publisher may."""
+    from mcap_ros2.writer import Writer
+
+    buf = io.BytesIO()
+    w = Writer(buf)
+    schema = w.register_msgdef("sensor_msgs/msg/JointState", MSGDEFS["sensor_msgs/msg/JointState"])
+    names = JOINTS[: arm.shape[1]]
+    for i, row in enumerate(arm):
+        t = T0 + i * DT
+        v = [float(x) for x in row]
+        lists: dict[str, list[Any]] = {"name": names, "position": v}
+        lists |= {"velocity": [x * 0.5 for x in v], "effort": [0.1] * len(v)}
+        if reorder_every and i % reorder_every == reorder_every - 1:
+            lists = {k: values[::-1] for k, values in lists.items()}
+        msg: dict[str, Any] = {"header": _stamp(i), **lists}
+        w.write_message("/joint_states", schema, msg, log_time=t, publish_time=t)
+        if i % every == 0 and i // every < len(gripper):
+            g = float(gripper[i // every])
+            msg = {"header": _stamp(i), "name": ["finger_joint"], "position": [g]}
+            msg |= {"velocity": [], "effort": []}
+            w.write_message("/joint_states", schema, msg, log_time=t + 10**6, publish_time=t)
+    if metadata is not None:
+        w.add_metadata("episode", metadata)
+    w.finish()
+    return buf.getvalue()
+
+
 def teleop_episode(
     actions: np.ndarray, *, success: str = "True", task: str = "fold the towel"
 ) -> bytes:

@@ -65,7 +65,7 @@ JOINT_STATE = (
 )
 
 
-def _joint_states(path: Path, n: int, *, ragged: bool = False) -> None:
+def _joint_states(path: Path, n: int, *, ragged: bool = False, named: bool = True) -> None:
     rng = np.random.default_rng(7)
     with open(path, "wb") as f:
         w = Ros2Writer(f)
@@ -77,7 +77,7 @@ def _joint_states(path: Path, n: int, *, ragged: bool = False) -> None:
                 schema,
                 {
                     "header": {"stamp": {"sec": i, "nanosec": 0}, "frame_id": "base"},
-                    "name": [f"j{k}" for k in range(dof)],
+                    "name": [f"j{k}" for k in range(dof)] if named else [],
                     "position": rng.normal(size=dof).tolist(),
                     "velocity": np.float32(rng.normal(size=dof)).tolist(),
                     "effort": [0.0] * dof,
@@ -104,14 +104,48 @@ def test_ros2_joint_state_with_selector_float32_and_constant_fields(tmp_path: Pa
     assert fast_pos.decoders == {"observation": "fast"}  # type: ignore[attr-defined]
 
 
+def test_messages_of_one_width_laid_out_differently_are_not_read_through_one_layout(
+    tmp_path: Path,
+) -> None:
+    """A longer string before a shorter list gives some messages the width of the others: a
+    layout found on a sample would read them at the wrong offsets. The bytes before the
+    values differ, so the generic decoder reads them and refuses the ragged vectors, as it
+    does without the fast path (JointState names in another order: test_real_messages.py)."""
+    path = tmp_path / "odd.mcap"
+    with open(path, "wb") as f:
+        w = Ros2Writer(f)
+        schema = w.register_msgdef("pkg/msg/Odd", "string label\nfloat64[] data\n")
+        for i in range(300):
+            odd = i in (101, 102, 103)
+            msg = (
+                {"label": "x" * 8, "data": [1.0, 2.0]}
+                if odd
+                else {"label": "", "data": [float(i), 0.5, -1.0]}
+            )
+            w.write_message("/odd", schema, msg, log_time=i * 10**7)
+        w.finish()
+    from service.mcapio.decode import DecodeError
+
+    for fast in (True, False):
+        with pytest.raises(DecodeError, match="message 101 has 2 values, earlier ones had 3"):
+            decode_episode(path, {"action": TopicMapping("/odd")}, LIMITS, fast=fast)
+
+
 def test_varying_message_sizes_are_refused_with_the_message_named(tmp_path: Path) -> None:
+    # Joint states without joint names: nothing says which value is which.
     path = tmp_path / "ragged.mcap"
-    _joint_states(path, 40, ragged=True)
+    _joint_states(path, 40, ragged=True, named=False)
     mapping = {"observation": TopicMapping("/joint_states", "position")}
     from service.mcapio.decode import DecodeError
 
-    with pytest.raises(DecodeError, match="values, earlier ones had"):
+    with pytest.raises(DecodeError, match="message 1 has 7 values, earlier ones had 6"):
         decode_episode(path, mapping, LIMITS)
+    # With names, the joints are read by name (tests/test_real_messages.py has more).
+    _joint_states(path, 40, ragged=True)
+    got = decode_episode(path, mapping, LIMITS)
+    assert got.streams["observation"].names == tuple(f"j{k}" for k in range(7))
+    assert len(got.streams["observation"]) == 20  # the messages of the larger set
+    assert "2 different joint sets" in got.decoding["observation"]["notes"][0]
 
 
 def _json_fast(path: Path, payloads: list[bytes]) -> Any:

@@ -94,6 +94,54 @@ def test_ros1_joint_state_defaults_to_position(tmp_path: Path) -> None:
     assert list(ep.streams["action"].names) == realistic.JOINTS[:6]
 
 
+def test_a_joint_states_topic_fed_by_two_drivers_is_read_by_joint_name(tmp_path: Path) -> None:
+    """The arm's driver at 50 Hz and the gripper's at 10 Hz on one `/joint_states`, and some
+    arm messages listing the joints in reverse: each step is an arm message, its joints read
+    by name, the gripper interpolated in time between its own messages."""
+    arm = np.cumsum(RNG.normal(scale=0.01, size=(100, 6)), axis=0)
+    gripper = np.linspace(0.0, 0.08, 20)
+    data = realistic.shared_joint_states(arm, gripper, reorder_every=9)
+    for fast in (True, False):
+        ep = _decode(tmp_path, data, "/joint_states", fast=fast)
+        action = ep.streams["action"]
+        assert action.names == (*realistic.JOINTS[:6], "finger_joint")
+        np.testing.assert_array_equal(
+            action.log_time_ns, realistic.T0 + np.arange(100) * realistic.DT
+        )
+        np.testing.assert_array_equal(action.values[:, :6], arm)  # by name, not by position
+        # The gripper's messages come 1 ms after the arm's every fifth step.
+        t_gripper = np.arange(20) * 5 * realistic.DT + 10**6
+        expected = np.interp(np.arange(100) * realistic.DT, t_gripper, gripper)
+        np.testing.assert_allclose(action.values[:, 6], expected, rtol=0, atol=1e-12)
+        (note,) = ep.decoding["action"]["notes"]
+        assert "2 different joint sets" in note and "finger_joint" in note
+        assert "different orders" in note
+    # velocity: the gripper's messages leave it empty, so only the arm's count.
+    ep = _decode(tmp_path, data, "/joint_states", "velocity")
+    np.testing.assert_array_equal(ep.streams["action"].values, arm * 0.5)
+    assert ep.streams["action"].names == tuple(realistic.JOINTS[:6])
+    assert "20 messages name joints but leave this field empty" in ep.decoding["action"]["notes"][0]
+
+
+def test_joint_names_that_do_not_match_the_values_are_refused(tmp_path: Path) -> None:
+    from mcap_ros2.writer import Writer
+
+    from service.mcapio.decode import DecodeError
+
+    path = tmp_path / "e.mcap"
+    with open(path, "wb") as f:
+        w = Writer(f)
+        schema = w.register_msgdef(
+            "sensor_msgs/msg/JointState", realistic.MSGDEFS["sensor_msgs/msg/JointState"]
+        )
+        for i, names in enumerate([["a", "b"], ["c"], ["c", "d"]]):
+            msg = {"header": realistic._stamp(i), "name": names, "position": [0.0, 1.0]}
+            w.write_message("/js", schema, msg | {"velocity": [], "effort": []}, log_time=i)
+        w.finish()
+    with pytest.raises(DecodeError, match=r"'/js': message 1 lists 1 joint names .* for 2 values"):
+        decode_episode(path, {"action": TopicMapping("/js")}, LIMITS)
+
+
 def test_a_teleop_timestamp_is_not_an_action_dimension(tmp_path: Path) -> None:
     data = realistic.teleop_episode(np.zeros((200, 7)))
     for fast in (True, False):
@@ -188,6 +236,20 @@ CASES = [
         lambda: realistic.ros1_episode(RNG.normal(size=(60, 6))),
     ),
     ("json-teleop", "/action", None, lambda: realistic.teleop_episode(RNG.normal(size=(60, 7)))),
+    (
+        "cdr-shared-joint-states",
+        "/joint_states",
+        None,
+        lambda: realistic.shared_joint_states(
+            RNG.normal(size=(60, 6)), RNG.uniform(size=12), reorder_every=7
+        ),
+    ),
+    (
+        "cdr-shared-joint-states-velocity",
+        "/joint_states",
+        "velocity",
+        lambda: realistic.shared_joint_states(RNG.normal(size=(60, 6)), RNG.uniform(size=12)),
+    ),
 ]
 
 

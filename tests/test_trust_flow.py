@@ -184,3 +184,42 @@ def test_a_trainer_reads_the_mapped_vectors_with_their_names(live: Live, tmp_pat
             assert norm_ep.actions.shape[1] == 7 and raw_ep.observations is not None
             np.testing.assert_array_equal(raw_ep.actions, truth[raw_ep.episode_id])
             assert raw_ep.observations.shape[1] == 7
+
+
+def test_an_arm_and_a_gripper_on_one_joint_states_topic_are_scored_and_read_alike(
+    live: Live, tmp_path: Path
+) -> None:
+    """Two drivers publish on one `/joint_states` (the arm at 50 Hz, the gripper at 10 Hz):
+    the episode is scored, not failed as a file of ragged vectors; its dimensions are the
+    seven joints; the trainer reads the array the server scored; the detail says how."""
+    rng = np.random.default_rng(9)
+    with WinnowClient(live.url, ADMIN_KEY) as c:
+        c.http.put(
+            "/datasets/cell/config", json={"action_topic": "/joint_states"}
+        ).raise_for_status()
+        arms = {}
+        for _ in range(3):
+            arm = np.cumsum(rng.normal(scale=0.01, size=(150, 6)), axis=0)
+            data = realistic.shared_joint_states(
+                arm,
+                np.linspace(0, 0.08, 30),
+                reorder_every=11,
+                metadata={"dataset": "cell", "task": "pick", "success": "true"},
+            )
+            arms[c.upload(data)["id"]] = arm
+        live.drain()
+        names = [*realistic.JOINTS[:6], "finger_joint"]
+        for episode_id in arms:
+            ep = c.http.get(f"/episodes/{episode_id}").json()
+            assert ep["status"] == "scored", ep["error"]
+            assert [d["name"] for d in ep["actions"]] == names
+            assert ep["metrics"]["length"]["value"] == 150
+            (note,) = ep["decoding"]["action"]["notes"]
+            assert "2 different joint sets" in note and "different orders" in note
+        manifest = c.mix(datasets=["cell"], n=3, seed=1)
+        assert manifest["mappings"]["cell"]["action"]["names"] == names
+        for got in ManifestDataset(manifest, c, cache_dir=tmp_path / "cache"):
+            assert got.actions.shape == (150, 7)
+            np.testing.assert_array_equal(got.actions[:, :6], arms[got.episode_id])
+            gripper = got.actions[:, 6]
+            assert gripper[0] == 0 and gripper[-1] == 0.08 and np.all(np.diff(gripper) >= 0)

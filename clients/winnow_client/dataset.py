@@ -35,6 +35,7 @@ import numpy as np
 import numpy.typing as npt
 
 from winnow_client.client import WinnowClient
+from winnow_client.joints import Names, by_name, joint_names
 from winnow_client.ops import raise_for
 from winnow_client.vectors import vector
 
@@ -135,7 +136,10 @@ def decode(
     from mcap.reader import make_reader
 
     fields = {action_topic: action_field, observation_topic: observation_field}
-    rows: dict[str, list[tuple[int, list[float]]]] = {action_topic: [], observation_topic: []}
+    rows: dict[str, list[tuple[int, list[float], Names | None]]] = {
+        action_topic: [],
+        observation_topic: [],
+    }
     frames: list[tuple[int, npt.NDArray[np.uint8]]] = []
     wanted = {action_topic, observation_topic} | ({image_topic} if image_topic else set())
     factories = decoder_factories()
@@ -150,21 +154,38 @@ def decode(
                 frames.append((message.log_time, _image(decoded)))
                 continue
             name = schema.name if schema is not None else ""
+            selector = fields[channel.topic]
             rows[channel.topic].append(
-                (message.log_time, vector(decoded, name, fields[channel.topic]))
+                (
+                    message.log_time,
+                    vector(decoded, name, selector),
+                    joint_names(decoded, name, selector),
+                )
             )
 
-    def ordered(items: list[tuple[int, Any]]) -> list[tuple[int, Any]]:
-        return sorted(items, key=lambda item: item[0])  # stable: ties keep file order
-
-    acts = ordered(rows[action_topic])
-    obs = ordered(rows[observation_topic])
+    act_t, acts = stacked(rows[action_topic])
+    obs_t, obs = stacked(rows[observation_topic])
+    ordered_frames = sorted(frames, key=lambda item: item[0])  # stable: ties keep file order
     return (
-        np.asarray([t for t, _ in acts], dtype=np.int64),
-        np.asarray([v for _, v in acts], dtype=np.float64),
-        np.asarray([v for _, v in obs], dtype=np.float64) if obs else None,
-        [fr for _, fr in ordered(frames)] if image_topic else None,
+        act_t,
+        acts,
+        obs if obs_t.size else None,
+        [fr for _, fr in ordered_frames] if image_topic else None,
     )
+
+
+def stacked(
+    items: list[tuple[int, list[float], Names | None]],
+) -> tuple[npt.NDArray[np.int64], F64]:
+    """(times, values) of one topic's messages in log-time order, as the server reads them: a
+    joint-state topic whose messages name different joints by joint name (`joints.by_name`)."""
+    times = np.asarray([t for t, _, _ in items], dtype=np.int64)
+    joined = by_name(times, [n for _, _, n in items], [v for _, v, _ in items])
+    if joined is not None:
+        return joined.times, joined.values
+    order = np.argsort(times, kind="stable")  # ties keep file order
+    values = np.asarray([items[i][1] for i in order.tolist()], dtype=np.float64)
+    return times[order], values
 
 
 class Cache:

@@ -7,7 +7,8 @@ a protobuf message. In order:
 1. **A field selector** (`position`, `pose.position`, `axes`) takes that field only.
 2. **Well-known types**, by schema name (ROS 1 and ROS 2 spellings alike), take what a user
    means: a `*MultiArray` is its `data` (its layout is never a dimension); `JointState` its
-   `position` (`velocity` and `effort` by selector), named by the joint names; `Twist`,
+   `position` (`velocity` and `effort` by selector), named by the joint names (a topic whose
+   messages name different joints is read by name: `winnow_client.joints`); `Twist`,
    `TwistStamped` linear and angular; `Pose`, `PoseStamped` position and orientation;
    `Wrench`, `WrenchStamped` force and torque; `Joy` its axes (`buttons` by selector).
 3. **Everything else** flattens every numeric field in schema order, skipping clocks at any

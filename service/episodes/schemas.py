@@ -54,7 +54,8 @@ class EpisodeOut(BaseModel):
     decoding: dict[str, Any] | None = Field(
         None,
         description="per role, what was scored: topic, field, schema, rule, dimension names, "
-        "clock fields left out, notes on ambiguous dimensions",
+        "clock fields left out, notes on ambiguous dimensions and on joint states read by "
+        "joint name",
     )
     error: str | None = Field(description="why scoring failed, when status is failed")
     created_at: dt.datetime

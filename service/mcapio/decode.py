@@ -16,7 +16,17 @@ from service.mcapio.fastpath import fixed_layout, json_channel
 from service.mcapio.format import FormatError
 from service.mcapio.gather import rows_at
 from service.mcapio.reader import Batch, ChannelInfo, Limits, SchemaInfo, read_messages
-from service.mcapio.values import describe_rule, explain, suspicious_dims, vector
+from service.mcapio.values import (
+    Names,
+    by_name,
+    by_name_needed,
+    describe_rule,
+    explain,
+    joint_names,
+    named_by_joints,
+    suspicious_dims,
+    vector,
+)
 
 if TYPE_CHECKING:
     from service.mcapio.cameras import CameraSample, CameraSampler
@@ -231,6 +241,10 @@ def _message(topic: str, decoder: Decoder, payload: bytes) -> Any:
         ) from None
 
 
+def _vector_error(topic: str, selector: str | None, exc: Exception) -> DecodeError:
+    return DecodeError(f"topic {topic!r}, field {selector!r}: {exc}")
+
+
 def _row_fn(
     topic: str, decoder: Decoder, schema: str, selector: str | None
 ) -> Callable[[bytes], list[float]]:
@@ -239,9 +253,32 @@ def _row_fn(
         try:
             return vector(message, schema, selector)
         except (KeyError, IndexError, TypeError) as exc:
-            raise DecodeError(f"topic {topic!r}, field {selector!r}: {exc}") from None
+            raise _vector_error(topic, selector, exc) from None
 
     return row
+
+
+@dataclass
+class _PerMessage:
+    """A channel's vectors with the joint names each message gives them (JointState), in the
+    order of `Pending.times()`."""
+
+    names: list[Names | None]
+    rows: list[list[float]]
+
+
+def _per_message(p: Pending, selector: str | None) -> _PerMessage:
+    topic, decoder = p.channel.topic, channel_decoder(p)
+    schema = p.schema.name if p.schema else ""
+    names, rows = [], []
+    for payload in p.payloads():
+        message = _message(topic, decoder, payload)
+        try:
+            rows.append(vector(message, schema, selector))
+        except (KeyError, IndexError, TypeError) as exc:
+            raise _vector_error(topic, selector, exc) from None
+        names.append(joint_names(message, schema, selector))
+    return _PerMessage(names, rows)
 
 
 def _describe(p: Pending, selector: str | None) -> dict[str, Any]:
@@ -264,8 +301,7 @@ def _describe(p: Pending, selector: str | None) -> dict[str, Any]:
     }
 
 
-def _generic(topic: str, payloads: list[bytes], row: Callable[[bytes], list[float]]) -> F64:
-    rows = [row(payload) for payload in payloads]
+def _generic(topic: str, rows: list[list[float]]) -> F64:
     width = len(rows[0]) if rows else 0
     for i, r in enumerate(rows):
         if len(r) != width:
@@ -275,7 +311,9 @@ def _generic(topic: str, payloads: list[bytes], row: Callable[[bytes], list[floa
     return np.asarray(rows, dtype=np.float64).reshape(len(rows), width)
 
 
-def _channel_values(p: Pending, selector: str | None, fast: bool) -> tuple[F64, str]:
+def _channel_values(p: Pending, selector: str | None, fast: bool) -> tuple[F64 | _PerMessage, str]:
+    """The channel's (messages, dims) values and which path read them; a _PerMessage where
+    its messages name different joints, to be assembled by name with the topic's others."""
     topic = p.channel.topic
     schema = p.schema.name if p.schema else ""
     row = _row_fn(topic, channel_decoder(p), schema, selector)
@@ -285,22 +323,75 @@ def _channel_values(p: Pending, selector: str | None, fast: bool) -> tuple[F64, 
             values = json_channel(payloads, selector, row)
             if values is not None:
                 return values, "fast"
-            return _generic(topic, payloads, row), "generic"
-        matrix = p.matrix()
-        if matrix is not None:
-            # What fixes a layout: the same schema and selector at the same message width.
-            key = (
-                p.channel.message_encoding,
-                schema,
-                p.schema.encoding if p.schema else "",
-                hash(p.schema.data) if p.schema else 0,
-                selector,
-                matrix.shape[1],
+        else:
+            matrix = p.matrix()
+            if matrix is not None:
+                # What fixes a layout: the same schema and selector at the same message width.
+                key = (
+                    p.channel.message_encoding,
+                    schema,
+                    p.schema.encoding if p.schema else "",
+                    hash(p.schema.data) if p.schema else 0,
+                    selector,
+                    matrix.shape[1],
+                )
+                values = fixed_layout(matrix, row, key)
+                if values is not None:
+                    return values, "fast"
+    if named_by_joints(schema, selector):
+        each = _per_message(p, selector)
+        if by_name_needed(each.names, each.rows):
+            return each, "generic"
+        return _generic(topic, each.rows), "generic"
+    return _generic(topic, [row(payload) for payload in p.payloads()]), "generic"
+
+
+def _stream(
+    m: TopicMapping, parts: list[Pending], fast: bool
+) -> tuple[Stream, dict[str, Any], str]:
+    """The topic's stream from its channels' messages, how it was decoded, and which path."""
+    got = [_channel_values(p, m.field, fast) for p in parts]
+    how = got[-1][1]
+    times = np.concatenate([p.times() for p in parts])
+    # Messages are taken in log-time order; how many arrived out of it is measured.
+    late = int(np.count_nonzero(np.diff(times) < 0)) if times.size > 1 else 0
+    info = _describe(parts[0], m.field)
+    notes: list[str] = []
+    joined = None
+    schema = parts[0].schema.name if parts[0].schema else ""
+    # Joint names decide where the topic's messages disagree, or where several channels (one
+    # per driver) share it.
+    if any(isinstance(v, _PerMessage) for v, _ in got) or (
+        len(parts) > 1 and named_by_joints(schema, m.field)
+    ):
+        each = [
+            v if isinstance(v, _PerMessage) else _per_message(p, m.field)
+            for p, (v, _) in zip(parts, got, strict=True)
+        ]
+        try:
+            joined = by_name(
+                times,
+                [n for e in each for n in e.names],
+                [r for e in each for r in e.rows],
             )
-            values = fixed_layout(matrix, row, key)
-            if values is not None:
-                return values, "fast"
-    return _generic(topic, p.payloads(), row), "generic"
+        except ValueError as exc:
+            raise DecodeError(f"topic {m.topic!r}: {exc}") from None
+        if joined is None:  # the channels name the same joints alike
+            got = [(_generic(m.topic, e.rows), how) for e in each]
+    if joined is not None:
+        times, values, info["names"] = joined.times, joined.values, joined.names
+        notes.append(joined.note)
+    else:
+        arrays = [v for v, _ in got if not isinstance(v, _PerMessage)]
+        if len({v.shape[1] for v in arrays}) > 1:
+            raise DecodeError(f"topic {m.topic!r}: channels disagree on the vector width")
+        order = np.argsort(times, kind="stable")
+        times, values = times[order], np.concatenate(arrays)[order]
+        if len(info["names"]) != values.shape[1]:
+            info["names"] = [f"[{i}]" for i in range(values.shape[1])]
+    info["first_ns"] = int(times[0]) if times.size else None  # the origin of its plots
+    info["notes"] = notes + suspicious_dims(info["names"], values)
+    return Stream(m.topic, times, values, tuple(info["names"]), late), info, how
 
 
 def decode_episode(
@@ -326,30 +417,12 @@ def decode_episode(
         decoding: dict[str, dict[str, Any]] = {}
         for role, m in mapping.items():
             parts = [p for p in collector.pending.values() if p.channel.topic == m.topic]
-            times_parts, value_parts = [], []
-            for p in parts:
-                values, how = _channel_values(p, m.field, fast)
-                times_parts.append(p.times())
-                value_parts.append(values)
-                paths[role] = how
-            if len({v.shape[1] for v in value_parts}) > 1:
-                raise DecodeError(f"topic {m.topic!r}: channels disagree on the vector width")
-            times = np.concatenate(times_parts) if parts else np.empty(0, dtype=np.int64)
-            values = np.concatenate(value_parts) if parts else np.empty((0, 0))
-            # Messages are taken in log-time order; how many arrived out of it is measured.
-            late = int(np.count_nonzero(np.diff(times) < 0)) if times.size > 1 else 0
-            order = np.argsort(times, kind="stable")
-            info: dict[str, Any] = {"topic": m.topic, "field": m.field, "names": []}
             if parts:
-                info = _describe(parts[0], m.field)
-                info["first_ns"] = int(times[order[0]])  # the origin of this stream's plots
-                if len(info["names"]) != values.shape[1]:
-                    info["names"] = [f"[{i}]" for i in range(values.shape[1])]
-                info["notes"] = suspicious_dims(info["names"], values)
+                streams[role], decoding[role], paths[role] = _stream(m, parts, fast)
             else:
                 missing.append(role)
-            decoding[role] = info
-            streams[role] = Stream(m.topic, times[order], values[order], tuple(info["names"]), late)
+                decoding[role] = {"topic": m.topic, "field": m.field, "names": []}
+                streams[role] = Stream(m.topic, np.empty(0, np.int64), np.empty((0, 0)))
     except DecodeError:
         raise
     except FormatError as exc:

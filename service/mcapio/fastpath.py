@@ -136,7 +136,24 @@ def _checked(raw: npt.NDArray[np.uint8], row: Row, layout: Layout) -> F64 | None
         block = np.ascontiguousarray(raw[:, offset : offset + size * count])
         values[:, k : k + count] = block.view(dt)
     check = _sample(n, _SAMPLE, seed=2)
+    if not _same_lead(raw, layout, check):
+        return None
     return values if _agrees(values, [row(raw[i].tobytes()) for i in check], check) else None
+
+
+def _same_lead(raw: npt.NDArray[np.uint8], layout: Layout, sample: npt.NDArray[np.int64]) -> bool:
+    """Whether the bytes before the first value that the sample holds constant are the same
+    in every message: the lengths and strings there (a JointState's joint names, a frame id,
+    the counts of sequences) fix where the values sit and what they mean. Equal widths alone
+    do not: another order of the same names, or a longer string before a shorter list, has
+    the width of the layout's messages and would be read at the wrong offsets."""
+    first = min(offset for offset, _dt, _size in layout)
+    if first == 0:
+        return True
+    lead = raw[:, :first]
+    seen = lead[sample]
+    fixed = np.flatnonzero((seen == seen[0]).all(axis=0))
+    return fixed.size == 0 or bool((lead[:, fixed] == seen[0, fixed]).all())
 
 
 @lru_cache(maxsize=256)

@@ -1,9 +1,22 @@
-"""Messages to float vectors: the rules live in `winnow_client.vectors`, shared with the client
-so a trainer reads exactly the vectors the server scored. This module is the server's name for
-them."""
+"""Messages to float vectors, and joint-state topics assembled by joint name: the rules live in
+`winnow_client.vectors` and `winnow_client.joints`, shared with the client so a trainer reads
+exactly the vectors the server scored. This module is the server's name for them."""
 
 from __future__ import annotations
 
+from winnow_client.joints import Names, by_name, by_name_needed, joint_names, named_by_joints
 from winnow_client.vectors import describe_rule, explain, is_clock, select, suspicious_dims, vector
 
-__all__ = ["describe_rule", "explain", "is_clock", "select", "suspicious_dims", "vector"]
+__all__ = [
+    "Names",
+    "by_name",
+    "by_name_needed",
+    "describe_rule",
+    "explain",
+    "is_clock",
+    "joint_names",
+    "named_by_joints",
+    "select",
+    "suspicious_dims",
+    "vector",
+]

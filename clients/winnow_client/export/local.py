@@ -18,6 +18,7 @@ import numpy as np
 
 from winnow_client.export.source import Camera, SourceEpisode, camera_key, check_encoded
 from winnow_client.export.writer import Planned
+from winnow_client.joints import Names, joint_names
 from winnow_client.vectors import vector
 
 COMPRESSED = ("CompressedImage",)
@@ -63,11 +64,14 @@ def read(
 ) -> SourceEpisode:
     from mcap.reader import make_reader
 
-    from winnow_client.dataset import decode_message, decoder_factories
+    from winnow_client.dataset import decode_message, decoder_factories, stacked
 
     factories = decoder_factories()
     decoders: dict[int, Callable[[bytes], Any]] = {}
-    rows: dict[str, list[tuple[int, list[float]]]] = {action_topic: [], observation_topic: []}
+    rows: dict[str, list[tuple[int, list[float], Names | None]]] = {
+        action_topic: [],
+        observation_topic: [],
+    }
     cams: dict[str, list[tuple[int, bytes]]] = {}
     errors: dict[str, int] = {}
     meta: dict[str, str] = {}
@@ -88,22 +92,24 @@ def read(
                 except (ValueError, KeyError):
                     errors[channel.topic] = errors.get(channel.topic, 0) + 1
                 continue
-            rows[channel.topic].append((message.log_time, vector(msg, name, None)))
+            rows[channel.topic].append(
+                (message.log_time, vector(msg, name, None), joint_names(msg, name, None))
+            )
 
     def arrays(items: list[tuple[int, Any]]) -> tuple[np.ndarray, list[Any]]:
         items.sort(key=lambda x: x[0])
         return np.array([t for t, _ in items], dtype=np.int64), [v for _, v in items]
 
-    act_t, act = arrays(rows[action_topic])
-    obs_t, obs = arrays(rows[observation_topic])
+    act_t, act = stacked(rows[action_topic])
+    obs_t, obs = stacked(rows[observation_topic])
     sha = hashlib.sha256(path.read_bytes()).hexdigest()
     ep = SourceEpisode(
         key=path.stem,
         task=task if task is not None else meta.get("task", ""),
         action_ns=act_t,
-        action=np.asarray(act, dtype=np.float64).reshape(len(act), -1),
-        state_ns=obs_t if obs else None,
-        state=np.asarray(obs, dtype=np.float64).reshape(len(obs), -1) if obs else None,
+        action=act.reshape(len(act), -1),
+        state_ns=obs_t if obs.size else None,
+        state=obs.reshape(len(obs), -1) if obs.size else None,
         provenance={
             "episode_id": path.stem,
             "sha256": sha,
