@@ -94,6 +94,55 @@ def test_a_dropout_and_a_stale_stamp_are_flagged(live: Live, api: httpx.Client) 
     assert ep["metrics"]["stray_stamps"]["value"] == 1
 
 
+def test_messages_logged_twice_or_never_stamped_are_flagged(live: Live, api: httpx.Client) -> None:
+    """Real recorders' timing glitches: a ROS 2 bag whose every message was logged twice (two
+    subscriptions to one topic), and a converter that never set log_time. Both used to score
+    clean, with no rate or a doubled one; a few repeats in a long episode stay unflagged."""
+    rows = smooth(300, 6)
+    js = "sensor_msgs/msg/JointState"
+    meta = {"dataset": "stamps", "task": "pick", "success": "true"}
+    api.put("/datasets/stamps/config", json={"action_topic": "/js"}).raise_for_status()
+
+    def post(data: bytes) -> str:
+        r = api.post("/episodes", content=data, headers=OCTET)
+        assert r.status_code == 202, r.text
+        return str(r.json()["id"])
+
+    doubled = post(
+        realistic.ros2_episode(
+            [("/js", js, np.repeat(rows, 2, axis=0))],
+            metadata=meta,
+            times=lambda i: realistic.T0 + (i // 2) * realistic.DT,
+        )
+    )
+    unstamped = post(realistic.ros2_episode([("/js", js, rows)], metadata=meta, times=lambda i: 0))
+    few = post(
+        realistic.ros2_episode(
+            [("/js", js, rows)],
+            metadata=meta,
+            times=lambda i: realistic.T0 + (i - (i in (100, 200))) * realistic.DT,
+        )
+    )
+    live.drain()
+    flag = reasons(api, doubled)["duplicate_stamps"]
+    assert flag["value"] == 300 / 599 and flag["threshold"] == 0.05
+    assert "300 of 600 messages carry the log time of the one before" in flag["detail"]
+    flag = reasons(api, unstamped)["duplicate_stamps"]
+    assert flag["value"] == 1.0 and "all 300 messages carry one log time" in flag["detail"]
+    assert "duplicate_stamps" not in reasons(api, few)
+    ep = api.get(f"/episodes/{few}").json()
+    assert ep["metrics"]["duplicate_stamps"]["value"] == 2
+    # The policy decides the share; out-of-range values are refused with the field named.
+    for bad in (-0.1, 1.5, "NaN"):
+        r = api.put("/datasets/stamps/policy", json={"max_duplicate_stamp_fraction": bad})
+        assert r.status_code == 422 and "max_duplicate_stamp_fraction" in r.text
+    r = api.put("/datasets/stamps/policy", json={"max_duplicate_stamp_fraction": 0})
+    assert r.status_code == 200, r.text
+    live.drain()
+    assert reasons(api, few)["duplicate_stamps"]["value"] == 2 / 299
+    assert "logged twice" in api.get("/flags/reasons").json()["duplicate_stamps"]
+
+
 def test_labels_come_from_a_recorders_own_records(live: Live, api: httpx.Client) -> None:
     data = realistic.teleop_episode(np.zeros((200, 7)))
     first = api.post("/episodes", content=data, headers=OCTET, params={"dataset": "teleop"})

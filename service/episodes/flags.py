@@ -36,6 +36,10 @@ REASON_TEXT: dict[str, str] = {
     "median, or max_gap_s): a dropout or a stalled logger.",
     "clock_jump": "Some messages carry stamps far from the rest (a stale or reset clock); "
     "duration and rate are measured without them.",
+    "duplicate_stamps": "Many of a stream's messages carry the same log time as the one "
+    "before (more than the policy's max_duplicate_stamp_fraction, 5 %): messages logged "
+    "twice (two subscriptions, a replayed buffer) or a writer that never set log_time. The "
+    "episode's rate, pauses and jerk per second cannot be trusted.",
     "length_outlier": "The length is far from the dataset's other episodes (3σ, or the "
     "robust MAD rule), judged against the dataset as it is now.",
     "jerk_outlier": "The time-normalised jerk is above the dataset's mean + 2σ, judged "

@@ -26,7 +26,7 @@ from service.scoring.policy import Policy
 from service.scoring.registry import Context, Flag, Scorer, ScoreResult
 from service.scoring.relative import CAMERA_METRIC
 
-VERSION = "4"
+VERSION = "5"
 SAMPLE_ROWS = 32
 MAX_POSITIONS = 100
 
@@ -75,6 +75,27 @@ def _time_flags(role: str, s: Stream, t: m.Timing, p: Policy, flags: list[Flag])
                     f"{t.max_gap_at_s:.3g} s{basis}",
                 )
             )
+    # Intervals of 0: the main run's, as the rate is measured there.
+    intervals = t.length - t.stray_stamps - 1
+    if intervals > 0 and t.duplicate_stamps > p.max_duplicate_stamp_fraction * intervals:
+        if t.duplicate_stamps == intervals:
+            what = (
+                f"all {intervals + 1} messages carry one log time: a writer that never set "
+                "log_time?"
+            )
+        else:
+            what = (
+                f"{t.duplicate_stamps} of {intervals + 1} messages carry the log time of the "
+                "one before: logged twice?"
+            )
+        flags.append(
+            Flag(
+                "duplicate_stamps",
+                t.duplicate_stamps / intervals,
+                p.max_duplicate_stamp_fraction,
+                f"{role} {s.topic}: {what} Its rate, pauses and jerk per second cannot be trusted",
+            )
+        )
     if t.stray_stamps:
         flags.append(
             Flag(

@@ -86,6 +86,15 @@ class Policy(BaseModel):
         allow_inf_nan=False,
         description="instead of gap_factor: a fixed longest allowed pause, in seconds",
     )
+    max_duplicate_stamp_fraction: float = Field(
+        0.05,
+        ge=0,
+        le=1,
+        allow_inf_nan=False,
+        description="a stream whose share of messages carrying the log time of the one before "
+        "is above this: `duplicate_stamps` (messages logged twice, or a writer that never set "
+        "log_time)",
+    )
     clock_jump_s: float = Field(
         60.0,
         gt=0,
