@@ -131,12 +131,14 @@ def ros2_episode(
     streams: Sequence[tuple[str, str, np.ndarray]],
     metadata: dict[str, str] | None = None,
     times: Callable[[int], int] | None = None,
+    chunk_size: int = 1 << 20,
 ) -> bytes:
-    """streams: (topic, schema name, rows). Written with mcap_ros2's writer, as ros2 bag does."""
+    """streams: (topic, schema name, rows). Written with mcap_ros2's writer, as ros2 bag does
+    (the Metadata record at the end, as rosbag2 writes its own on closing)."""
     from mcap_ros2.writer import Writer
 
     buf = io.BytesIO()
-    w = Writer(buf)
+    w = Writer(buf, chunk_size=chunk_size)
     schemas = {name: w.register_msgdef(name, MSGDEFS[name]) for _, name, _ in streams}
     n = max(len(rows) for _, _, rows in streams)
     for i in range(n):

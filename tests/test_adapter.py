@@ -77,11 +77,19 @@ def test_unchunked_and_minimal_summary_files(tmp_path: Path, options: dict[str, 
     assert len(decoded.streams["action"]) == 15
 
 
-def test_truncated_file_is_one_clear_error(tmp_path: Path) -> None:
+def test_a_truncated_file_is_read_up_to_its_last_whole_record(tmp_path: Path) -> None:
+    # Stored only where its upload accepted it (tests/test_truncated.py).
     data = episode_bytes(200, encoding="protobuf", chunk_size=2048)
-    for cut in (len(data) - 1, len(data) // 2, 20):
-        with pytest.raises(DecodeError, match="MCAP"):
-            decode_episode(_file(tmp_path, data[:cut]), DEFAULT, LIMITS)
+    half = decode_episode(_file(tmp_path, data[: len(data) // 2]), DEFAULT, LIMITS)
+    assert half.read_path == "truncated" and 0 < len(half.streams["action"]) < 200
+    whole = decode_episode(_file(tmp_path, data), DEFAULT, LIMITS)
+    n = len(half.streams["action"])
+    np.testing.assert_array_equal(half.streams["action"].values, whole.streams["action"].values[:n])
+    # Cut in the closing magic: every record is whole, nothing is lost.
+    last = decode_episode(_file(tmp_path, data[:-1]), DEFAULT, LIMITS)
+    assert last.read_path == "stream" and len(last.streams["action"]) == 200
+    with pytest.raises(DecodeError, match="ends inside its Header"):
+        decode_episode(_file(tmp_path, data[:20]), DEFAULT, LIMITS)
 
 
 def test_stream_path_refuses_a_truncated_body_with_intact_tail(tmp_path: Path) -> None:

@@ -103,6 +103,8 @@ def cmd_upload(args: argparse.Namespace) -> int:
         raise SystemExit(f"error: no such file or folder: {', '.join(map(str, missing))}")
     record_path = Path(args.record) if args.record else _default_record(paths)
     meta = {k: getattr(args, k) for k in EPISODE_FIELDS}
+    if args.accept_truncated:
+        meta["accept_truncated"] = "true"
     with _client(args) as c:
         if args.watch:
             if len(paths) != 1 or not paths[0].is_dir():
@@ -375,6 +377,12 @@ def parser() -> argparse.ArgumentParser:
     u.add_argument("paths", nargs="+")
     for name in EPISODE_FIELDS:
         u.add_argument(f"--{name.replace('_', '-')}", dest=name, help=f"episode {name}")
+    u.add_argument(
+        "--accept-truncated",
+        action="store_true",
+        help="score files that end before their Footer (a recorder that crashed) from their "
+        "whole records, flagged truncated_file, instead of having them refused",
+    )
     u.add_argument("--concurrency", type=int, default=4)
     u.add_argument("--chunk-mib", type=int, default=8, help="resumable upload chunk size")
     u.add_argument("--record", help="resume record (default <folder>/.winnow-uploads.json)")
@@ -466,18 +474,19 @@ def parser() -> argparse.ArgumentParser:
     return ap
 
 
-_QUERY = re.compile(r"\?([a-z_]+)=(\.\.\.)?")
+_QUERY = re.compile(r"\?([a-z_]+)=(\.\.\.|true\b)?")
 
 
 def in_cli_words(message: str, flags: frozenset[str]) -> str:
     """The server's errors name query parameters (`?dataset=...`); at the command line the
-    same thing is a flag (`--dataset ...`) where this command has one."""
+    same thing is a flag (`--dataset ...`) where this command has one; `?name=true` is a
+    switch (`--name`)."""
 
     def flag(m: re.Match[str]) -> str:
         name = "--" + m.group(1).replace("_", "-")
         if name not in flags:
             return m.group(0)
-        return f"{name} ..." if m.group(2) else name
+        return f"{name} ..." if m.group(2) == "..." else name
 
     return _QUERY.sub(flag, message)
 

@@ -25,10 +25,10 @@ import dataclasses
 import hashlib
 import json
 import os
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
 import httpx
 import numpy as np
@@ -120,6 +120,50 @@ class TopicMap:
         )
 
 
+_MAGIC = b"\x89MCAP0\r\n"
+_TAIL = 9 + 20 + len(_MAGIC)  # the Footer record (opcode, length, 20 bytes) and the magic
+
+
+def messages(f: IO[bytes], topics: Iterable[str] | None = None) -> Iterator[tuple[Any, Any, Any]]:
+    """(schema, channel, message) of the file's messages on `topics` (all: None), in file
+    order. A file cut short (a recorder that crashed; the server stores one only when its
+    upload accepted that) is read front to back up to its last whole record, as the server
+    reads it: the messages of a chunk cut in two are lost on both sides alike."""
+    from mcap.exceptions import EndOfFile
+    from mcap.reader import NonSeekingReader, make_reader
+
+    if _whole(f):
+        yield from make_reader(f).iter_messages(topics=topics, log_time_order=False)
+        return
+    try:
+        yield from NonSeekingReader(f).iter_messages(topics=topics, log_time_order=False)
+    except EndOfFile:
+        return
+
+
+def metadata(f: IO[bytes]) -> Iterator[Any]:
+    """The file's Metadata records; those of a file cut short up to its cut (`messages`)."""
+    from mcap.exceptions import EndOfFile
+    from mcap.reader import NonSeekingReader, make_reader
+
+    if _whole(f):
+        yield from make_reader(f).iter_metadata()
+        return
+    try:
+        yield from NonSeekingReader(f).iter_metadata()
+    except EndOfFile:
+        return
+
+
+def _whole(f: IO[bytes]) -> bool:
+    """Whether the file ends with a Footer record and the closing magic; rewinds it."""
+    size = f.seek(0, 2)
+    f.seek(max(0, size - _TAIL))
+    tail = f.read(_TAIL)
+    f.seek(0)
+    return len(tail) == _TAIL and tail[0] == 0x02 and tail[-len(_MAGIC) :] == _MAGIC
+
+
 def decode(
     path: Path,
     action_topic: str = "/action",
@@ -133,8 +177,6 @@ def decode(
 
     Messages are taken in log-time order, as the server does.
     """
-    from mcap.reader import make_reader
-
     fields = {action_topic: action_field, observation_topic: observation_field}
     rows: dict[str, list[tuple[int, list[float], Names | None]]] = {
         action_topic: [],
@@ -145,10 +187,7 @@ def decode(
     factories = decoder_factories()
     decoders: dict[int, Callable[[bytes], Any]] = {}
     with open(path, "rb") as f:
-        reader = make_reader(f)
-        for schema, channel, message in reader.iter_messages(
-            topics=sorted(wanted), log_time_order=False
-        ):
+        for schema, channel, message in messages(f, sorted(wanted)):
             decoded = decode_message(decoders, factories, schema, channel, message.data)
             if channel.topic == image_topic:
                 frames.append((message.log_time, _image(decoded)))

@@ -56,16 +56,15 @@ def is_image(schema_name: str) -> bool:
 
 
 def inspect(path: str | Path) -> dict[str, Any]:
-    """The report (a JSON-ready dict) for one MCAP file."""
-    from mcap.reader import make_reader
+    """The report (a JSON-ready dict) for one MCAP file (one cut short: up to its cut)."""
+    from winnow_client.dataset import messages, metadata
 
     topics: dict[int, dict[str, Any]] = {}
     times: dict[int, list[int]] = {}
     samples: dict[int, list[bytes]] = {}
     meta: list[dict[str, Any]] = []
     with open(path, "rb") as f:
-        reader = make_reader(f)
-        for schema, channel, message in reader.iter_messages(log_time_order=False):
+        for schema, channel, message in messages(f):
             if channel.id not in topics:
                 topics[channel.id] = {
                     "topic": channel.topic,
@@ -80,8 +79,7 @@ def inspect(path: str | Path) -> dict[str, Any]:
             times[channel.id].append(message.log_time)
             if len(samples[channel.id]) < SAMPLE and not is_image(topics[channel.id]["schema"]):
                 samples[channel.id].append(bytes(message.data))
-        f.seek(0)
-        for record in make_reader(f).iter_metadata():
+        for record in metadata(f):
             meta.append({"name": record.name, "metadata": dict(record.metadata)})
     factories = decoder_factories()
     out_topics = []

@@ -40,6 +40,9 @@ REASON_TEXT: dict[str, str] = {
     "before (more than the policy's max_duplicate_stamp_fraction, 5 %): messages logged "
     "twice (two subscriptions, a replayed buffer) or a writer that never set log_time. The "
     "episode's rate, pauses and jerk per second cannot be trusted.",
+    "truncated_file": "The file ends inside a record, before its Footer: the recorder "
+    "crashed, was killed or lost power. It was accepted on request (accept_truncated) and "
+    "scored from its whole records; what was recorded after the cut is lost.",
     "length_outlier": "The length is far from the dataset's other episodes (3σ, or the "
     "robust MAD rule), judged against the dataset as it is now.",
     "jerk_outlier": "The time-normalised jerk is above the dataset's mean + 2σ, judged "

@@ -75,6 +75,13 @@ async def upload_labels(  # async: no I/O, so no worker-thread trip (service/api
 
 
 UploadLabels = Annotated[dict[str, str | None], Depends(upload_labels)]
+AcceptTruncated = Annotated[
+    bool,
+    Query(
+        description="a file that ends before its Footer (a recorder that crashed) is scored "
+        "from its whole records and flagged `truncated_file`, instead of refused with 400"
+    ),
+]
 
 
 def _raw_body(request: Request, what: str, media_type: str) -> None:
@@ -111,6 +118,7 @@ async def upload(
     m: MetricsDep,
     key: Uploader,
     labels: UploadLabels,
+    accept_truncated: AcceptTruncated = False,
     idempotency_key: Annotated[str | None, Header(max_length=200)] = None,
     x_content_sha256: Annotated[
         str | None, Header(description="hex sha256 of the body; a mismatch stores nothing")
@@ -128,6 +136,7 @@ async def upload(
             client_sha256=sha,
             idempotency_key=idempotency_key or None,
             overrides=labels,
+            accept_truncated=accept_truncated,
         )
         result = await receive(rt, request.stream(), req)
     except WinnowError:
@@ -169,6 +178,7 @@ async def upload_batch(
     m: MetricsDep,
     key: Uploader,
     labels: UploadLabels,
+    accept_truncated: AcceptTruncated = False,
 ) -> BatchOut:
     """Each file is checked and judged as `POST /episodes` judges one, and answered in
     `items`: a bad file is refused alone. The labels given here apply to every file. A
@@ -182,6 +192,7 @@ async def upload_batch(
         client_sha256=None,
         idempotency_key=None,
         overrides=labels,
+        accept_truncated=accept_truncated,
     )
     check_overrides(req.overrides)
     try:

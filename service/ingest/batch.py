@@ -133,7 +133,7 @@ class _Batch:
         if sink is None:
             return
         try:
-            entry.scan = sink.finish()
+            entry.scan = sink.finish(accept_truncated=self.req.accept_truncated)
         except InvalidMcap as exc:
             entry.drop(exc)
             return

@@ -22,6 +22,7 @@ from service.mcapio.format import (
     MAGIC,
     OP_CHANNEL,
     OP_CHUNK,
+    OP_DATA_END,
     OP_FOOTER,
     OP_HEADER,
     OP_MESSAGE,
@@ -56,6 +57,23 @@ class ScanResult:
     metadata_names: list[str] = field(default_factory=list)
     # Every Metadata record, in file order: {"name": ..., "metadata": {key: value}}.
     metadata: list[dict[str, object]] = field(default_factory=list)
+    # A file that ends before its Footer, accepted as such (`finish(accept_truncated=True)`):
+    # where its whole records end, and whether its data section was complete (a DataEnd).
+    truncated: Truncated | None = None
+
+
+@dataclass(frozen=True)
+class Truncated:
+    whole_bytes: int  # the whole records end here; the rest is a record cut short
+    size_bytes: int
+    data_complete: bool  # cut after the DataEnd record: in the summary, no message lost
+
+    def as_dict(self) -> dict[str, object]:
+        return {
+            "whole_bytes": self.whole_bytes,
+            "size_bytes": self.size_bytes,
+            "data_complete": self.data_complete,
+        }
 
 
 # What people send instead of MCAP, by its first bytes, and what to do about it.
@@ -107,6 +125,9 @@ class McapScanner:
         self._opcode = 0
         self._length = 0
         self._skip_after_capture = 0
+        self._whole = 0  # where the last whole record ends
+        self._whole_records = 0
+        self._data_end = False
         self.result = ScanResult()
 
     def feed(self, data: bytes | memoryview) -> None:
@@ -130,7 +151,10 @@ class McapScanner:
             if self._need == 0:
                 self._advance()
 
-    def finish(self) -> ScanResult:
+    def finish(self, *, accept_truncated: bool = False) -> ScanResult:
+        """The verdict at the end of the body. A body that ends before the Footer is refused,
+        unless `accept_truncated` (a recorder that crashed): then its whole records, when the
+        Header is among them, are what the episode holds (`ScanResult.truncated`)."""
         if self._state == _DONE:
             return self.result
         if self.result.bytes_seen == 0:
@@ -139,9 +163,16 @@ class McapScanner:
             _MAGIC: "inside the leading magic",
             _TRAILER: "inside the closing magic",
         }.get(self._state, "before the Footer record")
-        raise FormatError(
-            f"truncated MCAP: the body ends after {self.result.bytes_seen} bytes, {where}"
-        )
+        cut = f"truncated MCAP: the body ends after {self.result.bytes_seen} bytes, {where}"
+        if not accept_truncated:
+            raise FormatError(
+                f"{cut}; a recorder that crashed leaves such files: send it with "
+                "?accept_truncated=true to score what its whole records hold"
+            )
+        if self._whole_records < 2:  # the Header and at least one more
+            raise FormatError(f"{cut}, and no record after the Header is whole: nothing to score")
+        self.result.truncated = Truncated(self._whole, self.result.bytes_seen, self._data_end)
+        return self.result
 
     def _advance(self) -> None:
         # Zero-length bodies complete immediately, hence the loop.
@@ -169,6 +200,9 @@ class McapScanner:
                 self._state = _DONE
 
     def _expect_prefix(self) -> None:
+        # Between records: everything up to here is whole.
+        self._whole, self._whole_records = self.result.bytes_seen, self.result.records
+        self._data_end = self._data_end or self._opcode == OP_DATA_END
         self._state, self._need = _PREFIX, RECORD_PREFIX.size
 
     def _on_prefix(self, buf: bytes) -> None:

@@ -55,6 +55,9 @@ class UploadRequest:
     client_sha256: str | None
     idempotency_key: str | None
     overrides: dict[str, str | None]
+    # Score a file that ends before its Footer (a recorder that crashed) from its whole
+    # records, flagged, instead of refusing it.
+    accept_truncated: bool = False
 
 
 @dataclass(frozen=True)
@@ -118,9 +121,9 @@ class Sink:
         with storage_errors("storing the upload"):
             self.staged.write(data)
 
-    def finish(self) -> ScanResult:
+    def finish(self, *, accept_truncated: bool = False) -> ScanResult:
         try:
-            return self.scanner.finish()
+            return self.scanner.finish(accept_truncated=accept_truncated)
         except FormatError as exc:
             raise InvalidMcap(str(exc)) from None
 
@@ -188,7 +191,7 @@ class _Receiving:
         if rest:
             self.absorb(rest)
         sink = self._sink()
-        scan = sink.finish()
+        scan = sink.finish(accept_truncated=req.accept_truncated)
         sha = sink.hasher.hexdigest()
         if req.client_sha256 is not None and req.client_sha256 != sha:
             raise ChecksumMismatch(
@@ -285,6 +288,8 @@ def new_episode(scan: ScanResult, meta: EpisodeMeta, sha: str, size: int, key: s
         extra["label_sources"] = meta.sources
     if meta.notes:
         extra["label_notes"] = meta.notes
+    if scan.truncated is not None:
+        extra["truncated"] = scan.truncated.as_dict()
     return Episode(
         id=new_episode_id(),
         sha256=sha,

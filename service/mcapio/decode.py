@@ -57,7 +57,7 @@ class Stream:
 @dataclass
 class DecodedEpisode:
     streams: dict[str, Stream]  # by role: "action", "observation"
-    read_path: str  # "indexed" or "stream"
+    read_path: str  # "indexed", "stream", or "truncated" (a file cut short, read to its cut)
     missing: list[str] = field(default_factory=list)  # roles whose topic had no messages
     decoders: dict[str, str] = field(default_factory=dict)  # role -> "fast" or "generic"
     # role -> what was decoded and how: topic, field, schema, rule, dimension names, the clock

@@ -7,6 +7,11 @@ Two paths, one result:
 - **stream**: otherwise (no summary, no chunk indexes, or a summary without channel/schema
   copies, which the spec allows) the file is read front to back and the data-section CRC is
   checked on the way.
+
+A file that ends before its Footer (a recorder that crashed; stored only where its upload
+accepted that, service/ingest/scanner.py) is read front to back up to its last whole record:
+`read_messages` then says "truncated", and `ReadSession.truncated_at` where the cut record
+starts. The Python client reads such a file the same way (mcap's stream reader stops there).
 """
 
 from __future__ import annotations
@@ -122,6 +127,7 @@ class ReadSession:
         self.schemas: dict[int, SchemaInfo] = {}
         self.channels: dict[int, ChannelInfo] = {}
         self._want: dict[int, bool] = {}
+        self.truncated_at: int | None = None  # a file cut short: where its whole records end
 
     def record(self, op: int, body: memoryview) -> None:
         if op == OP_MESSAGE:
@@ -237,33 +243,63 @@ def check_record_size(op: int, length: int, limits: Limits) -> None:
         )
 
 
-def _check_tail(f: BinaryIO) -> None:
+def _has_tail(f: BinaryIO) -> bool:
+    """Whether the file ends with a Footer and the closing magic."""
     tail = RECORD_PREFIX.size + FOOTER_LEN + len(MAGIC)
     size = f.seek(0, 2)
     if size >= len(MAGIC) + tail:
         f.seek(size - tail)
         raw = f.read(tail)
         op, length = RECORD_PREFIX.unpack_from(raw, 0)
-        if op == OP_FOOTER and length == FOOTER_LEN and raw[-len(MAGIC) :] == MAGIC:
-            return
-    raise FormatError("truncated MCAP: no Footer and closing magic at the end")
+        return op == OP_FOOTER and length == FOOTER_LEN and raw[-len(MAGIC) :] == MAGIC
+    return False
+
+
+class _Cut(Exception):
+    """The file ends inside the record that starts here."""
+
+    def __init__(self, at: int) -> None:
+        self.at = at
 
 
 def read_stream(f: BinaryIO, session: ReadSession) -> None:
-    _check_tail(f)
+    whole = _has_tail(f)
     f.seek(0)
     if read_exact(f, len(MAGIC), "the magic") != MAGIC:
         raise FormatError("not an MCAP file: bad magic")
+    if not whole:
+        # Cut short: read up to the last whole record, and say where it ends.
+        try:
+            _records(f, session, cut_ok=True)
+        except _Cut as cut:
+            if cut.at <= len(MAGIC):
+                raise FormatError("truncated MCAP: the file ends inside its Header") from None
+            session.truncated_at = cut.at
+        return
+    _records(f, session, cut_ok=False)
+
+
+def _records(f: BinaryIO, session: ReadSession, *, cut_ok: bool) -> None:
     crc = zlib.crc32(MAGIC)
     first = True
+
+    def take(n: int, what: str, start: int) -> bytes:
+        data = f.read(n)
+        if len(data) != n:
+            if cut_ok:
+                raise _Cut(start)
+            raise FormatError(f"file ends inside {what}")
+        return data
+
     while True:
-        prefix = read_exact(f, RECORD_PREFIX.size, "a record header")
+        start = f.tell()
+        prefix = take(RECORD_PREFIX.size, "a record header", start)
         op, length = RECORD_PREFIX.unpack(prefix)
         if first and op != OP_HEADER:
             raise FormatError("the first record is not a Header")
         first = False
         if op == OP_DATA_END:
-            body = read_exact(f, length, "the DataEnd record")
+            body = take(length, "the DataEnd record", start)
             (declared,) = struct.unpack_from("<I", body, 0) if length >= 4 else (0,)
             if declared != 0 and declared != crc:
                 raise FormatError("data section CRC mismatch: the file is corrupt")
@@ -273,13 +309,13 @@ def read_stream(f: BinaryIO, session: ReadSession) -> None:
         crc = zlib.crc32(prefix, crc)
         if op in (OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK):
             check_record_size(op, length, session.limits)
-            body = read_exact(f, length, f"record {op:#04x}")
+            body = take(length, f"record {op:#04x}", start)
             crc = zlib.crc32(body, crc)
             session.record(op, memoryview(body))
         else:  # attachments, indexes, metadata: hashed for the CRC, never held whole
             left = length
             while left:
-                piece = read_exact(f, min(_PIECE, left), f"record {op:#04x}")
+                piece = take(min(_PIECE, left), f"record {op:#04x}", start)
                 crc = zlib.crc32(piece, crc)
                 left -= len(piece)
 
@@ -293,7 +329,8 @@ def read_messages(
     prefer_index: bool = True,
     between: tuple[int, int] | None = None,
 ) -> str:
-    """Feed every message of a wanted channel to `on_message`; returns the path taken.
+    """Feed every message of a wanted channel to `on_message`; returns the path taken
+    ("indexed", "stream", or "truncated" for a file cut short, read up to its cut).
 
     `between` (log times, ns) lets the indexed path skip chunks outside the span; messages
     outside it may still be fed (the stream path reads everything)."""
@@ -304,5 +341,8 @@ def read_messages(
     if refs is not None:
         read_indexed(f, session, refs, between)
         return "indexed"
-    read_stream(f, ReadSession(limits, wanted, on_message))
+    session = ReadSession(limits, wanted, on_message)
+    read_stream(f, session)
+    if session.truncated_at is not None:
+        return "truncated"
     return "stream"

@@ -194,6 +194,17 @@ def _score(episode: DecodedEpisode, ctx: Context) -> ScoreResult:
     length = len(main) if main is not None else 0
     out["length"] = float(length)
     out.setdefault("duration_s", 0.0)
+    if episode.read_path == "truncated":
+        flags.append(
+            Flag(
+                "truncated_file",
+                None,
+                None,
+                "the file ends inside a record (a recorder that crashed or lost power): "
+                f"scored from its whole records, {length} steps over "
+                f"{out['duration_s'] or 0.0:.3g} s; whatever was recorded after the cut is lost",
+            )
+        )
 
     nonfinite = (out.get("nonfinite_values") or 0.0) + (out.get("obs_nonfinite_values") or 0.0)
     if nonfinite:

@@ -81,6 +81,7 @@ def create(
             raise tus.ProtocolError("Upload-Defer-Length is not supported: send Upload-Length")
         length = tus.parse_length(upload_length, "Upload-Length")
         meta = tus.parse_metadata(upload_metadata)
+        tus.accepts_truncated(meta)
     except tus.ProtocolError as exc:
         raise tus_error(BadRequest(str(exc))) from None
     if length > rt.settings.max_upload_bytes:

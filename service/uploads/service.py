@@ -158,6 +158,7 @@ async def finish(rt: Runtime, m: Any, row: ResumableUpload) -> dict[str, str]:
         # Retrying a finished upload (an empty PATCH at the end) cannot ingest it twice.
         idempotency_key=f"tus:{row.id}",
         overrides={k: meta.get(k) for k in tus.EPISODE_KEYS},
+        accept_truncated=tus.accepts_truncated(meta),
     )
     part_root = root(rt)
 

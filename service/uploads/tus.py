@@ -35,8 +35,19 @@ CHECKSUM_MISMATCH = 460  # the checksum extension's own status code
 
 # Metadata keys that become episode fields, as in POST /episodes' query parameters.
 EPISODE_KEYS = EPISODE_FIELDS
-# Keys clients commonly send that Winnow accepts and ignores; `sha256` is checked on completion.
-OTHER_KEYS = ("filename", "filetype", "name", "type", "sha256")
+# Keys clients commonly send that Winnow accepts and ignores; `sha256` is checked on completion
+# and `accept_truncated` ("true") is POST /episodes' parameter.
+OTHER_KEYS = ("filename", "filetype", "name", "type", "sha256", "accept_truncated")
+
+
+def accepts_truncated(meta: dict[str, str]) -> bool:
+    """`accept_truncated` as POST /episodes takes it: "true" or "false" (absent: false)."""
+    value = meta.get("accept_truncated", "false").strip().lower()
+    if value not in ("true", "false"):
+        raise ProtocolError(
+            f"Upload-Metadata accept_truncated must be true or false, not {value!r}"
+        )
+    return value == "true"
 
 
 class ProtocolError(ValueError):

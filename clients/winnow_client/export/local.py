@@ -62,9 +62,7 @@ def read(
     observation_topic: str = "/observation/state",
     task: str | None = None,
 ) -> SourceEpisode:
-    from mcap.reader import make_reader
-
-    from winnow_client.dataset import decode_message, decoder_factories, stacked
+    from winnow_client.dataset import decode_message, decoder_factories, messages, metadata, stacked
 
     factories = decoder_factories()
     decoders: dict[int, Callable[[bytes], Any]] = {}
@@ -76,11 +74,10 @@ def read(
     errors: dict[str, int] = {}
     meta: dict[str, str] = {}
     with open(path, "rb") as f:
-        reader = make_reader(f)
-        for record in reader.iter_metadata():
+        for record in metadata(f):
             if record.name == "episode":
                 meta = dict(record.metadata)
-        for schema, channel, message in reader.iter_messages(log_time_order=False):
+        for schema, channel, message in messages(f):
             name = schema.name if schema is not None else ""
             camera = _is_camera(name)
             if channel.topic not in rows and not camera:
