@@ -187,9 +187,13 @@ def test_the_cli_says_how_to_send_a_crashed_recording_and_sends_it(
         command = [sys.executable, "-m", "winnow_client", "upload", str(logs), *args]
         return subprocess.run(command, env=env, capture_output=True, text=True, timeout=120)
 
-    first = cli("--dataset", "crash", "--no-progress")
+    first = cli("--dataset", "crash", "--no-progress")  # both in one archive
     assert first.returncode == 1 and "uploaded 1, skipped 0" in first.stdout, first.stdout
     assert "crashed.mcap" in first.stdout and "send it with --accept-truncated" in first.stdout
+    # Alone, it goes over tus: refused when it completes, its upload URL in the record.
+    again = cli("--dataset", "crash", "--no-progress")
+    assert again.returncode == 1 and "send it with --accept-truncated" in again.stdout
+    # Sent anew, not resumed from that refused upload (which once looped here for ever).
     second = cli("--dataset", "crash", "--no-progress", "--accept-truncated")
     assert second.returncode == 0 and "uploaded 1, skipped 1" in second.stdout, second.stdout
     items = api.get("/episodes", params={"dataset": "crash"}).json()["items"]

@@ -253,14 +253,16 @@ class Uploader:
         offset = 0
         if url:
             head = http.head(url, headers=TUS)
-            if head.status_code == 200:
+            if head.status_code == 200 and "Winnow-Refused" not in head.headers:
                 offset = int(head.headers["Upload-Offset"])
                 if "Winnow-Episode-Id" in head.headers:
                     eid = head.headers["Winnow-Episode-Id"]
                     self._finished(sha, eid)
                     return eid
             else:
-                url = None  # expired or gone: start again
+                # Expired, gone, or refused when it completed (its bytes are gone; this run
+                # may send it with other labels or options): start again.
+                url = None
         if not url:
             r = http.post(
                 "/uploads",
@@ -280,8 +282,10 @@ class Uploader:
                 piece = f.read(self.chunk_size) if offset < size else b""
                 digest = base64.b64encode(hashlib.sha256(piece).digest()).decode()
                 r = self._patch(url, offset, piece, digest)
-                if r.status_code == 409:  # the server has a different offset: ask and resume
-                    offset = int(http.head(url, headers=TUS).headers["Upload-Offset"])
+                if r.status_code == 409 and "Upload-Offset" in r.headers:
+                    # The server holds another offset (it says which): resume from there. Any
+                    # other conflict (the upload was refused) is an error, not a retry.
+                    offset = int(r.headers["Upload-Offset"])
                     f.seek(offset)
                     continue
                 raise_for(r)

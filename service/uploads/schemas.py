@@ -19,4 +19,7 @@ def state_headers(row: ResumableUpload) -> dict[str, str]:
         h["Upload-Expires"] = tus.http_date(row.expires_at)
     else:
         h["Winnow-Episode-Id"] = row.episode_id
+    if row.error is not None:
+        # Complete but refused (its bytes are gone): a client resuming it must start anew.
+        h["Winnow-Refused"] = "true"
     return h
