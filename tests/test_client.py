@@ -160,6 +160,30 @@ def _run(live: Live, *args: str, key: str = ADMIN_KEY) -> str:
 
 
 @SQLITE
+def test_files_gone_from_the_server_are_reported_and_resent_on_request(
+    live: Live, api: httpx.Client, tmp_path: Path
+) -> None:
+    """The record says both files went to this server; one was deleted there since (or the
+    server was reset). It is not sent again unasked, nor called "already on the server"."""
+    logs = tmp_path / "robot_logs"
+    logs.mkdir()
+    for i in range(2):
+        (logs / f"ep{i}.mcap").write_bytes(episode_bytes(30 + i, seed=i))
+    assert "uploaded 2, skipped 0" in _run(live, "upload", str(logs), "--dataset", "fleet",
+                                           "--no-progress")  # fmt: skip
+    items = api.get("/episodes", params={"dataset": "fleet"}).json()["items"]
+    api.delete(f"/episodes/{items[0]['id']}", params={"note": "a test run"}).raise_for_status()
+    again = _run(live, "upload", str(logs), "--dataset", "fleet", "--no-progress", "--json",
+                 str(tmp_path / "summary.json"))  # fmt: skip
+    assert "uploaded 0, skipped 1 (already on the server), failed 0" in again
+    assert "not sent 1: uploaded to this server before" in again and "--resend" in again
+    assert len(json.loads((tmp_path / "summary.json").read_text())["gone"]) == 1
+    resent = _run(live, "upload", str(logs), "--dataset", "fleet", "--no-progress", "--resend")
+    assert "uploaded 1, skipped 1" in resent and "not sent" not in resent
+    assert len(api.get("/episodes", params={"dataset": "fleet"}).json()["items"]) == 2
+
+
+@SQLITE
 def test_a_folder_uploaded_to_one_server_is_sent_to_another(live: Live, tmp_path: Path) -> None:
     """The folder's record names the first server's episodes; a second server holds none of
     them, so they are sent to it, not skipped as if it did (staging, then production)."""

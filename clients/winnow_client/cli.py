@@ -109,7 +109,13 @@ def cmd_upload(args: argparse.Namespace) -> int:
         if args.watch:
             if len(paths) != 1 or not paths[0].is_dir():
                 raise SystemExit("error: --watch takes one folder")
-            up = Uploader(c, Record(record_path), metadata=meta, chunk_size=args.chunk_mib << 20)
+            up = Uploader(
+                c,
+                Record(record_path),
+                metadata=meta,
+                chunk_size=args.chunk_mib << 20,
+                resend=args.resend,
+            )
             print(f"watching {paths[0]} (record: {record_path}); Ctrl-C stops", file=sys.stderr)
             try:
                 summary = watch(
@@ -132,6 +138,7 @@ def cmd_upload(args: argparse.Namespace) -> int:
                 chunk_size=args.chunk_mib << 20,
                 on_bytes=progress.add_bytes,
                 on_file=progress.file_done,
+                resend=args.resend,
             )
             try:
                 summary = up.run(files, concurrency=args.concurrency)
@@ -382,6 +389,12 @@ def parser() -> argparse.ArgumentParser:
         action="store_true",
         help="score files that end before their Footer (a recorder that crashed) from their "
         "whole records, flagged truncated_file, instead of having them refused",
+    )
+    u.add_argument(
+        "--resend",
+        action="store_true",
+        help="send files the record says were uploaded to this server and it no longer holds "
+        "(deleted there, or the server was reset); by default they are reported, not sent",
     )
     u.add_argument("--concurrency", type=int, default=4)
     u.add_argument("--chunk-mib", type=int, default=8, help="resumable upload chunk size")

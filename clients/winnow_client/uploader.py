@@ -77,7 +77,7 @@ class Record:
 @dataclass
 class Outcome:
     path: Path
-    status: str  # uploaded | skipped | failed
+    status: str  # uploaded | skipped | gone (uploaded before, no longer on the server) | failed
     episode_id: str | None = None
     reason: str = ""
 
@@ -94,6 +94,12 @@ class Summary:
             f"uploaded {self.count('uploaded')}, skipped {self.count('skipped')} "
             f"(already on the server), failed {self.count('failed')}"
         ]
+        if gone := self.count("gone"):
+            out.append(
+                f"not sent {gone}: uploaded to this server before, which no longer holds "
+                f"{'them' if gone > 1 else 'it'} (deleted there, or the server was reset); "
+                "--resend sends them again"
+            )
         out += [f"  failed: {o.path}: {o.reason}" for o in self.outcomes if o.status == "failed"]
         return out
 
@@ -150,8 +156,11 @@ class Uploader:
         chunk_size: int = CHUNK,
         on_bytes: Callable[[int], None] = lambda n: None,
         on_file: Callable[[Outcome], None] = lambda o: None,
+        resend: bool = False,
     ) -> None:
         self.client = client
+        # Send files the record says this server had and it no longer holds.
+        self.resend = resend
         self.record = record
         self.metadata = {k: v for k, v in (metadata or {}).items() if v}
         self.chunk_size = chunk_size
@@ -178,20 +187,30 @@ class Uploader:
         """Upload `files`: small ones together in tar batches (one request and one commit for
         many), large ones alone over tus (resumable); what the server holds is skipped."""
         hashes = {p: sha256_file(p) for p in files}
-        todo = [h for h in hashes.values() if not self._done(h)]
-        stored = self.already_stored(todo) if todo else {}
+        # The server is asked about every file, recorded or not (one request per 1,000): a
+        # record cannot know that an episode was deleted there since, or the server reset.
+        shas = list(dict.fromkeys(hashes.values()))
+        stored = self.already_stored(shas) if shas else {}
         outcomes: dict[Path, Outcome] = {}
         send: list[Path] = []
         for path in dict.fromkeys(files):
             sha = hashes[path]
-            done = self._done(sha) or stored.get(sha)
-            if not done:
+            done, recorded = stored.get(sha), self._done(sha)
+            if not done and (self.resend or not recorded):
                 send.append(path)
                 continue
             self.on_bytes(path.stat().st_size)
-            if not self._done(sha):
-                self._finished(sha, done)
-            outcomes[path] = Outcome(path, "skipped", done)
+            if done is None:
+                # Not sent again unasked: a curator may have deleted it on purpose.
+                reason = (
+                    f"uploaded to this server before (episode {recorded}), which no longer "
+                    "holds it: deleted there, or the server was reset; --resend sends it again"
+                )
+                outcomes[path] = Outcome(path, "gone", reason=reason)
+            else:
+                if recorded != done:
+                    self._finished(sha, done)
+                outcomes[path] = Outcome(path, "skipped", done)
             self.on_file(outcomes[path])
         small = [p for p in send if p.stat().st_size <= BATCH_FILE_MAX]
         groups = _groups(small) if len(small) > 1 else []
@@ -376,6 +395,7 @@ def as_json(summary: Summary) -> dict[str, Any]:
     return {
         "uploaded": summary.count("uploaded"),
         "skipped": summary.count("skipped"),
+        "gone": [str(o.path) for o in summary.outcomes if o.status == "gone"],
         "failed": [
             {"path": str(o.path), "reason": o.reason}
             for o in summary.outcomes
