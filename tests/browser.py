@@ -77,9 +77,10 @@ class UI:
         self.page.goto(f"{self.live.url}/ui/{route}")
         self.page.wait_for_selector(wait_for, state="attached")
 
-    def shot(self, label: str) -> None:
+    def shot(self, label: str, *, full_page: bool = True) -> None:
         SHOTS.mkdir(parents=True, exist_ok=True)
-        self.page.screenshot(path=str(SHOTS / f"{self.name}-{label}.png"), full_page=True)
+        path = str(SHOTS / f"{self.name}-{label}.png")
+        self.page.screenshot(path=path, full_page=full_page)
 
     def sign_in(self, key: str) -> None:
         self.page.goto(f"{self.live.url}/ui/")

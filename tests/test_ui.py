@@ -196,6 +196,7 @@ def test_api_docs_render_with_no_request_leaving_the_origin(ui: UI, live: Live, 
     else:
         ui.page.wait_for_selector("[data-section-id]", state="attached")
         assert ui.page.locator("[data-section-id^='tag/mixing']").count() > 0
-    ui.shot(path.strip("/"))
+    # The first screen only: a full-page shot of ReDoc's one long page took 7-10 s.
+    ui.shot(path.strip("/"), full_page=False)
     assert ui.foreign == [], f"requests left the service's origin: {ui.foreign}"
     ui.check_clean()
