@@ -142,6 +142,43 @@ def test_joint_names_that_do_not_match_the_values_are_refused(tmp_path: Path) ->
         decode_episode(path, {"action": TopicMapping("/js")}, LIMITS)
 
 
+def test_a_topic_with_no_value_under_its_rule_says_which_field_has_them(tmp_path: Path) -> None:
+    """A velocity-controlled arm publishes JointState with `position` empty: the default rule
+    finds nothing. That is an error naming the field that has values, not an episode of zero
+    dimensions flagged "never changes (all zeros)"."""
+    from mcap.writer import Writer as McapWriter
+    from mcap_ros2.writer import Writer
+
+    from service.mcapio.decode import DecodeError
+
+    path = tmp_path / "e.mcap"
+    with open(path, "wb") as f:
+        w = Writer(f)
+        schema = w.register_msgdef(
+            "sensor_msgs/msg/JointState", realistic.MSGDEFS["sensor_msgs/msg/JointState"]
+        )
+        for i in range(50):
+            msg = {"header": realistic._stamp(i), "name": realistic.JOINTS[:6], "position": []}
+            msg |= {"velocity": RNG.normal(size=6).tolist(), "effort": []}
+            w.write_message("/joint_states", schema, msg, log_time=realistic.T0 + i * realistic.DT)
+        w.finish()
+    with pytest.raises(DecodeError, match=r"'velocity' holds 6: set the dataset's action_field"):
+        decode_episode(path, {"action": TopicMapping("/joint_states")}, LIMITS)
+    velocity = decode_episode(path, {"action": TopicMapping("/joint_states", "velocity")}, LIMITS)
+    assert velocity.streams["action"].values.shape == (50, 6)
+    # JSON with nothing but a clock and a label.
+    with open(path, "wb") as f:
+        j = McapWriter(f)
+        j.start()
+        sid = j.register_schema("status", "jsonschema", b"{}")
+        cid = j.register_channel("/status", "json", sid)
+        for i in range(20):
+            j.add_message(cid, i, b'{"timestamp": %d, "mode": "teleop"}' % i, i)
+        j.finish()
+    with pytest.raises(DecodeError, match="'/status': no message has a value under every numeric"):
+        decode_episode(path, {"observation": TopicMapping("/status")}, LIMITS)
+
+
 def test_a_teleop_timestamp_is_not_an_action_dimension(tmp_path: Path) -> None:
     data = realistic.teleop_episode(np.zeros((200, 7)))
     for fast in (True, False):

@@ -20,8 +20,11 @@ from service.mcapio.values import (
     Names,
     by_name,
     by_name_needed,
+    default_for,
     describe_rule,
     explain,
+    fields_of,
+    is_clock,
     joint_names,
     named_by_joints,
     suspicious_dims,
@@ -347,7 +350,7 @@ def _channel_values(p: Pending, selector: str | None, fast: bool) -> tuple[F64 |
 
 
 def _stream(
-    m: TopicMapping, parts: list[Pending], fast: bool
+    role: str, m: TopicMapping, parts: list[Pending], fast: bool
 ) -> tuple[Stream, dict[str, Any], str]:
     """The topic's stream from its channels' messages, how it was decoded, and which path."""
     got = [_channel_values(p, m.field, fast) for p in parts]
@@ -389,9 +392,43 @@ def _stream(
         times, values = times[order], np.concatenate(arrays)[order]
         if len(info["names"]) != values.shape[1]:
             info["names"] = [f"[{i}]" for i in range(values.shape[1])]
+    if values.shape[0] and not values.shape[1]:
+        raise _no_values(role, m, parts[0])
     info["first_ns"] = int(times[0]) if times.size else None  # the origin of its plots
     info["notes"] = notes + suspicious_dims(info["names"], values)
     return Stream(m.topic, times, values, tuple(info["names"]), late), info, how
+
+
+def _no_values(role: str, m: TopicMapping, p: Pending) -> DecodeError:
+    """A topic whose messages give no value at all (a velocity-controlled arm's JointState
+    with `position` empty, a message of strings and clocks): what would, from its first
+    message."""
+    schema = p.schema.name if p.schema else ""
+    first = p.batches[0]
+    message = _message(
+        m.topic, channel_decoder(p), first.data[int(first.starts[0]) : int(first.stops[0])]
+    )
+    d = default_for(schema)
+    fields = [f for f in (d.parts[0][0], *d.selectable)] if d is not None else []
+    fields += [name for name, _ in fields_of(message) or [] if name not in fields]
+    have = []
+    for name in fields:
+        if name == m.field or is_clock(name, None):
+            continue
+        try:
+            n = len(vector(message, schema, name))
+        except (KeyError, IndexError, TypeError):
+            continue
+        if n:
+            have.append(f"{name!r} holds {n}")
+    what = f"field {m.field!r}" if m.field else describe_rule(schema, None)
+    hint = (
+        f"; in its first message {', '.join(have[:4])}: set the dataset's {role}_field to "
+        "one of them (PUT /datasets/{name}/config)"
+        if have
+        else ""
+    )
+    return DecodeError(f"topic {m.topic!r}: no message has a value under {what}{hint}")
 
 
 def decode_episode(
@@ -418,7 +455,7 @@ def decode_episode(
         for role, m in mapping.items():
             parts = [p for p in collector.pending.values() if p.channel.topic == m.topic]
             if parts:
-                streams[role], decoding[role], paths[role] = _stream(m, parts, fast)
+                streams[role], decoding[role], paths[role] = _stream(role, m, parts, fast)
             else:
                 missing.append(role)
                 decoding[role] = {"topic": m.topic, "field": m.field, "names": []}

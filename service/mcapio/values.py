@@ -5,14 +5,25 @@ exactly the vectors the server scored. This module is the server's name for them
 from __future__ import annotations
 
 from winnow_client.joints import Names, by_name, by_name_needed, joint_names, named_by_joints
-from winnow_client.vectors import describe_rule, explain, is_clock, select, suspicious_dims, vector
+from winnow_client.vectors import (
+    default_for,
+    describe_rule,
+    explain,
+    fields_of,
+    is_clock,
+    select,
+    suspicious_dims,
+    vector,
+)
 
 __all__ = [
     "Names",
     "by_name",
     "by_name_needed",
+    "default_for",
     "describe_rule",
     "explain",
+    "fields_of",
     "is_clock",
     "joint_names",
     "named_by_joints",
