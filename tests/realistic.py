@@ -63,6 +63,32 @@ MSGDEFS: dict[str, str] = {
     "sensor_msgs/msg/Joy": "std_msgs/Header header\nfloat32[] axes\nint32[] buttons\n"
     + SEP
     + HEADER,
+    "sensor_msgs/msg/Imu": (
+        "std_msgs/Header header\ngeometry_msgs/Quaternion orientation\n"
+        "float64[9] orientation_covariance\ngeometry_msgs/Vector3 angular_velocity\n"
+        "float64[9] angular_velocity_covariance\ngeometry_msgs/Vector3 linear_acceleration\n"
+        "float64[9] linear_acceleration_covariance\n" + SEP + HEADER + SEP + QUAT + SEP + VECTOR3
+    ),
+    "nav_msgs/msg/Odometry": (
+        "std_msgs/Header header\nstring child_frame_id\n"
+        "geometry_msgs/PoseWithCovariance pose\ngeometry_msgs/TwistWithCovariance twist\n"
+        + SEP
+        + HEADER
+        + SEP
+        + "MSG: geometry_msgs/PoseWithCovariance\nPose pose\nfloat64[36] covariance\n"
+        + SEP
+        + "MSG: geometry_msgs/Pose\nPoint position\nQuaternion orientation\n"
+        + SEP
+        + POINT
+        + SEP
+        + QUAT
+        + SEP
+        + "MSG: geometry_msgs/TwistWithCovariance\nTwist twist\nfloat64[36] covariance\n"
+        + SEP
+        + "MSG: geometry_msgs/Twist\nVector3  linear\nVector3  angular\n"
+        + SEP
+        + VECTOR3
+    ),
     # Camera messages as `ros2 bag record` stores their definitions.
     "sensor_msgs/msg/CompressedImage": "std_msgs/Header header\nstring format\nuint8[] data\n"
     + SEP
@@ -119,6 +145,37 @@ def ros2_message(schema: str, row: np.ndarray, i: int) -> dict[str, Any]:
             "wrench": {
                 "force": dict(zip("xyz", v[:3], strict=True)),
                 "torque": dict(zip("xyz", v[3:6], strict=True)),
+            },
+        }
+    if schema == "sensor_msgs/msg/Imu":  # v: orientation xyzw, angular xyz, linear xyz
+        cov = [0.01 * k for k in range(9)]  # constant, as drivers publish them
+        return {
+            "header": _stamp(i),
+            "orientation": dict(zip("xyzw", v[:4], strict=True)),
+            "orientation_covariance": cov,
+            "angular_velocity": dict(zip("xyz", v[4:7], strict=True)),
+            "angular_velocity_covariance": cov,
+            "linear_acceleration": dict(zip("xyz", v[7:10], strict=True)),
+            "linear_acceleration_covariance": cov,
+        }
+    if schema == "nav_msgs/msg/Odometry":  # v: position, orientation, linear, angular
+        cov = [0.0] * 36
+        return {
+            "header": _stamp(i),
+            "child_frame_id": "base_link",
+            "pose": {
+                "pose": {
+                    "position": dict(zip("xyz", v[:3], strict=True)),
+                    "orientation": dict(zip("xyzw", v[3:7], strict=True)),
+                },
+                "covariance": cov,
+            },
+            "twist": {
+                "twist": {
+                    "linear": dict(zip("xyz", v[7:10], strict=True)),
+                    "angular": dict(zip("xyz", v[10:13], strict=True)),
+                },
+                "covariance": cov,
             },
         }
     if schema == "sensor_msgs/msg/Joy":

@@ -59,6 +59,21 @@ def _decode(
             ["force.x", "force.y", "force.z", "torque.x", "torque.y", "torque.z"],
         ),
         ("sensor_msgs/msg/Joy", 4, [f"axes[{i}]" for i in range(4)]),
+        (
+            "sensor_msgs/msg/Imu",
+            10,
+            [f"orientation.{c}" for c in "xyzw"]
+            + [f"angular_velocity.{c}" for c in "xyz"]
+            + [f"linear_acceleration.{c}" for c in "xyz"],
+        ),
+        (
+            "nav_msgs/msg/Odometry",
+            13,
+            [f"position.{c}" for c in "xyz"]
+            + [f"orientation.{c}" for c in "xyzw"]
+            + [f"linear.{c}" for c in "xyz"]
+            + [f"angular.{c}" for c in "xyz"],
+        ),
     ],
 )
 def test_well_known_ros2_types_decode_to_what_the_user_means(

@@ -10,7 +10,10 @@ a protobuf message. In order:
    `position` (`velocity` and `effort` by selector), named by the joint names (a topic whose
    messages name different joints is read by name: `winnow_client.joints`); `Twist`,
    `TwistStamped` linear and angular; `Pose`, `PoseStamped` position and orientation;
-   `Wrench`, `WrenchStamped` force and torque; `Joy` its axes (`buttons` by selector).
+   `Wrench`, `WrenchStamped` force and torque; `Joy` its axes (`buttons` by selector);
+   `Imu` orientation, angular velocity and linear acceleration, `Odometry` pose and twist,
+   and the `*WithCovariance(Stamped)` forms their pose or twist — covariances are never
+   dimensions.
 3. **Everything else** flattens every numeric field in schema order, skipping clocks at any
    depth: fields named like a stamp (`header`, `stamp`, `timestamp`, `seq`, …) and any
    structure that is a seconds/nanoseconds pair. A clock is never a dimension.
@@ -89,6 +92,34 @@ WELL_KNOWN: dict[str, Default] = {
     "geometry_msgs/Wrench": Default((("force", "force"), ("torque", "torque"))),
     "geometry_msgs/WrenchStamped": Default(
         (("wrench.force", "force"), ("wrench.torque", "torque"))
+    ),
+    # Covariances are a driver's constant guesses, not signals: never dimensions.
+    "sensor_msgs/Imu": Default(
+        (
+            ("orientation", "orientation"),
+            ("angular_velocity", "angular_velocity"),
+            ("linear_acceleration", "linear_acceleration"),
+        )
+    ),
+    "nav_msgs/Odometry": Default(
+        (
+            ("pose.pose.position", "position"),
+            ("pose.pose.orientation", "orientation"),
+            ("twist.twist.linear", "linear"),
+            ("twist.twist.angular", "angular"),
+        )
+    ),
+    "geometry_msgs/PoseWithCovariance": Default(
+        (("pose.position", "position"), ("pose.orientation", "orientation"))
+    ),
+    "geometry_msgs/PoseWithCovarianceStamped": Default(
+        (("pose.pose.position", "position"), ("pose.pose.orientation", "orientation"))
+    ),
+    "geometry_msgs/TwistWithCovariance": Default(
+        (("twist.linear", "linear"), ("twist.angular", "angular"))
+    ),
+    "geometry_msgs/TwistWithCovarianceStamped": Default(
+        (("twist.twist.linear", "linear"), ("twist.twist.angular", "angular"))
     ),
 }
 _MULTIARRAY = Default((("data", "data"),))
