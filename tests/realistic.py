@@ -256,6 +256,7 @@ def shared_joint_states(
     every: int = 5,
     reorder_every: int = 0,
     metadata: dict[str, str] | None = None,
+    chunk_size: int = 1 << 20,
 ) -> bytes:
     """One `/joint_states` fed by two drivers, as on many real robots: the arm's driver at
     50 Hz (its joints, velocities and efforts) and the gripper's at a fifth of that, 1 ms
@@ -264,7 +265,7 @@ def shared_joint_states(
     from mcap_ros2.writer import Writer
 
     buf = io.BytesIO()
-    w = Writer(buf)
+    w = Writer(buf, chunk_size=chunk_size)
     schema = w.register_msgdef("sensor_msgs/msg/JointState", MSGDEFS["sensor_msgs/msg/JointState"])
     names = JOINTS[: arm.shape[1]]
     for i, row in enumerate(arm):

@@ -138,6 +138,25 @@ def test_a_joint_states_topic_fed_by_two_drivers_is_read_by_joint_name(tmp_path:
     assert "20 messages name joints but leave this field empty" in ep.decoding["action"]["notes"][0]
 
 
+def test_a_local_export_reads_shared_joint_states_and_crashed_files_like_the_server(
+    tmp_path: Path,
+) -> None:
+    """`winnow-client export` from local files (no server) reads the same arrays."""
+    from winnow_client.export.local import read
+
+    data = realistic.shared_joint_states(
+        RNG.normal(size=(60, 6)), RNG.uniform(size=12), chunk_size=2048
+    )
+    for name, body in (("whole", data), ("cut", data[: len(data) * 2 // 3])):
+        path = tmp_path / f"{name}.mcap"
+        path.write_bytes(body)
+        ep = decode_episode(path, {"action": TopicMapping("/joint_states")}, LIMITS)
+        local = read(path, action_topic="/joint_states", observation_topic="/none")
+        np.testing.assert_array_equal(local.action, ep.streams["action"].values)
+        np.testing.assert_array_equal(local.action_ns, ep.streams["action"].log_time_ns)
+        assert local.action.shape[1] == 7 and (name == "whole") == (ep.read_path != "truncated")
+
+
 def test_joint_names_that_do_not_match_the_values_are_refused(tmp_path: Path) -> None:
     from mcap_ros2.writer import Writer
 

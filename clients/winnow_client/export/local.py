@@ -104,7 +104,7 @@ def read(
         key=path.stem,
         task=task if task is not None else meta.get("task", ""),
         action_ns=act_t,
-        action=act.reshape(len(act), -1),
+        action=act.reshape(len(act), -1) if act.size else np.empty((0, 0)),
         state_ns=obs_t if obs.size else None,
         state=obs.reshape(len(obs), -1) if obs.size else None,
         provenance={
