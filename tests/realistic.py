@@ -18,6 +18,11 @@ HEADER = "MSG: std_msgs/Header\nbuiltin_interfaces/Time stamp\nstring frame_id\n
 VECTOR3 = "MSG: geometry_msgs/Vector3\nfloat64 x\nfloat64 y\nfloat64 z\n"
 POINT = "MSG: geometry_msgs/Point\nfloat64 x\nfloat64 y\nfloat64 z\n"
 QUAT = "MSG: geometry_msgs/Quaternion\nfloat64 x 0\nfloat64 y 0\nfloat64 z 0\nfloat64 w 1\n"
+# A Pose and a Twist with what they depend on, as `ros2 bag record` appends them.
+POSE = (
+    "MSG: geometry_msgs/Pose\nPoint position\nQuaternion orientation\n" + SEP + POINT + SEP + QUAT
+)
+TWIST = "MSG: geometry_msgs/Twist\nVector3  linear\nVector3  angular\n" + SEP + VECTOR3
 
 MSGDEFS: dict[str, str] = {
     "std_msgs/msg/Float64MultiArray": (
@@ -31,26 +36,16 @@ MSGDEFS: dict[str, str] = {
         "std_msgs/Header header\nstring[] name\nfloat64[] position\nfloat64[] velocity\n"
         "float64[] effort\n" + SEP + HEADER
     ),
-    "geometry_msgs/msg/TwistStamped": (
-        "std_msgs/Header header\nTwist twist\n"
-        + SEP
-        + HEADER
-        + SEP
-        + "MSG: geometry_msgs/Twist\nVector3  linear\nVector3  angular\n"
-        + SEP
-        + VECTOR3
-    ),
-    "geometry_msgs/msg/PoseStamped": (
-        "std_msgs/Header header\nPose pose\n"
-        + SEP
-        + HEADER
-        + SEP
-        + "MSG: geometry_msgs/Pose\nPoint position\nQuaternion orientation\n"
-        + SEP
-        + POINT
-        + SEP
-        + QUAT
-    ),
+    "geometry_msgs/msg/TwistStamped": "std_msgs/Header header\nTwist twist\n"
+    + SEP
+    + HEADER
+    + SEP
+    + TWIST,
+    "geometry_msgs/msg/PoseStamped": "std_msgs/Header header\nPose pose\n"
+    + SEP
+    + HEADER
+    + SEP
+    + POSE,
     "geometry_msgs/msg/WrenchStamped": (
         "std_msgs/Header header\nWrench wrench\n"
         + SEP
@@ -77,17 +72,11 @@ MSGDEFS: dict[str, str] = {
         + SEP
         + "MSG: geometry_msgs/PoseWithCovariance\nPose pose\nfloat64[36] covariance\n"
         + SEP
-        + "MSG: geometry_msgs/Pose\nPoint position\nQuaternion orientation\n"
-        + SEP
-        + POINT
-        + SEP
-        + QUAT
+        + POSE
         + SEP
         + "MSG: geometry_msgs/TwistWithCovariance\nTwist twist\nfloat64[36] covariance\n"
         + SEP
-        + "MSG: geometry_msgs/Twist\nVector3  linear\nVector3  angular\n"
-        + SEP
-        + VECTOR3
+        + TWIST
     ),
     # Camera messages as `ros2 bag record` stores their definitions.
     "sensor_msgs/msg/CompressedImage": "std_msgs/Header header\nstring format\nuint8[] data\n"
