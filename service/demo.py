@@ -11,9 +11,18 @@ import numpy as np
 from service.mcapio.write import ExtraTopic, write_episode
 
 
+def _actions(rng: np.random.Generator, n: int) -> Any:
+    # Each its own demonstration: every joint moves with its own amplitude, pace, phase and
+    # offset. Episodes that all traced one curve were near-duplicates of each other, and the
+    # demo's flagged queue showed little else.
+    t = np.linspace(0, 1, n)[:, None]
+    amp, pace = rng.uniform(0.3, 1.0, 7), rng.uniform(0.6, 1.4, 7)
+    phase, offset = rng.uniform(0, 2 * np.pi, 7), rng.normal(0, 0.2, 7)
+    return offset + amp * np.sin(2 * np.pi * pace * t + phase) + rng.normal(0, 0.01, (n, 7))
+
+
 def _episode(rng: np.random.Generator, n: int, **kw: object) -> bytes:
-    t = np.linspace(0, 2 * np.pi, n)
-    actions = np.stack([np.sin(t + k) for k in range(7)], axis=1) + rng.normal(0, 0.01, (n, 7))
+    actions = _actions(rng, n)
     obs = np.cumsum(actions, axis=0) / n
     buf = io.BytesIO()
     write_episode(buf, actions=actions, observations=obs, **kw)  # type: ignore[arg-type]
@@ -88,8 +97,9 @@ def demo_files(seed: int = 0) -> list[tuple[str, bytes, str]]:
 def scene_files(seed: int = 0) -> list[tuple[str, bytes]]:
     """Two small datasets for the curator UI, with the problems the flags exist to catch.
 
-    `pick_place`: 24 smooth episodes of varied length plus one with NaNs, one shaky (high
-    jerk), one with a 2-second clock gap, one far too long and one failure. `wipe_table`: 8
+    `pick_place`: 23 smooth episodes of varied length plus one recorded twice (a near
+    duplicate), one with NaNs, one shaky (high jerk), one with a 2-second clock gap, one far
+    too long and one failure. `wipe_table`: 8
     episodes with more steps each, so the mixing weights differ by dataset size and length.
     """
     rng = np.random.default_rng(seed + 1)
@@ -107,8 +117,12 @@ def scene_files(seed: int = 0) -> list[tuple[str, bytes]]:
         }
         files.append((label, _episode(rng, n, metadata=meta, **kw)))
 
-    for i in range(24):
+    for i in range(23):
         add(f"pick_place smooth {i}", int(rng.normal(110, 12)), "pick_place")
+    twice = _actions(rng, 112)
+    files.append(("pick_place recorded", _raw(twice, "pick_place")))
+    again = twice + rng.normal(0, 1e-4, twice.shape)  # the same demonstration, logged again
+    files.append(("pick_place recorded twice", _raw(again, "pick_place")))
     nan = np.stack([np.sin(np.linspace(0, 6, 100) + k) for k in range(7)], axis=1)
     nan[40:43, 2] = np.nan
     files.append(("pick_place with NaN", _raw(nan, "pick_place")))

@@ -80,6 +80,8 @@ def test_demo_uploads_good_and_bad_episodes(live: Live, capsys: pytest.CaptureFi
         flagged = c.get("/flags/summary").json()
     assert {e["status"] for e in episodes} == {"scored"}
     assert {"nan_or_inf", "jerk_outlier", "length_outlier"} <= set(flagged["pick_place"])
+    # Its smooth episodes are each their own demonstration: one twin, by design, not all.
+    assert flagged["pick_place"]["near_duplicate"] == 1
     short = [e for e in episodes if e["metrics"]["length"]["value"] == 3]
     assert [f["reason"] for f in short[0]["flags"]] == ["too_short"]
     assert run_demo(live.url, key, wait_s=0) == 0  # again: duplicates, now with metrics shown
