@@ -157,6 +157,20 @@ def test_a_local_export_reads_shared_joint_states_and_crashed_files_like_the_ser
         assert local.action.shape[1] == 7 and (name == "whole") == (ep.read_path != "truncated")
 
 
+def test_by_name_stays_bounded_on_hostile_joint_names() -> None:
+    """Every message a new joint name would make a matrix of messages × names: refused past
+    MAX_JOINTS. Many small sets are summarised, not listed one by one."""
+    from winnow_client.joints import MAX_JOINTS, by_name
+
+    n = MAX_JOINTS + 1
+    with pytest.raises(ValueError, match=f"name {n} distinct joints; at most {MAX_JOINTS}"):
+        by_name(np.arange(n), [(f"j{i}",) for i in range(n)], [[0.0]] * n)
+    names = [("arm_a", "arm_b")] * 20 + [(f"tool{i}",) for i in range(10)]
+    got = by_name(np.arange(30), names, [[0.0, 1.0]] * 20 + [[2.0]] * 10)
+    assert got is not None and got.values.shape == (20, 12)
+    assert "11 different joint sets" in got.note and "; and 7 more)" in got.note
+
+
 def test_joint_names_that_do_not_match_the_values_are_refused(tmp_path: Path) -> None:
     from mcap_ros2.writer import Writer
 

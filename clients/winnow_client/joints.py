@@ -29,6 +29,8 @@ import numpy.typing as npt
 from winnow_client.vectors import default_for, select
 
 Names = tuple[str, ...]
+MAX_JOINTS = 256  # distinct joint names read by name: a humanoid with hands has ~70
+SETS_SHOWN = 4
 
 
 def named_by_joints(schema_name: str, selector: str | None) -> bool:
@@ -100,10 +102,16 @@ def by_name(
     first_seen = {key: k for k, key in enumerate(sets)}
     main = max(sets, key=lambda key: (len(key) * len(sets[key]), -first_seen[key]))
     steps = sets[main]
-    columns = list(names[steps[0]] or ())
+    # The main set's joints in its first message's order, then the others' as first seen.
+    seen = dict.fromkeys(names[steps[0]] or ())
     for members in sets.values():
-        for i in members:
-            columns += [n for n in names[i] or () if n not in columns]
+        seen.update(dict.fromkeys(n for n in names[members[0]] or () if n not in seen))
+    columns = list(seen)
+    if len(columns) > MAX_JOINTS:  # a hostile file: every message a new name
+        raise ValueError(
+            f"the messages name {len(columns)} distinct joints; at most {MAX_JOINTS} are read "
+            "by name"
+        )
     col = {n: k for k, n in enumerate(columns)}
     step_t = t[steps]
     values = np.empty((len(steps), len(columns)), dtype=np.float64)
@@ -138,16 +146,18 @@ def _note(
     empty: int,
 ) -> str:
     def one(key: frozenset[str]) -> str:
-        shown = ", ".join(sorted(key)[:3]) + (", …" if len(key) > 3 else "")
+        shown = ", ".join(n[:40] for n in sorted(key)[:3]) + (", …" if len(key) > 3 else "")
         return f"{len(key)} joint{'s' * (len(key) != 1)} ({shown}) in {len(sets[key])} messages"
 
     said = []
     if len(sets) > 1:
-        rest = ", ".join(others[:6]) + (", …" if len(others) > 6 else "")
+        rest = ", ".join(n[:40] for n in others[:6]) + (", …" if len(others) > 6 else "")
+        listed = "; ".join(one(k) for k in list(sets)[:SETS_SHOWN])
+        if len(sets) > SETS_SHOWN:
+            listed += f"; and {len(sets) - SETS_SHOWN} more"
         said.append(
-            f"the messages name {len(sets)} different joint sets ("
-            + "; ".join(one(k) for k in sets)
-            + f"): each step is a message of the set of {len(main)}, and the other joints "
+            f"the messages name {len(sets)} different joint sets ({listed})"
+            + f": each step is a message of the set of {len(main)}, and the other joints "
             f"({rest}) are interpolated in time between their own messages"
         )
     if orders > 1:
