@@ -97,8 +97,11 @@ def _stamp(i: int) -> dict[str, Any]:
     return {"stamp": {"sec": t // 10**9, "nanosec": t % 10**9}, "frame_id": "base_link"}
 
 
-def ros2_message(schema: str, row: np.ndarray, i: int) -> dict[str, Any]:
-    """A message of a well-known type carrying `row` the way a real publisher fills it."""
+def ros2_message(
+    schema: str, row: np.ndarray, i: int, joints: Sequence[str] | None = None
+) -> dict[str, Any]:
+    """A message of a well-known type carrying `row` the way a real publisher fills it;
+    `joints`: a JointState's names, in the order its values come (JOINTS by default)."""
     v = [float(x) for x in row]
     if schema == "std_msgs/msg/Float64MultiArray":
         dim = [{"label": "joints", "size": len(v), "stride": len(v)}]
@@ -107,7 +110,7 @@ def ros2_message(schema: str, row: np.ndarray, i: int) -> dict[str, Any]:
         n = len(v)
         return {
             "header": _stamp(i),
-            "name": JOINTS[:n],
+            "name": list(joints or JOINTS)[:n],
             "position": v,
             "velocity": [x * 0.5 for x in v],
             "effort": [0.0] * n,
@@ -178,9 +181,11 @@ def ros2_episode(
     metadata: dict[str, str] | None = None,
     times: Callable[[int], int] | None = None,
     chunk_size: int = 1 << 20,
+    joints: Sequence[str] | None = None,
 ) -> bytes:
     """streams: (topic, schema name, rows). Written with mcap_ros2's writer, as ros2 bag does
-    (the Metadata record at the end, as rosbag2 writes its own on closing)."""
+    (the Metadata record at the end, as rosbag2 writes its own on closing). `joints`: the
+    JointState names in the order of each row's values."""
     from mcap_ros2.writer import Writer
 
     buf = io.BytesIO()
@@ -192,7 +197,11 @@ def ros2_episode(
         for topic, name, rows in streams:
             if i < len(rows):
                 w.write_message(
-                    topic, schemas[name], ros2_message(name, rows[i], i), log_time=t, publish_time=t
+                    topic,
+                    schemas[name],
+                    ros2_message(name, rows[i], i, joints),
+                    log_time=t,
+                    publish_time=t,
                 )
     if metadata is not None:
         w.add_metadata("episode", metadata)

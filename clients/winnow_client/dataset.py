@@ -25,7 +25,7 @@ import dataclasses
 import hashlib
 import json
 import os
-from collections.abc import Callable, Iterable, Iterator, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
@@ -36,8 +36,9 @@ import numpy.typing as npt
 
 from winnow_client.client import WinnowClient
 from winnow_client.joints import Names, by_name, joint_names
+from winnow_client.layout import arranged
 from winnow_client.ops import raise_for
-from winnow_client.vectors import vector
+from winnow_client.vectors import explain, vector
 
 F64 = npt.NDArray[np.float64]
 
@@ -106,6 +107,9 @@ class TopicMap:
     action_field: str | None = None
     observation_topic: str = "/observation/state"
     observation_field: str | None = None
+    # The dataset's dimension orders (winnow_client.layout); None: read as each file lists them.
+    action_names: tuple[str, ...] | None = None
+    observation_names: tuple[str, ...] | None = None
 
     @classmethod
     def of(cls, body: Mapping[str, Any] | None) -> TopicMap:
@@ -117,6 +121,8 @@ class TopicMap:
             a.get("field"),
             o.get("topic") or "/observation/state",
             o.get("field"),
+            tuple(a["names"]) if a.get("names") else None,
+            tuple(o["names"]) if o.get("names") else None,
         )
 
 
@@ -172,16 +178,22 @@ def decode(
     *,
     action_field: str | None = None,
     observation_field: str | None = None,
+    action_names: Sequence[str] | None = None,
+    observation_names: Sequence[str] | None = None,
 ) -> tuple[npt.NDArray[np.int64], F64, F64 | None, list[npt.NDArray[np.uint8]] | None]:
     """(times of the actions, actions, observations, images) of one MCAP file.
 
-    Messages are taken in log-time order, as the server does.
+    Messages are taken in log-time order, as the server does. `action_names` and
+    `observation_names` are the dataset's dimension orders (a manifest's `mappings`): each
+    stream is read in its order by name, and one that names other dimensions is a ValueError
+    (winnow_client.layout).
     """
     fields = {action_topic: action_field, observation_topic: observation_field}
     rows: dict[str, list[tuple[int, list[float], Names | None]]] = {
         action_topic: [],
         observation_topic: [],
     }
+    described: dict[str, list[str]] = {}  # topic -> its dimension names, from a first message
     frames: list[tuple[int, npt.NDArray[np.uint8]]] = []
     wanted = {action_topic, observation_topic} | ({image_topic} if image_topic else set())
     factories = decoder_factories()
@@ -194,6 +206,9 @@ def decode(
                 continue
             name = schema.name if schema is not None else ""
             selector = fields[channel.topic]
+            if channel.topic not in described:
+                with contextlib.suppress(KeyError, IndexError, TypeError):
+                    described[channel.topic] = explain(decoded, name, selector).names or []
             rows[channel.topic].append(
                 (
                     message.log_time,
@@ -202,8 +217,10 @@ def decode(
                 )
             )
 
-    act_t, acts = stacked(rows[action_topic])
-    obs_t, obs = stacked(rows[observation_topic])
+    act_t, acts, act_names = stream(rows[action_topic], described.get(action_topic, []))
+    obs_t, obs, obs_names = stream(rows[observation_topic], described.get(observation_topic, []))
+    acts = _in_order(acts, act_names, action_names, action_topic)
+    obs = _in_order(obs, obs_names, observation_names, observation_topic)
     ordered_frames = sorted(frames, key=lambda item: item[0])  # stable: ties keep file order
     return (
         act_t,
@@ -218,13 +235,34 @@ def stacked(
 ) -> tuple[npt.NDArray[np.int64], F64]:
     """(times, values) of one topic's messages in log-time order, as the server reads them: a
     joint-state topic whose messages name different joints by joint name (`joints.by_name`)."""
+    times, values, _ = stream(items, [])
+    return times, values
+
+
+def stream(
+    items: list[tuple[int, list[float], Names | None]], described: Sequence[str]
+) -> tuple[npt.NDArray[np.int64], F64, list[str]]:
+    """`stacked` with the dimension names: the joints' where read by joint name, else
+    `described` (what `vectors.explain` names in a message), or positions where those do not
+    match the width, as the server names them."""
     times = np.asarray([t for t, _, _ in items], dtype=np.int64)
     joined = by_name(times, [n for _, _, n in items], [v for _, v, _ in items])
     if joined is not None:
-        return joined.times, joined.values
+        return joined.times, joined.values, joined.names
     order = np.argsort(times, kind="stable")  # ties keep file order
     values = np.asarray([items[i][1] for i in order.tolist()], dtype=np.float64)
-    return times[order], values
+    width = values.shape[1] if values.ndim == 2 else 0
+    names = list(described) if len(described) == width else [f"[{i}]" for i in range(width)]
+    return times[order], values, names
+
+
+def _in_order(values: F64, names: list[str], wanted: Sequence[str] | None, topic: str) -> F64:
+    out, _, f = arranged(values, names, wanted)
+    if f.mismatch is not None:
+        raise ValueError(
+            f"topic {topic!r} does not fit the dataset's dimension order: {f.mismatch}"
+        )
+    return out
 
 
 class Cache:
@@ -314,9 +352,11 @@ class ManifestDataset:
         m = self.mappings.get(dataset, TopicMap())
         action, observation = self.overrides
         if action is not None:
-            m = dataclasses.replace(m, action_topic=action, action_field=None)
+            m = dataclasses.replace(m, action_topic=action, action_field=None, action_names=None)
         if observation is not None:
-            m = dataclasses.replace(m, observation_topic=observation, observation_field=None)
+            m = dataclasses.replace(
+                m, observation_topic=observation, observation_field=None, observation_names=None
+            )
         return m
 
     def _fetch(self, url: str) -> Callable[[Path], None]:
@@ -350,6 +390,8 @@ class ManifestDataset:
             self.images,
             action_field=m.action_field,
             observation_field=m.observation_field,
+            action_names=m.action_names,
+            observation_names=m.observation_names,
         )
         if self.normalize:
             stats = self._stats.get(entry["dataset"])

@@ -40,11 +40,23 @@ def put_config(
     observation_field: str | None,
     labels: dict[str, dict[str, str]] | None = None,
     camera_topics: list[str] | None = None,
+    names: dict[str, list[str] | None] | None = None,
 ) -> DatasetConfig:
+    """Store the mapping. `names` gives each role's dimension order; a role it leaves out
+    (or None) keeps the order pinned so far where its topic and field stay the same, and is
+    pinned again by the next scoring where they change."""
     row = session.get(DatasetConfig, name)
     if row is None:
         row = get_config(session, name)
         session.add(row)
+    given = names or {}
+    for role, topic, fld in (
+        ("action", action_topic, action_field),
+        ("observation", observation_topic, observation_field),
+    ):
+        m = mapping_of(row)[role]
+        kept = getattr(row, f"{role}_names") if (m.topic, m.field) == (topic, fld) else None
+        setattr(row, f"{role}_names", given.get(role) or kept)
     row.action_topic = action_topic
     row.action_field = action_field
     row.observation_topic = observation_topic
@@ -81,9 +93,36 @@ def mapping_for(session: Session, dataset: str) -> dict[str, TopicMapping]:
 
 def mapping_of(cfg: DatasetConfig) -> dict[str, TopicMapping]:
     return {
-        "action": TopicMapping(cfg.action_topic, cfg.action_field),
-        "observation": TopicMapping(cfg.observation_topic, cfg.observation_field),
+        "action": TopicMapping(cfg.action_topic, cfg.action_field, _names(cfg.action_names)),
+        "observation": TopicMapping(
+            cfg.observation_topic, cfg.observation_field, _names(cfg.observation_names)
+        ),
     }
+
+
+def _names(stored: object) -> tuple[str, ...] | None:
+    return tuple(str(n) for n in stored) if isinstance(stored, list) and stored else None
+
+
+def pin_names(
+    session: Session, dataset: str, role: str, mapping: TopicMapping, names: list[str]
+) -> tuple[str, ...] | None:
+    """The role's dimension order, pinned to `names` unless one is pinned already (by another
+    worker, a moment ago) or the mapping changed since the job read it (None: the job's
+    result is stale anyway, and a rescore follows). Locks the config row, so two workers
+    scoring a new dataset's first episodes agree on one order."""
+    row = session.get(DatasetConfig, dataset, with_for_update=True)
+    if row is None:
+        row = get_config(session, dataset)
+        session.add(row)
+    current = mapping_of(row)[role]
+    if (current.topic, current.field) != (mapping.topic, mapping.field):
+        return None
+    if current.names is None:
+        setattr(row, f"{role}_names", list(names))
+        session.flush()
+        return tuple(names)
+    return current.names
 
 
 def has_episodes(session: Session, name: str) -> bool:

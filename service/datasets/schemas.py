@@ -6,9 +6,11 @@ fails the tests instead of vanishing from the response.
 
 from __future__ import annotations
 
+from collections import Counter
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from winnow_client.layout import MAX_NAMES
 
 from service.datasets.repository import DEFAULT_ACTION_TOPIC, DEFAULT_OBSERVATION_TOPIC
 from service.scoring.policy import Policy
@@ -24,6 +26,10 @@ class LabelRef(BaseModel):
 
 
 Label = Literal["task", "success", "embodiment", "robot_id", "operator"]
+DimensionNames = Annotated[
+    list[Annotated[str, Field(min_length=1, max_length=200)]],
+    Field(min_length=1, max_length=MAX_NAMES),
+]
 
 
 class DatasetConfigIn(BaseModel):
@@ -58,6 +64,26 @@ class DatasetConfigIn(BaseModel):
         description="camera topics to score (docs/scoring.md, cameras); null scores every "
         "topic with an image schema, [] none",
     )
+
+    action_names: DimensionNames | None = Field(
+        None,
+        description="the actions' dimension order (joint or field names): each episode is read "
+        "in it by name, and one naming other dimensions is flagged dimension_mismatch. "
+        "Pinned from the first episode scored under the mapping; null on a PUT keeps the "
+        "pinned order where the action topic and field stay the same",
+    )
+    observation_names: DimensionNames | None = Field(
+        None, description="the observations' dimension order, as action_names"
+    )
+
+    @field_validator("action_names", "observation_names")
+    @classmethod
+    def _distinct(cls, names: list[str] | None) -> list[str] | None:
+        if names is not None:
+            twice = sorted(n for n, k in Counter(names).items() if k > 1)
+            if twice:
+                raise ValueError(f"names must be distinct; listed more than once: {twice[:6]}")
+        return names
 
 
 class DatasetConfigOut(DatasetConfigIn):
@@ -222,6 +248,11 @@ class EpisodeDecodes(BaseModel):
     dims: dict[str, int] = Field(description="per role, the vector width")
     names: dict[str, list[str]] = Field(description="per role, the dimension names")
     topics: list[str] = Field(description="the topics the file has")
+    mismatched: dict[str, str] = Field(
+        default_factory=dict,
+        description="per role, why its dimensions do not fit the dataset's order (it would "
+        "be flagged dimension_mismatch)",
+    )
 
 
 class ConfigCheck(BaseModel):

@@ -101,14 +101,31 @@ def config(rt: Runtime, name: str) -> DatasetConfigOut:
         return DatasetConfigOut.model_validate(repository.get_config(s, name))
 
 
+def _mapping(s: Any, name: str, body: DatasetConfigIn) -> dict[str, TopicMapping]:
+    """`body`'s mapping, with each role's dimension order: the body's, or the one pinned so
+    far where the role's topic and field stay the same (as `repository.put_config` keeps)."""
+    stored = repository.mapping_of(repository.get_config(s, name))
+    out = {}
+    for role, topic, fld, names in (
+        ("action", body.action_topic, body.action_field or None, body.action_names),
+        (
+            "observation",
+            body.observation_topic,
+            body.observation_field or None,
+            body.observation_names,
+        ),
+    ):
+        m = stored[role]
+        kept = m.names if (m.topic, m.field) == (topic, fld) else None
+        out[role] = TopicMapping(topic, fld, tuple(names) if names else kept)
+    return out
+
+
 def check_config(rt: Runtime, name: str, body: DatasetConfigIn) -> list[EpisodeDecodes]:
     """What the dataset's most recent stored episodes decode to under `body`'s mapping."""
-    mapping = {
-        "action": TopicMapping(body.action_topic, body.action_field or None),
-        "observation": TopicMapping(body.observation_topic, body.observation_field or None),
-    }
     limits = Limits(rt.settings.max_chunk_bytes, rt.settings.max_record_bytes)
     with reading(rt.factory) as s:
+        mapping = _mapping(s, name, body)
         files = repository.recent_files(s, name, CHECK_EPISODES)
     out = []
     for eid, sha in files:
@@ -138,6 +155,7 @@ def check_config(rt: Runtime, name: str, body: DatasetConfigIn) -> list[EpisodeD
                 dims={r: int(st.values.shape[1]) for r, st in present.items()},
                 names={r: list(st.names) for r, st in present.items()},
                 topics=ep.topics,
+                mismatched=ep.mismatched,
             )
         )
     return out
@@ -165,6 +183,16 @@ def set_config(
             f"{', '.join(first.topics) or 'unknown'}); nothing was changed — try ?dry_run=true",
             detail=check.model_dump(mode="json"),
         )
+    for role, names in (("action", body.action_names), ("observation", body.observation_names)):
+        tried = [e for e in episodes if e.ok and role in e.names]
+        if names and tried and all(role in e.mismatched for e in tried):
+            raise Unprocessable(
+                f"none of the {len(tried)} most recent episodes of {name!r} that decode fits "
+                f"these {role}_names (e.g. {tried[0].episode_id}: {tried[0].mismatched[role]}; "
+                f"its names: {', '.join(tried[0].names[role][:12])}); nothing was changed — "
+                "try ?dry_run=true",
+                detail=check.model_dump(mode="json"),
+            )
     with transaction(rt.factory) as s:
         row = repository.put_config(
             s,
@@ -175,6 +203,7 @@ def set_config(
             observation_field=body.observation_field or None,
             labels={k: v.model_dump() for k, v in body.labels.items()} if body.labels else None,
             camera_topics=body.camera_topics,
+            names={"action": body.action_names, "observation": body.observation_names},
         )
         enqueue_rescore(s, max_attempts=rt.settings.max_attempts, dataset=name)
         out = DatasetConfigOut.model_validate(row)

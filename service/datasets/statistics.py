@@ -12,7 +12,7 @@ from sqlalchemy import ColumnElement, and_, case, exists, false, func, or_, sele
 from sqlalchemy.orm import Session
 
 from service.datasets.report import ReportInput
-from service.datasets.repository import get_config, policy_of
+from service.datasets.repository import get_config, mapping_of, policy_of
 from service.db.idlists import in_ids
 from service.db.models import Episode, EpisodeFlag, EpisodeMetric, EpisodeVector
 from service.db.rows import fetch_tuples
@@ -324,6 +324,17 @@ def flag_counts(session: Session, judged_: dict[str, Judged]) -> dict[str, dict[
 
 
 def dimension_names(session: Session, dataset: str) -> dict[str, list[str]]:
+    """Per role, the dataset's dimension order (winnow_client.layout): the one its config
+    holds, or, for a role none is pinned for (a dataset scored before orders were pinned),
+    the names of its most recently scored episode."""
+    mapping = mapping_of(get_config(session, dataset))
+    pinned = {role: list(m.names) for role, m in mapping.items() if m.names}
+    if len(pinned) == 2:
+        return pinned
+    return {**_latest_names(session, dataset), **pinned}
+
+
+def _latest_names(session: Session, dataset: str) -> dict[str, list[str]]:
     """Per role, the dimension names of the dataset's most recently scored episode (none when
     it predates recorded decodings). One step down the (dataset, scored_at) index: a filter
     on `decoding` would scan every older row of a dataset scored before names were kept."""

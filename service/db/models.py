@@ -204,6 +204,10 @@ class DatasetConfig(Base):
     labels: Mapped[dict[str, Any] | None] = mapped_column(JSON, nullable=True)
     # Camera topics to score: None for every topic with an image schema, [] for none.
     camera_topics: Mapped[list[str] | None] = mapped_column(JSON, nullable=True)
+    # Per role, the dataset's dimension order (winnow_client.layout): set in the config, or
+    # pinned by the worker from the first episode it scores under the mapping.
+    action_names: Mapped[list[str] | None] = mapped_column(JSON, nullable=True)
+    observation_names: Mapped[list[str] | None] = mapped_column(JSON, nullable=True)
     updated_at: Mapped[dt.datetime] = mapped_column(UTCDateTime, default=utcnow)
 
 

@@ -43,6 +43,11 @@ REASON_TEXT: dict[str, str] = {
     "truncated_file": "The file ends inside a record, before its Footer: the recorder "
     "crashed, was killed or lost power. It was accepted on request (accept_truncated) and "
     "scored from its whole records; what was recorded after the cut is lost.",
+    "dimension_mismatch": "The episode's action or observation dimensions are not the "
+    "dataset's (another robot, a renamed joint, another width): its columns cannot be combined "
+    "with the other episodes' in statistics or batches. The dataset's order is pinned from its "
+    "first scored episode or set in its config (action_names, observation_names); an episode "
+    "that lists the same names in another order is read in the dataset's order instead.",
     "length_outlier": "The length is far from the dataset's other episodes (3σ, or the "
     "robust MAD rule), judged against the dataset as it is now.",
     "jerk_outlier": "The time-normalised jerk is above the dataset's mean + 2σ, judged "

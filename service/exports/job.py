@@ -84,6 +84,9 @@ def _loader(
                 cams = read_cameras(path, limits, cameras) if cameras != [] else None
         except DecodeError as exc:
             raise ValueError(str(exc)) from None
+        if decoded.mismatched:  # its columns are not the dataset's: skipped, and said so
+            role, why = sorted(decoded.mismatched.items())[0]
+            raise ValueError(f"its {role}s do not fit the dataset's dimension order: {why}")
         act, obs = decoded.streams["action"], decoded.streams.get("observation")
         source = SourceEpisode(**base)
         source.action_ns, source.action = act.log_time_ns, act.values

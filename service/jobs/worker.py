@@ -22,7 +22,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from sqlalchemy import select
-from sqlalchemy.exc import DBAPIError
+from sqlalchemy.exc import DBAPIError, IntegrityError
 from sqlalchemy.orm import Session, sessionmaker
 
 from service.config import Settings
@@ -30,6 +30,7 @@ from service.datasets.repository import (
     DEFAULT_OBSERVATION_TOPIC,
     get_config,
     mapping_of,
+    pin_names,
     policy_of,
 )
 from service.db import generation
@@ -52,7 +53,13 @@ from service.events.repository import prune as prune_events
 from service.ingest.metadata import rederive
 from service.jobs import queue
 from service.mcapio.cameras import CameraSampler, resample
-from service.mcapio.decode import DecodeError, decode_episode
+from service.mcapio.decode import (
+    DecodedEpisode,
+    DecodeError,
+    TopicMapping,
+    decode_episode,
+    fit_layout,
+)
 from service.mcapio.reader import Limits
 from service.observability import tallies
 from service.observability.worker_http import WorkerMetrics
@@ -217,6 +224,8 @@ class Worker:
         self._idle = False
         self.metrics = metrics
         self._job_seconds: float | None = None  # a running mean of scoring jobs' time
+        # (dataset, role, topic, field) -> the dimension order pinned, for one batch's jobs
+        self._pins: dict[tuple[str, str, str, str | None], tuple[str, ...]] = {}
 
     def run_once(self) -> Outcome | None:
         """Claim and process one job; None when nothing is claimable."""
@@ -356,6 +365,7 @@ class Worker:
         """Decode and score each claimed episode, then store every result in one transaction.
         A job that fails fails alone."""
         outcomes: dict[int, Outcome] = {}
+        self._pins.clear()
         for c in missing:
             error = f"LookupError: episode {c.episode_id} vanished"
             outcomes[c.id] = self._failed(c, error, permanent=False)
@@ -411,6 +421,7 @@ class Worker:
                 decoded = decode_episode(
                     path, job.mapping, self.limits, cameras=CameraSampler(job.camera_topics)
                 )
+                self._in_pinned_order(job, decoded)
                 if decoded.cameras:
                     with reading(self.factory) as s:
                         sharp = self.sharpness.get(s, job.dataset, decoded.cameras)
@@ -435,6 +446,35 @@ class Worker:
             log.error("job %s failed:\n%s", claimed.id, traceback.format_exc())
             return self._failed(claimed, f"{type(exc).__name__}: {exc}", permanent=False)
         return _Scored(job, results, decoded.decoding, len(decoded.cameras))
+
+    def _in_pinned_order(self, job: _Scoring, decoded: DecodedEpisode) -> None:
+        """Where the dataset has no dimension order yet for a role, pin this episode's (in a
+        short transaction of its own), then read the episode in the order pinned: another
+        worker may have pinned a moment before."""
+        for role, m in job.mapping.items():
+            names = list(decoded.streams[role].names) if role in decoded.streams else []
+            if m.names is not None or role in decoded.missing or not names:
+                continue
+            key = (job.dataset, role, m.topic, m.field)
+            pinned = self._pins.get(key)
+            if pinned is None:
+                pinned = self._pin(job.dataset, role, m, names)
+                if pinned is None:  # the mapping changed meanwhile; its rescore decides
+                    continue
+                self._pins[key] = pinned
+            fit_layout(decoded, role, pinned)
+
+    def _pin(
+        self, dataset: str, role: str, m: TopicMapping, names: list[str]
+    ) -> tuple[str, ...] | None:
+        for attempt in range(2):
+            try:
+                with transaction(self.factory) as s:
+                    return pin_names(s, dataset, role, m, names)
+            except IntegrityError:  # another worker made the dataset's config row first
+                if attempt:
+                    raise
+        return None
 
     def _store(self, batch: list[_Scored]) -> list[Outcome]:
         """Finish the jobs and store their results, in one transaction."""

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import json
 from collections.abc import Callable
@@ -18,6 +19,7 @@ from service.mcapio.gather import rows_at
 from service.mcapio.reader import Batch, ChannelInfo, Limits, SchemaInfo, read_messages
 from service.mcapio.values import (
     Names,
+    arranged,
     by_name,
     by_name_needed,
     default_for,
@@ -43,6 +45,8 @@ class DecodeError(Exception):
 class TopicMapping:
     topic: str
     field: str | None = None
+    # The dataset's dimension order (winnow_client.layout); None: not pinned yet.
+    names: tuple[str, ...] | None = None
 
 
 @dataclass(frozen=True)
@@ -70,6 +74,8 @@ class DecodedEpisode:
     # Camera topics sampled for scoring (decode_episode(..., cameras=CameraSampler())).
     cameras: dict[str, CameraSample] = field(default_factory=dict)
     cameras_not_scored: dict[str, str] = field(default_factory=dict)  # topic -> why
+    # role -> why its dimensions do not fit the dataset's order (flagged dimension_mismatch)
+    mismatched: dict[str, str] = field(default_factory=dict)
 
 
 Decoder = Callable[[bytes], Any]
@@ -431,6 +437,27 @@ def _no_values(role: str, m: TopicMapping, p: Pending) -> DecodeError:
     return DecodeError(f"topic {m.topic!r}: no message has a value under {what}{hint}")
 
 
+def fit_layout(decoded: DecodedEpisode, role: str, wanted: tuple[str, ...] | None) -> None:
+    """Read the role's stream in the dataset's dimension order `wanted` (winnow_client.layout):
+    its columns reordered where it names the same dimensions in another order, or the
+    mismatch kept in `decoded.mismatched` where it names others."""
+    s = decoded.streams.get(role)
+    if s is None or not wanted or role in decoded.missing:
+        return
+    values, names, f = arranged(s.values, s.names, wanted)
+    info = decoded.decoding.setdefault(role, {})
+    if f.mismatch is not None:
+        decoded.mismatched[role] = f.mismatch
+        return
+    if f.reordered:
+        decoded.streams[role] = dataclasses.replace(s, values=values, names=tuple(names))
+        info["names"] = names
+        info.setdefault("notes", []).append(
+            "the dimensions are listed in another order than the dataset's: read in its "
+            "order, by name"
+        )
+
+
 def decode_episode(
     path: Path,
     mapping: dict[str, TopicMapping],
@@ -467,6 +494,8 @@ def decode_episode(
     except Exception as exc:
         raise DecodeError(f"cannot read MCAP: {type(exc).__name__}: {exc}") from None
     decoded = DecodedEpisode(streams, read_path, missing, paths, decoding, sorted(collector.seen))
+    for role, m in mapping.items():
+        fit_layout(decoded, role, m.names)
     if cameras is not None:
         cameras.finish()
         decoded.cameras, decoded.cameras_not_scored = cameras.cameras, cameras.not_scored

@@ -5,6 +5,7 @@ exactly the vectors the server scored. This module is the server's name for them
 from __future__ import annotations
 
 from winnow_client.joints import Names, by_name, by_name_needed, joint_names, named_by_joints
+from winnow_client.layout import arranged
 from winnow_client.vectors import (
     default_for,
     describe_rule,
@@ -18,6 +19,7 @@ from winnow_client.vectors import (
 
 __all__ = [
     "Names",
+    "arranged",
     "by_name",
     "by_name_needed",
     "default_for",

@@ -50,18 +50,19 @@ def _stats_of(session: Session, pool: Pool) -> np.ndarray | None:
         return cached if cached.size else None
     pool._stats = np.empty(0)  # type: ignore[attr-defined]
     rows = _moment_rows(session, pool.dataset)
-    if len(rows) < len(pool) or len({len(r[1]) for r in rows}) != 1:
-        return None
     ids = np.array([r[0] for r in rows], dtype="S32")
     pos = np.searchsorted(pool.ids, ids)
     ok = pos < len(pool)
     ok[ok] = pool.ids[pos[ok]] == ids[ok]
-    if int(ok.sum()) != len(pool):
+    # Only the pool's widths count: an episode left out of it (another robot's, flagged
+    # dimension_mismatch) must not take the statistics from the rest.
+    mine = [r[1] for r, keep in zip(rows, ok.tolist(), strict=True) if keep]
+    if len(mine) != len(pool) or len({len(m) for m in mine}) != 1:
         return None
-    width = len(rows[0][1]) // 8
-    found = np.frombuffer(b"".join(r[1] for r in rows), dtype="<f8").reshape(len(rows), width)
+    width = len(mine[0]) // 8
+    found = np.frombuffer(b"".join(mine), dtype="<f8").reshape(len(mine), width)
     stats = np.empty((len(pool), width))
-    stats[pos[ok]] = found[ok]
+    stats[pos[ok]] = found
     pool._stats = stats  # type: ignore[attr-defined]
     return stats
 

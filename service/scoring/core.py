@@ -26,7 +26,7 @@ from service.scoring.policy import Policy
 from service.scoring.registry import Context, Flag, Scorer, ScoreResult
 from service.scoring.relative import CAMERA_METRIC
 
-VERSION = "5"
+VERSION = "6"
 SAMPLE_ROWS = 32
 MAX_POSITIONS = 100
 
@@ -191,6 +191,8 @@ def _score(episode: DecodedEpisode, ctx: Context) -> ScoreResult:
                 f"no messages on the mapped observation topic {topic}; the file's topics: {has}",
             )
         )
+    for role, why in sorted(episode.mismatched.items()):
+        flags.append(Flag("dimension_mismatch", None, None, f"{role}s: {why}"))
     length = len(main) if main is not None else 0
     out["length"] = float(length)
     out.setdefault("duration_s", 0.0)

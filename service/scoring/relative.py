@@ -38,7 +38,13 @@ B = npt.NDArray[np.bool_]
 
 RELATIVE_REASONS = ("length_outlier", "jerk_outlier", "camera_missing")
 # Episodes with these flags are outside the baseline the relative rules are computed over.
-ABSOLUTE_REASONS = ("nan_or_inf", "too_short", "failed_episode", "out_of_range")
+ABSOLUTE_REASONS = (
+    "nan_or_inf",
+    "too_short",
+    "failed_episode",
+    "out_of_range",
+    "dimension_mismatch",
+)
 JERK_METRIC = "jerk_per_s3"
 CAMERA_METRIC = "camera_count"
 CAMERA_SHARE = 0.8

@@ -346,7 +346,17 @@ function settingsCard(name, config, policy) {
             .map(([role, ns]) => `${role}: ${ns.slice(0, 8).join(", ")}${ns.length > 8 ? ", …" : ""}`)
             .join("; "),
         ),
-        h("td", { class: "note" }, e.error || (e.missing.length ? `no message on ${e.missing.join(", ")}` : "")),
+        h(
+          "td",
+          { class: "note" },
+          e.error ||
+            [
+              ...(e.missing.length ? [`no message on ${e.missing.join(", ")}`] : []),
+              ...Object.entries(e.mismatched || {}).map(
+                ([role, why]) => `${role}: does not fit the dataset's order (${why})`,
+              ),
+            ].join("; "),
+        ),
       ),
     );
     preview.replaceChildren(
@@ -358,10 +368,22 @@ function settingsCard(name, config, policy) {
       h("div", { class: "scroll" }, table(["Episode", "", "Dims", "Names", "Notes"], rows, { id: "check-table" })),
     );
   };
+  // A role's dimension order belongs to its topic and field: where the edit changes those
+  // and leaves the order as it was loaded, the order is left out, to be pinned again.
+  const withoutStaleNames = (body) => {
+    for (const role of ["action", "observation"]) {
+      const key = `${role}_names`;
+      const moved = ["topic", "field"].some(
+        (k) => (body[`${role}_${k}`] ?? null) !== (mapping[`${role}_${k}`] ?? null),
+      );
+      if (moved && JSON.stringify(body[key] ?? null) === JSON.stringify(mapping[key] ?? null)) delete body[key];
+    }
+    return body;
+  };
   const put = async (dry) => {
     const r = await api(`/datasets/${enc}/config${dry ? "?dry_run=true" : ""}`, {
       method: "PUT",
-      body: parse(mapText),
+      body: withoutStaleNames(parse(mapText)),
     });
     if (r.check) showCheck(r.check);
     if (!dry) banner("Mapping saved; the dataset's episodes are re-scored in the background.", "info");

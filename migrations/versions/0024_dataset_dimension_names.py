@@ -1,0 +1,28 @@
+"""dataset_configs.action_names / observation_names: each role's dimension order, set in the
+config or pinned from the first scored episode (winnow_client.layout)
+
+Revision ID: 0024
+Revises: 0023
+Create Date: 2026-12-24 10:30:00
+"""
+
+from __future__ import annotations
+
+import sqlalchemy as sa
+from alembic import op
+
+revision = '0024'
+down_revision = '0023'
+branch_labels = None
+depends_on = None
+
+
+def upgrade() -> None:
+    op.add_column('dataset_configs', sa.Column('action_names', sa.JSON(), nullable=True))
+    op.add_column('dataset_configs', sa.Column('observation_names', sa.JSON(), nullable=True))
+
+
+def downgrade() -> None:
+    with op.batch_alter_table('dataset_configs') as batch:
+        batch.drop_column('observation_names')
+        batch.drop_column('action_names')
