@@ -78,6 +78,17 @@ MSGDEFS: dict[str, str] = {
         + SEP
         + TWIST
     ),
+    "trajectory_msgs/msg/JointTrajectory": (
+        "std_msgs/Header header\nstring[] joint_names\nJointTrajectoryPoint[] points\n"
+        + SEP
+        + HEADER
+        + SEP
+        + "MSG: trajectory_msgs/JointTrajectoryPoint\nfloat64[] positions\n"
+        "float64[] velocities\nfloat64[] accelerations\nfloat64[] effort\n"
+        "builtin_interfaces/Duration time_from_start\n"
+        + SEP
+        + "MSG: builtin_interfaces/Duration\nint32 sec\nuint32 nanosec\n"
+    ),
     # Camera messages as `ros2 bag record` stores their definitions.
     "sensor_msgs/msg/CompressedImage": "std_msgs/Header header\nstring format\nuint8[] data\n"
     + SEP
@@ -114,6 +125,19 @@ def ros2_message(
             "position": v,
             "velocity": [x * 0.5 for x in v],
             "effort": [0.0] * n,
+        }
+    if schema == "trajectory_msgs/msg/JointTrajectory":  # a controller's command: 1 point
+        point = {
+            "positions": v,
+            "velocities": [x * 0.5 for x in v],
+            "accelerations": [],
+            "effort": [],
+            "time_from_start": {"sec": 0, "nanosec": DT},
+        }
+        return {
+            "header": _stamp(i),
+            "joint_names": list(joints or JOINTS)[: len(v)],
+            "points": [point],
         }
     if schema == "geometry_msgs/msg/TwistStamped":
         return {

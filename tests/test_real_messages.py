@@ -35,6 +35,7 @@ def _decode(
     [
         ("std_msgs/msg/Float64MultiArray", 7, [f"data[{i}]" for i in range(7)]),
         ("sensor_msgs/msg/JointState", 7, realistic.JOINTS),
+        ("trajectory_msgs/msg/JointTrajectory", 6, realistic.JOINTS[:6]),
         (
             "geometry_msgs/msg/TwistStamped",
             6,
@@ -100,6 +101,46 @@ def test_joint_state_velocity_is_selectable_and_named_by_joint(tmp_path: Path) -
     ep = _decode(tmp_path, data, "/joint_states", "velocity")
     np.testing.assert_array_equal(ep.streams["action"].values, rows * 0.5)
     assert list(ep.streams["action"].names) == realistic.JOINTS
+
+
+def test_a_joint_trajectory_is_its_first_points_positions_named_by_joint(tmp_path: Path) -> None:
+    """A trajectory controller's commands: each message's first point is the next setpoint,
+    whatever else it carries (a planner's later points, or none of them), and the joints may
+    come in any order, message by message."""
+    from mcap_ros2.writer import Writer
+
+    rows = RNG.normal(size=(90, 6))
+    joints = realistic.JOINTS[:6]
+    buf = tmp_path / "traj.mcap"
+    with open(buf, "wb") as f:
+        w = Writer(f)
+        schema = w.register_msgdef(
+            "trajectory_msgs/msg/JointTrajectory",
+            realistic.MSGDEFS["trajectory_msgs/msg/JointTrajectory"],
+        )
+        for i, row in enumerate(rows):
+            order = joints[::-1] if i % 10 == 3 else joints
+            values = [float(row[joints.index(j)]) for j in order]
+            points = [
+                {
+                    "positions": [v + k for v in values],
+                    "velocities": [],
+                    "accelerations": [],
+                    "effort": [],
+                    "time_from_start": {"sec": k, "nanosec": 0},
+                }
+                for k in range(1 + i % 4)  # 1 to 4 points: later ones are a plan
+            ]
+            msg = {"header": realistic._stamp(i), "joint_names": order, "points": points}
+            t = realistic.T0 + i * realistic.DT
+            w.write_message("/cmd", schema, msg, log_time=t, publish_time=t)
+        w.finish()
+    ep = decode_episode(buf, {"action": TopicMapping("/cmd")}, LIMITS)
+    np.testing.assert_array_equal(ep.streams["action"].values, rows)
+    assert list(ep.streams["action"].names) == joints
+    assert "points.0.positions" in ep.decoding["action"]["rule"]
+    _, actions, _, _ = client_decode(buf, "/cmd")
+    np.testing.assert_array_equal(actions, rows)
 
 
 def test_ros1_joint_state_defaults_to_position(tmp_path: Path) -> None:
@@ -327,6 +368,14 @@ CASES = [
         None,
         lambda: realistic.shared_joint_states(
             RNG.normal(size=(60, 6)), RNG.uniform(size=12), reorder_every=7
+        ),
+    ),
+    (
+        "cdr-joint-trajectory-velocities",
+        "/cmd",
+        "points.0.velocities",
+        lambda: realistic.ros2_episode(
+            [("/cmd", "trajectory_msgs/msg/JointTrajectory", RNG.normal(size=(60, 6)))]
         ),
     ),
     (

@@ -78,8 +78,14 @@ class Default:
 
 
 _JOINTS = ("position", "velocity", "effort")
+# A trajectory controller's command (ros2_control's JointTrajectoryController, teleop bridges):
+# its first point is the setpoint the arm is sent to next; later points (a planner's whole
+# plan in one message) are not steps of the episode.
+_POINT = "points.0."
+_SETPOINT = tuple(_POINT + f for f in ("positions", "velocities", "accelerations", "effort"))
 WELL_KNOWN: dict[str, Default] = {
     "sensor_msgs/JointState": Default((("position", ""),), "name", _JOINTS),
+    "trajectory_msgs/JointTrajectory": Default(((_SETPOINT[0], ""),), "joint_names", _SETPOINT[1:]),
     "sensor_msgs/Joy": Default((("axes", "axes"),)),
     "geometry_msgs/Twist": Default((("linear", "linear"), ("angular", "angular"))),
     "geometry_msgs/TwistStamped": Default(
