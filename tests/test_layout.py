@@ -219,3 +219,47 @@ def test_dimension_names_are_validated(api: httpx.Client) -> None:
         assert r.status_code == status, (names, r.status_code, r.text[:200])
     r = api.put("/datasets/nothing/config", json={"action_names": [f"j{i}" for i in range(4097)]})
     assert r.status_code == 422
+
+
+def test_a_local_conversion_reads_every_file_in_the_first_ones_order(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """`winnow-client convert` (no server): the first file read pins the order, a file
+    listing the joints in another order is read in it, another robot's file is skipped and
+    said so; the dataset's features carry the joint names."""
+    pq = pytest.importorskip("pyarrow.parquet")
+    from winnow_client.cli import main
+
+    rng = np.random.default_rng(4)
+    src = tmp_path / "bags"
+    src.mkdir()
+    truth = [np.cumsum(rng.normal(0, 0.01, (60, 7)), axis=0) + k for k in range(2)]
+    (src / "a.mcap").write_bytes(joint_states(truth[0], JOINTS, task="wipe"))
+    (src / "b.mcap").write_bytes(
+        joint_states(in_order(truth[1], UPDATED, JOINTS), UPDATED, task="wipe")
+    )
+    (src / "c.mcap").write_bytes(joint_states(truth[1][:, :6], JOINTS[:6], task="wipe"))
+    out = tmp_path / "lerobot"
+    args = [
+        "convert",
+        "mcap-to-lerobot",
+        str(src),
+        "--out",
+        str(out),
+        "--action-topic",
+        "/joint_states",
+    ]
+    assert main(args) == 0
+    said = capsys.readouterr().err
+    assert "skipped c: its action does not fit" in said and "missing gripper" in said
+    info = json.loads((out / "meta" / "info.json").read_text())
+    assert info["features"]["action"]["names"] == JOINTS
+    table = pq.read_table(out / "data" / "chunk-000" / "file-000.parquet").to_pydict()
+    actions = np.array(table["action"])
+    episodes = np.array(table["episode_index"])
+    assert sorted(set(episodes.tolist())) == [0, 1]
+    for k in (0, 1):
+        rows = actions[episodes == k]
+        match = [t for t in truth if np.allclose(rows[0], t[0], atol=1e-5)]
+        assert len(match) == 1
+        np.testing.assert_allclose(rows, match[0][: len(rows)], atol=1e-5)  # float32

@@ -347,7 +347,7 @@ def cmd_export(args: argparse.Namespace) -> int:
 def cmd_convert(args: argparse.Namespace) -> int:
     """Local MCAP files -> a LeRobot / robomimic dataset, with the writer the server uses."""
     from winnow_client.export import Options, write
-    from winnow_client.export.local import planned
+    from winnow_client.export.local import Order, planned
 
     src = Path(args.src)
     if not src.exists():
@@ -356,10 +356,12 @@ def cmd_convert(args: argparse.Namespace) -> int:
     if not files:
         raise SystemExit(f"error: no .mcap files in {src}")
     try:
-        options = Options(args.format, fps=args.fps, validation=args.validation)
+        order = Order()  # the first episode read pins it; the writer names the features
+        options = Options(args.format, fps=args.fps, validation=args.validation, names=order.names)
         report = write(
             planned(
                 files,
+                order=order,
                 action_topic=args.action_topic,
                 observation_topic=args.observation_topic,
                 task=args.task,

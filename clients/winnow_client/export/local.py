@@ -8,9 +8,11 @@ are encoded as PNG). The task comes from the file's `episode` Metadata record (o
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import io
 from collections.abc import Callable
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -19,7 +21,8 @@ import numpy as np
 from winnow_client.export.source import Camera, SourceEpisode, camera_key, check_encoded
 from winnow_client.export.writer import Planned
 from winnow_client.joints import Names, joint_names
-from winnow_client.vectors import vector
+from winnow_client.layout import arranged
+from winnow_client.vectors import explain, vector
 
 COMPRESSED = ("CompressedImage",)
 RAW = ("sensor_msgs/msg/Image", "sensor_msgs/Image", "foxglove.RawImage")
@@ -56,13 +59,36 @@ def _frame(schema: str, msg: Any) -> bytes:
     return out.getvalue()
 
 
+@dataclass
+class Order:
+    """A conversion's dimension order per feature (`action`, `observation.state`), pinned from
+    the first episode read, as the server pins a dataset's (winnow_client.layout): a later
+    file listing the same joints in another order is read in it, one naming other
+    dimensions is skipped with the reason. `names` is the writer's (`Options.names`), so the
+    dataset's features carry them."""
+
+    names: dict[str, list[str]] = field(default_factory=dict)
+
+    def fit(self, key: str, values: np.ndarray, names: list[str]) -> np.ndarray:
+        if not values.size:
+            return values
+        wanted = self.names.setdefault(key, list(names))
+        out, _, f = arranged(values, names, wanted)
+        if f.mismatch is not None:
+            raise ValueError(
+                f"its {key} does not fit the dimension order of the first episode: {f.mismatch}"
+            )
+        return out
+
+
 def read(
     path: Path,
     action_topic: str = "/action",
     observation_topic: str = "/observation/state",
     task: str | None = None,
+    order: Order | None = None,
 ) -> SourceEpisode:
-    from winnow_client.dataset import decode_message, decoder_factories, messages, metadata, stacked
+    from winnow_client.dataset import decode_message, decoder_factories, messages, metadata, stream
 
     factories = decoder_factories()
     decoders: dict[int, Callable[[bytes], Any]] = {}
@@ -70,6 +96,7 @@ def read(
         action_topic: [],
         observation_topic: [],
     }
+    described: dict[str, list[str]] = {}  # topic -> its dimension names, from a first message
     cams: dict[str, list[tuple[int, bytes]]] = {}
     errors: dict[str, int] = {}
     meta: dict[str, str] = {}
@@ -89,6 +116,9 @@ def read(
                 except (ValueError, KeyError):
                     errors[channel.topic] = errors.get(channel.topic, 0) + 1
                 continue
+            if channel.topic not in described:
+                with contextlib.suppress(KeyError, IndexError, TypeError):
+                    described[channel.topic] = explain(msg, name, None).names or []
             rows[channel.topic].append(
                 (message.log_time, vector(msg, name, None), joint_names(msg, name, None))
             )
@@ -97,8 +127,11 @@ def read(
         items.sort(key=lambda x: x[0])
         return np.array([t for t, _ in items], dtype=np.int64), [v for _, v in items]
 
-    act_t, act = stacked(rows[action_topic])
-    obs_t, obs = stacked(rows[observation_topic])
+    act_t, act, act_names = stream(rows[action_topic], described.get(action_topic, []))
+    obs_t, obs, obs_names = stream(rows[observation_topic], described.get(observation_topic, []))
+    if order is not None:
+        act = order.fit("action", act, act_names)
+        obs = order.fit("observation.state", obs, obs_names)
     sha = hashlib.sha256(path.read_bytes()).hexdigest()
     ep = SourceEpisode(
         key=path.stem,
@@ -121,8 +154,8 @@ def read(
     return ep
 
 
-def planned(paths: list[Path], **kwargs: Any) -> list[Planned]:
+def planned(paths: list[Path], order: Order | None = None, **kwargs: Any) -> list[Planned]:
     def load(p: Path) -> Callable[[], SourceEpisode]:
-        return lambda: read(p, **kwargs)
+        return lambda: read(p, order=order, **kwargs)
 
     return [Planned(p.stem, "", "", load(p)) for p in paths]
