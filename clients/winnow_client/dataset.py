@@ -35,6 +35,7 @@ import numpy as np
 import numpy.typing as npt
 
 from winnow_client.client import WinnowClient
+from winnow_client.join import join
 from winnow_client.joints import Names, by_name, joint_names
 from winnow_client.layout import arranged
 from winnow_client.ops import raise_for
@@ -110,12 +111,19 @@ class TopicMap:
     # The dataset's dimension orders (winnow_client.layout); None: read as each file lists them.
     action_names: tuple[str, ...] | None = None
     observation_names: tuple[str, ...] | None = None
+    # (topic, field) pairs joined onto each role's steps (winnow_client.join).
+    action_join: tuple[tuple[str, str | None], ...] = ()
+    observation_join: tuple[tuple[str, str | None], ...] = ()
 
     @classmethod
     def of(cls, body: Mapping[str, Any] | None) -> TopicMap:
         if not body:
             return cls()
         a, o = body.get("action") or {}, body.get("observation") or {}
+
+        def joined(role: Mapping[str, Any]) -> tuple[tuple[str, str | None], ...]:
+            return tuple((j["topic"], j.get("field")) for j in role.get("join") or [])
+
         return cls(
             a.get("topic") or "/action",
             a.get("field"),
@@ -123,6 +131,8 @@ class TopicMap:
             o.get("field"),
             tuple(a["names"]) if a.get("names") else None,
             tuple(o["names"]) if o.get("names") else None,
+            joined(a),
+            joined(o),
         )
 
 
@@ -170,6 +180,9 @@ def _whole(f: IO[bytes]) -> bool:
     return len(tail) == _TAIL and tail[0] == 0x02 and tail[-len(_MAGIC) :] == _MAGIC
 
 
+Source = tuple[str, str | None]  # (topic, field)
+
+
 def decode(
     path: Path,
     action_topic: str = "/action",
@@ -180,22 +193,29 @@ def decode(
     observation_field: str | None = None,
     action_names: Sequence[str] | None = None,
     observation_names: Sequence[str] | None = None,
+    action_join: Sequence[Source] = (),
+    observation_join: Sequence[Source] = (),
 ) -> tuple[npt.NDArray[np.int64], F64, F64 | None, list[npt.NDArray[np.uint8]] | None]:
     """(times of the actions, actions, observations, images) of one MCAP file.
 
     Messages are taken in log-time order, as the server does. `action_names` and
     `observation_names` are the dataset's dimension orders (a manifest's `mappings`): each
     stream is read in its order by name, and one that names other dimensions is a ValueError
-    (winnow_client.layout).
+    (winnow_client.layout). `action_join` / `observation_join`: (topic, field) pairs held onto
+    the role's steps (winnow_client.join).
     """
-    fields = {action_topic: action_field, observation_topic: observation_field}
-    rows: dict[str, list[tuple[int, list[float], Names | None]]] = {
-        action_topic: [],
-        observation_topic: [],
+    roles: dict[str, list[Source]] = {
+        "action": [(action_topic, action_field), *action_join],
+        "observation": [(observation_topic, observation_field), *observation_join],
     }
-    described: dict[str, list[str]] = {}  # topic -> its dimension names, from a first message
+    sources = list(dict.fromkeys(src for srcs in roles.values() for src in srcs))
+    by_topic: dict[str, list[Source]] = {}
+    for src in sources:
+        by_topic.setdefault(src[0], []).append(src)
+    rows: dict[Source, list[tuple[int, list[float], Names | None]]] = {s: [] for s in sources}
+    described: dict[Source, list[str]] = {}  # its dimension names, from a first message
     frames: list[tuple[int, npt.NDArray[np.uint8]]] = []
-    wanted = {action_topic, observation_topic} | ({image_topic} if image_topic else set())
+    wanted = set(by_topic) | ({image_topic} if image_topic else set())
     factories = decoder_factories()
     decoders: dict[int, Callable[[bytes], Any]] = {}
     with open(path, "rb") as f:
@@ -203,24 +223,34 @@ def decode(
             decoded = decode_message(decoders, factories, schema, channel, message.data)
             if channel.topic == image_topic:
                 frames.append((message.log_time, _image(decoded)))
-                continue
             name = schema.name if schema is not None else ""
-            selector = fields[channel.topic]
-            if channel.topic not in described:
-                with contextlib.suppress(KeyError, IndexError, TypeError):
-                    described[channel.topic] = explain(decoded, name, selector).names or []
-            rows[channel.topic].append(
-                (
-                    message.log_time,
-                    vector(decoded, name, selector),
-                    joint_names(decoded, name, selector),
+            for src in by_topic.get(channel.topic, ()):
+                selector = src[1]
+                if src not in described:
+                    with contextlib.suppress(KeyError, IndexError, TypeError):
+                        described[src] = explain(decoded, name, selector).names or []
+                rows[src].append(
+                    (
+                        message.log_time,
+                        vector(decoded, name, selector),
+                        joint_names(decoded, name, selector),
+                    )
                 )
-            )
 
-    act_t, acts, act_names = stream(rows[action_topic], described.get(action_topic, []))
-    obs_t, obs, obs_names = stream(rows[observation_topic], described.get(observation_topic, []))
-    acts = _in_order(acts, act_names, action_names, action_topic)
-    obs = _in_order(obs, obs_names, observation_names, observation_topic)
+    def role(srcs: list[Source], names: Sequence[str] | None) -> tuple[npt.NDArray[np.int64], F64]:
+        (main, *joined) = srcs
+        t, values, dims = stream(rows[main], described.get(main, []))
+        if joined:
+            parts = []
+            for src in joined:
+                jt, jv, jn = stream(rows[src], described.get(src, []))
+                parts.append((src[0], jt, jv, jn))
+            assembled = join(t, values, dims, parts)
+            values, dims = assembled.values, assembled.names
+        return t, _in_order(values, dims, names, main[0])
+
+    act_t, acts = role(roles["action"], action_names)
+    obs_t, obs = role(roles["observation"], observation_names)
     ordered_frames = sorted(frames, key=lambda item: item[0])  # stable: ties keep file order
     return (
         act_t,
@@ -352,10 +382,16 @@ class ManifestDataset:
         m = self.mappings.get(dataset, TopicMap())
         action, observation = self.overrides
         if action is not None:
-            m = dataclasses.replace(m, action_topic=action, action_field=None, action_names=None)
+            m = dataclasses.replace(
+                m, action_topic=action, action_field=None, action_names=None, action_join=()
+            )
         if observation is not None:
             m = dataclasses.replace(
-                m, observation_topic=observation, observation_field=None, observation_names=None
+                m,
+                observation_topic=observation,
+                observation_field=None,
+                observation_names=None,
+                observation_join=(),
             )
         return m
 
@@ -392,6 +428,8 @@ class ManifestDataset:
             observation_field=m.observation_field,
             action_names=m.action_names,
             observation_names=m.observation_names,
+            action_join=m.action_join,
+            observation_join=m.observation_join,
         )
         if self.normalize:
             stats = self._stats.get(entry["dataset"])

@@ -1,5 +1,6 @@
 """dataset_configs.action_names / observation_names: each role's dimension order, set in the
-config or pinned from the first scored episode (winnow_client.layout)
+config or pinned from the first scored episode (winnow_client.layout); action_join /
+observation_join: topics joined onto a role's main topic (winnow_client.join)
 
 Revision ID: 0024
 Revises: 0023
@@ -20,9 +21,13 @@ depends_on = None
 def upgrade() -> None:
     op.add_column('dataset_configs', sa.Column('action_names', sa.JSON(), nullable=True))
     op.add_column('dataset_configs', sa.Column('observation_names', sa.JSON(), nullable=True))
+    op.add_column('dataset_configs', sa.Column('action_join', sa.JSON(), nullable=True))
+    op.add_column('dataset_configs', sa.Column('observation_join', sa.JSON(), nullable=True))
 
 
 def downgrade() -> None:
     with op.batch_alter_table('dataset_configs') as batch:
+        batch.drop_column('observation_join')
+        batch.drop_column('action_join')
         batch.drop_column('observation_names')
         batch.drop_column('action_names')

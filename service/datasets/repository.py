@@ -33,34 +33,26 @@ def get_config(session: Session, name: str) -> DatasetConfig:
 def put_config(
     session: Session,
     name: str,
+    mapping: dict[str, TopicMapping],
     *,
-    action_topic: str,
-    action_field: str | None,
-    observation_topic: str,
-    observation_field: str | None,
     labels: dict[str, dict[str, str]] | None = None,
     camera_topics: list[str] | None = None,
-    names: dict[str, list[str] | None] | None = None,
 ) -> DatasetConfig:
-    """Store the mapping. `names` gives each role's dimension order; a role it leaves out
-    (or None) keeps the order pinned so far where its topic and field stay the same, and is
-    pinned again by the next scoring where they change."""
+    """Store the mapping. A role whose `names` is None keeps the dimension order pinned so
+    far where it reads the same topics and fields, and is pinned again by the next scoring
+    where they change."""
     row = session.get(DatasetConfig, name)
     if row is None:
         row = get_config(session, name)
         session.add(row)
-    given = names or {}
-    for role, topic, fld in (
-        ("action", action_topic, action_field),
-        ("observation", observation_topic, observation_field),
-    ):
-        m = mapping_of(row)[role]
-        kept = getattr(row, f"{role}_names") if (m.topic, m.field) == (topic, fld) else None
-        setattr(row, f"{role}_names", given.get(role) or kept)
-    row.action_topic = action_topic
-    row.action_field = action_field
-    row.observation_topic = observation_topic
-    row.observation_field = observation_field
+    stored = mapping_of(row)
+    for role, m in mapping.items():
+        kept = stored[role].names if stored[role].same_source(m) else None
+        names = m.names or kept
+        setattr(row, f"{role}_topic", m.topic)
+        setattr(row, f"{role}_field", m.field)
+        setattr(row, f"{role}_names", list(names) if names else None)
+        setattr(row, f"{role}_join", [{"topic": j.topic, "field": j.field} for j in m.join] or None)
     row.labels = labels
     row.camera_topics = camera_topics
     row.updated_at = utcnow()
@@ -93,15 +85,33 @@ def mapping_for(session: Session, dataset: str) -> dict[str, TopicMapping]:
 
 def mapping_of(cfg: DatasetConfig) -> dict[str, TopicMapping]:
     return {
-        "action": TopicMapping(cfg.action_topic, cfg.action_field, _names(cfg.action_names)),
+        "action": TopicMapping(
+            cfg.action_topic,
+            cfg.action_field,
+            _names(cfg.action_names),
+            _joined(cfg.action_join),
+        ),
         "observation": TopicMapping(
-            cfg.observation_topic, cfg.observation_field, _names(cfg.observation_names)
+            cfg.observation_topic,
+            cfg.observation_field,
+            _names(cfg.observation_names),
+            _joined(cfg.observation_join),
         ),
     }
 
 
 def _names(stored: object) -> tuple[str, ...] | None:
     return tuple(str(n) for n in stored) if isinstance(stored, list) and stored else None
+
+
+def _joined(stored: object) -> tuple[TopicMapping, ...]:
+    if not isinstance(stored, list):
+        return ()
+    return tuple(
+        TopicMapping(str(j["topic"]), j.get("field") or None)
+        for j in stored
+        if isinstance(j, dict) and j.get("topic")
+    )
 
 
 def pin_names(
@@ -116,7 +126,7 @@ def pin_names(
         row = get_config(session, dataset)
         session.add(row)
     current = mapping_of(row)[role]
-    if (current.topic, current.field) != (mapping.topic, mapping.field):
+    if not current.same_source(mapping):
         return None
     if current.names is None:
         setattr(row, f"{role}_names", list(names))

@@ -10,6 +10,7 @@ from collections import Counter
 from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from winnow_client.join import MAX_JOINED
 from winnow_client.layout import MAX_NAMES
 
 from service.datasets.repository import DEFAULT_ACTION_TOPIC, DEFAULT_OBSERVATION_TOPIC
@@ -30,6 +31,13 @@ DimensionNames = Annotated[
     list[Annotated[str, Field(min_length=1, max_length=200)]],
     Field(min_length=1, max_length=MAX_NAMES),
 ]
+
+
+class TopicRef(BaseModel):
+    model_config = ConfigDict(extra="forbid", from_attributes=True)
+
+    topic: str = Field(min_length=1, max_length=500)
+    field: str | None = Field(None, max_length=500, description="as action_field; null: the rule")
 
 
 class DatasetConfigIn(BaseModel):
@@ -75,6 +83,31 @@ class DatasetConfigIn(BaseModel):
     observation_names: DimensionNames | None = Field(
         None, description="the observations' dimension order, as action_names"
     )
+    action_join: list[TopicRef] | None = Field(
+        None,
+        max_length=MAX_JOINED,
+        description="topics joined onto the action topic's steps (a gripper's commands on a "
+        "topic of their own, a second arm): each held at its latest message at each step, "
+        "its dimensions after the action topic's (docs/scoring.md)",
+    )
+    observation_join: list[TopicRef] | None = Field(
+        None, max_length=MAX_JOINED, description="topics joined onto the observation topic's"
+    )
+
+    @model_validator(mode="after")
+    def _joins_differ(self) -> DatasetConfigIn:
+        for role in ("action", "observation"):
+            main = (getattr(self, f"{role}_topic"), getattr(self, f"{role}_field") or None)
+            seen = {main}
+            for j in getattr(self, f"{role}_join") or []:
+                key = (j.topic, j.field or None)
+                if key in seen:
+                    raise ValueError(
+                        f"{role}_join lists {j.topic!r} (field {j.field!r}) twice, or the "
+                        f"{role} topic itself"
+                    )
+                seen.add(key)
+        return self
 
     @field_validator("action_names", "observation_names")
     @classmethod

@@ -3,6 +3,7 @@ statistics module, and hands arrays to the pure cores (report, compare, normalis
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any
 
 from service.datasets import repository, statistics
@@ -101,24 +102,31 @@ def config(rt: Runtime, name: str) -> DatasetConfigOut:
         return DatasetConfigOut.model_validate(repository.get_config(s, name))
 
 
+def _given(body: DatasetConfigIn) -> dict[str, TopicMapping]:
+    """`body`'s mapping as given: a role's names None where the body leaves them out."""
+    out = {}
+    for role in ("action", "observation"):
+        names = getattr(body, f"{role}_names")
+        joined = getattr(body, f"{role}_join") or []
+        out[role] = TopicMapping(
+            getattr(body, f"{role}_topic"),
+            getattr(body, f"{role}_field") or None,
+            tuple(names) if names else None,
+            tuple(TopicMapping(j.topic, j.field or None) for j in joined),
+        )
+    return out
+
+
 def _mapping(s: Any, name: str, body: DatasetConfigIn) -> dict[str, TopicMapping]:
     """`body`'s mapping, with each role's dimension order: the body's, or the one pinned so
-    far where the role's topic and field stay the same (as `repository.put_config` keeps)."""
+    far where the role reads the same topics and fields (as `repository.put_config` keeps)."""
     stored = repository.mapping_of(repository.get_config(s, name))
-    out = {}
-    for role, topic, fld, names in (
-        ("action", body.action_topic, body.action_field or None, body.action_names),
-        (
-            "observation",
-            body.observation_topic,
-            body.observation_field or None,
-            body.observation_names,
-        ),
-    ):
-        m = stored[role]
-        kept = m.names if (m.topic, m.field) == (topic, fld) else None
-        out[role] = TopicMapping(topic, fld, tuple(names) if names else kept)
-    return out
+    return {
+        role: dataclasses.replace(m, names=stored[role].names)
+        if m.names is None and stored[role].same_source(m)
+        else m
+        for role, m in _given(body).items()
+    }
 
 
 def check_config(rt: Runtime, name: str, body: DatasetConfigIn) -> list[EpisodeDecodes]:
@@ -151,7 +159,8 @@ def check_config(rt: Runtime, name: str, body: DatasetConfigIn) -> list[EpisodeD
                 episode_id=eid,
                 ok=bool(present),
                 error=None if present else "no mapped topic has a message",
-                missing=ep.missing,
+                missing=ep.missing
+                + [f"{t} (joined to {r})" for r, ts in ep.missing_joined.items() for t in ts],
                 dims={r: int(st.values.shape[1]) for r, st in present.items()},
                 names={r: list(st.names) for r, st in present.items()},
                 topics=ep.topics,
@@ -197,13 +206,9 @@ def set_config(
         row = repository.put_config(
             s,
             name,
-            action_topic=body.action_topic,
-            action_field=body.action_field or None,
-            observation_topic=body.observation_topic,
-            observation_field=body.observation_field or None,
+            _given(body),
             labels={k: v.model_dump() for k, v in body.labels.items()} if body.labels else None,
             camera_topics=body.camera_topics,
-            names={"action": body.action_names, "observation": body.observation_names},
         )
         enqueue_rescore(s, max_attempts=rt.settings.max_attempts, dataset=name)
         out = DatasetConfigOut.model_validate(row)

@@ -208,6 +208,10 @@ class DatasetConfig(Base):
     # pinned by the worker from the first episode it scores under the mapping.
     action_names: Mapped[list[str] | None] = mapped_column(JSON, nullable=True)
     observation_names: Mapped[list[str] | None] = mapped_column(JSON, nullable=True)
+    # Per role, topics joined onto its main topic's steps: [{"topic": ..., "field": ...}]
+    # (winnow_client.join); None or [] for none.
+    action_join: Mapped[list[dict[str, Any]] | None] = mapped_column(JSON, nullable=True)
+    observation_join: Mapped[list[dict[str, Any]] | None] = mapped_column(JSON, nullable=True)
     updated_at: Mapped[dt.datetime] = mapped_column(UTCDateTime, default=utcnow)
 
 

@@ -224,8 +224,8 @@ class Worker:
         self._idle = False
         self.metrics = metrics
         self._job_seconds: float | None = None  # a running mean of scoring jobs' time
-        # (dataset, role, topic, field) -> the dimension order pinned, for one batch's jobs
-        self._pins: dict[tuple[str, str, str, str | None], tuple[str, ...]] = {}
+        # (dataset, role, mapping) -> the dimension order pinned, for one batch's jobs
+        self._pins: dict[tuple[str, str, TopicMapping], tuple[str, ...]] = {}
 
     def run_once(self) -> Outcome | None:
         """Claim and process one job; None when nothing is claimable."""
@@ -455,7 +455,10 @@ class Worker:
             names = list(decoded.streams[role].names) if role in decoded.streams else []
             if m.names is not None or role in decoded.missing or not names:
                 continue
-            key = (job.dataset, role, m.topic, m.field)
+            key = (job.dataset, role, m)
+            if role in decoded.missing_joined:  # an incomplete stream pins nothing
+                fit_layout(decoded, role, self._pins.get(key))
+                continue
             pinned = self._pins.get(key)
             if pinned is None:
                 pinned = self._pin(job.dataset, role, m, names)

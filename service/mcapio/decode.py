@@ -27,6 +27,7 @@ from service.mcapio.values import (
     explain,
     fields_of,
     is_clock,
+    join,
     joint_names,
     named_by_joints,
     suspicious_dims,
@@ -47,6 +48,12 @@ class TopicMapping:
     field: str | None = None
     # The dataset's dimension order (winnow_client.layout); None: not pinned yet.
     names: tuple[str, ...] | None = None
+    # Topics joined onto this one's steps (winnow_client.join), each with its own field.
+    join: tuple[TopicMapping, ...] = ()
+
+    def same_source(self, other: TopicMapping) -> bool:
+        """Whether both read the same topics and fields (the dimension order aside)."""
+        return (self.topic, self.field, self.join) == (other.topic, other.field, other.join)
 
 
 @dataclass(frozen=True)
@@ -76,6 +83,8 @@ class DecodedEpisode:
     cameras_not_scored: dict[str, str] = field(default_factory=dict)  # topic -> why
     # role -> why its dimensions do not fit the dataset's order (flagged dimension_mismatch)
     mismatched: dict[str, str] = field(default_factory=dict)
+    # role -> its joined topics that hold no message (flagged missing_stream)
+    missing_joined: dict[str, list[str]] = field(default_factory=dict)
 
 
 Decoder = Callable[[bytes], Any]
@@ -168,7 +177,7 @@ class _Collector:
     def __init__(
         self, mapping: dict[str, TopicMapping], cameras: CameraSampler | None = None
     ) -> None:
-        self.topics = {m.topic for m in mapping.values()}
+        self.topics = {t.topic for m in mapping.values() for t in (m, *m.join)}
         self.seen: set[str] = set()  # every topic the file has, for "no messages on X"
         self.pending: dict[int, Pending] = {}
         self.cameras = cameras
@@ -437,6 +446,34 @@ def _no_values(role: str, m: TopicMapping, p: Pending) -> DecodeError:
     return DecodeError(f"topic {m.topic!r}: no message has a value under {what}{hint}")
 
 
+def _join(
+    role: str,
+    m: TopicMapping,
+    streams: dict[str, Stream],
+    info: dict[str, Any],
+    collector: _Collector,
+    fast: bool,
+) -> list[str]:
+    """Hold the role's joined topics onto its main topic's steps (winnow_client.join); the
+    joined topics that hold no message."""
+    parts, absent, said = [], [], []
+    for j in m.join:
+        pending = [p for p in collector.pending.values() if p.channel.topic == j.topic]
+        if not pending:
+            absent.append(j.topic)
+            continue
+        s, how, _ = _stream(role, j, pending, fast)
+        parts.append((j.topic, s.log_time_ns, s.values, s.names))
+        said.append({k: how[k] for k in ("topic", "field", "schema", "rule", "names")})
+    main = streams[role]
+    joined = join(main.log_time_ns, main.values, main.names, parts)
+    streams[role] = dataclasses.replace(main, values=joined.values, names=tuple(joined.names))
+    info["names"] = joined.names
+    info["notes"] = [*info.get("notes", []), *joined.notes]
+    info["joined"] = said
+    return absent
+
+
 def fit_layout(decoded: DecodedEpisode, role: str, wanted: tuple[str, ...] | None) -> None:
     """Read the role's stream in the dataset's dimension order `wanted` (winnow_client.layout):
     its columns reordered where it names the same dimensions in another order, or the
@@ -479,10 +516,15 @@ def decode_episode(
         missing: list[str] = []
         paths: dict[str, str] = {}
         decoding: dict[str, dict[str, Any]] = {}
+        missing_joined: dict[str, list[str]] = {}
         for role, m in mapping.items():
             parts = [p for p in collector.pending.values() if p.channel.topic == m.topic]
             if parts:
                 streams[role], decoding[role], paths[role] = _stream(role, m, parts, fast)
+                if m.join:
+                    absent = _join(role, m, streams, decoding[role], collector, fast)
+                    if absent:
+                        missing_joined[role] = absent
             else:
                 missing.append(role)
                 decoding[role] = {"topic": m.topic, "field": m.field, "names": []}
@@ -494,6 +536,7 @@ def decode_episode(
     except Exception as exc:
         raise DecodeError(f"cannot read MCAP: {type(exc).__name__}: {exc}") from None
     decoded = DecodedEpisode(streams, read_path, missing, paths, decoding, sorted(collector.seen))
+    decoded.missing_joined = missing_joined
     for role, m in mapping.items():
         fit_layout(decoded, role, m.names)
     if cameras is not None:

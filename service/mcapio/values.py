@@ -4,6 +4,7 @@ exactly the vectors the server scored. This module is the server's name for them
 
 from __future__ import annotations
 
+from winnow_client.join import join
 from winnow_client.joints import Names, by_name, by_name_needed, joint_names, named_by_joints
 from winnow_client.layout import arranged
 from winnow_client.vectors import (
@@ -27,6 +28,7 @@ __all__ = [
     "explain",
     "fields_of",
     "is_clock",
+    "join",
     "joint_names",
     "named_by_joints",
     "select",

@@ -48,7 +48,12 @@ def mappings(session: Session, snap: Snapshot, datasets: list[str]) -> dict[str,
             else memo(seg, ("dimension_names",), lambda name=name: dimension_names(session, name))  # type: ignore[misc]
         )
         out[name] = {
-            role: {"topic": m.topic, "field": m.field, "names": names.get(role, [])}
+            role: {
+                "topic": m.topic,
+                "field": m.field,
+                "names": names.get(role, []),
+                "join": [{"topic": j.topic, "field": j.field} for j in m.join],
+            }
             for role, m in mapping_of(cfg).items()
         }
     return out

@@ -191,6 +191,16 @@ def _score(episode: DecodedEpisode, ctx: Context) -> ScoreResult:
                 f"no messages on the mapped observation topic {topic}; the file's topics: {has}",
             )
         )
+    for role, topics in sorted(episode.missing_joined.items()):
+        flags.append(
+            Flag(
+                "missing_stream",
+                0.0,
+                None,
+                f"no messages on {', '.join(topics)}, joined to the {role}s; the file's "
+                f"topics: {has}",
+            )
+        )
     for role, why in sorted(episode.mismatched.items()):
         flags.append(Flag("dimension_mismatch", None, None, f"{role}s: {why}"))
     length = len(main) if main is not None else 0

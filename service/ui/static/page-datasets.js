@@ -368,15 +368,12 @@ function settingsCard(name, config, policy) {
       h("div", { class: "scroll" }, table(["Episode", "", "Dims", "Names", "Notes"], rows, { id: "check-table" })),
     );
   };
-  // A role's dimension order belongs to its topic and field: where the edit changes those
-  // and leaves the order as it was loaded, the order is left out, to be pinned again.
+  // A dimension order left as it was loaded is left out: the server keeps it while the role
+  // reads the same topics and fields, and pins a new one from the next scoring where not.
+  const same = (a, b) => JSON.stringify(a ?? null) === JSON.stringify(b ?? null);
   const withoutStaleNames = (body) => {
-    for (const role of ["action", "observation"]) {
-      const key = `${role}_names`;
-      const moved = ["topic", "field"].some(
-        (k) => (body[`${role}_${k}`] ?? null) !== (mapping[`${role}_${k}`] ?? null),
-      );
-      if (moved && JSON.stringify(body[key] ?? null) === JSON.stringify(mapping[key] ?? null)) delete body[key];
+    for (const key of ["action_names", "observation_names"]) {
+      if (same(body[key], mapping[key])) delete body[key];
     }
     return body;
   };

@@ -1,0 +1,72 @@
+"""Topics joined onto a role's main topic: an arm's commands and its gripper's on two topics.
+
+Many robots publish one role on several topics: the arm's joint commands on one, the gripper's
+on another (often only when it changes), or two arms of a bimanual robot on one each. A
+dataset's config may join such topics onto the role's main topic (`action_join`,
+`observation_join`), and the stream is assembled the same way on the server and in this
+client:
+
+- the **steps** are the main topic's messages, so the stream keeps its timing;
+- each joined topic's vector is **held** at its latest message at each step (a command stands
+  until the next one; a sensor reads its last sample), its columns after the main topic's;
+- before a joined topic's first message its first value is held, and the decoding notes say
+  for how long;
+- a joined dimension whose name the stream has already is prefixed with its topic
+  (`/right_arm:[0]`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+MAX_JOINED = 8  # topics joined onto one role
+
+F64 = npt.NDArray[np.float64]
+I64 = npt.NDArray[np.int64]
+
+
+@dataclass(frozen=True)
+class Joined:
+    values: F64  # (steps, main dims + joined dims)
+    names: list[str]
+    notes: list[str]
+
+
+def held(steps: I64, times: I64, values: F64) -> tuple[F64, int]:
+    """`values` (logged at `times`, ascending) at each step: the latest at or before it, the
+    first before the first; and how many steps come before the first."""
+    at = np.searchsorted(times, steps, side="right") - 1
+    before = int(np.count_nonzero(at < 0))
+    return values[np.maximum(at, 0)], before
+
+
+def join(
+    steps: I64,
+    values: F64,
+    names: Sequence[str],
+    parts: Sequence[tuple[str, I64, F64, Sequence[str]]],
+) -> Joined:
+    """The main stream (`steps`, `values`, `names`) with each joined (topic, times, values,
+    names) held onto its steps."""
+    columns, out_names, notes = [values], list(names), []
+    taken = set(out_names)
+    for topic, times, vals, their in parts:
+        if not times.size or not steps.size:
+            continue
+        column, before = held(steps, times, vals)
+        columns.append(column)
+        for n in their:
+            name = n if n not in taken else f"{topic}:{n}"
+            out_names.append(name)
+            taken.add(name)
+        if before:
+            late = (int(times[0]) - int(steps[0])) / 1e9
+            notes.append(
+                f"{topic}'s first message comes {late:.3g} s after the first step: its first "
+                f"value is held over the {before} step{'s' * (before != 1)} before it"
+            )
+    return Joined(np.concatenate(columns, axis=1) if len(columns) > 1 else values, out_names, notes)
