@@ -135,6 +135,8 @@ def test_joins_are_validated(api: httpx.Client) -> None:
         {"action_join": [{"topic": ""}]},
         {"action_join": [{"topic": GRIPPER, "fields": "x"}]},
         {"action_join": [GRIPPER]},
+        {"action_join": [{"topic": "/a\x00b"}]},
+        {"action_join": [{"topic": GRIPPER, "field": "x\x00"}]},
     ):
         r = api.put("/datasets/nothing/config", json=body)
         assert r.status_code == 422, (body, r.text[:300])

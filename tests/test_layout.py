@@ -213,7 +213,8 @@ def test_a_driver_update_and_another_robot_in_one_dataset(live: Live, tmp_path: 
 
 
 def test_dimension_names_are_validated(api: httpx.Client) -> None:
-    for names, status in (([], 422), ([""], 422), (["a"] * 2, 422), (["x" * 201], 422)):
+    hostile = ([], [""], ["a"] * 2, ["x" * 201], ["a\x00b"], [1, 2], "abc", [None])
+    for names, status in ((h, 422) for h in hostile):
         body = {"action_names": names}
         r = api.put("/datasets/nothing/config", json=body)
         assert r.status_code == status, (names, r.status_code, r.text[:200])

@@ -13,6 +13,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 from winnow_client.join import MAX_JOINED
 from winnow_client.layout import MAX_NAMES
 
+from service.api.params import no_nul
 from service.datasets.repository import DEFAULT_ACTION_TOPIC, DEFAULT_OBSERVATION_TOPIC
 from service.scoring.policy import Policy
 
@@ -46,6 +47,7 @@ class DatasetConfigIn(BaseModel):
     @model_validator(mode="before")
     @classmethod
     def _known_keys(cls, data: Any) -> Any:
+        no_nul(data)  # topics, fields and names are stored as text: PostgreSQL refuses NUL
         if isinstance(data, dict):
             unknown = sorted(set(data) - set(cls.model_fields))
             if unknown:

@@ -456,7 +456,7 @@ def _join(
 ) -> list[str]:
     """Hold the role's joined topics onto its main topic's steps (winnow_client.join); the
     joined topics that hold no message."""
-    parts, absent, said = [], [], []
+    parts, absent, said, notes = [], [], [], []
     for j in m.join:
         pending = [p for p in collector.pending.values() if p.channel.topic == j.topic]
         if not pending:
@@ -465,11 +465,12 @@ def _join(
         s, how, _ = _stream(role, j, pending, fast)
         parts.append((j.topic, s.log_time_ns, s.values, s.names))
         said.append({k: how[k] for k in ("topic", "field", "schema", "rule", "names")})
+        notes += [f"{j.topic}: {n}" for n in how["notes"] if n]
     main = streams[role]
     joined = join(main.log_time_ns, main.values, main.names, parts)
     streams[role] = dataclasses.replace(main, values=joined.values, names=tuple(joined.names))
     info["names"] = joined.names
-    info["notes"] = [*info.get("notes", []), *joined.notes]
+    info["notes"] = [*info.get("notes", []), *notes, *joined.notes]
     info["joined"] = said
     return absent
 
