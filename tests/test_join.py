@@ -89,6 +89,33 @@ def test_a_gripper_on_its_own_topic_is_held_onto_the_arms_steps(tmp_path: Path) 
     assert ep.missing_joined == {"action": [GRIPPER]} and ep.streams["action"].values.shape[1] == 6
 
 
+def test_a_sensor_at_another_rate_is_interpolated_not_held(tmp_path: Path) -> None:
+    """Observations: a gripper's position sampled at 10 Hz joined onto an arm's 50 Hz states
+    is interpolated between its samples by default (held, it would read as a staircase whose
+    every stair is a jerk); a dataset can ask for either fill on either role."""
+    rng = np.random.default_rng(3)
+    arm = np.cumsum(rng.normal(0, 0.01, (100, 6)), axis=0)
+    every_5th = [(i, 0.04 + 0.04 * np.sin(i / 15)) for i in range(0, 100, 5)]
+    path = tmp_path / "e.mcap"
+    path.write_bytes(arm_and_gripper(arm, every_5th))
+    joined = (TopicMapping(GRIPPER),)
+    ep = decode_episode(path, {"observation": TopicMapping(ARM, join=joined)}, LIMITS)
+    got = ep.streams["observation"].values[:, 6]
+    t = np.arange(100) * realistic.DT
+    ts = np.array([i * realistic.DT + 3_000_000 for i, _ in every_5th])
+    np.testing.assert_allclose(got, np.interp(t, ts, [v for _, v in every_5th]))
+    assert np.count_nonzero(np.diff(got)) > 90  # no staircase
+    _, _, obs, _ = client_decode(path, "/none", ARM, observation_join=[(GRIPPER, None)])
+    assert obs is not None
+    np.testing.assert_array_equal(obs, ep.streams["observation"].values)
+    # Held on request: the staircase, as the commands were.
+    hold = (TopicMapping(GRIPPER, fill="hold"),)
+    ep = decode_episode(path, {"observation": TopicMapping(ARM, join=hold)}, LIMITS)
+    assert np.count_nonzero(np.diff(ep.streams["observation"].values[:, 6])) == 19
+    _, _, obs, _ = client_decode(path, "/none", ARM, observation_join=[(GRIPPER, None, "hold")])
+    np.testing.assert_array_equal(obs, ep.streams["observation"].values)
+
+
 def test_a_dataset_joins_its_gripper_topic_and_flags_a_recording_without_it(
     live: Live, tmp_path: Path
 ) -> None:
@@ -107,7 +134,7 @@ def test_a_dataset_joins_its_gripper_topic_and_flags_a_recording_without_it(
         lost = c.upload(realistic.ros2_episode([(ARM, MULTI, arm)], metadata=meta))["id"]
         live.drain()
         cfg = c.http.get("/datasets/bench_arm/config").json()
-        assert cfg["action_join"] == [{"topic": GRIPPER, "field": None}]
+        assert cfg["action_join"] == [{"topic": GRIPPER, "field": None, "fill": None}]
         assert cfg["action_names"][-1] == f"{GRIPPER}:data[0]"
         for eid in truth:
             assert reasons(c.http, eid) == {}, reasons(c.http, eid)
@@ -116,7 +143,7 @@ def test_a_dataset_joins_its_gripper_topic_and_flags_a_recording_without_it(
         assert "missing /gripper/command:data[0]" in str(flags["dimension_mismatch"]["detail"])
         manifest = c.mix(datasets=["bench_arm"], n=6, seed=3)
         assert manifest["mappings"]["bench_arm"]["action"]["join"] == [
-            {"topic": GRIPPER, "field": None}
+            {"topic": GRIPPER, "field": None, "fill": "hold"}
         ]
         got = list(ManifestDataset(manifest, c, cache_dir=tmp_path / "cache"))
         assert got and {g.episode_id for g in got} <= set(truth)
@@ -137,6 +164,7 @@ def test_joins_are_validated(api: httpx.Client) -> None:
         {"action_join": [GRIPPER]},
         {"action_join": [{"topic": "/a\x00b"}]},
         {"action_join": [{"topic": GRIPPER, "field": "x\x00"}]},
+        {"action_join": [{"topic": GRIPPER, "fill": "nearest"}]},
     ):
         r = api.put("/datasets/nothing/config", json=body)
         assert r.status_code == 422, (body, r.text[:300])

@@ -213,7 +213,16 @@ def test_a_driver_update_and_another_robot_in_one_dataset(live: Live, tmp_path: 
 
 
 def test_dimension_names_are_validated(api: httpx.Client) -> None:
-    hostile = ([], [""], ["a"] * 2, ["x" * 201], ["a\x00b"], [1, 2], "abc", [None])
+    hostile: tuple[object, ...] = (
+        [],
+        [""],
+        ["a"] * 2,
+        ["x" * 201],
+        ["a\x00b"],
+        [1, 2],
+        "abc",
+        [None],
+    )
     for names, status in ((h, 422) for h in hostile):
         body = {"action_names": names}
         r = api.put("/datasets/nothing/config", json=body)

@@ -35,7 +35,7 @@ import numpy as np
 import numpy.typing as npt
 
 from winnow_client.client import WinnowClient
-from winnow_client.join import join
+from winnow_client.join import DEFAULT_FILL, join
 from winnow_client.joints import Names, by_name, joint_names
 from winnow_client.layout import arranged
 from winnow_client.ops import raise_for
@@ -111,9 +111,9 @@ class TopicMap:
     # The dataset's dimension orders (winnow_client.layout); None: read as each file lists them.
     action_names: tuple[str, ...] | None = None
     observation_names: tuple[str, ...] | None = None
-    # (topic, field) pairs joined onto each role's steps (winnow_client.join).
-    action_join: tuple[tuple[str, str | None], ...] = ()
-    observation_join: tuple[tuple[str, str | None], ...] = ()
+    # (topic, field, fill) joined onto each role's steps (winnow_client.join).
+    action_join: tuple[tuple[str, str | None, str | None], ...] = ()
+    observation_join: tuple[tuple[str, str | None, str | None], ...] = ()
 
     @classmethod
     def of(cls, body: Mapping[str, Any] | None) -> TopicMap:
@@ -121,8 +121,10 @@ class TopicMap:
             return cls()
         a, o = body.get("action") or {}, body.get("observation") or {}
 
-        def joined(role: Mapping[str, Any]) -> tuple[tuple[str, str | None], ...]:
-            return tuple((j["topic"], j.get("field")) for j in role.get("join") or [])
+        def joined(role: Mapping[str, Any]) -> tuple[tuple[str, str | None, str | None], ...]:
+            return tuple(
+                (j["topic"], j.get("field"), j.get("fill")) for j in role.get("join") or []
+            )
 
         return cls(
             a.get("topic") or "/action",
@@ -181,6 +183,8 @@ def _whole(f: IO[bytes]) -> bool:
 
 
 Source = tuple[str, str | None]  # (topic, field)
+# A topic joined onto a role: (topic, field) or (topic, field, fill) (winnow_client.join).
+Joined = tuple[str, str | None] | tuple[str, str | None, str | None]
 
 
 def decode(
@@ -193,21 +197,27 @@ def decode(
     observation_field: str | None = None,
     action_names: Sequence[str] | None = None,
     observation_names: Sequence[str] | None = None,
-    action_join: Sequence[Source] = (),
-    observation_join: Sequence[Source] = (),
+    action_join: Sequence[Joined] = (),
+    observation_join: Sequence[Joined] = (),
 ) -> tuple[npt.NDArray[np.int64], F64, F64 | None, list[npt.NDArray[np.uint8]] | None]:
     """(times of the actions, actions, observations, images) of one MCAP file.
 
     Messages are taken in log-time order, as the server does. `action_names` and
     `observation_names` are the dataset's dimension orders (a manifest's `mappings`): each
     stream is read in its order by name, and one that names other dimensions is a ValueError
-    (winnow_client.layout). `action_join` / `observation_join`: (topic, field) pairs held onto
-    the role's steps (winnow_client.join).
+    (winnow_client.layout). `action_join` / `observation_join`: (topic, field[, fill]) joined
+    onto the role's steps (winnow_client.join).
     """
+    fills: dict[tuple[str, Source], str] = {}
     roles: dict[str, list[Source]] = {
-        "action": [(action_topic, action_field), *action_join],
-        "observation": [(observation_topic, observation_field), *observation_join],
+        "action": [(action_topic, action_field)],
+        "observation": [(observation_topic, observation_field)],
     }
+    for r, joined_ in (("action", action_join), ("observation", observation_join)):
+        for j in joined_:
+            src = (j[0], j[1])
+            roles[r].append(src)
+            fills[(r, src)] = (j[2] if len(j) > 2 else None) or DEFAULT_FILL[r]
     sources = list(dict.fromkeys(src for srcs in roles.values() for src in srcs))
     by_topic: dict[str, list[Source]] = {}
     for src in sources:
@@ -237,20 +247,20 @@ def decode(
                     )
                 )
 
-    def role(srcs: list[Source], names: Sequence[str] | None) -> tuple[npt.NDArray[np.int64], F64]:
-        (main, *joined) = srcs
+    def role(r: str, names: Sequence[str] | None) -> tuple[npt.NDArray[np.int64], F64]:
+        (main, *joined) = roles[r]
         t, values, dims = stream(rows[main], described.get(main, []))
         if joined:
             parts = []
             for src in joined:
                 jt, jv, jn = stream(rows[src], described.get(src, []))
-                parts.append((src[0], jt, jv, jn))
+                parts.append((src[0], jt, jv, jn, fills[(r, src)]))
             assembled = join(t, values, dims, parts)
             values, dims = assembled.values, assembled.names
         return t, _in_order(values, dims, names, main[0])
 
-    act_t, acts = role(roles["action"], action_names)
-    obs_t, obs = role(roles["observation"], observation_names)
+    act_t, acts = role("action", action_names)
+    obs_t, obs = role("observation", observation_names)
     ordered_frames = sorted(frames, key=lambda item: item[0])  # stable: ties keep file order
     return (
         act_t,

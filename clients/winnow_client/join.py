@@ -7,10 +7,14 @@ dataset's config may join such topics onto the role's main topic (`action_join`,
 client:
 
 - the **steps** are the main topic's messages, so the stream keeps its timing;
-- each joined topic's vector is **held** at its latest message at each step (a command stands
-  until the next one; a sensor reads its last sample), its columns after the main topic's;
+- each joined topic's vector is, at each step, either **held** at its latest message (`fill:
+  "hold"`, the default for actions: a command stands until the next one, and a gripper
+  commanded only when it changes would otherwise seem to move between its commands) or
+  **interpolated** in time between its messages (`"interpolate"`, the default for
+  observations: a sensor sampled at another rate, which held would read as a staircase); its
+  columns come after the main topic's;
 - before a joined topic's first message its first value is held, and the decoding notes say
-  for how long;
+  for how long (after its last, its last value);
 - a joined dimension whose name the stream has already is prefixed with its topic
   (`/right_arm:[0]`).
 """
@@ -24,6 +28,8 @@ import numpy as np
 import numpy.typing as npt
 
 MAX_JOINED = 8  # topics joined onto one role
+FILLS = ("hold", "interpolate")
+DEFAULT_FILL = {"action": "hold", "observation": "interpolate"}
 
 F64 = npt.NDArray[np.float64]
 I64 = npt.NDArray[np.int64]
@@ -44,20 +50,34 @@ def held(steps: I64, times: I64, values: F64) -> tuple[F64, int]:
     return values[np.maximum(at, 0)], before
 
 
+def interpolated(steps: I64, times: I64, values: F64) -> tuple[F64, int]:
+    """`values` (logged at `times`, ascending) interpolated at each step, column by column
+    (held at the first value before the first and at the last after the last); and how many
+    steps come before the first."""
+    # Times relative to the first step, in float64: exact to the nanosecond for any episode.
+    at = (steps - steps[0]).astype(np.float64)
+    xs = (times - steps[0]).astype(np.float64)
+    out = np.empty((steps.size, values.shape[1]), dtype=np.float64)
+    for k in range(values.shape[1]):
+        out[:, k] = np.interp(at, xs, values[:, k])
+    return out, int(np.count_nonzero(steps < times[0]))
+
+
 def join(
     steps: I64,
     values: F64,
     names: Sequence[str],
-    parts: Sequence[tuple[str, I64, F64, Sequence[str]]],
+    parts: Sequence[tuple[str, I64, F64, Sequence[str], str]],
 ) -> Joined:
     """The main stream (`steps`, `values`, `names`) with each joined (topic, times, values,
-    names) held onto its steps."""
+    names, fill) filled in at its steps, `fill` one of FILLS."""
     columns, out_names, notes = [values], list(names), []
     taken = set(out_names)
-    for topic, times, vals, their in parts:
+    for topic, times, vals, their, fill in parts:
         if not times.size or not steps.size:
             continue
-        column, before = held(steps, times, vals)
+        fn = interpolated if fill == "interpolate" else held
+        column, before = fn(steps, times, vals)
         columns.append(column)
         for n in their:
             name = n if n not in taken else f"{topic}:{n}"

@@ -52,7 +52,8 @@ def put_config(
         setattr(row, f"{role}_topic", m.topic)
         setattr(row, f"{role}_field", m.field)
         setattr(row, f"{role}_names", list(names) if names else None)
-        setattr(row, f"{role}_join", [{"topic": j.topic, "field": j.field} for j in m.join] or None)
+        joined = [{"topic": j.topic, "field": j.field, "fill": j.fill} for j in m.join]
+        setattr(row, f"{role}_join", joined or None)
     row.labels = labels
     row.camera_topics = camera_topics
     row.updated_at = utcnow()
@@ -108,7 +109,7 @@ def _joined(stored: object) -> tuple[TopicMapping, ...]:
     if not isinstance(stored, list):
         return ()
     return tuple(
-        TopicMapping(str(j["topic"]), j.get("field") or None)
+        TopicMapping(str(j["topic"]), j.get("field") or None, fill=j.get("fill") or None)
         for j in stored
         if isinstance(j, dict) and j.get("topic")
     )

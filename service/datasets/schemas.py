@@ -39,6 +39,11 @@ class TopicRef(BaseModel):
 
     topic: str = Field(min_length=1, max_length=500)
     field: str | None = Field(None, max_length=500, description="as action_field; null: the rule")
+    fill: Literal["hold", "interpolate"] | None = Field(
+        None,
+        description="at each step: its latest message (hold), or interpolated in time between "
+        "its messages; null: hold for actions, interpolate for observations",
+    )
 
 
 class DatasetConfigIn(BaseModel):

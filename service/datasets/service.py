@@ -112,7 +112,7 @@ def _given(body: DatasetConfigIn) -> dict[str, TopicMapping]:
             getattr(body, f"{role}_topic"),
             getattr(body, f"{role}_field") or None,
             tuple(names) if names else None,
-            tuple(TopicMapping(j.topic, j.field or None) for j in joined),
+            tuple(TopicMapping(j.topic, j.field or None, fill=j.fill) for j in joined),
         )
     return out
 

@@ -18,6 +18,7 @@ from service.mcapio.format import FormatError
 from service.mcapio.gather import rows_at
 from service.mcapio.reader import Batch, ChannelInfo, Limits, SchemaInfo, read_messages
 from service.mcapio.values import (
+    DEFAULT_FILL,
     Names,
     arranged,
     by_name,
@@ -50,6 +51,7 @@ class TopicMapping:
     names: tuple[str, ...] | None = None
     # Topics joined onto this one's steps (winnow_client.join), each with its own field.
     join: tuple[TopicMapping, ...] = ()
+    fill: str | None = None  # a joined topic's: "hold" or "interpolate"; None: the role's
 
     def same_source(self, other: TopicMapping) -> bool:
         """Whether both read the same topics and fields (the dimension order aside)."""
@@ -463,7 +465,7 @@ def _join(
             absent.append(j.topic)
             continue
         s, how, _ = _stream(role, j, pending, fast)
-        parts.append((j.topic, s.log_time_ns, s.values, s.names))
+        parts.append((j.topic, s.log_time_ns, s.values, s.names, j.fill or DEFAULT_FILL[role]))
         said.append({k: how[k] for k in ("topic", "field", "schema", "rule", "names")})
         notes += [f"{j.topic}: {n}" for n in how["notes"] if n]
     main = streams[role]

@@ -4,7 +4,7 @@ exactly the vectors the server scored. This module is the server's name for them
 
 from __future__ import annotations
 
-from winnow_client.join import join
+from winnow_client.join import DEFAULT_FILL, join
 from winnow_client.joints import Names, by_name, by_name_needed, joint_names, named_by_joints
 from winnow_client.layout import arranged
 from winnow_client.vectors import (
@@ -19,6 +19,7 @@ from winnow_client.vectors import (
 )
 
 __all__ = [
+    "DEFAULT_FILL",
     "Names",
     "arranged",
     "by_name",

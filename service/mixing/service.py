@@ -18,6 +18,7 @@ from service.datasets.statistics import dimension_names
 from service.db.engine import reading, transaction
 from service.episodes import audit
 from service.errors import NotFound, Unprocessable
+from service.mcapio.values import DEFAULT_FILL
 from service.mixing import formats, manifest, normalise, repository
 from service.mixing.cache import ResponseCache
 from service.mixing.eligibility import Filters, pools
@@ -52,7 +53,10 @@ def mappings(session: Session, snap: Snapshot, datasets: list[str]) -> dict[str,
                 "topic": m.topic,
                 "field": m.field,
                 "names": names.get(role, []),
-                "join": [{"topic": j.topic, "field": j.field} for j in m.join],
+                "join": [
+                    {"topic": j.topic, "field": j.field, "fill": j.fill or DEFAULT_FILL[role]}
+                    for j in m.join
+                ],
             }
             for role, m in mapping_of(cfg).items()
         }
