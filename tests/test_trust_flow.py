@@ -13,6 +13,7 @@ import numpy as np
 from winnow_client import WinnowClient
 from winnow_client.dataset import ManifestDataset
 
+from service.episodes.series import hotspots
 from tests import realistic
 from tests.conftest import ADMIN_KEY, Live
 from tests.factory import assert_counter_first, reasons, smooth, updates_by_transaction, upload
@@ -272,3 +273,32 @@ def test_an_arm_and_a_gripper_on_one_joint_states_topic_are_scored_and_read_alik
             np.testing.assert_array_equal(got.actions[:, :6], arms[got.episode_id])
             gripper = got.actions[:, 6]
             assert gripper[0] == 0 and gripper[-1] == 0.08 and np.all(np.diff(gripper) >= 0)
+
+
+def test_a_grippers_switches_are_not_jerk(live: Live, api: httpx.Client) -> None:
+    """Bridge-style actions (six end-effector deltas and a binary gripper): an episode that
+    regrasps ten times is not a jerk outlier (each switch is a spike of the third difference,
+    not a shaky motion), and a genuinely shaky one still is."""
+
+    def episode(seed: int, toggles: int, shake: float = 0.0) -> np.ndarray:
+        arm = smooth(200, 6, seed=seed) + np.random.default_rng(seed).normal(0, shake, (200, 6))
+        gripper = np.zeros(200)
+        edges = np.linspace(20, 180, toggles + 1).astype(int)
+        for k in range(0, toggles, 2):
+            gripper[edges[k] : edges[k + 1]] = 1.0
+        return np.column_stack([arm, gripper])
+
+    for s in range(20):
+        upload(api, episode(s, 2), dataset="bridge")
+    regrasp = upload(api, episode(99, 10), dataset="bridge")
+    shaky = upload(api, episode(98, 2, shake=0.05), dataset="bridge")
+    live.drain()
+    assert "jerk_outlier" not in reasons(api, regrasp)
+    assert "jerk_outlier" in reasons(api, shaky)
+    ep = api.get(f"/episodes/{regrasp}").json()
+    assert ep["metrics"]["discrete_dims"]["value"] == 1
+    # The plot's jerk hot spots are the arm's alone: no switch is marked as a jerk.
+    series = api.get(f"/episodes/{regrasp}/series", params={"points": 1000}).json()
+    t = np.asarray(series["streams"]["action"]["t"]) * 1e9
+    arm_only = hotspots(episode(99, 10)[:, :6], t.astype(np.int64))
+    assert series["streams"]["action"]["hotspots"] == arm_only

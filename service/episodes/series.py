@@ -12,6 +12,8 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from service.scoring.metrics import continuous
+
 F64 = npt.NDArray[np.float64]
 I64 = npt.NDArray[np.int64]
 
@@ -80,7 +82,7 @@ def jerk_steps(actions: F64) -> F64:
 
 
 def hotspots(actions: F64, t_ns: I64, sigmas: float = HOTSPOT_SIGMAS) -> list[float]:
-    j = jerk_steps(actions)
+    j = jerk_steps(continuous(actions))  # a gripper's switches are not jerks
     ok = np.isfinite(j)
     if ok.sum() < 2:
         return []

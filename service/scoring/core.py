@@ -258,7 +258,11 @@ def _score(episode: DecodedEpisode, ctx: Context) -> ScoreResult:
         a, t = action.values, action.log_time_ns
         jerk = m.jerk_per_step(a)
         out["jerk"] = jerk
-        out["jerk_per_s3"] = m.jerk_per_second(a, t)
+        # Over the continuous dimensions: a gripper's open/close is a switch, and the spike
+        # of its third difference at each switch is not a shaky motion (docs/scoring.md).
+        switches = m.discrete_dims(a)
+        out["discrete_dims"] = float(np.count_nonzero(switches))
+        out["jerk_per_s3"] = m.jerk_per_second(m.continuous(a, switches), t)
         if p.jerk_threshold is not None and jerk > p.jerk_threshold:
             flags.append(
                 Flag(

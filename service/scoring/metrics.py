@@ -113,6 +113,35 @@ def _dims_first(values: F64) -> F64:
     return np.ascontiguousarray(np.asarray(values, dtype=np.float64).T)
 
 
+DISCRETE_VALUES = 3  # a dimension taking at most this many values is a switch, not a motion
+
+
+def discrete_dims(values: F64) -> npt.NDArray[np.bool_]:
+    """Per dimension, whether it takes 2 to DISCRETE_VALUES distinct finite values over the
+    episode: a gripper opened and closed, a mode switch, a button. Its third difference is a
+    spike at every switch, which says nothing about how smooth the motion was. A constant
+    dimension is not one (its jerk is 0 either way). Three passes of comparisons over the
+    array: no sort."""
+    v = np.asarray(values, dtype=np.float64).reshape(values.shape[0], -1)
+    left = np.isfinite(v)
+    distinct = np.zeros(v.shape[1], dtype=np.int64)
+    for _ in range(DISCRETE_VALUES + 1):
+        has = left.any(axis=0)
+        if not has.any():
+            break
+        distinct += has
+        first = np.where(has, v[left.argmax(axis=0), np.arange(v.shape[1])], np.nan)
+        left &= v != first
+    return (distinct >= 2) & (distinct <= DISCRETE_VALUES)
+
+
+def continuous(values: F64, switches: npt.NDArray[np.bool_] | None = None) -> F64:
+    """The dimensions that are not `discrete_dims` (`switches`, where known); all of them
+    where every one is."""
+    keep = ~(discrete_dims(values) if switches is None else switches)
+    return values if keep.all() or not keep.any() else values[:, keep]
+
+
 def jerk_per_step(actions: F64) -> float:
     """The course's smoothness: mean |third difference| per step, 0 below 4 steps."""
     if actions.shape[0] < 4:
