@@ -273,3 +273,42 @@ def test_a_local_conversion_reads_every_file_in_the_first_ones_order(
         match = [t for t in truth if np.allclose(rows[0], t[0], atol=1e-5)]
         assert len(match) == 1
         np.testing.assert_allclose(rows, match[0][: len(rows)], atol=1e-5)  # float32
+
+
+def test_a_joint_that_never_has_a_reading_is_named_and_can_be_left_out(
+    live: Live, tmp_path: Path
+) -> None:
+    """A driver that publishes a passive joint as NaN in every message: every episode is
+    flagged nan_or_inf, the detail names the joint and the setting, and `action_drop` leaves
+    it out (a rescore, no re-upload); the trainer reads the same seven columns."""
+    rng = np.random.default_rng(6)
+    names = [*JOINTS, "finger_mimic"]
+    meta = {"dataset": "mimic", "task": "grasp", "success": "true"}
+    truth: dict[str, np.ndarray] = {}
+    with WinnowClient(live.url, ADMIN_KEY) as c:
+        c.http.put(
+            "/datasets/mimic/config", json={"action_topic": "/joint_states"}
+        ).raise_for_status()
+        for _ in range(3):
+            rows = np.cumsum(rng.normal(0, 0.01, (80, 7)), axis=0)
+            sent = np.column_stack([rows, np.full(80, np.nan)])
+            truth[c.upload(joint_states(sent, names, **meta))["id"]] = rows
+        live.drain()
+        for eid in truth:
+            detail = str(reasons(c.http, eid)["nan_or_inf"]["detail"])
+            assert "action dimension finger_mimic never hold a finite value" in detail
+            assert "action_drop" in detail
+        body = {"action_topic": "/joint_states", "action_drop": ["finger_mimic"]}
+        r = c.http.put("/datasets/mimic/config", json=body)
+        assert r.status_code == 200, r.text
+        assert r.json()["action_names"] is None  # other dimensions: pinned afresh
+        live.drain()
+        for eid in truth:
+            assert reasons(c.http, eid) == {}
+            ep = c.http.get(f"/episodes/{eid}").json()
+            assert [d["name"] for d in ep["actions"]] == JOINTS
+            assert any("action_drop: finger_mimic" in n for n in ep["decoding"]["action"]["notes"])
+        manifest = c.mix(datasets=["mimic"], n=3, seed=2)
+        assert manifest["mappings"]["mimic"]["action"]["drop"] == ["finger_mimic"]
+        for got in ManifestDataset(manifest, c, cache_dir=tmp_path / "cache"):
+            np.testing.assert_array_equal(got.actions, truth[got.episode_id])

@@ -37,7 +37,7 @@ import numpy.typing as npt
 from winnow_client.client import WinnowClient
 from winnow_client.join import DEFAULT_FILL, join
 from winnow_client.joints import Names, by_name, joint_names
-from winnow_client.layout import arranged
+from winnow_client.layout import arranged, without
 from winnow_client.ops import raise_for
 from winnow_client.vectors import explain, vector
 
@@ -114,6 +114,9 @@ class TopicMap:
     # (topic, field, fill) joined onto each role's steps (winnow_client.join).
     action_join: tuple[tuple[str, str | None, str | None], ...] = ()
     observation_join: tuple[tuple[str, str | None, str | None], ...] = ()
+    # Dimension names left out of each role (the dataset's `drop`).
+    action_drop: tuple[str, ...] = ()
+    observation_drop: tuple[str, ...] = ()
 
     @classmethod
     def of(cls, body: Mapping[str, Any] | None) -> TopicMap:
@@ -135,6 +138,8 @@ class TopicMap:
             tuple(o["names"]) if o.get("names") else None,
             joined(a),
             joined(o),
+            tuple(a.get("drop") or ()),
+            tuple(o.get("drop") or ()),
         )
 
 
@@ -199,6 +204,8 @@ def decode(
     observation_names: Sequence[str] | None = None,
     action_join: Sequence[Joined] = (),
     observation_join: Sequence[Joined] = (),
+    action_drop: Sequence[str] = (),
+    observation_drop: Sequence[str] = (),
 ) -> tuple[npt.NDArray[np.int64], F64, F64 | None, list[npt.NDArray[np.uint8]] | None]:
     """(times of the actions, actions, observations, images) of one MCAP file.
 
@@ -206,7 +213,8 @@ def decode(
     `observation_names` are the dataset's dimension orders (a manifest's `mappings`): each
     stream is read in its order by name, and one that names other dimensions is a ValueError
     (winnow_client.layout). `action_join` / `observation_join`: (topic, field[, fill]) joined
-    onto the role's steps (winnow_client.join).
+    onto the role's steps (winnow_client.join); `action_drop` / `observation_drop`: dimension
+    names left out.
     """
     fills: dict[tuple[str, Source], str] = {}
     roles: dict[str, list[Source]] = {
@@ -247,6 +255,8 @@ def decode(
                     )
                 )
 
+    drops = {"action": action_drop, "observation": observation_drop}
+
     def role(r: str, names: Sequence[str] | None) -> tuple[npt.NDArray[np.int64], F64]:
         (main, *joined) = roles[r]
         t, values, dims = stream(rows[main], described.get(main, []))
@@ -257,6 +267,8 @@ def decode(
                 parts.append((src[0], jt, jv, jn, fills[(r, src)]))
             assembled = join(t, values, dims, parts)
             values, dims = assembled.values, assembled.names
+        if drops[r]:
+            values, dims, _ = without(values, dims, drops[r])
         return t, _in_order(values, dims, names, main[0])
 
     act_t, acts = role("action", action_names)
@@ -393,7 +405,12 @@ class ManifestDataset:
         action, observation = self.overrides
         if action is not None:
             m = dataclasses.replace(
-                m, action_topic=action, action_field=None, action_names=None, action_join=()
+                m,
+                action_topic=action,
+                action_field=None,
+                action_names=None,
+                action_join=(),
+                action_drop=(),
             )
         if observation is not None:
             m = dataclasses.replace(
@@ -402,6 +419,7 @@ class ManifestDataset:
                 observation_field=None,
                 observation_names=None,
                 observation_join=(),
+                observation_drop=(),
             )
         return m
 
@@ -440,6 +458,8 @@ class ManifestDataset:
             observation_names=m.observation_names,
             action_join=m.action_join,
             observation_join=m.observation_join,
+            action_drop=m.action_drop,
+            observation_drop=m.observation_drop,
         )
         if self.normalize:
             stats = self._stats.get(entry["dataset"])

@@ -61,6 +61,20 @@ def arranged(
     return np.ascontiguousarray(values[:, f.order]), list(wanted), f
 
 
+def without(
+    values: npt.NDArray[np.float64], names: Sequence[str], drop: Sequence[str]
+) -> tuple[npt.NDArray[np.float64], list[str], list[str]]:
+    """(values, names) without the dimensions named in `drop` (a joint that never has a
+    reading, a constant effort), and the names left out."""
+    gone = set(drop)
+    keep = [i for i, n in enumerate(names) if n not in gone]
+    if len(keep) == len(names):
+        return values, list(names), []
+    left_out = [n for n in names if n in gone]
+    kept = values[:, keep] if values.ndim == 2 else values
+    return np.ascontiguousarray(kept), [names[i] for i in keep], left_out
+
+
 def _listed(names: Sequence[str]) -> str:
     shown = ", ".join(n[:40] for n in names[:SHOWN])
     return shown + (f", … ({len(names)} in all)" if len(names) > SHOWN else "")

@@ -1,6 +1,7 @@
 """dataset_configs.action_names / observation_names: each role's dimension order, set in the
 config or pinned from the first scored episode (winnow_client.layout); action_join /
-observation_join: topics joined onto a role's main topic (winnow_client.join)
+observation_join: topics joined onto a role's main topic (winnow_client.join); action_drop /
+observation_drop: dimensions left out of every episode
 
 Revision ID: 0024
 Revises: 0023
@@ -23,10 +24,14 @@ def upgrade() -> None:
     op.add_column('dataset_configs', sa.Column('observation_names', sa.JSON(), nullable=True))
     op.add_column('dataset_configs', sa.Column('action_join', sa.JSON(), nullable=True))
     op.add_column('dataset_configs', sa.Column('observation_join', sa.JSON(), nullable=True))
+    op.add_column('dataset_configs', sa.Column('action_drop', sa.JSON(), nullable=True))
+    op.add_column('dataset_configs', sa.Column('observation_drop', sa.JSON(), nullable=True))
 
 
 def downgrade() -> None:
     with op.batch_alter_table('dataset_configs') as batch:
+        batch.drop_column('observation_drop')
+        batch.drop_column('action_drop')
         batch.drop_column('observation_join')
         batch.drop_column('action_join')
         batch.drop_column('observation_names')

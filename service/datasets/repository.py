@@ -54,6 +54,7 @@ def put_config(
         setattr(row, f"{role}_names", list(names) if names else None)
         joined = [{"topic": j.topic, "field": j.field, "fill": j.fill} for j in m.join]
         setattr(row, f"{role}_join", joined or None)
+        setattr(row, f"{role}_drop", list(m.drop) or None)
     row.labels = labels
     row.camera_topics = camera_topics
     row.updated_at = utcnow()
@@ -91,12 +92,14 @@ def mapping_of(cfg: DatasetConfig) -> dict[str, TopicMapping]:
             cfg.action_field,
             _names(cfg.action_names),
             _joined(cfg.action_join),
+            drop=_names(cfg.action_drop) or (),
         ),
         "observation": TopicMapping(
             cfg.observation_topic,
             cfg.observation_field,
             _names(cfg.observation_names),
             _joined(cfg.observation_join),
+            drop=_names(cfg.observation_drop) or (),
         ),
     }
 

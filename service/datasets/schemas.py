@@ -101,6 +101,15 @@ class DatasetConfigIn(BaseModel):
         None, max_length=MAX_JOINED, description="topics joined onto the observation topic's"
     )
 
+    action_drop: DimensionNames | None = Field(
+        None,
+        description="action dimensions left out of every episode, by name (a joint that never "
+        "has a reading, a constant effort); a name an episode lacks is ignored",
+    )
+    observation_drop: DimensionNames | None = Field(
+        None, description="observation dimensions left out, as action_drop"
+    )
+
     @model_validator(mode="after")
     def _joins_differ(self) -> DatasetConfigIn:
         for role in ("action", "observation"):
@@ -116,7 +125,7 @@ class DatasetConfigIn(BaseModel):
                 seen.add(key)
         return self
 
-    @field_validator("action_names", "observation_names")
+    @field_validator("action_names", "observation_names", "action_drop", "observation_drop")
     @classmethod
     def _distinct(cls, names: list[str] | None) -> list[str] | None:
         if names is not None:

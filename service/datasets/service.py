@@ -113,6 +113,7 @@ def _given(body: DatasetConfigIn) -> dict[str, TopicMapping]:
             getattr(body, f"{role}_field") or None,
             tuple(names) if names else None,
             tuple(TopicMapping(j.topic, j.field or None, fill=j.fill) for j in joined),
+            drop=tuple(getattr(body, f"{role}_drop") or ()),
         )
     return out
 

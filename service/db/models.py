@@ -212,6 +212,9 @@ class DatasetConfig(Base):
     # (winnow_client.join); None or [] for none.
     action_join: Mapped[list[dict[str, Any]] | None] = mapped_column(JSON, nullable=True)
     observation_join: Mapped[list[dict[str, Any]] | None] = mapped_column(JSON, nullable=True)
+    # Per role, dimension names left out of every episode (a joint that never has a reading).
+    action_drop: Mapped[list[str] | None] = mapped_column(JSON, nullable=True)
+    observation_drop: Mapped[list[str] | None] = mapped_column(JSON, nullable=True)
     updated_at: Mapped[dt.datetime] = mapped_column(UTCDateTime, default=utcnow)
 
 

@@ -33,6 +33,7 @@ from service.mcapio.values import (
     named_by_joints,
     suspicious_dims,
     vector,
+    without,
 )
 
 if TYPE_CHECKING:
@@ -52,10 +53,12 @@ class TopicMapping:
     # Topics joined onto this one's steps (winnow_client.join), each with its own field.
     join: tuple[TopicMapping, ...] = ()
     fill: str | None = None  # a joined topic's: "hold" or "interpolate"; None: the role's
+    drop: tuple[str, ...] = ()  # dimension names left out (a joint that never has a reading)
 
     def same_source(self, other: TopicMapping) -> bool:
-        """Whether both read the same topics and fields (the dimension order aside)."""
-        return (self.topic, self.field, self.join) == (other.topic, other.field, other.join)
+        """Whether both read the same dimensions (their order aside)."""
+        mine = (self.topic, self.field, self.join, self.drop)
+        return mine == (other.topic, other.field, other.join, other.drop)
 
 
 @dataclass(frozen=True)
@@ -477,6 +480,19 @@ def _join(
     return absent
 
 
+def _drop(role: str, m: TopicMapping, streams: dict[str, Stream], info: dict[str, Any]) -> None:
+    """Leave out the dimensions the dataset's config drops (winnow_client.layout.without)."""
+    s = streams[role]
+    values, names, gone = without(s.values, s.names, m.drop)
+    if gone:
+        streams[role] = dataclasses.replace(s, values=values, names=tuple(names))
+        info["names"] = names
+        info["notes"] = [
+            *info.get("notes", []),
+            f"left out by the dataset's {role}_drop: {', '.join(n[:40] for n in gone[:6])}",
+        ]
+
+
 def fit_layout(decoded: DecodedEpisode, role: str, wanted: tuple[str, ...] | None) -> None:
     """Read the role's stream in the dataset's dimension order `wanted` (winnow_client.layout):
     its columns reordered where it names the same dimensions in another order, or the
@@ -528,6 +544,8 @@ def decode_episode(
                     absent = _join(role, m, streams, decoding[role], collector, fast)
                     if absent:
                         missing_joined[role] = absent
+                if m.drop:
+                    _drop(role, m, streams, decoding[role])
             else:
                 missing.append(role)
                 decoding[role] = {"topic": m.topic, "field": m.field, "names": []}

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 from winnow_client.join import DEFAULT_FILL, join
 from winnow_client.joints import Names, by_name, by_name_needed, joint_names, named_by_joints
-from winnow_client.layout import arranged
+from winnow_client.layout import arranged, without
 from winnow_client.vectors import (
     default_for,
     describe_rule,
@@ -35,4 +35,5 @@ __all__ = [
     "select",
     "suspicious_dims",
     "vector",
+    "without",
 ]

@@ -57,6 +57,7 @@ def mappings(session: Session, snap: Snapshot, datasets: list[str]) -> dict[str,
                     {"topic": j.topic, "field": j.field, "fill": j.fill or DEFAULT_FILL[role]}
                     for j in m.join
                 ],
+                "drop": list(m.drop),
             }
             for role, m in mapping_of(cfg).items()
         }

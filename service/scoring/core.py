@@ -17,6 +17,7 @@ import dataclasses
 import hashlib
 
 import numpy as np
+import numpy.typing as npt
 
 from service.mcapio.decode import DecodedEpisode, Stream
 from service.scoring import metrics as m
@@ -161,14 +162,17 @@ def _score(episode: DecodedEpisode, ctx: Context) -> ScoreResult:
     action = _by_column(episode.streams.get("action"))
     obs = _by_column(episode.streams.get("observation"))
     main = action if action is not None and len(action) else obs
+    never: list[str] = []  # dimensions with no finite value at all, in words
     for role, s in (("action", action), ("observation", obs)):
         if s is not None and len(s):
             tm = _stream_metrics("" if role == "action" else "obs_", s, out, p.clock_jump_s)
             _time_flags(role, s, tm, p, flags)
             _range_flag(role, s, p, flags)
-            rows = np.flatnonzero(~np.isfinite(s.values).all(axis=1))
+            finite = np.isfinite(s.values)
+            rows = np.flatnonzero(~finite.all(axis=1))
             if rows.size:  # where the NaN/Inf are, for "show me" (first 100 steps)
                 vectors[f"{role}_nonfinite_steps"] = rows[:MAX_POSITIONS].astype(float).tolist()
+                never += _never_finite(role, s, finite)
     # No actions means nothing to imitate: flagged. Missing observations only cost the
     # fingerprint and tracking metrics, and many datasets log no state topic at all.
     out["has_observation"] = 0.0 if "observation" in episode.missing else 1.0
@@ -220,7 +224,7 @@ def _score(episode: DecodedEpisode, ctx: Context) -> ScoreResult:
 
     nonfinite = (out.get("nonfinite_values") or 0.0) + (out.get("obs_nonfinite_values") or 0.0)
     if nonfinite:
-        flags.append(Flag("nan_or_inf", nonfinite, 0.0, _nonfinite_text(out)))
+        flags.append(Flag("nan_or_inf", nonfinite, 0.0, "; ".join([_nonfinite_text(out), *never])))
     if length < p.min_length:
         flags.append(
             Flag(
@@ -338,6 +342,21 @@ def _score(episode: DecodedEpisode, ctx: Context) -> ScoreResult:
     )
     out["quality"] = components["quality_finite"] * components["quality_length"] * float(soft)
     return ScoreResult(metrics=out, flags=flags, vectors=vectors)
+
+
+def _never_finite(role: str, s: Stream, finite: npt.NDArray[np.bool_]) -> list[str]:
+    """A dimension that is NaN/Inf at every step is a joint or field with no reading at all
+    (a passive joint a driver publishes as NaN), not a glitch: name it and the setting that
+    leaves it out."""
+    dead = np.flatnonzero(~finite.any(axis=0))
+    if not dead.size:
+        return []
+    names = [s.names[i] if i < len(s.names) else f"[{i}]" for i in dead.tolist()]
+    shown = ", ".join(n[:40] for n in names[:6]) + (", …" if len(names) > 6 else "")
+    return [
+        f"{role} dimension{'s' * (len(names) != 1)} {shown} never hold a finite value (a joint "
+        f"with no reading?): the dataset's {role}_drop leaves them out"
+    ]
 
 
 def _nonfinite_text(out: dict[str, float | None]) -> str:
