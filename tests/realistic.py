@@ -256,7 +256,9 @@ def ros1_joint_state(row: np.ndarray, i: int) -> bytes:
     return out
 
 
-def ros1_episode(rows: np.ndarray, topic: str = "/joint_states") -> bytes:
+def ros1_episode(
+    rows: np.ndarray, topic: str = "/joint_states", times: Callable[[int], int] | None = None
+) -> bytes:
     from mcap.writer import Writer
 
     buf = io.BytesIO()
@@ -265,7 +267,7 @@ def ros1_episode(rows: np.ndarray, topic: str = "/joint_states") -> bytes:
     sid = w.register_schema("sensor_msgs/JointState", "ros1msg", ROS1_JOINT_STATE.encode())
     cid = w.register_channel(topic, "ros1", sid)
     for i, row in enumerate(rows):
-        t = T0 + i * DT
+        t = times(i) if times else T0 + i * DT  # the header keeps the publisher's stamp
         w.add_message(cid, t, ros1_joint_state(row, i), t, sequence=i)
     w.finish()
     return buf.getvalue()

@@ -39,7 +39,7 @@ from winnow_client.join import DEFAULT_FILL, join
 from winnow_client.joints import Names, by_name, joint_names
 from winnow_client.layout import arranged, without
 from winnow_client.ops import raise_for
-from winnow_client.vectors import explain, vector
+from winnow_client.vectors import explain, select, time_ns, vector
 
 F64 = npt.NDArray[np.float64]
 
@@ -117,6 +117,9 @@ class TopicMap:
     # Dimension names left out of each role (the dataset's `drop`).
     action_drop: tuple[str, ...] = ()
     observation_drop: tuple[str, ...] = ()
+    # Each role's clock (the dataset's `clock`): None for log time.
+    action_clock: str | None = None
+    observation_clock: str | None = None
 
     @classmethod
     def of(cls, body: Mapping[str, Any] | None) -> TopicMap:
@@ -140,6 +143,8 @@ class TopicMap:
             joined(o),
             tuple(a.get("drop") or ()),
             tuple(o.get("drop") or ()),
+            a.get("clock"),
+            o.get("clock"),
         )
 
 
@@ -187,7 +192,7 @@ def _whole(f: IO[bytes]) -> bool:
     return len(tail) == _TAIL and tail[0] == 0x02 and tail[-len(_MAGIC) :] == _MAGIC
 
 
-Source = tuple[str, str | None]  # (topic, field)
+Source = tuple[str, str | None, str | None]  # (topic, field, clock)
 # A topic joined onto a role: (topic, field) or (topic, field, fill) (winnow_client.join).
 Joined = tuple[str, str | None] | tuple[str, str | None, str | None]
 
@@ -206,6 +211,8 @@ def decode(
     observation_join: Sequence[Joined] = (),
     action_drop: Sequence[str] = (),
     observation_drop: Sequence[str] = (),
+    action_clock: str | None = None,
+    observation_clock: str | None = None,
 ) -> tuple[npt.NDArray[np.int64], F64, F64 | None, list[npt.NDArray[np.uint8]] | None]:
     """(times of the actions, actions, observations, images) of one MCAP file.
 
@@ -214,18 +221,20 @@ def decode(
     stream is read in its order by name, and one that names other dimensions is a ValueError
     (winnow_client.layout). `action_join` / `observation_join`: (topic, field[, fill]) joined
     onto the role's steps (winnow_client.join); `action_drop` / `observation_drop`: dimension
-    names left out.
+    names left out; `action_clock` / `observation_clock`: the steps' clock (None or
+    "log_time", "publish_time", or a field path to a time such as "header.stamp"; joined
+    topics stay on log time).
     """
     fills: dict[tuple[str, Source], str] = {}
     roles: dict[str, list[Source]] = {
-        "action": [(action_topic, action_field)],
-        "observation": [(observation_topic, observation_field)],
+        "action": [(action_topic, action_field, action_clock)],
+        "observation": [(observation_topic, observation_field, observation_clock)],
     }
     for r, joined_ in (("action", action_join), ("observation", observation_join)):
         for j in joined_:
-            src = (j[0], j[1])
-            roles[r].append(src)
-            fills[(r, src)] = (j[2] if len(j) > 2 else None) or DEFAULT_FILL[r]
+            joined_src: Source = (j[0], j[1], None)
+            roles[r].append(joined_src)
+            fills[(r, joined_src)] = (j[2] if len(j) > 2 else None) or DEFAULT_FILL[r]
     sources = list(dict.fromkeys(src for srcs in roles.values() for src in srcs))
     by_topic: dict[str, list[Source]] = {}
     for src in sources:
@@ -249,7 +258,7 @@ def decode(
                         described[src] = explain(decoded, name, selector).names or []
                 rows[src].append(
                     (
-                        message.log_time,
+                        _time(message, decoded, src[2], channel.topic),
                         vector(decoded, name, selector),
                         joint_names(decoded, name, selector),
                     )
@@ -306,6 +315,19 @@ def stream(
     width = values.shape[1] if values.ndim == 2 else 0
     names = list(described) if len(described) == width else [f"[{i}]" for i in range(width)]
     return times[order], values, names
+
+
+def _time(message: Any, decoded: Any, clock: str | None, topic: str) -> int:
+    """The message's time on the mapped clock (as the server reads it)."""
+    if clock is None or clock == "log_time":
+        return int(message.log_time)
+    if clock == "publish_time":
+        return int(message.publish_time)
+    try:
+        return time_ns(select(decoded, clock))
+    except (KeyError, IndexError, TypeError, AttributeError) as exc:
+        why = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
+        raise ValueError(f"topic {topic!r}: clock field {clock!r}: {why}") from None
 
 
 def _in_order(values: F64, names: list[str], wanted: Sequence[str] | None, topic: str) -> F64:
@@ -411,6 +433,7 @@ class ManifestDataset:
                 action_names=None,
                 action_join=(),
                 action_drop=(),
+                action_clock=None,
             )
         if observation is not None:
             m = dataclasses.replace(
@@ -420,6 +443,7 @@ class ManifestDataset:
                 observation_names=None,
                 observation_join=(),
                 observation_drop=(),
+                observation_clock=None,
             )
         return m
 
@@ -460,6 +484,8 @@ class ManifestDataset:
             observation_join=m.observation_join,
             action_drop=m.action_drop,
             observation_drop=m.observation_drop,
+            action_clock=m.action_clock,
+            observation_clock=m.observation_clock,
         )
         if self.normalize:
             stats = self._stats.get(entry["dataset"])

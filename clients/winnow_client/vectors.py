@@ -189,6 +189,30 @@ def is_clock(name: str, value: Any) -> bool:
     return bool(parts) and {n.lower() for n, _ in parts} <= _CLOCK_PARTS  # type: ignore[union-attr]
 
 
+_SECONDS = ("sec", "secs", "seconds")
+_NANOS = ("nanosec", "nsec", "nsecs", "nanos", "nanosecs")
+
+
+def time_parts(obj: Any) -> list[float]:
+    """[seconds, nanoseconds] of a time structure: ROS 2 `builtin_interfaces/Time` (sec,
+    nanosec), ROS 1 `time` (secs, nsecs), protobuf `Timestamp` (seconds, nanos), or a JSON
+    object of those keys. KeyError naming what the value holds, where it is none of them."""
+    parts = dict(fields_of(obj) or [])
+    sec = next((parts[k] for k in _SECONDS if k in parts), None)
+    nsec = next((parts[k] for k in _NANOS if k in parts), None)
+    if isinstance(sec, bool) or not isinstance(sec, int | float):
+        have = ", ".join(parts) if parts else type(obj).__name__
+        raise KeyError(f"not a time (seconds and nanoseconds); it holds {have}")
+    if isinstance(nsec, bool) or not isinstance(nsec, int | float | None):
+        raise KeyError("not a time: its nanoseconds are not a number")
+    return [float(sec), float(nsec or 0)]
+
+
+def time_ns(obj: Any) -> int:
+    sec, nsec = time_parts(obj)
+    return int(sec) * 1_000_000_000 + int(nsec)
+
+
 @dataclass
 class Walk:
     """What one flattening found: values, and (when asked) names and skipped clock fields."""

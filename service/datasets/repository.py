@@ -55,6 +55,7 @@ def put_config(
         joined = [{"topic": j.topic, "field": j.field, "fill": j.fill} for j in m.join]
         setattr(row, f"{role}_join", joined or None)
         setattr(row, f"{role}_drop", list(m.drop) or None)
+        setattr(row, f"{role}_clock", m.clock)
     row.labels = labels
     row.camera_topics = camera_topics
     row.updated_at = utcnow()
@@ -93,6 +94,7 @@ def mapping_of(cfg: DatasetConfig) -> dict[str, TopicMapping]:
             _names(cfg.action_names),
             _joined(cfg.action_join),
             drop=_names(cfg.action_drop) or (),
+            clock=cfg.action_clock or None,
         ),
         "observation": TopicMapping(
             cfg.observation_topic,
@@ -100,6 +102,7 @@ def mapping_of(cfg: DatasetConfig) -> dict[str, TopicMapping]:
             _names(cfg.observation_names),
             _joined(cfg.observation_join),
             drop=_names(cfg.observation_drop) or (),
+            clock=cfg.observation_clock or None,
         ),
     }
 

@@ -110,6 +110,18 @@ class DatasetConfigIn(BaseModel):
         None, description="observation dimensions left out, as action_drop"
     )
 
+    action_clock: str | None = Field(
+        None,
+        min_length=1,
+        max_length=200,
+        description="the actions' clock: null or `log_time` (when the recorder logged each "
+        "message), `publish_time`, or a field path to a time in the message (`header.stamp`: "
+        "when the publisher stamped it, free of the network's bursts)",
+    )
+    observation_clock: str | None = Field(
+        None, min_length=1, max_length=200, description="the observations' clock, as action_clock"
+    )
+
     @model_validator(mode="after")
     def _joins_differ(self) -> DatasetConfigIn:
         for role in ("action", "observation"):

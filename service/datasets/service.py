@@ -114,8 +114,13 @@ def _given(body: DatasetConfigIn) -> dict[str, TopicMapping]:
             tuple(names) if names else None,
             tuple(TopicMapping(j.topic, j.field or None, fill=j.fill) for j in joined),
             drop=tuple(getattr(body, f"{role}_drop") or ()),
+            clock=_clock(getattr(body, f"{role}_clock")),
         )
     return out
+
+
+def _clock(given: str | None) -> str | None:
+    return None if given in (None, "log_time") else given
 
 
 def _mapping(s: Any, name: str, body: DatasetConfigIn) -> dict[str, TopicMapping]:

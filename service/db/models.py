@@ -215,6 +215,9 @@ class DatasetConfig(Base):
     # Per role, dimension names left out of every episode (a joint that never has a reading).
     action_drop: Mapped[list[str] | None] = mapped_column(JSON, nullable=True)
     observation_drop: Mapped[list[str] | None] = mapped_column(JSON, nullable=True)
+    # Per role, the steps' clock: None for log time, "publish_time", or a field path to a time.
+    action_clock: Mapped[str | None] = mapped_column(String(200), nullable=True)
+    observation_clock: Mapped[str | None] = mapped_column(String(200), nullable=True)
     updated_at: Mapped[dt.datetime] = mapped_column(UTCDateTime, default=utcnow)
 
 

@@ -13,7 +13,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import numpy.typing as npt
 
-from service.mcapio.fastpath import fixed_layout, json_channel
+from service.mcapio.fastpath import INTEGERS, fixed_layout, json_channel
 from service.mcapio.format import FormatError
 from service.mcapio.gather import rows_at
 from service.mcapio.reader import Batch, ChannelInfo, Limits, SchemaInfo, read_messages
@@ -31,7 +31,9 @@ from service.mcapio.values import (
     join,
     joint_names,
     named_by_joints,
+    select,
     suspicious_dims,
+    time_parts,
     vector,
     without,
 )
@@ -53,6 +55,9 @@ class TopicMapping:
     # Topics joined onto this one's steps (winnow_client.join), each with its own field.
     join: tuple[TopicMapping, ...] = ()
     fill: str | None = None  # a joined topic's: "hold" or "interpolate"; None: the role's
+    # The steps' clock: None for each message's log time, "publish_time", or a field path to
+    # a time in the message ("header.stamp").
+    clock: str | None = None
     drop: tuple[str, ...] = ()  # dimension names left out (a joint that never has a reading)
 
     def same_source(self, other: TopicMapping) -> bool:
@@ -369,13 +374,46 @@ def _channel_values(p: Pending, selector: str | None, fast: bool) -> tuple[F64 |
     return _generic(topic, [row(payload) for payload in p.payloads()]), "generic"
 
 
+def _clock(p: Pending, clock: str | None, fast: bool) -> npt.NDArray[np.int64]:
+    """The channel's messages' times on the mapped clock, in `Pending.times()` order."""
+    if clock is None or clock == "log_time":
+        return p.times()
+    if clock == "publish_time":  # the 8 bytes just before each payload (the record's layout)
+        out = []
+        for b in p.batches:
+            starts = np.asarray(b.starts, dtype=np.int64)
+            raw = np.frombuffer(b.data, dtype=np.uint8)
+            out.append(np.ascontiguousarray(rows_at(raw, starts - 8, 8)).view("<u8")[:, 0])
+        return np.concatenate(out).astype(np.int64) if out else np.empty(0, np.int64)
+    topic, decoder = p.channel.topic, channel_decoder(p)
+
+    def row(payload: bytes) -> list[float]:
+        try:
+            return time_parts(select(_message(topic, decoder, payload), clock))
+        except (KeyError, IndexError, TypeError, AttributeError) as exc:
+            why = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
+            raise DecodeError(f"topic {topic!r}: clock field {clock!r}: {why}") from None
+
+    parts = None
+    if fast and p.channel.message_encoding != "json":
+        matrix = p.matrix()
+        if matrix is not None:
+            key = ("clock", p.channel.message_encoding, hash(p.schema.data) if p.schema else 0)
+            parts = fixed_layout(matrix, row, (*key, clock, matrix.shape[1]), INTEGERS)
+    if parts is None:
+        parts = np.asarray([row(payload) for payload in p.payloads()], dtype=np.float64)
+    if not parts.size:
+        return np.empty(0, np.int64)
+    return parts[:, 0].astype(np.int64) * 1_000_000_000 + parts[:, 1].astype(np.int64)
+
+
 def _stream(
     role: str, m: TopicMapping, parts: list[Pending], fast: bool
 ) -> tuple[Stream, dict[str, Any], str]:
     """The topic's stream from its channels' messages, how it was decoded, and which path."""
     got = [_channel_values(p, m.field, fast) for p in parts]
     how = got[-1][1]
-    times = np.concatenate([p.times() for p in parts])
+    times = np.concatenate([_clock(p, m.clock, fast) for p in parts])
     # Messages are taken in log-time order; how many arrived out of it is measured.
     late = int(np.count_nonzero(np.diff(times) < 0)) if times.size > 1 else 0
     info = _describe(parts[0], m.field)
@@ -415,6 +453,7 @@ def _stream(
     if values.shape[0] and not values.shape[1]:
         raise _no_values(role, m, parts[0])
     info["first_ns"] = int(times[0]) if times.size else None  # the origin of its plots
+    info["clock"] = m.clock or "log_time"
     info["notes"] = notes + suspicious_dims(info["names"], values)
     return Stream(m.topic, times, values, tuple(info["names"]), late), info, how
 

@@ -31,6 +31,8 @@ Row = Callable[[bytes], list[float]]
 
 _SAMPLE = 8  # messages decoded generically to find, and again to verify, the layout
 _LAYOUTS = (("<f8", 8), ("<f4", 4))
+# A time's seconds and nanoseconds: ROS 2 int32 + uint32, ROS 1 uint32 + uint32.
+INTEGERS = (("<u4", 4), ("<i4", 4), ("<u8", 8), ("<i8", 8))
 
 
 @lru_cache(maxsize=1024)
@@ -59,7 +61,12 @@ _LAYOUTS_SEEN: dict[Hashable, Layout] = {}  # layouts found, by `fixed_layout`'s
 _SEEN_MAX = 256
 
 
-def fixed_layout(raw: npt.NDArray[np.uint8], row: Row, key: Hashable = None) -> F64 | None:
+def fixed_layout(
+    raw: npt.NDArray[np.uint8],
+    row: Row,
+    key: Hashable = None,
+    dtypes: tuple[tuple[str, int], ...] = _LAYOUTS,
+) -> F64 | None:
     """`raw` holds every payload of the channel as one (n, width) byte matrix.
 
     `key` names what fixes the layout (the schema, the selector, the width): a layout found
@@ -74,7 +81,7 @@ def fixed_layout(raw: npt.NDArray[np.uint8], row: Row, key: Hashable = None) -> 
             values = _checked(raw, row, known)
             if values is not None:
                 return values
-        layout = _find_layout(raw, row)
+        layout = _find_layout(raw, row, dtypes)
         if layout is None:
             return None
         values = _checked(raw, row, layout)
@@ -85,7 +92,9 @@ def fixed_layout(raw: npt.NDArray[np.uint8], row: Row, key: Hashable = None) -> 
         return values
 
 
-def _find_layout(raw: npt.NDArray[np.uint8], row: Row) -> Layout | None:
+def _find_layout(
+    raw: npt.NDArray[np.uint8], row: Row, dtypes: tuple[tuple[str, int], ...] = _LAYOUTS
+) -> Layout | None:
     n, width = raw.shape
     if n < 2:
         return None
@@ -100,7 +109,7 @@ def _find_layout(raw: npt.NDArray[np.uint8], row: Row) -> Layout | None:
         dt: np.ascontiguousarray(np.lib.stride_tricks.sliding_window_view(sample, size, axis=1))
         .view(dt)[..., 0]
         .astype(np.float64)
-        for dt, size in _LAYOUTS
+        for dt, size in dtypes
         if width >= size
     }
     layout: list[tuple[int, str, int]] = []
@@ -108,7 +117,7 @@ def _find_layout(raw: npt.NDArray[np.uint8], row: Row) -> Layout | None:
     for k in range(d):
         want = target[:, k : k + 1]
         found = None
-        for dt, size in _LAYOUTS:
+        for dt, size in dtypes:
             win = windows.get(dt)
             if win is None:
                 continue

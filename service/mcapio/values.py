@@ -15,6 +15,7 @@ from winnow_client.vectors import (
     is_clock,
     select,
     suspicious_dims,
+    time_parts,
     vector,
 )
 
@@ -34,6 +35,7 @@ __all__ = [
     "named_by_joints",
     "select",
     "suspicious_dims",
+    "time_parts",
     "vector",
     "without",
 ]

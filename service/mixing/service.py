@@ -58,6 +58,7 @@ def mappings(session: Session, snap: Snapshot, datasets: list[str]) -> dict[str,
                     for j in m.join
                 ],
                 "drop": list(m.drop),
+                "clock": m.clock or "log_time",
             }
             for role, m in mapping_of(cfg).items()
         }
