@@ -11,6 +11,7 @@ import io
 import json
 import re
 from pathlib import Path
+from typing import Any
 
 import httpx
 import numpy as np
@@ -39,7 +40,7 @@ def bursty(i: int) -> int:
     return realistic.T0 + (i // 5) * 100_000_000 + (i % 5) * 50_000 + 95_000_000
 
 
-def _flags(path: Path, mapping: TopicMapping) -> tuple[np.ndarray, list[str], dict[str, object]]:
+def _flags(path: Path, mapping: TopicMapping) -> tuple[np.ndarray, list[str], dict[str, Any]]:
     ep = decode_episode(path, {"action": mapping}, LIMITS)
     result = score(ep, Context("e", "pick", True, Policy()))
     return ep.streams["action"].log_time_ns, [f.reason for f in result.flags], result.metrics
@@ -60,7 +61,7 @@ def test_a_bursty_stream_is_read_on_its_header_stamps(tmp_path: Path, encoding: 
     times, flags, stamped = _flags(path, TopicMapping("/joint_states", clock="header.stamp"))
     np.testing.assert_array_equal(times, STAMPS)
     assert flags == [] and stamped["rate_hz"] == pytest.approx(50.0)
-    assert stamped["jerk_per_s3"] < metrics["jerk_per_s3"] / 1e5  # type: ignore[operator]
+    assert stamped["jerk_per_s3"] < metrics["jerk_per_s3"] / 1e5
     slow = decode_episode(
         path, {"action": TopicMapping("/joint_states", clock="header.stamp")}, LIMITS, fast=False
     )
