@@ -33,7 +33,9 @@ REASON_TEXT: dict[str, str] = {
     "or well outside the declared action bounds): an uninitialised buffer, a unit bug or a "
     "runaway integrator. Left out of the dataset's statistics.",
     "timing_gap": "A stream paused much longer than its usual interval (gap_factor × the "
-    "median, or max_gap_s): a dropout or a stalled logger.",
+    "median, or max_gap_s): a dropout or a stalled logger. A stream the network delivered in "
+    "bursts looks the same on log time: the dataset's action_clock (or observation_clock) "
+    "can time it by the messages' own stamps (header.stamp).",
     "clock_jump": "Some messages carry stamps far from the rest (a stale or reset clock); "
     "duration and rate are measured without them.",
     "duplicate_stamps": "Many of a stream's messages carry the same log time as the one "
