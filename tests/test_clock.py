@@ -137,3 +137,25 @@ def test_clocks_are_validated(api: httpx.Client) -> None:
     for clock in ("", "x" * 201, "a\x00b", 7, ["header.stamp"]):
         r = api.put("/datasets/nothing/config", json={"action_clock": clock})
         assert r.status_code == 422, (clock, r.status_code)
+
+
+def test_a_local_conversion_on_header_stamps(tmp_path: Path) -> None:
+    """`winnow-client convert --clock header.stamp`: the dataset's rate is the publisher's
+    50 Hz, not the bursts' 20 kHz."""
+    pytest.importorskip("pyarrow")
+    from winnow_client.cli import main
+
+    src = tmp_path / "bags"
+    src.mkdir()
+    for k in range(2):
+        rows = smooth(300, 6, seed=k)
+        data = realistic.ros2_episode([("/joint_states", JS, rows)], times=bursty)
+        (src / f"e{k}.mcap").write_bytes(data)
+    rates = {}
+    for clock in (None, "header.stamp"):
+        out = tmp_path / f"out-{clock}"
+        args = ["convert", "mcap-to-lerobot", str(src), "--out", str(out)]
+        args += ["--action-topic", "/joint_states", *(["--clock", clock] if clock else [])]
+        assert main(args) == 0
+        rates[clock] = json.loads((out / "meta" / "info.json").read_text())["fps"]
+    assert rates["header.stamp"] == 50 and rates[None] != 50

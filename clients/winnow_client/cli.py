@@ -365,6 +365,7 @@ def cmd_convert(args: argparse.Namespace) -> int:
                 action_topic=args.action_topic,
                 observation_topic=args.observation_topic,
                 task=args.task,
+                clock=args.clock,
             ),
             Path(args.out),
             options,
@@ -482,6 +483,11 @@ def parser() -> argparse.ArgumentParser:
     cv.add_argument("--action-topic", default="/action")
     cv.add_argument("--observation-topic", default="/observation/state")
     cv.add_argument("--task", help="the task of every episode (default: each file's metadata)")
+    cv.add_argument(
+        "--clock",
+        help="time steps by publish_time or a time field such as header.stamp, as a dataset's "
+        "action_clock does (default: each message's log time)",
+    )
     cv.set_defaults(fn=cmd_convert)
 
     for command in sub.choices.values():  # what in_cli_words may name, per command

@@ -258,7 +258,7 @@ def decode(
                         described[src] = explain(decoded, name, selector).names or []
                 rows[src].append(
                     (
-                        _time(message, decoded, src[2], channel.topic),
+                        message_time(message, decoded, src[2], channel.topic),
                         vector(decoded, name, selector),
                         joint_names(decoded, name, selector),
                     )
@@ -317,7 +317,7 @@ def stream(
     return times[order], values, names
 
 
-def _time(message: Any, decoded: Any, clock: str | None, topic: str) -> int:
+def message_time(message: Any, decoded: Any, clock: str | None, topic: str) -> int:
     """The message's time on the mapped clock (as the server reads it)."""
     if clock is None or clock == "log_time":
         return int(message.log_time)

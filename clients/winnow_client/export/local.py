@@ -87,8 +87,17 @@ def read(
     observation_topic: str = "/observation/state",
     task: str | None = None,
     order: Order | None = None,
+    clock: str | None = None,
 ) -> SourceEpisode:
-    from winnow_client.dataset import decode_message, decoder_factories, messages, metadata, stream
+    """`clock`: the streams' clock, as a dataset's `action_clock` (None: log time)."""
+    from winnow_client.dataset import (
+        decode_message,
+        decoder_factories,
+        message_time,
+        messages,
+        metadata,
+        stream,
+    )
 
     factories = decoder_factories()
     decoders: dict[int, Callable[[bytes], Any]] = {}
@@ -120,7 +129,11 @@ def read(
                 with contextlib.suppress(KeyError, IndexError, TypeError):
                     described[channel.topic] = explain(msg, name, None).names or []
             rows[channel.topic].append(
-                (message.log_time, vector(msg, name, None), joint_names(msg, name, None))
+                (
+                    message_time(message, msg, clock, channel.topic),
+                    vector(msg, name, None),
+                    joint_names(msg, name, None),
+                )
             )
 
     def arrays(items: list[tuple[int, Any]]) -> tuple[np.ndarray, list[Any]]:
