@@ -159,3 +159,17 @@ def test_a_local_conversion_on_header_stamps(tmp_path: Path) -> None:
         assert main(args) == 0
         rates[clock] = json.loads((out / "meta" / "info.json").read_text())["fps"]
     assert rates["header.stamp"] == 50 and rates[None] != 50
+
+
+def test_inspect_suggests_the_header_clock_for_a_bursty_recording(tmp_path: Path) -> None:
+    from winnow_client.inspect import inspect
+
+    rows = smooth(300, 6, seed=3)
+    path = tmp_path / "e.mcap"
+    path.write_bytes(realistic.ros2_episode([("/joint_states", JS, rows)], times=bursty))
+    report = inspect(path)
+    assert report["suggested"]["config"]["observation_clock"] == "header.stamp"
+    assert any("log times come in bursts" in r for r in report["suggested"]["reasons"])
+    steady = tmp_path / "steady.mcap"
+    steady.write_bytes(realistic.ros2_episode([("/joint_states", JS, rows)]))
+    assert "observation_clock" not in inspect(steady)["suggested"]["config"]

@@ -13,18 +13,21 @@ reason for each choice.
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 import re
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
 from winnow_client.dataset import decoder_factories
 from winnow_client.models import EPISODE_FIELDS
-from winnow_client.vectors import default_for, describe_rule, explain
+from winnow_client.vectors import default_for, describe_rule, explain, select, time_ns
 
 SAMPLE = 3  # messages decoded per topic for its fields
+CLOCK_SAMPLE = 40  # first messages whose stamps are compared with their log times
+STAMP = "header.stamp"
 IMAGE_TYPES = ("CompressedImage", "Image", "RawImage", "CompressedVideo")
 _ACTION = re.compile(r"action|command|cmd|target|teleop|control", re.I)
 _STATE = re.compile(r"observation|state|joint_states|obs\b|proprio|feedback", re.I)
@@ -62,6 +65,7 @@ def inspect(path: str | Path) -> dict[str, Any]:
     topics: dict[int, dict[str, Any]] = {}
     times: dict[int, list[int]] = {}
     samples: dict[int, list[bytes]] = {}
+    first: dict[int, list[tuple[int, bytes]]] = {}  # (log time, payload) of the first messages
     meta: list[dict[str, Any]] = []
     with open(path, "rb") as f:
         for schema, channel, message in messages(f):
@@ -76,15 +80,19 @@ def inspect(path: str | Path) -> dict[str, Any]:
                 }
                 times[channel.id] = []
                 samples[channel.id] = []
+                first[channel.id] = []
             times[channel.id].append(message.log_time)
-            if len(samples[channel.id]) < SAMPLE and not is_image(topics[channel.id]["schema"]):
-                samples[channel.id].append(bytes(message.data))
+            if not is_image(topics[channel.id]["schema"]):
+                if len(samples[channel.id]) < SAMPLE:
+                    samples[channel.id].append(bytes(message.data))
+                if len(first[channel.id]) < CLOCK_SAMPLE:
+                    first[channel.id].append((message.log_time, bytes(message.data)))
         for record in metadata(f):
             meta.append({"name": record.name, "metadata": dict(record.metadata)})
     factories = decoder_factories()
     out_topics = []
     for cid, info in sorted(topics.items(), key=lambda kv: kv[1]["topic"]):
-        out_topics.append(_topic(info, sorted(times[cid]), samples[cid], factories))
+        out_topics.append(_topic(info, sorted(times[cid]), samples[cid], factories, first[cid]))
     return {
         "topics": out_topics,
         "metadata": meta,
@@ -93,7 +101,11 @@ def inspect(path: str | Path) -> dict[str, Any]:
 
 
 def _topic(
-    info: dict[str, Any], t: list[int], payloads: list[bytes], factories: list[Any]
+    info: dict[str, Any],
+    t: list[int],
+    payloads: list[bytes],
+    factories: list[Any],
+    first: Sequence[tuple[int, bytes]] = (),
 ) -> dict[str, Any]:
     n = len(t)
     span = (t[-1] - t[0]) / 1e9 if n > 1 else 0.0
@@ -111,6 +123,7 @@ def _topic(
         "fields": [],
         "skipped": [],
         "error": None,
+        "bursts": None,  # where its stamps are steady and its log times come in bursts
     }
     if out["image"] or not payloads:
         return out
@@ -129,7 +142,30 @@ def _topic(
         for name, value in zip(walk.names or [], walk.values, strict=False)
     ]
     out["skipped"] = sorted(set(walk.skipped or []))
+    out["bursts"] = _bursts(decode, first)
     return out
+
+
+def _bursts(decode: Callable[[bytes], Any], first: Sequence[tuple[int, bytes]]) -> str | None:
+    """The stamp field, where the first messages' header stamps are steady and their log
+    times are not (a recorder that received them in the network's bursts): the clock a
+    dataset should time them by."""
+    if len(first) < 10:
+        return None
+    try:
+        stamps = [time_ns(select(decode(payload), STAMP)) for _, payload in first]
+    except Exception:  # no header stamp: nothing to suggest
+        return None
+
+    def spread(ts: list[int]) -> float:
+        d = [b - a for a, b in itertools.pairwise(ts)]
+        mean = sum(d) / len(d)
+        if mean <= 0:
+            return math.inf
+        return math.sqrt(sum((x - mean) ** 2 for x in d) / len(d)) / mean
+
+    logged = [t for t, _ in first]
+    return STAMP if spread(logged) > 1.0 and spread(stamps) < 0.25 else None
 
 
 def _pick(
@@ -178,6 +214,13 @@ def suggest(topics: list[dict[str, Any]], meta: list[dict[str, Any]]) -> dict[st
         "observation_field": None,
     }
     for role, t in (("action", action), ("observation", state)):
+        if t is not None and t.get("bursts"):
+            config[f"{role}_clock"] = t["bursts"]
+            reasons.append(
+                f"{role} clock: {t['bursts']} — {t['topic']}'s log times come in bursts (the "
+                "recorder received its messages in the network's bursts?) while its stamps "
+                "are steady"
+            )
         if t is not None:
             d = default_for(t["schema"])
             rule = t["rule"] or ""
