@@ -168,3 +168,20 @@ def test_joins_are_validated(api: httpx.Client) -> None:
     ):
         r = api.put("/datasets/nothing/config", json=body)
         assert r.status_code == 422, (body, r.text[:300])
+
+
+def test_a_topic_override_drops_the_datasets_settings_for_that_role(tmp_path: Path) -> None:
+    role = {"topic": ARM, "field": "data", "names": ["a"], "join": [{"topic": GRIPPER}]}
+    mappings = {
+        "d": {"action": {**role, "drop": ["b"], "clock": "header.stamp"}, "observation": role}
+    }
+    body = {"entries": [], "mappings": mappings}
+    m = ManifestDataset(body, cache_dir=tmp_path, action_topic="/other").mapping("d")
+    assert (m.action_topic, m.action_field, m.action_names, m.action_join) == (
+        "/other",
+        None,
+        None,
+        (),
+    )
+    assert (m.action_drop, m.action_clock) == ((), None)
+    assert m.observation_topic == ARM and m.observation_join == ((GRIPPER, None, None),)

@@ -424,27 +424,12 @@ class ManifestDataset:
 
     def mapping(self, dataset: str) -> TopicMap:
         m = self.mappings.get(dataset, TopicMap())
-        action, observation = self.overrides
-        if action is not None:
-            m = dataclasses.replace(
-                m,
-                action_topic=action,
-                action_field=None,
-                action_names=None,
-                action_join=(),
-                action_drop=(),
-                action_clock=None,
-            )
-        if observation is not None:
-            m = dataclasses.replace(
-                m,
-                observation_topic=observation,
-                observation_field=None,
-                observation_names=None,
-                observation_join=(),
-                observation_drop=(),
-                observation_clock=None,
-            )
+        for role, topic in zip(("action", "observation"), self.overrides, strict=True):
+            if topic is not None:  # another topic: none of the dataset's settings apply
+                unset: dict[str, Any] = {"field": None, "names": None, "join": ()}
+                unset |= {"drop": (), "clock": None}
+                changes = {f"{role}_{k}": v for k, v in unset.items()}
+                m = dataclasses.replace(m, **{f"{role}_topic": topic, **changes})
         return m
 
     def _fetch(self, url: str) -> Callable[[Path], None]:

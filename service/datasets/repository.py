@@ -87,24 +87,17 @@ def mapping_for(session: Session, dataset: str) -> dict[str, TopicMapping]:
 
 
 def mapping_of(cfg: DatasetConfig) -> dict[str, TopicMapping]:
-    return {
-        "action": TopicMapping(
-            cfg.action_topic,
-            cfg.action_field,
-            _names(cfg.action_names),
-            _joined(cfg.action_join),
-            drop=_names(cfg.action_drop) or (),
-            clock=cfg.action_clock or None,
-        ),
-        "observation": TopicMapping(
-            cfg.observation_topic,
-            cfg.observation_field,
-            _names(cfg.observation_names),
-            _joined(cfg.observation_join),
-            drop=_names(cfg.observation_drop) or (),
-            clock=cfg.observation_clock or None,
-        ),
-    }
+    def role(r: str) -> TopicMapping:
+        return TopicMapping(
+            getattr(cfg, f"{r}_topic"),
+            getattr(cfg, f"{r}_field"),
+            _names(getattr(cfg, f"{r}_names")),
+            _joined(getattr(cfg, f"{r}_join")),
+            drop=_names(getattr(cfg, f"{r}_drop")) or (),
+            clock=getattr(cfg, f"{r}_clock") or None,
+        )
+
+    return {"action": role("action"), "observation": role("observation")}
 
 
 def _names(stored: object) -> tuple[str, ...] | None:
