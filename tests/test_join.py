@@ -13,7 +13,7 @@ from mcap_ros2.writer import Writer
 from winnow_client import WinnowClient
 from winnow_client.dataset import ManifestDataset
 from winnow_client.dataset import decode as client_decode
-from winnow_client.join import held
+from winnow_client.join import held, join
 
 from service.mcapio.decode import TopicMapping, decode_episode
 from service.mcapio.reader import Limits
@@ -58,6 +58,22 @@ def expected(arm: np.ndarray, changes: list[tuple[int, float]]) -> np.ndarray:
         value = next((v for s, v in reversed(changes) if s < i), value)
         gripper[i] = value
     return np.column_stack([arm, gripper])
+
+
+def test_joined_names_keep_joints_and_say_whose_positions() -> None:
+    steps = np.array([0, 10], dtype=np.int64)
+    one = (steps, np.ones((2, 1)))
+    joined = join(
+        steps,
+        np.zeros((2, 2)),
+        ["elbow", "wrist"],
+        [
+            ("/g", *one, ["data[0]"], "hold"),
+            ("/h", *one, ["finger"], "hold"),
+            ("/k", *one, ["wrist"], "hold"),
+        ],
+    )
+    assert joined.names == ["elbow", "wrist", "/g:data[0]", "finger", "/k:wrist"]
 
 
 def test_held_takes_the_latest_value_at_or_before_each_step() -> None:

@@ -15,12 +15,14 @@ client:
   columns come after the main topic's;
 - before a joined topic's first message its first value is held, and the decoding notes say
   for how long (after its last, its last value);
-- a joined dimension whose name the stream has already is prefixed with its topic
-  (`/right_arm:[0]`).
+- a joined dimension is prefixed with its topic (`/gripper/command:data[0]`) where its name
+  says only its position, or where the stream has that name already; joint names stay as they
+  are.
 """
 
 from __future__ import annotations
 
+import re
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -28,6 +30,7 @@ import numpy as np
 import numpy.typing as npt
 
 MAX_JOINED = 8  # topics joined onto one role
+_POSITIONAL = re.compile(r"^[\w.]*\[\d+\]$")  # `data[0]`, `axes[2]`, `[3]`: a position only
 FILLS = ("hold", "interpolate")
 DEFAULT_FILL = {"action": "hold", "observation": "interpolate"}
 
@@ -80,7 +83,7 @@ def join(
         column, before = fn(steps, times, vals)
         columns.append(column)
         for n in their:
-            name = n if n not in taken else f"{topic}:{n}"
+            name = f"{topic}:{n}" if n in taken or _POSITIONAL.match(n) else n
             out_names.append(name)
             taken.add(name)
         if before:

@@ -175,7 +175,8 @@ export async function episodePage(id) {
   ];
 }
 
-// What was scored: per role, the topic and field, the rule that made vectors of its messages,
+// What was scored: per role, the topic and field (with topics joined onto it and the clock
+// its steps were timed by, where not log time), the rule that made vectors of its messages,
 // the clock fields left out and notes on dimensions that look like clocks or counters.
 function decodingCard(decoding) {
   const roles = Object.entries(decoding || {});
@@ -185,7 +186,14 @@ function decodingCard(decoding) {
       "tr",
       {},
       h("td", {}, role),
-      h("td", {}, h("code", {}, d.topic || "—"), d.field ? ` · ${d.field}` : ""),
+      h(
+        "td",
+        {},
+        h("code", {}, d.topic || "—"),
+        d.field ? ` · ${d.field}` : "",
+        ...(d.joined || []).map((j) => h("div", { class: "note" }, "+ ", h("code", {}, j.topic), " (joined)")),
+        d.clock && d.clock !== "log_time" ? h("div", { class: "note" }, `timed by ${d.clock}`) : "",
+      ),
       h("td", {}, d.rule || "—"),
       h("td", {}, (d.names || []).length ? `${d.names.length}` : "—"),
       h("td", {}, (d.skipped || []).join(", ") || "—"),
