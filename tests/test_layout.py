@@ -229,6 +229,10 @@ def test_dimension_names_are_validated(api: httpx.Client) -> None:
         assert r.status_code == status, (names, r.status_code, r.text[:200])
     r = api.put("/datasets/nothing/config", json={"action_names": [f"j{i}" for i in range(4097)]})
     assert r.status_code == 422
+    for drop in ([""], ["a", "a"], ["a\x00"], [f"j{i}" for i in range(4097)], "a", [3]):
+        r = api.put("/datasets/nothing/config", json={"action_drop": drop})
+        assert r.status_code == 422, (drop, r.status_code)
+    assert api.put("/datasets/nothing/config", json={"action_drop": []}).status_code == 200
 
 
 def test_a_local_conversion_reads_every_file_in_the_first_ones_order(

@@ -28,10 +28,9 @@ class LabelRef(BaseModel):
 
 
 Label = Literal["task", "success", "embodiment", "robot_id", "operator"]
-DimensionNames = Annotated[
-    list[Annotated[str, Field(min_length=1, max_length=200)]],
-    Field(min_length=1, max_length=MAX_NAMES),
-]
+Name = Annotated[str, Field(min_length=1, max_length=200)]
+DimensionNames = Annotated[list[Name], Field(min_length=1, max_length=MAX_NAMES)]
+DroppedNames = Annotated[list[Name], Field(max_length=MAX_NAMES)]  # [] drops nothing
 
 
 class TopicRef(BaseModel):
@@ -101,12 +100,12 @@ class DatasetConfigIn(BaseModel):
         None, max_length=MAX_JOINED, description="topics joined onto the observation topic's"
     )
 
-    action_drop: DimensionNames | None = Field(
+    action_drop: DroppedNames | None = Field(
         None,
         description="action dimensions left out of every episode, by name (a joint that never "
         "has a reading, a constant effort); a name an episode lacks is ignored",
     )
-    observation_drop: DimensionNames | None = Field(
+    observation_drop: DroppedNames | None = Field(
         None, description="observation dimensions left out, as action_drop"
     )
 
