@@ -254,6 +254,35 @@ def test_a_layout_is_read_in_runs_of_adjacent_values_of_one_type() -> None:
 
     layout = ((4, "<f8", 8), (12, "<f8", 8), (20, "<f4", 4), (24, "<f4", 4), (40, "<f8", 8))
     assert _runs(layout) == ((0, 2, 4, "<f8", 8), (2, 2, 20, "<f4", 4), (4, 1, 40, "<f8", 8))
+    # proto2's unpacked repeated doubles: a tag byte before each value, one strided run.
+    tagged = ((1, "<f8", 8), (10, "<f8", 8), (19, "<f8", 8), (30, "<f8", 8))
+    assert _runs(tagged) == ((0, 3, 1, "<f8", 9), (3, 1, 30, "<f8", 8))
+
+
+def test_values_with_a_tag_before_each_are_read_exactly() -> None:
+    from service.mcapio.fastpath import fixed_layout
+
+    rng = np.random.default_rng(4)
+    truth = rng.normal(size=(50, 5))
+    truth[3, 2] = np.nan
+    # Each message: a 3-byte lead, then (tag byte, float64) per value, as proto2 writes them.
+    raw = np.zeros((50, 3 + 9 * 5), dtype=np.uint8)
+    raw[:, :3] = (7, 1, 2)
+    for k in range(5):
+        raw[:, 3 + 9 * k] = 0x09
+        raw[:, 4 + 9 * k : 12 + 9 * k] = truth[:, k : k + 1].astype("<f8").view(np.uint8)
+
+    def row(payload: bytes) -> list[float]:
+        return [float(np.frombuffer(payload[4 + 9 * k : 12 + 9 * k], "<f8")[0]) for k in range(5)]
+
+    values = fixed_layout(raw, row)
+    assert values is not None
+    assert np.array_equal(values, truth, equal_nan=True)
+    # A view of a wider matrix (not contiguous) reads the same.
+    wide = np.zeros((50, raw.shape[1] + 5), dtype=np.uint8)
+    wide[:, : raw.shape[1]] = raw
+    got = fixed_layout(wide[:, : raw.shape[1]], row)
+    assert got is not None and np.array_equal(got, truth, equal_nan=True)
 
 
 def test_record_heads_evenly_spaced_or_not_are_the_file_bytes() -> None:

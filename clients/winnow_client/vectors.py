@@ -28,6 +28,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from functools import lru_cache
 from typing import Any
 
 import numpy as np
@@ -153,40 +154,82 @@ def describe_rule(schema_name: str, selector: str | None) -> str:
     return "every numeric field, clocks skipped"
 
 
-def fields_of(obj: Any) -> list[tuple[str, Any]] | None:
-    """(name, value) of a structured message in schema order; None for anything else."""
-    if isinstance(obj, Mapping):
-        return list(obj.items())
-    descriptor = getattr(obj, "DESCRIPTOR", None)
+# What a value is, decided once per type: the same message classes come by the thousand, and
+# the checks (abstract base classes, attribute probes) cost more than the walk itself.
+_NUMBER, _BOOL, _NONE, _TEXT, _SEQUENCE, _MAPPING, _FIELDS, _OTHER = range(8)
+
+
+_KINDS: dict[type, tuple[int, tuple[str, ...]]] = {}
+_KINDS_MAX = 4096  # decoders make classes per schema: a long-lived worker sees many
+
+
+def _kind(cls: type) -> tuple[int, tuple[str, ...]]:
+    """(kind, field names in schema order for _FIELDS)."""
+    known = _KINDS.get(cls)
+    if known is None:
+        if len(_KINDS) >= _KINDS_MAX:
+            _KINDS.clear()
+        known = _KINDS[cls] = _classify(cls)
+    return known
+
+
+def _classify(cls: type) -> tuple[int, tuple[str, ...]]:
+    if issubclass(cls, bool | np.bool_):
+        return _BOOL, ()
+    if issubclass(cls, int | float | np.integer | np.floating):
+        return _NUMBER, ()
+    if cls is type(None):
+        return _NONE, ()
+    if issubclass(cls, str | bytes | bytearray | memoryview):
+        return _TEXT, ()
+    if issubclass(cls, Mapping):
+        return _MAPPING, ()
+    if issubclass(cls, list | tuple):
+        return _SEQUENCE, ()
+    descriptor = getattr(cls, "DESCRIPTOR", None)
     if descriptor is not None and hasattr(descriptor, "fields"):  # protobuf message
-        return [(f.name, getattr(obj, f.name)) for f in descriptor.fields]
-    slots = getattr(type(obj), "__slots__", None) or ()
+        return _FIELDS, tuple(f.name for f in descriptor.fields)
+    slots = getattr(cls, "__slots__", None) or ()
     if isinstance(slots, str):
         slots = (slots,)
-    names = [name for name in slots if not name.startswith("_")]
+    names = tuple(name for name in slots if not name.startswith("_"))
     if names:  # ROS 1 (genpy) and ROS 2 (mcap_ros2) dynamic classes
+        return _FIELDS, names
+    # protobuf repeated fields and numpy arrays: sized and iterable.
+    if hasattr(cls, "__len__") and (hasattr(cls, "__iter__") or hasattr(cls, "__getitem__")):
+        return _SEQUENCE, ()
+    return _OTHER, ()
+
+
+def fields_of(obj: Any) -> list[tuple[str, Any]] | None:
+    """(name, value) of a structured message in schema order; None for anything else."""
+    kind, names = _kind(type(obj))
+    if kind == _MAPPING:
+        return list(obj.items())
+    if kind == _FIELDS:
         return [(name, getattr(obj, name)) for name in names]
     return None
 
 
 def _is_sequence(obj: Any) -> bool:
-    if isinstance(obj, list | tuple):
-        return True
-    # protobuf repeated fields and numpy arrays: sized, iterable, and not a message.
-    return (
-        hasattr(obj, "__len__")
-        and (hasattr(obj, "__iter__") or hasattr(obj, "__getitem__"))
-        and not isinstance(obj, Mapping | str | bytes | bytearray | memoryview)
-        and fields_of(obj) is None
-    )
+    return _kind(type(obj))[0] == _SEQUENCE
 
 
 def is_clock(name: str, value: Any) -> bool:
     """A field that holds a clock or a counter: by its name, or by being a time structure."""
     if name.lower() in CLOCK_FIELDS:
         return True
-    parts = fields_of(value) if not isinstance(value, int | float | str | bytes) else None
-    return bool(parts) and {n.lower() for n, _ in parts} <= _CLOCK_PARTS  # type: ignore[union-attr]
+    kind, names = _kind(type(value))
+    if kind == _FIELDS:
+        return _time_fields(names)
+    if kind == _MAPPING:
+        return bool(value) and {str(n).lower() for n in value} <= _CLOCK_PARTS
+    return False
+
+
+@lru_cache(maxsize=4096)
+def _time_fields(names: tuple[str, ...]) -> bool:
+    return bool(names) and {n.lower() for n in names} <= _CLOCK_PARTS
 
 
 _SECONDS = ("sec", "secs", "seconds")
@@ -222,18 +265,20 @@ class Walk:
     skipped: list[str] | None = None
 
 
+_PLAIN = frozenset({float, int, np.float64})  # float() of each is its value
+
+
 def _walk(obj: Any, path: str, w: Walk) -> None:
-    if isinstance(obj, bool):
-        w.values.append(1.0 if obj else 0.0)
-    elif isinstance(obj, int | float):
+    kind, names = _kind(type(obj))
+    if kind == _NUMBER:
         w.values.append(float(obj))
-    elif obj is None:
+    elif kind == _BOOL:
+        w.values.append(1.0 if obj else 0.0)
+    elif kind == _NONE:
         w.values.append(math.nan)
-    elif isinstance(obj, str | bytes | bytearray | memoryview):
-        return
-    elif _is_sequence(obj):
+    elif kind == _SEQUENCE:
         items = list(obj)
-        if all(type(x) is float or type(x) is int for x in items):  # the common case, flat
+        if set(map(type, items)) <= _PLAIN:  # the common case, flat
             w.values.extend(map(float, items))
             if w.names is not None:
                 w.names.extend(f"{path}[{i}]" for i in range(len(items)))
@@ -241,10 +286,8 @@ def _walk(obj: Any, path: str, w: Walk) -> None:
         for i, item in enumerate(items):
             _walk(item, f"{path}[{i}]" if w.names is not None else path, w)
         return
-    else:
-        parts = fields_of(obj)
-        if parts is None:
-            return
+    elif kind in (_MAPPING, _FIELDS):
+        parts = obj.items() if kind == _MAPPING else ((n, getattr(obj, n)) for n in names)
         for name, value in parts:
             sub = f"{path}.{name}" if path else name
             if is_clock(name, value):
@@ -252,6 +295,8 @@ def _walk(obj: Any, path: str, w: Walk) -> None:
                     w.skipped.append(sub)
                 continue
             _walk(value, sub, w)
+        return
+    else:  # text, bytes, and what is neither a number nor a structure
         return
     if w.names is not None:
         w.names.append(path)

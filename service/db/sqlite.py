@@ -60,7 +60,11 @@ def configure(engine: Engine) -> None:
         cur.execute("PRAGMA foreign_keys=ON")
         # FULL: a commit returns once the WAL is on disk. NORMAL survives a killed process but
         # may lose the last commits to a power loss, and an upload's 2xx promises its rows
-        # (the blob is flushed before them, service/storage/local.py).
+        # (the blob is flushed before them, service/storage/local.py). Workers' commits too,
+        # though a lost result would be scored again: under NORMAL other connections see a
+        # commit before it is on disk, so the mixing index could read changes that a power
+        # loss then takes back, and their eligibility stamps would be issued again to other
+        # changes (service/db/generation.py), which the index would then miss.
         cur.execute("PRAGMA synchronous=FULL")
         cur.close()
 

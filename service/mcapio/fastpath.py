@@ -140,10 +140,13 @@ def _checked(raw: npt.NDArray[np.uint8], row: Row, layout: Layout) -> F64 | None
     if n < 2 or any(offset + size > width for offset, _dt, size in layout):
         return None
     values = np.empty((n, len(layout)), dtype=np.float64)
-    for k, count, offset, dt, size in _runs(layout):
-        # A run of same-typed values back to back (an array field): one copy and one view.
-        block = np.ascontiguousarray(raw[:, offset : offset + size * count])
-        values[:, k : k + count] = block.view(dt)
+    rows = raw if raw.flags.c_contiguous else np.ascontiguousarray(raw)
+    for k, count, offset, dt, step in _runs(layout):
+        # A run of same-typed values evenly spaced (an array field back to back, or with a
+        # tag before each value as proto2's unpacked repeated fields): one strided view of
+        # the bytes (unaligned reads are fine for numpy) and one converting copy.
+        view = np.ndarray((n, count), dt, buffer=rows, offset=offset, strides=(width, step))
+        values[:, k : k + count] = view
     check = _sample(n, _SAMPLE, seed=2)
     if not _same_lead(raw, layout, check):
         return None
@@ -167,15 +170,18 @@ def _same_lead(raw: npt.NDArray[np.uint8], layout: Layout, sample: npt.NDArray[n
 
 @lru_cache(maxsize=256)
 def _runs(layout: Layout) -> tuple[tuple[int, int, int, str, int], ...]:
-    """The layout as runs of adjacent values of one type: (first index, count, offset,
-    dtype, size)."""
+    """The layout as runs of evenly spaced values of one type: (first index, count, offset,
+    dtype, step in bytes from one value to the next)."""
     runs: list[list[Any]] = []
     for k, (offset, dt, size) in enumerate(layout):
         last = runs[-1] if runs else None
-        if last is not None and last[3] == dt and last[2] + last[1] * size == offset:
-            last[1] += 1
-        else:
-            runs.append([k, 1, offset, dt, size])
+        if last is not None and last[3] == dt:
+            step = offset - last[2] if last[1] == 1 else last[4]
+            if step >= size and last[2] + last[1] * step == offset:
+                last[1] += 1
+                last[4] = step
+                continue
+        runs.append([k, 1, offset, dt, size])
     return tuple((k, c, o, d, z) for k, c, o, d, z in runs)
 
 
