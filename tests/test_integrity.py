@@ -218,3 +218,43 @@ def test_a_wrong_message_deep_in_a_ros2_chunk_is_refused(
     assert r.status_code == 400, r.text
     assert r.json()["error"]["message"] == f"chunk at offset {offset}: {why}"
     assert _episodes(live) == 0
+
+
+@pytest.mark.parametrize("compression", ["zstd", "lz4", ""])
+def test_each_chunks_decompressor_is_freed_when_the_chunk_ends(compression: str) -> None:
+    """No reference cycle keeps a chunk's check (and its decompressor's buffers) alive until
+    the garbage collector runs: with one, every chunk of every upload decompressed into fresh
+    memory, ~20 % of the check's time."""
+    import gc
+
+    from mcap.writer import CompressionType, Writer
+
+    from service.ingest.scanner import McapScanner
+
+    kind = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "": CompressionType.NONE}
+    buf = io.BytesIO()
+    w = Writer(buf, chunk_size=4096, compression=kind[compression])
+    w.start(profile="", library="test")
+    sid = w.register_schema("raw", "jsonschema", b"{}")
+    cid = w.register_channel("/a", "json", sid)
+    for i in range(1000):
+        w.add_message(cid, log_time=i, publish_time=i, data=json.dumps({"x": i}).encode())
+    w.finish()
+    data = buf.getvalue()
+    gc.collect()
+    gc.disable()
+    try:
+        scanner = McapScanner(max_metadata_bytes=1 << 20)
+        for i in range(0, len(data), 1000):
+            scanner.feed(data[i : i + 1000])
+        result = scanner.finish()
+        assert result.chunks > 3
+        del scanner
+        gc.set_debug(gc.DEBUG_SAVEALL)
+        gc.collect()
+        left = [type(o).__name__ for o in gc.garbage]
+    finally:
+        gc.set_debug(0)
+        gc.garbage.clear()
+        gc.enable()
+    assert not left, f"reference cycles left behind: {left}"

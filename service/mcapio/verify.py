@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import struct
 import zlib
-from collections.abc import Callable
 
 import lz4.frame
 import numpy as np
@@ -272,36 +271,79 @@ class ChunkCheck:
                 f"{self.where} declares {uncompressed_size} uncompressed bytes; the limit is "
                 f"{limit} (WINNOW_MAX_CHUNK_BYTES)"
             )
-        self.declared = uncompressed_size
         self.declared_crc = uncompressed_crc
-        self.records = RecordStream(refs, self.where)
-        self.crc = 0
-        self.size = 0
-        self._feed: Callable[[bytes | memoryview], None]
+        # The decompressed side on its own (the decompressor writes to it), so that nothing
+        # refers back to this object: a cycle kept each chunk's decompressor and its buffers
+        # alive until the garbage collector ran, and every chunk decompressed into fresh
+        # memory (~40 % more time per chunk).
+        # (Nor does it keep a bound method of its own: that is a cycle too.)
+        self._out = _Decompressed(self.where, uncompressed_size, RecordStream(refs, self.where))
+        self._writer: zstandard.ZstdDecompressionWriter | None = None
+        self._lz4: lz4.frame.LZ4FrameDecompressor | None = None
         if compression == "zstd":
             self._writer = zstandard.ZstdDecompressor().stream_writer(
-                _Sink(self._out), write_size=_PIECE, write_return_read=True
+                self._out, write_size=_PIECE, write_return_read=True
             )
-            self._feed = self._zstd
         elif compression == "lz4":
             self._lz4 = lz4.frame.LZ4FrameDecompressor()
-            self._feed = self._lz4_feed
-        else:
-            self._feed = self._out
+
+    @property
+    def records(self) -> RecordStream:
+        return self._out.records
+
+    @property
+    def size(self) -> int:
+        return self._out.size
 
     def feed(self, data: bytes | memoryview) -> None:
-        self._feed(data)
+        if self._writer is not None:
+            self._zstd(self._writer, data)
+        elif self._lz4 is not None:
+            self._lz4_feed(self._lz4, data)
+        else:
+            self._out.write(data)
 
     def finish(self) -> None:
-        if self.size != self.declared:
+        out = self._out
+        if out.size != out.declared:
             raise FormatError(
-                f"{self.where}: its records are {self.size} bytes but it declares {self.declared}"
+                f"{self.where}: its records are {out.size} bytes but it declares {out.declared}"
             )
-        if self.declared_crc != 0 and self.crc != self.declared_crc:
+        if self.declared_crc != 0 and out.crc != self.declared_crc:
             raise FormatError(f"{self.where}: CRC mismatch, the records are corrupt")
-        self.records.finish()
+        out.records.finish()
 
-    def _out(self, data: bytes | memoryview) -> None:
+    def _zstd(self, writer: zstandard.ZstdDecompressionWriter, data: bytes | memoryview) -> None:
+        try:
+            writer.write(data)
+        except zstandard.ZstdError as exc:
+            raise FormatError(f"{self.where}: zstd data does not decompress: {exc}") from None
+
+    def _lz4_feed(self, lz: lz4.frame.LZ4FrameDecompressor, data: bytes | memoryview) -> None:
+        try:
+            out = lz.decompress(data, max_length=_PIECE)
+            self._out.write(out)
+            while not lz.needs_input and not lz.eof:
+                out = lz.decompress(b"", max_length=_PIECE)
+                if not out:
+                    break
+                self._out.write(out)
+        except RuntimeError as exc:
+            raise FormatError(f"{self.where}: lz4 data does not decompress: {exc}") from None
+
+
+class _Decompressed:
+    """A chunk's decompressed bytes as they come (the file-like object zstandard's stream
+    writer writes to): counted against the declared size, CRC'd, and parsed as records."""
+
+    def __init__(self, where: str, declared: int, records: RecordStream) -> None:
+        self.where = where
+        self.declared = declared
+        self.records = records
+        self.crc = 0
+        self.size = 0
+
+    def write(self, data: bytes | memoryview) -> int:
         self.size += len(data)
         if self.size > self.declared:
             raise FormatError(
@@ -310,32 +352,4 @@ class ChunkCheck:
             )
         self.crc = zlib.crc32(data, self.crc)
         self.records.feed(data)
-
-    def _zstd(self, data: bytes | memoryview) -> None:
-        try:
-            self._writer.write(data)
-        except zstandard.ZstdError as exc:
-            raise FormatError(f"{self.where}: zstd data does not decompress: {exc}") from None
-
-    def _lz4_feed(self, data: bytes | memoryview) -> None:
-        try:
-            out = self._lz4.decompress(data, max_length=_PIECE)
-            self._out(out)
-            while not self._lz4.needs_input and not self._lz4.eof:
-                out = self._lz4.decompress(b"", max_length=_PIECE)
-                if not out:
-                    break
-                self._out(out)
-        except RuntimeError as exc:
-            raise FormatError(f"{self.where}: lz4 data does not decompress: {exc}") from None
-
-
-class _Sink:
-    """The file-like object zstandard's stream writer writes decompressed pieces to."""
-
-    def __init__(self, out: Callable[[bytes | memoryview], None]) -> None:
-        self._out = out
-
-    def write(self, data: bytes) -> int:
-        self._out(data)
         return len(data)
