@@ -256,7 +256,9 @@ async def receive_batch(rt: Runtime, body: AsyncIterator[bytes], req: UploadRequ
     reader = TarReader(batch)
     size = 0
     try:
-        pending = bytearray()
+        # The pieces as they came, handed on together: no copy into one buffer and out again.
+        pending: list[bytes] = []
+        held = 0
         async for piece in body:
             size += len(piece)
             if size > limit:
@@ -264,11 +266,12 @@ async def receive_batch(rt: Runtime, body: AsyncIterator[bytes], req: UploadRequ
                     f"the body exceeds the limit of {limit} bytes (WINNOW_MAX_UPLOAD_BYTES)",
                     detail={"items": items_of(batch.entries)},
                 )
-            pending += piece
-            if len(pending) >= _PIECE:
-                await anyio.to_thread.run_sync(_feed, reader, bytes(pending), batch)
-                pending.clear()
-        await anyio.to_thread.run_sync(_feed, reader, bytes(pending), batch, True)
+            pending.append(piece)
+            held += len(piece)
+            if held >= _PIECE:
+                await anyio.to_thread.run_sync(_feed, reader, pending, batch)
+                pending, held = [], 0
+        await anyio.to_thread.run_sync(_feed, reader, pending, batch, True)
     finally:
         await anyio.to_thread.run_sync(batch.abort)
     if not batch.entries:
@@ -276,9 +279,10 @@ async def receive_batch(rt: Runtime, body: AsyncIterator[bytes], req: UploadRequ
     return BatchResult(batch.entries)
 
 
-def _feed(reader: TarReader, data: bytes, batch: _Batch, last: bool = False) -> None:
+def _feed(reader: TarReader, pieces: list[bytes], batch: _Batch, last: bool = False) -> None:
     try:
-        reader.feed(data)
+        for data in pieces:
+            reader.feed(data)
         if last:
             reader.finish()
             batch.flush()
