@@ -94,8 +94,11 @@ class Settings(BaseModel):
     )
     max_attempts: int = Field(3, ge=1, description="Scoring attempts before a job is failed.")
     poll_seconds: float = Field(0.5, gt=0, description="Idle worker poll interval.")
+    # 64: with a backlog of standard episodes a worker's per-batch cost (a claim's and a
+    # finish's commits) was ~12 % of its CPU at 16 (bench/ingest_rate.py); BATCH_SECONDS caps
+    # a batch of slower episodes below it.
     claim_batch: int = Field(
-        16,
+        64,
         ge=1,
         le=500,
         description="Most scoring jobs a worker claims and commits together (fewer when "
