@@ -89,6 +89,44 @@ MSGDEFS: dict[str, str] = {
         + SEP
         + "MSG: builtin_interfaces/Duration\nint32 sec\nuint32 nanosec\n"
     ),
+    # ros2_control's joint_trajectory_controller state (`~/controller_state`), as ROS 2 Humble
+    # defines it: the old `desired` and `actual` kept beside `reference` and `feedback`.
+    "control_msgs/msg/JointTrajectoryControllerState": (
+        "std_msgs/Header header\nstring[] joint_names\n"
+        "trajectory_msgs/JointTrajectoryPoint reference\n"
+        "trajectory_msgs/JointTrajectoryPoint feedback\n"
+        "trajectory_msgs/JointTrajectoryPoint error\n"
+        "trajectory_msgs/JointTrajectoryPoint output\n"
+        "trajectory_msgs/JointTrajectoryPoint desired\n"
+        "trajectory_msgs/JointTrajectoryPoint actual\n"
+        "string[] multi_dof_joint_names\n"
+        "trajectory_msgs/MultiDOFJointTrajectoryPoint multi_dof_reference\n"
+        "trajectory_msgs/MultiDOFJointTrajectoryPoint multi_dof_feedback\n"
+        "trajectory_msgs/MultiDOFJointTrajectoryPoint multi_dof_error\n"
+        "trajectory_msgs/MultiDOFJointTrajectoryPoint multi_dof_output\n"
+        "trajectory_msgs/MultiDOFJointTrajectoryPoint multi_dof_desired\n"
+        "trajectory_msgs/MultiDOFJointTrajectoryPoint multi_dof_actual\n"
+        + SEP
+        + HEADER
+        + SEP
+        + "MSG: trajectory_msgs/JointTrajectoryPoint\nfloat64[] positions\n"
+        "float64[] velocities\nfloat64[] accelerations\nfloat64[] effort\n"
+        "builtin_interfaces/Duration time_from_start\n"
+        + SEP
+        + "MSG: builtin_interfaces/Duration\nint32 sec\nuint32 nanosec\n"
+        + SEP
+        + "MSG: trajectory_msgs/MultiDOFJointTrajectoryPoint\n"
+        "geometry_msgs/Transform[] transforms\ngeometry_msgs/Twist[] velocities\n"
+        "geometry_msgs/Twist[] accelerations\nbuiltin_interfaces/Duration time_from_start\n"
+        + SEP
+        + "MSG: geometry_msgs/Transform\nVector3 translation\nQuaternion rotation\n"
+        + SEP
+        + VECTOR3
+        + SEP
+        + QUAT
+        + SEP
+        + TWIST
+    ),
     # Camera messages as `ros2 bag record` stores their definitions.
     "sensor_msgs/msg/CompressedImage": "std_msgs/Header header\nstring format\nuint8[] data\n"
     + SEP
@@ -106,6 +144,17 @@ DT = 20_000_000  # 50 Hz
 def _stamp(i: int) -> dict[str, Any]:
     t = T0 + i * DT
     return {"stamp": {"sec": t // 10**9, "nanosec": t % 10**9}, "frame_id": "base_link"}
+
+
+def _point(values: list[float], velocities: list[float]) -> dict[str, Any]:
+    """A trajectory_msgs/JointTrajectoryPoint with positions and velocities only."""
+    return {
+        "positions": values,
+        "velocities": velocities,
+        "accelerations": [],
+        "effort": [],
+        "time_from_start": {"sec": 0, "nanosec": 0},
+    }
 
 
 def ros2_message(
@@ -138,6 +187,25 @@ def ros2_message(
             "header": _stamp(i),
             "joint_names": list(joints or JOINTS)[: len(v)],
             "points": [point],
+        }
+    if schema == "control_msgs/msg/JointTrajectoryControllerState":
+        # The arm follows its setpoint 0.01 rad behind; `output` is empty as the position
+        # interface leaves it, the multi-DOF fields are empty for an arm.
+        reference = [x + 0.01 for x in v]
+        empty: dict[str, Any] = {"transforms": [], "velocities": [], "accelerations": []}
+        empty |= {"time_from_start": {"sec": 0, "nanosec": 0}}
+        return {
+            "header": _stamp(i),
+            "joint_names": list(joints or JOINTS)[: len(v)],
+            "reference": _point(reference, [0.0] * len(v)),
+            "feedback": _point(v, [x * 0.5 for x in v]),
+            "error": _point([r - x for r, x in zip(reference, v, strict=True)], [0.0] * len(v)),
+            "output": _point([], []),
+            "desired": _point(reference, [0.0] * len(v)),
+            "actual": _point(v, [x * 0.5 for x in v]),
+            "multi_dof_joint_names": [],
+            **{f"multi_dof_{k}": empty for k in ("reference", "feedback", "error", "output")},
+            **{f"multi_dof_{k}": empty for k in ("desired", "actual")},
         }
     if schema == "geometry_msgs/msg/TwistStamped":
         return {

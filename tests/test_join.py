@@ -105,6 +105,51 @@ def test_a_gripper_on_its_own_topic_is_held_onto_the_arms_steps(tmp_path: Path) 
     assert ep.missing_joined == {"action": [GRIPPER]} and ep.streams["action"].values.shape[1] == 6
 
 
+def test_joined_log_times_are_put_on_the_steps_clock(tmp_path: Path) -> None:
+    """The arm's states timed by their header stamps (the robot's clock), the gripper's
+    commands (no header) by the recorder's log times, and the recorder's clock 3 s ahead of
+    the robot's (no time sync between the two computers), with bursty delivery on top: the
+    gripper lands on the steps it was commanded at, not 150 steps later (past the end)."""
+    rng = np.random.default_rng(5)
+    arm = np.cumsum(rng.normal(0, 0.01, (120, 6)), axis=0)
+    changes = [(20, 0.08), (70, 0.0)]
+    skew = 3_000_000_000
+    js, topic = "sensor_msgs/msg/JointState", "/joint_states"
+    buf = io.BytesIO()
+    w = Writer(buf)
+    arm_schema = w.register_msgdef(js, realistic.MSGDEFS[js])
+    grip_schema = w.register_msgdef(MULTI, realistic.MSGDEFS[MULTI])
+    pending = sorted(changes)
+    for i, row in enumerate(arm):
+        stamp = realistic.T0 + i * realistic.DT
+        received = stamp + skew + (4 - i % 5) * 4_000_000  # bursts of five
+        msg = realistic.ros2_message(js, row, i, realistic.JOINTS[:6])
+        w.write_message(topic, arm_schema, msg, log_time=received, publish_time=received)
+        while pending and pending[0][0] == i:
+            _, value = pending.pop(0)
+            g = realistic.ros2_message(MULTI, np.array([value]), i)
+            at = stamp + skew + 8_000_000 + 3_000_000  # the arm's median delay, then 3 ms
+            w.write_message(GRIPPER, grip_schema, g, log_time=at, publish_time=at)
+    w.finish()
+    path = tmp_path / "skewed.mcap"
+    path.write_bytes(buf.getvalue())
+    joined = (TopicMapping(GRIPPER),)
+    mapping = {"action": TopicMapping(topic, join=joined, clock="header.stamp")}
+    for fast in (True, False):
+        ep = decode_episode(path, mapping, LIMITS, fast=fast)
+        np.testing.assert_array_equal(ep.streams["action"].values, expected(arm, changes))
+        info = ep.decoding["action"]
+        assert 3000 < info["clock_offset_ns"] / 1e6 < 3020
+        assert any("put on header.stamp by the main topic's offset" in n for n in info["notes"])
+    _, actions, _, _ = client_decode(
+        path, topic, action_join=[(GRIPPER, None)], action_clock="header.stamp"
+    )
+    np.testing.assert_array_equal(actions, expected(arm, changes))
+    # On log time throughout, nothing is shifted: both topics were logged by one clock.
+    ep = decode_episode(path, {"action": TopicMapping(topic, join=joined)}, LIMITS)
+    assert "clock_offset_ns" not in ep.decoding["action"]
+
+
 def test_a_sensor_at_another_rate_is_interpolated_not_held(tmp_path: Path) -> None:
     """Observations: a gripper's position sampled at 10 Hz joined onto an arm's 50 Hz states
     is interpolated between its samples by default (held, it would read as a staircase whose

@@ -208,6 +208,13 @@ def test_a_driver_update_and_another_robot_in_one_dataset(live: Live, tmp_path: 
             )
         # A PUT that leaves the names out keeps them while the topic stays; a new topic
         # pins again from its first episode scored.
+        dry = c.http.put(
+            "/datasets/arm/config", json={"action_topic": "/joint_states"}, params={"dry_run": 1}
+        ).json()
+        assert dry["check"]["applied"] is False and dry["action_names"] == UPDATED  # as kept
+        elsewhere = {"action_topic": "/arm/joint_states"}
+        dry = c.http.put("/datasets/arm/config", json=elsewhere, params={"dry_run": 1}).json()
+        assert dry["action_names"] is None  # another topic: pinned again when scored
         keep = c.http.put("/datasets/arm/config", json={"action_topic": "/joint_states"})
         assert keep.json()["action_names"] == UPDATED
 
@@ -277,6 +284,41 @@ def test_a_local_conversion_reads_every_file_in_the_first_ones_order(
         match = [t for t in truth if np.allclose(rows[0], t[0], atol=1e-5)]
         assert len(match) == 1
         np.testing.assert_allclose(rows, match[0][: len(rows)], atol=1e-5)  # float32
+
+
+def test_a_local_conversion_reads_the_field_and_leaves_out_what_a_dataset_would(
+    tmp_path: Path,
+) -> None:
+    """`convert --action-field velocity --action-drop gripper`: what a dataset's
+    action_field and action_drop make of the same files on the server."""
+    pq = pytest.importorskip("pyarrow.parquet")
+    from winnow_client.cli import main
+
+    rows = np.cumsum(np.random.default_rng(8).normal(0, 0.01, (50, 7)), axis=0)
+    src = tmp_path / "bags"
+    src.mkdir()
+    (src / "a.mcap").write_bytes(joint_states(rows, JOINTS, task="wipe"))
+    out = tmp_path / "lerobot"
+    base = ["convert", "mcap-to-lerobot", str(src), "--out", str(out)]
+    args = [*base, "--action-topic", "/joint_states", "--action-field", "velocity"]
+    assert main([*args, "--action-drop", "gripper"]) == 0
+    info = json.loads((out / "meta" / "info.json").read_text())
+    assert info["features"]["action"]["names"] == JOINTS[:6]
+    table = pq.read_table(out / "data" / "chunk-000" / "file-000.parquet").to_pydict()
+    np.testing.assert_allclose(np.array(table["action"]), rows[:, :6] * 0.5, atol=1e-6)
+    with pytest.raises(SystemExit, match="field 'speed'"):
+        main(
+            [
+                *base[:4],
+                str(tmp_path / "other"),
+                "--action-topic",
+                "/joint_states",
+                "--action-field",
+                "speed",
+            ]
+        )
+    with pytest.raises(SystemExit, match="one topic"):
+        main([*args, "--observation-topic", "/joint_states", "--observation-field", "position"])
 
 
 def test_a_joint_that_never_has_a_reading_is_named_and_can_be_left_out(

@@ -143,6 +143,73 @@ def test_a_joint_trajectory_is_its_first_points_positions_named_by_joint(tmp_pat
     np.testing.assert_array_equal(actions, rows)
 
 
+CONTROLLER_STATE = "control_msgs/msg/JointTrajectoryControllerState"
+# The same type before ROS 2 Humble (Foxy, Galactic; ROS 1 alike): desired, actual, error.
+FOXY_CONTROLLER_STATE = (
+    "std_msgs/Header header\nstring[] joint_names\n"
+    "trajectory_msgs/JointTrajectoryPoint desired\n"
+    "trajectory_msgs/JointTrajectoryPoint actual\n"
+    "trajectory_msgs/JointTrajectoryPoint error\n"
+    + realistic.SEP
+    + realistic.HEADER
+    + realistic.SEP
+    + "MSG: trajectory_msgs/JointTrajectoryPoint\nfloat64[] positions\n"
+    "float64[] velocities\nfloat64[] accelerations\nfloat64[] effort\n"
+    "builtin_interfaces/Duration time_from_start\n"
+    + realistic.SEP
+    + "MSG: builtin_interfaces/Duration\nint32 sec\nuint32 nanosec\n"
+)
+
+
+def test_a_trajectory_controllers_state_is_the_joints_as_measured(tmp_path: Path) -> None:
+    """ros2_control's `~/controller_state` as a dataset's state: the measured positions,
+    named by joint, not the 48 numbers of setpoint, measurement, error and velocities that
+    every numeric field would make of it; the others by selector."""
+    rows = RNG.normal(size=(80, 6))
+    joints = realistic.JOINTS[:6]
+    topic = "/joint_trajectory_controller/controller_state"
+    data = realistic.ros2_episode([(topic, CONTROLLER_STATE, rows)])
+    for fast in (True, False):
+        ep = _decode(tmp_path, data, topic, fast=fast)
+        np.testing.assert_array_equal(ep.streams["action"].values, rows)
+        assert list(ep.streams["action"].names) == joints
+        assert "feedback.positions" in ep.decoding["action"]["rule"]
+        assert ep.decoders["action"] == ("fast" if fast else "generic")
+    ep = _decode(tmp_path, data, topic, "reference.positions")
+    np.testing.assert_allclose(ep.streams["action"].values, rows + 0.01)
+    assert list(ep.streams["action"].names) == joints
+    ep = _decode(tmp_path, data, topic, "feedback.velocities")
+    np.testing.assert_array_equal(ep.streams["action"].values, rows * 0.5)
+    path = tmp_path / "state.mcap"
+    path.write_bytes(data)
+    _, actions, _, _ = client_decode(path, topic)
+    np.testing.assert_array_equal(actions, rows)
+
+
+def test_a_controller_state_from_before_humble_reads_actual(tmp_path: Path) -> None:
+    from mcap_ros2.writer import Writer
+
+    rows = RNG.normal(size=(40, 6))
+    joints = realistic.JOINTS[:6]
+    path = tmp_path / "foxy.mcap"
+    with open(path, "wb") as f:
+        w = Writer(f)
+        schema = w.register_msgdef(CONTROLLER_STATE, FOXY_CONTROLLER_STATE)
+        for i, row in enumerate(rows):
+            full = realistic.ros2_message(CONTROLLER_STATE, row, i, joints)
+            msg = {k: full[k] for k in ("header", "joint_names", "desired", "actual", "error")}
+            t = realistic.T0 + i * realistic.DT
+            w.write_message("/state", schema, msg, log_time=t, publish_time=t)
+        w.finish()
+    for fast in (True, False):
+        ep = decode_episode(path, {"observation": TopicMapping("/state")}, LIMITS, fast=fast)
+        np.testing.assert_array_equal(ep.streams["observation"].values, rows)
+        assert list(ep.streams["observation"].names) == joints
+    assert "actual.positions in older messages" in ep.decoding["observation"]["rule"]
+    _, actions, _, _ = client_decode(path, "/state")
+    np.testing.assert_array_equal(actions, rows)
+
+
 def test_ros1_joint_state_defaults_to_position(tmp_path: Path) -> None:
     rows = RNG.normal(size=(80, 6))
     ep = _decode(tmp_path, realistic.ros1_episode(rows), "/joint_states")

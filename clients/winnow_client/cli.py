@@ -355,6 +355,13 @@ def cmd_convert(args: argparse.Namespace) -> int:
     files = sorted(src.rglob("*.mcap")) if src.is_dir() else [src]
     if not files:
         raise SystemExit(f"error: no .mcap files in {src}")
+    if args.action_topic == args.observation_topic and (
+        args.action_field != args.observation_field or args.action_drop != args.observation_drop
+    ):
+        raise SystemExit(
+            f"error: actions and observations read one topic ({args.action_topic}): give them "
+            "the same field and drops, or map another topic"
+        )
     try:
         order = Order()  # the first episode read pins it; the writer names the features
         options = Options(args.format, fps=args.fps, validation=args.validation, names=order.names)
@@ -366,13 +373,26 @@ def cmd_convert(args: argparse.Namespace) -> int:
                 observation_topic=args.observation_topic,
                 task=args.task,
                 clock=args.clock,
+                fields={
+                    args.action_topic: args.action_field,
+                    args.observation_topic: args.observation_field,
+                },
+                drop={
+                    args.action_topic: args.action_drop,
+                    args.observation_topic: args.observation_drop,
+                },
             ),
             Path(args.out),
             options,
         )
     except (ValueError, ImportError) as exc:
         raise SystemExit(f"error: {exc}") from None
-    _say_report(report.as_dict())
+    said = report.as_dict()
+    _say_report(said)
+    if not said["episodes"] and said.get("skipped"):
+        # Every file refused (a field or topic that none has): no dataset to speak of.
+        first = said["skipped"][0]
+        raise SystemExit(f"error: no episode converted; {first['episode']}: {first['reason']}")
     print(f"wrote {args.out}")
     return 0
 
@@ -482,6 +502,21 @@ def parser() -> argparse.ArgumentParser:
     cv.add_argument("--validation", type=float, default=0.0)
     cv.add_argument("--action-topic", default="/action")
     cv.add_argument("--observation-topic", default="/observation/state")
+    for role in ("action", "observation"):
+        cv.add_argument(
+            f"--{role}-field",
+            help=f"the field each {role} message is read from (`velocity`, `pose.position`), "
+            f"as a dataset's {role}_field does (default: the type's well-known default, or "
+            "every numeric field)",
+        )
+        cv.add_argument(
+            f"--{role}-drop",
+            action="append",
+            default=[],
+            metavar="NAME",
+            help=f"leave this {role} dimension out, by name (again for more), as a dataset's "
+            f"{role}_drop does",
+        )
     cv.add_argument("--task", help="the task of every episode (default: each file's metadata)")
     cv.add_argument(
         "--clock",

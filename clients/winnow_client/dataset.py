@@ -35,7 +35,7 @@ import numpy as np
 import numpy.typing as npt
 
 from winnow_client.client import WinnowClient
-from winnow_client.join import DEFAULT_FILL, join
+from winnow_client.join import DEFAULT_FILL, clock_offset, join, on_clock
 from winnow_client.joints import Names, by_name, joint_names
 from winnow_client.layout import arranged, without
 from winnow_client.ops import raise_for
@@ -223,7 +223,7 @@ def decode(
     onto the role's steps (winnow_client.join); `action_drop` / `observation_drop`: dimension
     names left out; `action_clock` / `observation_clock`: the steps' clock (None or
     "log_time", "publish_time", or a field path to a time such as "header.stamp"; joined
-    topics stay on log time).
+    topics' log times are put on it by the main topic's offset, `join.clock_offset`).
     """
     fills: dict[tuple[str, Source], str] = {}
     roles: dict[str, list[Source]] = {
@@ -240,6 +240,7 @@ def decode(
     for src in sources:
         by_topic.setdefault(src[0], []).append(src)
     rows: dict[Source, list[tuple[int, list[float], Names | None]]] = {s: [] for s in sources}
+    logged: dict[Source, list[int]] = {s: [] for s in sources}  # log times, beside a clock's
     described: dict[Source, list[str]] = {}  # its dimension names, from a first message
     frames: list[tuple[int, npt.NDArray[np.uint8]]] = []
     wanted = set(by_topic) | ({image_topic} if image_topic else set())
@@ -263,6 +264,8 @@ def decode(
                         joint_names(decoded, name, selector),
                     )
                 )
+                if src[2] not in (None, "log_time"):
+                    logged[src].append(int(message.log_time))
 
     drops = {"action": action_drop, "observation": observation_drop}
 
@@ -271,9 +274,13 @@ def decode(
         t, values, dims = stream(rows[main], described.get(main, []))
         if joined:
             parts = []
+            offset = clock_offset(
+                np.asarray(logged[main], dtype=np.int64),
+                np.asarray([item[0] for item in rows[main]], dtype=np.int64),
+            )
             for src in joined:
                 jt, jv, jn = stream(rows[src], described.get(src, []))
-                parts.append((src[0], jt, jv, jn, fills[(r, src)]))
+                parts.append((src[0], on_clock(jt, offset), jv, jn, fills[(r, src)]))
             assembled = join(t, values, dims, parts)
             values, dims = assembled.values, assembled.names
         if drops[r]:

@@ -17,7 +17,12 @@ client:
   for how long (after its last, its last value);
 - a joined dimension is prefixed with its topic (`/gripper/command:data[0]`) where its name
   says only its position, or where the stream has that name already; joint names stay as they
-  are.
+  are;
+- joined topics are timed by their log times. Where the role's steps are on another clock (its
+  `clock` is `header.stamp` or `publish_time`), the joined log times are put on that clock by
+  the main topic's own offset between the two (`clock_offset`: the median of its messages'
+  log time minus their time on the clock): a robot's clock and the recorder's may be seconds
+  apart, and read as they are a gripper's commands would land that far off.
 """
 
 from __future__ import annotations
@@ -64,6 +69,26 @@ def interpolated(steps: I64, times: I64, values: F64) -> tuple[F64, int]:
     for k in range(values.shape[1]):
         out[:, k] = np.interp(at, xs, values[:, k])
     return out, int(np.count_nonzero(steps < times[0]))
+
+
+def clock_offset(log_ns: I64, clock_ns: I64) -> int | None:
+    """How far the recorder's log times run ahead of the messages' own clock: the median over
+    the main topic's messages (robust to a burst's delays); None without messages."""
+    if not log_ns.size or log_ns.shape != clock_ns.shape:
+        return None
+    return int(np.median(log_ns.astype(np.int64) - clock_ns.astype(np.int64)))
+
+
+def on_clock(times: I64, offset: int | None) -> I64:
+    """Log times put on the main topic's clock (`clock_offset`)."""
+    return times if not offset else times - np.int64(offset)
+
+
+def offset_note(clock: str, offset: int) -> str:
+    return (
+        f"joined topics' log times put on {clock} by the main topic's offset between the two "
+        f"({offset / 1e6:+.1f} ms)"
+    )
 
 
 def join(

@@ -8,7 +8,10 @@ a protobuf message. In order:
 2. **Well-known types**, by schema name (ROS 1 and ROS 2 spellings alike), take what a user
    means: a `*MultiArray` is its `data` (its layout is never a dimension); `JointState` its
    `position` (`velocity` and `effort` by selector), named by the joint names (a topic whose
-   messages name different joints is read by name: `winnow_client.joints`); `Twist`,
+   messages name different joints is read by name: `winnow_client.joints`); a
+   `JointTrajectory` its first point's `positions`, and a trajectory controller's state
+   (`control_msgs/JointTrajectoryControllerState`) the joints as measured, `feedback.positions`
+   (`actual.positions` in messages from before ROS 2 Humble), both named by `joint_names`; `Twist`,
    `TwistStamped` linear and angular; `Pose`, `PoseStamped` position and orientation;
    `Wrench`, `WrenchStamped` force and torque; `Joy` its axes (`buttons` by selector);
    `Imu` orientation, angular velocity and linear acceleration, `Odometry` pose and twist,
@@ -76,6 +79,9 @@ class Default:
     parts: tuple[tuple[str, str], ...]
     names_from: str | None = None  # a parallel list of names (JointState.name)
     selectable: tuple[str, ...] = ()  # other fields a user may select, named the same way
+    # The parts under an older spelling of the type, used where the message lacks the first
+    # part's field (a message from before a ROS release renamed it).
+    older: tuple[tuple[str, str], ...] = ()
 
 
 _JOINTS = ("position", "velocity", "effort")
@@ -84,9 +90,25 @@ _JOINTS = ("position", "velocity", "effort")
 # plan in one message) are not steps of the episode.
 _POINT = "points.0."
 _SETPOINT = tuple(_POINT + f for f in ("positions", "velocities", "accelerations", "effort"))
+# A trajectory controller's state (ros2_control's `~/controller_state`, ROS 1's `~/state`): the
+# joints as measured, which is what an episode's state is; the setpoint, the error and the
+# controller's output are other fields a user may select. ROS 2 Humble renamed `actual` to
+# `feedback` and `desired` to `reference` (keeping the old ones until Jazzy dropped them).
+_POINT_FIELDS = ("positions", "velocities", "accelerations", "effort")
+_CONTROLLER_STATE = tuple(
+    f"{point}.{f}"
+    for point in ("feedback", "reference", "error", "output", "actual", "desired")
+    for f in _POINT_FIELDS
+)
 WELL_KNOWN: dict[str, Default] = {
     "sensor_msgs/JointState": Default((("position", ""),), "name", _JOINTS),
     "trajectory_msgs/JointTrajectory": Default(((_SETPOINT[0], ""),), "joint_names", _SETPOINT[1:]),
+    "control_msgs/JointTrajectoryControllerState": Default(
+        (("feedback.positions", ""),),
+        "joint_names",
+        _CONTROLLER_STATE[1:],
+        older=(("actual.positions", ""),),
+    ),
     "sensor_msgs/Joy": Default((("axes", "axes"),)),
     "geometry_msgs/Twist": Default((("linear", "linear"), ("angular", "angular"))),
     "geometry_msgs/TwistStamped": Default(
@@ -150,7 +172,10 @@ def describe_rule(schema_name: str, selector: str | None) -> str:
     if selector:
         return f"field {selector!r}"
     if d is not None:
-        return f"{type_key(schema_name)}: " + ", ".join(p for p, _ in d.parts)
+        rule = f"{type_key(schema_name)}: " + ", ".join(p for p, _ in d.parts)
+        if d.older:
+            rule += " (" + ", ".join(p for p, _ in d.older) + " in older messages)"
+        return rule
     return "every numeric field, clocks skipped"
 
 
@@ -329,9 +354,19 @@ def _parts(schema_name: str, selector: str | None) -> tuple[list[tuple[str, str]
 
 
 def _flatten(message: Any, schema_name: str, selector: str | None, w: Walk) -> None:
-    parts, _ = _parts(schema_name, selector)
+    parts, d = _parts(schema_name, selector)
+    if not selector and d is not None and d.older and not _has(message, parts[0][0]):
+        parts = list(d.older)
     for sel, prefix in parts:
         _walk(select(message, sel) if sel else message, prefix, w)
+
+
+def _has(message: Any, path: str) -> bool:
+    try:
+        select(message, path)
+    except (KeyError, IndexError, TypeError):
+        return False
+    return True
 
 
 def vector(message: Any, schema_name: str = "", selector: str | None = None) -> list[float]:

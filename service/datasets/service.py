@@ -135,8 +135,11 @@ def _mapping(s: Any, name: str, body: DatasetConfigIn) -> dict[str, TopicMapping
     }
 
 
-def check_config(rt: Runtime, name: str, body: DatasetConfigIn) -> list[EpisodeDecodes]:
-    """What the dataset's most recent stored episodes decode to under `body`'s mapping."""
+def check_config(
+    rt: Runtime, name: str, body: DatasetConfigIn
+) -> tuple[list[EpisodeDecodes], dict[str, TopicMapping]]:
+    """What the dataset's most recent stored episodes decode to under `body`'s mapping, and
+    that mapping (with each role's dimension order as it would be kept)."""
     limits = Limits(rt.settings.max_chunk_bytes, rt.settings.max_record_bytes)
     with reading(rt.factory) as s:
         mapping = _mapping(s, name, body)
@@ -173,7 +176,7 @@ def check_config(rt: Runtime, name: str, body: DatasetConfigIn) -> list[EpisodeD
                 mismatched=ep.mismatched,
             )
         )
-    return out
+    return out, mapping
 
 
 def set_config(
@@ -181,7 +184,7 @@ def set_config(
 ) -> DatasetConfigOut:
     """Try the mapping on the dataset's stored episodes; store it (and queue a rescore, in one
     transaction) unless it is a dry run or no stored episode decodes under it."""
-    episodes = check_config(rt, name, body)
+    episodes, mapping = check_config(rt, name, body)
     check = ConfigCheck(
         checked=len(episodes),
         decodes=sum(e.ok for e in episodes),
@@ -189,7 +192,13 @@ def set_config(
         applied=False,
     )
     if dry_run:
-        return DatasetConfigOut(name=name, **body.model_dump(), check=check)
+        # The config as it would be stored: an order the body leaves out is kept while the
+        # role reads the same topics (and the check above read the episodes in it).
+        effective = {
+            f"{role}_names": list(m.names) if m.names is not None else None
+            for role, m in mapping.items()
+        }
+        return DatasetConfigOut(name=name, **{**body.model_dump(), **effective}, check=check)
     if episodes and not check.decodes:
         first = next(e for e in episodes if not e.ok)
         raise Unprocessable(

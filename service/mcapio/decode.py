@@ -23,6 +23,7 @@ from service.mcapio.values import (
     arranged,
     by_name,
     by_name_needed,
+    clock_offset,
     default_for,
     describe_rule,
     explain,
@@ -31,6 +32,8 @@ from service.mcapio.values import (
     join,
     joint_names,
     named_by_joints,
+    offset_note,
+    on_clock,
     select,
     suspicious_dims,
     time_parts,
@@ -414,6 +417,13 @@ def _stream(
     got = [_channel_values(p, m.field, fast) for p in parts]
     how = got[-1][1]
     times = np.concatenate([_clock(p, m.clock, fast) for p in parts])
+    # Off log time, how far the recorder's clock runs ahead of this one: topics joined onto
+    # this one are put on its clock by it (winnow_client.join.clock_offset).
+    offset = (
+        clock_offset(np.concatenate([p.times() for p in parts]), times)
+        if m.clock not in (None, "log_time")
+        else None
+    )
     # Messages are taken in log-time order; how many arrived out of it is measured.
     late = int(np.count_nonzero(np.diff(times) < 0)) if times.size > 1 else 0
     info = _describe(parts[0], m.field)
@@ -454,6 +464,8 @@ def _stream(
         raise _no_values(role, m, parts[0])
     info["first_ns"] = int(times[0]) if times.size else None  # the origin of its plots
     info["clock"] = m.clock or "log_time"
+    if offset is not None:
+        info["clock_offset_ns"] = offset
     info["notes"] = notes + suspicious_dims(info["names"], values)
     return Stream(m.topic, times, values, tuple(info["names"]), late), info, how
 
@@ -507,13 +519,16 @@ def _join(
             absent.append(j.topic)
             continue
         s, how, _ = _stream(role, j, pending, fast)
-        parts.append((j.topic, s.log_time_ns, s.values, s.names, j.fill or DEFAULT_FILL[role]))
+        times = on_clock(s.log_time_ns, info.get("clock_offset_ns"))
+        parts.append((j.topic, times, s.values, s.names, j.fill or DEFAULT_FILL[role]))
         said.append({k: how[k] for k in ("topic", "field", "schema", "rule", "names")})
         notes += [f"{j.topic}: {n}" for n in how["notes"] if n]
     main = streams[role]
     joined = join(main.log_time_ns, main.values, main.names, parts)
     streams[role] = dataclasses.replace(main, values=joined.values, names=tuple(joined.names))
     info["names"] = joined.names
+    if parts and info.get("clock_offset_ns") is not None:
+        notes.append(offset_note(info["clock"], info["clock_offset_ns"]))
     info["notes"] = [*info.get("notes", []), *notes, *joined.notes]
     info["joined"] = said
     return absent

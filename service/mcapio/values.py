@@ -4,7 +4,7 @@ exactly the vectors the server scored. This module is the server's name for them
 
 from __future__ import annotations
 
-from winnow_client.join import DEFAULT_FILL, join
+from winnow_client.join import DEFAULT_FILL, clock_offset, join, offset_note, on_clock
 from winnow_client.joints import Names, by_name, by_name_needed, joint_names, named_by_joints
 from winnow_client.layout import arranged, without
 from winnow_client.vectors import (
@@ -25,6 +25,7 @@ __all__ = [
     "arranged",
     "by_name",
     "by_name_needed",
+    "clock_offset",
     "default_for",
     "describe_rule",
     "explain",
@@ -33,6 +34,8 @@ __all__ = [
     "join",
     "joint_names",
     "named_by_joints",
+    "offset_note",
+    "on_clock",
     "select",
     "suspicious_dims",
     "time_parts",

@@ -11,7 +11,7 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import io
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -21,7 +21,7 @@ import numpy as np
 from winnow_client.export.source import Camera, SourceEpisode, camera_key, check_encoded
 from winnow_client.export.writer import Planned
 from winnow_client.joints import Names, joint_names
-from winnow_client.layout import arranged
+from winnow_client.layout import arranged, without
 from winnow_client.vectors import explain, vector
 
 COMPRESSED = ("CompressedImage",)
@@ -88,8 +88,12 @@ def read(
     task: str | None = None,
     order: Order | None = None,
     clock: str | None = None,
+    fields: dict[str, str | None] | None = None,
+    drop: dict[str, Sequence[str]] | None = None,
 ) -> SourceEpisode:
-    """`clock`: the streams' clock, as a dataset's `action_clock` (None: log time)."""
+    """`clock`: the streams' clock, as a dataset's `action_clock` (None: log time); `fields`:
+    the field read per topic (`feedback.velocities`), as `action_field`; `drop`: dimensions
+    left out per topic, by name, as `action_drop`."""
     from winnow_client.dataset import (
         decode_message,
         decoder_factories,
@@ -125,14 +129,19 @@ def read(
                 except (ValueError, KeyError):
                     errors[channel.topic] = errors.get(channel.topic, 0) + 1
                 continue
+            selector = (fields or {}).get(channel.topic)
             if channel.topic not in described:
                 with contextlib.suppress(KeyError, IndexError, TypeError):
-                    described[channel.topic] = explain(msg, name, None).names or []
+                    described[channel.topic] = explain(msg, name, selector).names or []
+            try:
+                values = vector(msg, name, selector)
+            except (KeyError, IndexError, TypeError) as exc:
+                raise ValueError(f"topic {channel.topic!r}, field {selector!r}: {exc}") from None
             rows[channel.topic].append(
                 (
                     message_time(message, msg, clock, channel.topic),
-                    vector(msg, name, None),
-                    joint_names(msg, name, None),
+                    values,
+                    joint_names(msg, name, selector),
                 )
             )
 
@@ -142,6 +151,9 @@ def read(
 
     act_t, act, act_names = stream(rows[action_topic], described.get(action_topic, []))
     obs_t, obs, obs_names = stream(rows[observation_topic], described.get(observation_topic, []))
+    if drop:
+        act, act_names, _ = without(act, act_names, drop.get(action_topic, ()))
+        obs, obs_names, _ = without(obs, obs_names, drop.get(observation_topic, ()))
     if order is not None:
         act = order.fit("action", act, act_names)
         obs = order.fit("observation.state", obs, obs_names)
