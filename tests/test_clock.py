@@ -107,6 +107,34 @@ def test_a_clock_field_the_messages_lack_is_a_clear_error(tmp_path: Path) -> Non
         client_decode(path, "/cmd", action_clock="header.stamp")
 
 
+def test_a_publisher_that_never_stamps_is_named_on_its_clock(tmp_path: Path) -> None:
+    """Many drivers leave header.stamp at zero. Timed by it, every step is at 0: flagged
+    duplicate_stamps with the clock in use and the setting to change, not "log time"."""
+    from mcap_ros2.writer import Writer as Ros2Writer
+
+    js = "sensor_msgs/msg/JointState"
+    buf = io.BytesIO()
+    w = Ros2Writer(buf)
+    schema = w.register_msgdef(js, realistic.MSGDEFS[js])
+    for i, row in enumerate(smooth(80, 6)):
+        msg = realistic.ros2_message(js, row, i, realistic.JOINTS[:6])
+        msg["header"]["stamp"] = {"sec": 0, "nanosec": 0}
+        t = realistic.T0 + i * realistic.DT
+        w.write_message("/joint_states", schema, msg, log_time=t, publish_time=t)
+    w.finish()
+    path = tmp_path / "unstamped.mcap"
+    path.write_bytes(buf.getvalue())
+    ep = decode_episode(
+        path, {"action": TopicMapping("/joint_states", clock="header.stamp")}, LIMITS
+    )
+    result = score(ep, Context("e", "pick", True, Policy()))
+    flag = next(f for f in result.flags if f.reason == "duplicate_stamps")
+    assert "all 80 messages carry one header.stamp" in flag.detail
+    assert "action_clock" in flag.detail and "log time" not in flag.detail
+    _, reasons_on_log_time, _ = _flags(path, TopicMapping("/joint_states"))
+    assert "duplicate_stamps" not in reasons_on_log_time
+
+
 def test_a_dataset_on_header_stamps(live: Live, tmp_path: Path) -> None:
     meta = {"dataset": "wifi", "task": "pick", "success": "true"}
     with WinnowClient(live.url, ADMIN_KEY) as c:

@@ -38,10 +38,11 @@ REASON_TEXT: dict[str, str] = {
     "can time it by the messages' own stamps (header.stamp).",
     "clock_jump": "Some messages carry stamps far from the rest (a stale or reset clock); "
     "duration and rate are measured without them.",
-    "duplicate_stamps": "Many of a stream's messages carry the same log time as the one "
-    "before (more than the policy's max_duplicate_stamp_fraction, 5 %): messages logged "
-    "twice (two subscriptions, a replayed buffer) or a writer that never set log_time. The "
-    "episode's rate, pauses and jerk per second cannot be trusted.",
+    "duplicate_stamps": "Many of a stream's messages carry the same time as the one before "
+    "on its clock (more than the policy's max_duplicate_stamp_fraction, 5 %): on log time, "
+    "messages logged twice (two subscriptions, a replayed buffer) or a writer that never set "
+    "log_time; on header.stamp, a publisher that never fills its stamps. The episode's rate, "
+    "pauses and jerk per second cannot be trusted.",
     "truncated_file": "The file ends inside a record, before its Footer: the recorder "
     "crashed, was killed or lost power. It was accepted on request (accept_truncated) and "
     "scored from its whole records; what was recorded after the cut is lost.",

@@ -61,8 +61,10 @@ def _stream_metrics(
     return t
 
 
-def _time_flags(role: str, s: Stream, t: m.Timing, p: Policy, flags: list[Flag]) -> None:
-    """Pauses and clock jumps, judged on the stream's own clock."""
+def _time_flags(
+    role: str, s: Stream, t: m.Timing, p: Policy, flags: list[Flag], clock: str = "log_time"
+) -> None:
+    """Pauses and clock jumps, judged on the stream's own clock (`clock`: its name)."""
     if t.max_gap_s is not None and t.median_dt_s:
         limit = p.max_gap_s if p.max_gap_s is not None else p.gap_factor * t.median_dt_s
         if t.max_gap_s > limit:
@@ -79,15 +81,19 @@ def _time_flags(role: str, s: Stream, t: m.Timing, p: Policy, flags: list[Flag])
     # Intervals of 0: the main run's, as the rate is measured there.
     intervals = t.length - t.stray_stamps - 1
     if intervals > 0 and t.duplicate_stamps > p.max_duplicate_stamp_fraction * intervals:
+        on_log_time = clock == "log_time"
+        name = "log time" if on_log_time else clock
         if t.duplicate_stamps == intervals:
-            what = (
-                f"all {intervals + 1} messages carry one log time: a writer that never set "
-                "log_time?"
+            what = f"all {intervals + 1} messages carry one {name}: " + (
+                "a writer that never set log_time?"
+                if on_log_time
+                else f"a publisher that never fills {clock}? Time the steps by log_time "
+                f"(the dataset's {role}_clock)."
             )
         else:
             what = (
-                f"{t.duplicate_stamps} of {intervals + 1} messages carry the log time of the "
-                "one before: logged twice?"
+                f"{t.duplicate_stamps} of {intervals + 1} messages carry the {name} of the "
+                "one before: " + ("logged twice?" if on_log_time else "stamped twice?")
             )
         flags.append(
             Flag(
@@ -166,7 +172,8 @@ def _score(episode: DecodedEpisode, ctx: Context) -> ScoreResult:
     for role, s in (("action", action), ("observation", obs)):
         if s is not None and len(s):
             tm = _stream_metrics("" if role == "action" else "obs_", s, out, p.clock_jump_s)
-            _time_flags(role, s, tm, p, flags)
+            clock = str((episode.decoding.get(role) or {}).get("clock") or "log_time")
+            _time_flags(role, s, tm, p, flags, clock)
             _range_flag(role, s, p, flags)
             finite = np.isfinite(s.values)
             rows = np.flatnonzero(~finite.all(axis=1))
