@@ -275,7 +275,7 @@ class ChunkCheck:
         # The decompressed side on its own (the decompressor writes to it), so that nothing
         # refers back to this object: a cycle kept each chunk's decompressor and its buffers
         # alive until the garbage collector ran, and every chunk decompressed into fresh
-        # memory (~40 % more time per chunk).
+        # memory (a standard episode's check took 25 % longer).
         # (Nor does it keep a bound method of its own: that is a cycle too.)
         self._out = _Decompressed(self.where, uncompressed_size, RecordStream(refs, self.where))
         self._writer: zstandard.ZstdDecompressionWriter | None = None
