@@ -23,6 +23,14 @@ POSE = (
     "MSG: geometry_msgs/Pose\nPoint position\nQuaternion orientation\n" + SEP + POINT + SEP + QUAT
 )
 TWIST = "MSG: geometry_msgs/Twist\nVector3  linear\nVector3  angular\n" + SEP + VECTOR3
+# A trajectory point and the Duration it holds (JointTrajectory, a controller's state).
+TRAJECTORY_POINT = (
+    "MSG: trajectory_msgs/JointTrajectoryPoint\nfloat64[] positions\n"
+    "float64[] velocities\nfloat64[] accelerations\nfloat64[] effort\n"
+    "builtin_interfaces/Duration time_from_start\n"
+    + SEP
+    + "MSG: builtin_interfaces/Duration\nint32 sec\nuint32 nanosec\n"
+)
 
 MSGDEFS: dict[str, str] = {
     "std_msgs/msg/Float64MultiArray": (
@@ -83,11 +91,7 @@ MSGDEFS: dict[str, str] = {
         + SEP
         + HEADER
         + SEP
-        + "MSG: trajectory_msgs/JointTrajectoryPoint\nfloat64[] positions\n"
-        "float64[] velocities\nfloat64[] accelerations\nfloat64[] effort\n"
-        "builtin_interfaces/Duration time_from_start\n"
-        + SEP
-        + "MSG: builtin_interfaces/Duration\nint32 sec\nuint32 nanosec\n"
+        + TRAJECTORY_POINT
     ),
     # ros2_control's joint_trajectory_controller state (`~/controller_state`), as ROS 2 Humble
     # defines it: the old `desired` and `actual` kept beside `reference` and `feedback`.
@@ -109,11 +113,7 @@ MSGDEFS: dict[str, str] = {
         + SEP
         + HEADER
         + SEP
-        + "MSG: trajectory_msgs/JointTrajectoryPoint\nfloat64[] positions\n"
-        "float64[] velocities\nfloat64[] accelerations\nfloat64[] effort\n"
-        "builtin_interfaces/Duration time_from_start\n"
-        + SEP
-        + "MSG: builtin_interfaces/Duration\nint32 sec\nuint32 nanosec\n"
+        + TRAJECTORY_POINT
         + SEP
         + "MSG: trajectory_msgs/MultiDOFJointTrajectoryPoint\n"
         "geometry_msgs/Transform[] transforms\ngeometry_msgs/Twist[] velocities\n"

@@ -153,11 +153,7 @@ FOXY_CONTROLLER_STATE = (
     + realistic.SEP
     + realistic.HEADER
     + realistic.SEP
-    + "MSG: trajectory_msgs/JointTrajectoryPoint\nfloat64[] positions\n"
-    "float64[] velocities\nfloat64[] accelerations\nfloat64[] effort\n"
-    "builtin_interfaces/Duration time_from_start\n"
-    + realistic.SEP
-    + "MSG: builtin_interfaces/Duration\nint32 sec\nuint32 nanosec\n"
+    + realistic.TRAJECTORY_POINT
 )
 
 
