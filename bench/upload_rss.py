@@ -16,7 +16,6 @@ import argparse
 import contextlib
 import os
 import shutil
-import socket
 import subprocess
 import sys
 import tempfile
@@ -30,6 +29,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from service.mcapio.write import ExtraTopic, write_episode  # noqa: E402
+from tests.ports import free_port  # noqa: E402
 
 NAIVE_APP = """
 import hashlib
@@ -44,13 +44,6 @@ async def upload(request):
 app = Starlette(routes=[Route("/episodes", upload, methods=["POST"]),
                         Route("/health", lambda r: JSONResponse({}), methods=["GET"])])
 """
-
-
-def _port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port: int = s.getsockname()[1]
-        return port
 
 
 def _status(pid: int, field: str) -> int:
@@ -102,7 +95,7 @@ def make_file(path: Path, size_mb: int) -> None:
 def measure(
     name: str, cmd: list[str], env: dict[str, str], path: Path, key: str | None
 ) -> dict[str, float]:
-    port = _port()
+    port = free_port()
     url = f"http://127.0.0.1:{port}"
     proc = subprocess.Popen(
         [*cmd, "--port", str(port)] if name == "winnow" else [*cmd, f"--port={port}"],

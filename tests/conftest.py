@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import os
-import socket
 import threading
 import time
 from collections.abc import Iterator
@@ -24,6 +23,7 @@ from service.jobs.worker import Worker
 from service.runtime import Runtime
 from service.scoring.registry import load_scorers
 from tests import s3
+from tests.ports import free_port
 from tests.postgres import Cluster, cluster
 from tests.s3 import S3
 
@@ -44,6 +44,7 @@ SERVICE_MODULES = frozenset(
         "test_doorbell",
         "test_migrations",
         "test_openapi_fuzz",
+        "test_ports",
         "test_s3",
         "test_scale_out",
         "test_storage",
@@ -137,17 +138,10 @@ class Live:
         return worker.run(until_empty=True)
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port: int = s.getsockname()[1]
-        return port
-
-
 @contextmanager
 def running(app: Any) -> Iterator[str]:
     """Serve `app` with a real uvicorn on a free loopback port; yields its base URL."""
-    port = _free_port()
+    port = free_port()
     config = uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning", lifespan="on")
     server = uvicorn.Server(config)
     thread = threading.Thread(target=server.run, daemon=True)

@@ -7,13 +7,14 @@ import glob
 import itertools
 import os
 import shutil
-import socket
 import subprocess
 import tempfile
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
+
+from tests.ports import free_port
 
 _counter = itertools.count()
 
@@ -25,13 +26,6 @@ def _bin_dir() -> Path | None:
 
 def _as_postgres() -> list[str]:
     return ["runuser", "-u", "postgres", "--"] if os.geteuid() == 0 else []
-
-
-def _port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port: int = s.getsockname()[1]
-        return port
 
 
 class Cluster:
@@ -76,7 +70,6 @@ def cluster(*, fsync: bool = False) -> Iterator[Cluster | None]:
     if os.geteuid() == 0:
         shutil.chown(root, "postgres")
         shutil.chown(data, "postgres")
-    port = _port()
     run = [*_as_postgres()]
     subprocess.run(
         [
@@ -94,23 +87,34 @@ def cluster(*, fsync: bool = False) -> Iterator[Cluster | None]:
         capture_output=True,
         timeout=120,
     )
-    subprocess.run(
-        [
-            *run,
-            str(bin_dir / "pg_ctl"),
-            "-D",
-            str(data),
-            "-w",
-            "-l",
-            str(root / "log"),
-            "-o",
-            f"-p {port} -k {root} -c listen_addresses=127.0.0.1 -c fsync={'on' * fsync or 'off'}",
-            "start",
-        ],
-        check=True,
-        capture_output=True,
-        timeout=120,
-    )
+    # Another listener can take the port between our check and the postmaster's bind: then
+    # it is started again on another.
+    for _ in range(4):
+        port = free_port()
+        options = f"-p {port} -k {root} -c listen_addresses=127.0.0.1"
+        started = subprocess.run(
+            [
+                *run,
+                str(bin_dir / "pg_ctl"),
+                "-D",
+                str(data),
+                "-w",
+                "-l",
+                str(root / "log"),
+                "-o",
+                f"{options} -c fsync={'on' * fsync or 'off'}",
+                "start",
+            ],
+            check=False,
+            capture_output=True,
+            timeout=120,
+        )
+        if started.returncode == 0:
+            break
+        if "could not bind" not in (root / "log").read_text(errors="replace"):
+            raise RuntimeError(f"PostgreSQL did not start: {started.stderr.decode()[-2000:]}")
+    else:
+        raise RuntimeError("PostgreSQL lost a race for its port four times running")
     try:
         deadline = time.monotonic() + 30
         while True:

@@ -16,8 +16,9 @@ from sqlalchemy import create_engine, text
 from sqlalchemy.orm import Session
 
 from service.jobs import doorbell
-from tests.conftest import ADMIN_KEY, DEADLINE_S, _free_port
+from tests.conftest import ADMIN_KEY, DEADLINE_S
 from tests.factory import episode_bytes
+from tests.ports import free_port
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -87,7 +88,7 @@ def test_a_listener_wakes_its_worker_and_stops_with_the_pipe() -> None:
 def test_an_idle_worker_started_by_serve_scores_an_upload_long_before_its_next_poll(
     tmp_path: Path,
 ) -> None:
-    port = _free_port()
+    port = free_port()
     env = {
         **os.environ,
         "WINNOW_DATA_DIR": str(tmp_path / "data"),

@@ -5,7 +5,6 @@ from __future__ import annotations
 import hashlib
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -20,6 +19,7 @@ from service.storage import s3 as s3store
 from service.storage.blobs import open_blob_store
 from tests.conftest import ADMIN_KEY, DEADLINE_S, Live
 from tests.factory import episode_bytes
+from tests.ports import free_port
 from tests.postgres import Cluster
 from tests.s3 import BUCKET, S3
 
@@ -150,12 +150,6 @@ def test_presigned_urls_need_a_store_that_has_them(live: Live, api: httpx.Client
     assert r.status_code == 422 and "s3://" in r.json()["error"]["message"]
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 @pytest.fixture
 def replica(
     pg_cluster: Cluster | None, s3_server: S3 | None, tmp_path: Path
@@ -163,7 +157,7 @@ def replica(
     """`winnow serve --workers 0` on PostgreSQL + S3, as one API replica of many."""
     if pg_cluster is None or s3_server is None:
         pytest.skip("needs PostgreSQL and SeaweedFS")
-    port = _free_port()
+    port = free_port()
     env = {
         **os.environ,
         "WINNOW_DATA_DIR": str(tmp_path / "replica"),

@@ -6,7 +6,6 @@ from __future__ import annotations
 import io
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -24,6 +23,7 @@ from service.db.models import Event, Job
 from service.mcapio.write import write_episode
 from tests.conftest import ADMIN_KEY, DEADLINE_S, Live
 from tests.factory import episode_bytes
+from tests.ports import free_port
 
 ROOT = Path(__file__).resolve().parents[1]
 EPISODES = int(os.environ.get("WINNOW_SCALE_EPISODES", "1000"))  # 2000+ for a longer soak
@@ -31,12 +31,6 @@ WORKERS = 4
 OCTET = {"Content-Type": "application/octet-stream"}
 
 pytestmark = pytest.mark.parametrize("settings", ["postgresql+s3"], indirect=True)
-
-
-def _port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def _env(live: Live, **extra: str) -> dict[str, str]:
@@ -56,7 +50,7 @@ def _env(live: Live, **extra: str) -> dict[str, str]:
 
 
 def _worker(live: Live, **extra: str) -> tuple[subprocess.Popen[bytes], str]:
-    port = _port()
+    port = free_port()
     proc = subprocess.Popen(
         [sys.executable, "-m", "service", "worker", "--metrics-port", str(port)],
         env=_env(live, **extra),
