@@ -10,6 +10,7 @@ from typing import Any
 
 import httpx
 import numpy as np
+import pytest
 from winnow_client import WinnowClient
 from winnow_client.dataset import ManifestDataset
 
@@ -302,3 +303,60 @@ def test_a_grippers_switches_are_not_jerk(live: Live, api: httpx.Client) -> None
     t = np.asarray(series["streams"]["action"]["t"]) * 1e9
     arm_only = hotspots(episode(99, 10)[:, :6], t.astype(np.int64))
     assert series["streams"]["action"]["hotspots"] == arm_only
+
+
+def test_a_quaternions_sign_flip_is_not_jerk(live: Live, tmp_path: Path) -> None:
+    """End-effector pose actions (geometry_msgs/PoseStamped, as ros2 bag writes them): one
+    teleop recorder keeps w ≥ 0, so its quaternion flips sign as the wrist turns past 180°.
+    That motion is as smooth as its twins recorded without the flip: no jerk outlier, the jerk
+    and range of the continuous rotation, the same trajectory, and a trainer reads the
+    continuous rotation that was scored."""
+    from scipy.spatial.transform import Rotation
+
+    from service.scoring import metrics
+
+    def poses(seed: int, canonical: bool = False) -> np.ndarray:
+        rng = np.random.default_rng(seed)
+        n = 250
+        turn = np.linspace(0, rng.uniform(1.3, 1.6) * np.pi, n)
+        tilt = 0.2 * np.sin(np.linspace(0, 3, n) + rng.uniform(0, 1))
+        q = Rotation.from_euler("xyz", np.column_stack([tilt, np.zeros(n), turn]))
+        position = smooth(n, 3, seed=seed) * 0.1
+        return np.column_stack([position, q.as_quat(canonical=canonical)])
+
+    def episode(rows: np.ndarray) -> bytes:
+        return realistic.ros2_episode(
+            [("/action", "geometry_msgs/msg/PoseStamped", rows)],
+            metadata={"dataset": "ee", "task": "turn the valve", "success": "true"},
+        )
+
+    with WinnowClient(live.url, ADMIN_KEY) as c:
+        twins = [c.upload(episode(poses(s)))["id"] for s in range(12)]
+        recorded = poses(30, canonical=True)
+        assert np.abs(np.diff(recorded[:, 3:], axis=0)).max() > 1.5  # the flip, as recorded
+        flipped = c.upload(episode(recorded))["id"]
+        # Twin 3's motion, recorded by the w ≥ 0 recorder: the same trajectory.
+        again = c.upload(episode(poses(3, canonical=True)))["id"]
+        live.drain()
+        ep = c.http.get(f"/episodes/{flipped}").json()
+        assert ep["status"] == "scored", ep["error"]
+        assert "jerk_outlier" not in reasons(c.http, flipped)
+        turning = poses(30)
+        assert ep["metrics"]["jerk"]["value"] == pytest.approx(metrics.jerk_per_step(turning))
+        assert ep["metrics"]["range_utilisation"]["value"] == pytest.approx(
+            float(metrics.utilisation_course(turning.min(0), turning.max(0)).mean())
+        )
+        (note,) = ep["decoding"]["action"]["notes"]
+        assert "orientation.x/y/z/w" in note and "one continuous rotation" in note
+        twin = c.http.get(f"/episodes/{twins[0]}").json()
+        assert twin["decoding"]["action"]["notes"] == []
+        assert f"twin {twins[3]}" in str(reasons(c.http, again)["near_duplicate"]["detail"])
+        manifest = c.mix(datasets=["ee"], n=200, seed=1)  # holds every eligible episode
+        read = {
+            got.episode_id: got.actions
+            for got in ManifestDataset(manifest, c, cache_dir=tmp_path / "cache")
+        }
+        np.testing.assert_allclose(read[flipped], turning)
+        series = c.http.get(f"/episodes/{flipped}/series", params={"points": 1000}).json()
+        t = (np.asarray(series["streams"]["action"]["t"]) * 1e9).astype(np.int64)
+        assert series["streams"]["action"]["hotspots"] == hotspots(turning, t)

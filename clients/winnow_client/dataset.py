@@ -39,6 +39,7 @@ from winnow_client.join import DEFAULT_FILL, clock_offset, join, on_clock
 from winnow_client.joints import Names, by_name, joint_names
 from winnow_client.layout import arranged, without
 from winnow_client.ops import raise_for
+from winnow_client.rotations import one_hemisphere
 from winnow_client.vectors import explain, select, time_ns, vector
 
 F64 = npt.NDArray[np.float64]
@@ -321,6 +322,7 @@ def stream(
     values = np.asarray([items[i][1] for i in order.tolist()], dtype=np.float64)
     width = values.shape[1] if values.ndim == 2 else 0
     names = list(described) if len(described) == width else [f"[{i}]" for i in range(width)]
+    values, _ = one_hemisphere(names, values)  # as the server reads quaternions
     return times[order], values, names
 
 

@@ -34,6 +34,7 @@ from service.mcapio.values import (
     named_by_joints,
     offset_note,
     on_clock,
+    one_hemisphere,
     select,
     suspicious_dims,
     time_parts,
@@ -466,7 +467,9 @@ def _stream(
     info["clock"] = m.clock or "log_time"
     if offset is not None:
         info["clock_offset_ns"] = offset
-    info["notes"] = notes + suspicious_dims(info["names"], values)
+    # q and −q: one rotation, so a quaternion's sign flips are not read as jumps.
+    values, turned = one_hemisphere(info["names"], values)
+    info["notes"] = notes + turned + suspicious_dims(info["names"], values)
     return Stream(m.topic, times, values, tuple(info["names"]), late), info, how
 
 
