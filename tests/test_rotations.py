@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from scipy.spatial.transform import Rotation
-from winnow_client.rotations import one_hemisphere, quaternion_groups
+from winnow_client.rotations import continuous, one_hemisphere, quaternion_groups, unwrap_angles
 
 POSE = [*(f"position.{c}" for c in "xyz"), *(f"orientation.{c}" for c in "xyzw")]
 
@@ -66,3 +67,55 @@ def test_what_is_not_a_unit_quaternion_or_does_not_flip_is_left_as_it_is() -> No
     assert out is smooth and notes == []
     assert one_hemisphere(POSE, v[:1])[1] == []
     assert one_hemisphere(POSE[:5], v[:, :5])[1] == []
+
+
+def _wrap(x: np.ndarray, half: float = np.pi, centred: bool = True) -> np.ndarray:
+    turn = 2 * half
+    return (x + half) % turn - half if centred else x % turn
+
+
+@pytest.mark.parametrize(
+    ("half", "centred"), [(np.pi, True), (np.pi, False), (180.0, True), (180.0, False)]
+)
+def test_a_wrapped_angle_is_read_unwrapped(half: float, centred: bool) -> None:
+    """A continuous joint turning 2.5 times, reported within one turn (−π…π or 0…2π, or the
+    same in degrees), beside a joint that never wraps."""
+    n = 400
+    scale = half / np.pi
+    turning = np.linspace(0.3, 0.3 + 5 * np.pi, n) * scale
+    other = np.sin(np.linspace(0, 4, n)) * scale
+    recorded = np.column_stack([_wrap(turning, half, centred), other])
+    out, (note,) = unwrap_angles(["wrist_3", "elbow"], recorded)
+    np.testing.assert_allclose(np.diff(out[:, 0]), np.diff(turning), atol=1e-9)
+    np.testing.assert_array_equal(out[:, 1], other)
+    assert out[0, 0] == recorded[0, 0]  # the first step keeps its value
+    assert note.startswith("wrist_3: an angle that wraps around ") and "read unwrapped" in note
+
+
+def test_a_roll_near_half_a_turn_is_read_without_its_wraps() -> None:
+    """A top-down gripper's roll in Euler angles (DROID-style end-effector states): it sits
+    near ±π and crosses it back and forth."""
+    rng = np.random.default_rng(4)
+    roll = np.pi + np.cumsum(rng.normal(0, 0.01, 500))
+    out, (note,) = continuous(["roll", "pitch"], np.column_stack([_wrap(roll), np.zeros(500)]))
+    np.testing.assert_allclose(np.diff(out[:, 0]), np.diff(roll), atol=1e-9)
+    assert "wraps around" in note
+
+
+def test_a_jump_that_is_not_a_wrap_is_left_as_recorded() -> None:
+    x = np.sin(np.linspace(0, 3, 200))
+    glitch = x.copy()
+    glitch[100] = -3.1  # within one turn, but from mid-range: a glitch, not a wrap
+    out, notes = unwrap_angles(["a"], glitch[:, None])
+    assert notes == [] and out[100, 0] == -3.1
+    switch = np.where(np.arange(200) % 50 < 25, -3.0, 3.0)[:, None]  # a bang-bang command
+    out, notes = unwrap_angles(["s"], switch + np.random.default_rng(1).normal(0, 0.01, (200, 1)))
+    assert notes == []
+    wide = np.column_stack([np.where(np.arange(200) % 50 < 25, -5.0, 5.0)])  # beyond one turn
+    out, notes = unwrap_angles(["b"], wide)
+    assert notes == [] and out is wide
+    v = np.column_stack([_wrap(np.linspace(0, 4 * np.pi, 300))])
+    v[120] = np.nan
+    out, notes = unwrap_angles(["c"], v)
+    assert len(notes) == 1 and np.isnan(out[120, 0])
+    assert (np.abs(np.diff(out[np.isfinite(out[:, 0]), 0])) < 0.1).all()

@@ -360,3 +360,42 @@ def test_a_quaternions_sign_flip_is_not_jerk(live: Live, tmp_path: Path) -> None
         series = c.http.get(f"/episodes/{flipped}/series", params={"points": 1000}).json()
         t = (np.asarray(series["streams"]["action"]["t"]) * 1e9).astype(np.int64)
         assert series["streams"]["action"]["hotspots"] == hotspots(turning, t)
+
+
+def test_a_continuous_joint_reported_within_one_turn_is_not_jerk(
+    live: Live, tmp_path: Path
+) -> None:
+    """A Kinova-style arm: its wrist is a continuous joint that the driver reports within
+    −π…π (sensor_msgs/JointState, as ros2 bag writes it). An episode whose wrist turns past π
+    jumps by 2π in the recording; read unwrapped, it is as smooth as the others."""
+
+    def arm(seed: int, turn: float) -> np.ndarray:
+        rows = smooth(250, 7, seed=seed) * 0.3
+        rows[:, 5] = np.linspace(0, turn, 250) + 0.2 * np.sin(np.linspace(0, 3, 250))
+        return rows
+
+    def episode(rows: np.ndarray) -> bytes:
+        return realistic.ros2_episode(
+            [("/action", "sensor_msgs/msg/JointState", rows)],
+            metadata={"dataset": "gen3", "task": "open the jar", "success": "true"},
+        )
+
+    with WinnowClient(live.url, ADMIN_KEY) as c:
+        for s in range(12):
+            c.upload(episode(arm(s, 2.5)))  # the wrist stays inside −π…π
+        turning = arm(40, 5.0) + np.array([0, 0, 0, 0, 0, 0.5, 0])
+        recorded = turning.copy()
+        recorded[:, 5] = (recorded[:, 5] + np.pi) % (2 * np.pi) - np.pi  # as the driver reports
+        wrapped = c.upload(episode(recorded))["id"]
+        live.drain()
+        ep = c.http.get(f"/episodes/{wrapped}").json()
+        assert ep["status"] == "scored", ep["error"]
+        assert "jerk_outlier" not in reasons(c.http, wrapped)
+        (note,) = ep["decoding"]["action"]["notes"]
+        assert note.startswith(f"{realistic.JOINTS[5]}: an angle that wraps around 1 time")
+        manifest = c.mix(datasets=["gen3"], n=200, seed=1)  # holds every eligible episode
+        read = {
+            got.episode_id: got.actions
+            for got in ManifestDataset(manifest, c, cache_dir=tmp_path / "cache")
+        }
+        np.testing.assert_allclose(read[wrapped], turning, atol=1e-9)

@@ -39,7 +39,7 @@ from winnow_client.join import DEFAULT_FILL, clock_offset, join, on_clock
 from winnow_client.joints import Names, by_name, joint_names
 from winnow_client.layout import arranged, without
 from winnow_client.ops import raise_for
-from winnow_client.rotations import one_hemisphere
+from winnow_client.rotations import continuous
 from winnow_client.vectors import explain, select, time_ns, vector
 
 F64 = npt.NDArray[np.float64]
@@ -322,7 +322,7 @@ def stream(
     values = np.asarray([items[i][1] for i in order.tolist()], dtype=np.float64)
     width = values.shape[1] if values.ndim == 2 else 0
     names = list(described) if len(described) == width else [f"[{i}]" for i in range(width)]
-    values, _ = one_hemisphere(names, values)  # as the server reads quaternions
+    values, _ = continuous(names, values)  # quaternions and angles, as the server reads them
     return times[order], values, names
 
 

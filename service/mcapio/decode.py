@@ -24,6 +24,7 @@ from service.mcapio.values import (
     by_name,
     by_name_needed,
     clock_offset,
+    continuous,
     default_for,
     describe_rule,
     explain,
@@ -34,7 +35,6 @@ from service.mcapio.values import (
     named_by_joints,
     offset_note,
     on_clock,
-    one_hemisphere,
     select,
     suspicious_dims,
     time_parts,
@@ -467,8 +467,8 @@ def _stream(
     info["clock"] = m.clock or "log_time"
     if offset is not None:
         info["clock_offset_ns"] = offset
-    # q and −q: one rotation, so a quaternion's sign flips are not read as jumps.
-    values, turned = one_hemisphere(info["names"], values)
+    # q and −q are one rotation, x and x + 2π one angle: neither is read as a jump.
+    values, turned = continuous(info["names"], values)
     info["notes"] = notes + turned + suspicious_dims(info["names"], values)
     return Stream(m.topic, times, values, tuple(info["names"]), late), info, how
 
