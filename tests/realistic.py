@@ -7,7 +7,7 @@ from __future__ import annotations
 import io
 import json
 import struct
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -274,24 +274,28 @@ def ros2_episode(
     times: Callable[[int], int] | None = None,
     chunk_size: int = 1 << 20,
     joints: Sequence[str] | None = None,
+    first: Mapping[str, int] | None = None,
 ) -> bytes:
     """streams: (topic, schema name, rows). Written with mcap_ros2's writer, as ros2 bag does
     (the Metadata record at the end, as rosbag2 writes its own on closing). `joints`: the
-    JointState names in the order of each row's values."""
+    JointState names in the order of each row's values; `first`: the step at which a topic's
+    first message comes (0: the first step), as a topic the recorder discovered late."""
     from mcap_ros2.writer import Writer
 
     buf = io.BytesIO()
     w = Writer(buf, chunk_size=chunk_size)
     schemas = {name: w.register_msgdef(name, MSGDEFS[name]) for _, name, _ in streams}
-    n = max(len(rows) for _, _, rows in streams)
+    starts = {topic: (first or {}).get(topic, 0) for topic, _, _ in streams}
+    n = max(starts[topic] + len(rows) for topic, _, rows in streams)
     for i in range(n):
         t = times(i) if times else T0 + i * DT
         for topic, name, rows in streams:
-            if i < len(rows):
+            k = i - starts[topic]
+            if 0 <= k < len(rows):
                 w.write_message(
                     topic,
                     schemas[name],
-                    ros2_message(name, rows[i], i, joints),
+                    ros2_message(name, rows[k], i, joints),
                     log_time=t,
                     publish_time=t,
                 )

@@ -56,6 +56,13 @@ REASON_TEXT: dict[str, str] = {
     "jerk_outlier": "The time-normalised jerk is above the dataset's mean + 2σ, judged "
     "against the dataset as it is now: much less smooth than its peers.",
     "worst_fraction": "A curator flagged the dataset's lowest-quality fraction in one step.",
+    "observation_late_start": "The observations start well after the first action (the "
+    "policy's observation_edge_seconds, or two of their intervals): a topic the recorder "
+    "discovered late or a driver started late. The first actions have no observation to pair "
+    "with.",
+    "observation_early_stop": "The observations stop well before the last action: a driver "
+    "that crashed, a link that dropped. The last actions have no observation newer than "
+    "the one before the stop, which no gap inside either stream shows.",
     "camera_frozen": "A camera's image stopped changing while the episode went on (a frozen "
     "driver or a stalled pipeline): the policy's camera_frozen_seconds or longer.",
     "camera_dark": "A camera's frames are black or nearly so for a stretch: a covered lens, "

@@ -27,7 +27,7 @@ from service.scoring.policy import Policy
 from service.scoring.registry import Context, Flag, Scorer, ScoreResult
 from service.scoring.relative import CAMERA_METRIC
 
-VERSION = "6"
+VERSION = "7"
 SAMPLE_ROWS = 32
 MAX_POSITIONS = 100
 
@@ -169,9 +169,12 @@ def _score(episode: DecodedEpisode, ctx: Context) -> ScoreResult:
     obs = _by_column(episode.streams.get("observation"))
     main = action if action is not None and len(action) else obs
     never: list[str] = []  # dimensions with no finite value at all, in words
+    timings: dict[str, m.Timing] = {}
     for role, s in (("action", action), ("observation", obs)):
         if s is not None and len(s):
-            tm = _stream_metrics("" if role == "action" else "obs_", s, out, p.clock_jump_s)
+            tm = timings[role] = _stream_metrics(
+                "" if role == "action" else "obs_", s, out, p.clock_jump_s
+            )
             clock = str((episode.decoding.get(role) or {}).get("clock") or "log_time")
             _time_flags(role, s, tm, p, flags, clock)
             _range_flag(role, s, p, flags)
@@ -180,6 +183,8 @@ def _score(episode: DecodedEpisode, ctx: Context) -> ScoreResult:
             if rows.size:  # where the NaN/Inf are, for "show me" (first 100 steps)
                 vectors[f"{role}_nonfinite_steps"] = rows[:MAX_POSITIONS].astype(float).tolist()
                 never += _never_finite(role, s, finite)
+    if action is not None and obs is not None and {"action", "observation"} <= timings.keys():
+        _edge_flags(episode, action, obs, timings, p, flags, out)
     # No actions means nothing to imitate: flagged. Missing observations only cost the
     # fingerprint and tracking metrics, and many datasets log no state topic at all.
     out["has_observation"] = 0.0 if "observation" in episode.missing else 1.0
@@ -349,6 +354,63 @@ def _score(episode: DecodedEpisode, ctx: Context) -> ScoreResult:
     )
     out["quality"] = components["quality_finite"] * components["quality_length"] * float(soft)
     return ScoreResult(metrics=out, flags=flags, vectors=vectors)
+
+
+def _on_log_time(episode: DecodedEpisode, role: str) -> int:
+    """What to add to the role's times to put them on log time: its clock's offset (0 on log
+    time), so two roles timed by different clocks are compared on one."""
+    offset = (episode.decoding.get(role) or {}).get("clock_offset_ns")
+    return int(offset) if isinstance(offset, int | float) else 0
+
+
+def _edge_flags(
+    episode: DecodedEpisode,
+    action: Stream,
+    obs: Stream,
+    timings: dict[str, m.Timing],
+    p: Policy,
+    flags: list[Flag],
+    out: dict[str, float | None],
+) -> None:
+    """Observations that start well after the first action or stop well before the last (a
+    topic discovered late, a driver that crashed, a dropped link): the actions past either
+    edge have no observation of their own, which no gap inside either stream shows."""
+    ta, to = timings["action"], timings["observation"]
+    if ta.start_ns is None or ta.end_ns is None or to.start_ns is None or to.end_ns is None:
+        return
+    a_shift, o_shift = _on_log_time(episode, "action"), _on_log_time(episode, "observation")
+    first, last = to.start_ns + o_shift, to.end_ns + o_shift
+    late = (first - ta.start_ns - a_shift) / 1e9
+    early = (ta.end_ns + a_shift - last) / 1e9
+    out["obs_start_lag_s"], out["obs_end_lead_s"] = late, early
+    # A slow stream's first message can come one interval after the first action anyway.
+    limit = max(p.observation_edge_seconds, 2 * (to.median_dt_s or 0.0))
+    times = action.log_time_ns + a_shift
+    n = len(action)
+    if late > limit:
+        before = int(np.searchsorted(times, first, side="left"))
+        flags.append(
+            Flag(
+                "observation_late_start",
+                late,
+                limit,
+                f"observation {obs.topic} starts {late:.1f} s after the first action: the "
+                f"first {before} of {n} actions have no observation (a topic discovered late, "
+                "a driver started late?)",
+            )
+        )
+    if early > limit:
+        after = n - int(np.searchsorted(times, last, side="right"))
+        flags.append(
+            Flag(
+                "observation_early_stop",
+                early,
+                limit,
+                f"observation {obs.topic} stops {early:.1f} s before the last action: the "
+                f"last {after} of {n} actions have no observation newer than it (a driver "
+                "that crashed, a dropped link?)",
+            )
+        )
 
 
 def _never_finite(role: str, s: Stream, finite: npt.NDArray[np.bool_]) -> list[str]:

@@ -28,6 +28,8 @@ class Timing:
     median_dt_s: float | None = None
     stray_stamps: int = 0  # messages outside the main run (a clock that jumped)
     clock_jump_s: float = 0.0  # the largest jump between the main run and a stray message
+    start_ns: int | None = None  # the main run's first and last stamps
+    end_ns: int | None = None
 
 
 def clock_run(t_ns: I64, jump_s: float) -> tuple[int, int]:
@@ -71,8 +73,9 @@ def timing(t_ns: I64, jump_s: float = math.inf) -> Timing:
     core = t_ns[lo:hi]
     m = int(core.shape[0])
     duration = float(core[-1] - core[0]) / 1e9
+    first, last = int(core[0]), int(core[-1])
     if m < 2:
-        return Timing(n, duration, None, None, None, None, 0, None, stray, jump)
+        return Timing(n, duration, None, None, None, None, 0, None, stray, jump, first, last)
     dt = steps[lo : hi - 1].astype(np.float64) / 1e9
     gap = int(np.argmax(dt))
     mean = float(dt.mean())
@@ -89,6 +92,8 @@ def timing(t_ns: I64, jump_s: float = math.inf) -> Timing:
         median_dt_s=_median(dt),
         stray_stamps=stray,
         clock_jump_s=jump,
+        start_ns=first,
+        end_ns=last,
     )
 
 

@@ -38,6 +38,14 @@ class Policy(BaseModel):
         allow_inf_nan=False,
         description="a stream unchanged longer than this: `frozen_stream`",
     )
+    observation_edge_seconds: float = Field(
+        1.0,
+        gt=0,
+        allow_inf_nan=False,
+        description="observations starting this much after the first action, or stopping this "
+        "much before the last (or 2 of their intervals, when longer): "
+        "`observation_late_start`, `observation_early_stop`",
+    )
     camera_frozen_seconds: float = Field(
         1.0,
         gt=0,
