@@ -5,9 +5,12 @@ from __future__ import annotations
 import hashlib
 
 import httpx
+import pytest
 
 from service.db.engine import transaction
 from service.db.models import Episode, Job
+from service.errors import Unprocessable
+from service.ingest.metadata import parse_success
 from tests.conftest import Live
 from tests.factory import episode_bytes, stored_blobs
 
@@ -157,3 +160,20 @@ def test_metadata_rules(live: Live, api: httpx.Client) -> None:
     assert r.status_code == 422 and "success" in r.json()["error"]["message"]
     unknown = api.post("/episodes", content=episode_bytes(7), headers=OCTET).json()
     assert unknown["success"] is None  # missing success is unknown, never assumed true
+
+
+@pytest.mark.parametrize(
+    ("given", "read"),
+    [
+        *[("true", True), (" Succeeded ", True), ("SUCCESS", True), ("passed", True)],
+        *[("ok", True), ("0", False), ("Failure", False), ("failed", False)],
+        *[("", None), (None, None)],
+    ],
+)
+def test_success_in_the_words_recorders_write(given: str | None, read: bool | None) -> None:
+    assert parse_success(given) is read
+
+
+def test_a_success_that_is_neither_is_refused() -> None:
+    with pytest.raises(Unprocessable, match="success must be true or false, got 'partial'"):
+        parse_success("partial")

@@ -23,8 +23,9 @@ LABELS = ("task", "success", "embodiment", "robot_id", "operator")  # a config m
 QUERY = "query"  # label source: given with the upload
 EDIT = "edit"  # label source: set by PATCH /episodes/{id} or a bulk edit
 EPISODE_RECORD = "episode"
-_TRUE = {"true", "1", "yes", "y", "t"}
-_FALSE = {"false", "0", "no", "n", "f"}
+# Recorders and operators' tools write outcomes in words too ("succeeded", "failure").
+_TRUE = {"true", "1", "yes", "y", "t", "success", "succeeded", "successful", "pass", "passed", "ok"}
+_FALSE = {"false", "0", "no", "n", "f", "failure", "failed", "fail"}
 _MAX_NAME = 200
 
 
