@@ -135,6 +135,9 @@ MSGDEFS: dict[str, str] = {
         "std_msgs/Header header\nuint32 height\nuint32 width\nstring encoding\n"
         "uint8 is_bigendian\nuint32 step\nuint8[] data\n" + SEP + HEADER
     ),
+    # What a teleop GUI or a success detector publishes labels as.
+    "std_msgs/msg/String": "string data\n",
+    "std_msgs/msg/Bool": "bool data\n",
 }
 JOINTS = ["shoulder_pan", "shoulder_lift", "elbow", "wrist_1", "wrist_2", "wrist_3", "gripper"]
 T0 = 1_718_000_000 * 10**9  # a 2024 recording

@@ -23,8 +23,40 @@ class Strict(BaseModel):
 
 
 class LabelRef(BaseModel):
-    record: str = Field(min_length=1, max_length=200, description="a Metadata record's name")
-    key: str = Field(min_length=1, max_length=200, description="the key inside it")
+    """Where a label is: a key of a Metadata record, or the last message of a topic that
+    holds a value (a language instruction on std_msgs/String, a success on std_msgs/Bool)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    record: str | None = Field(
+        None, min_length=1, max_length=200, description="a Metadata record's name"
+    )
+    key: str | None = Field(None, min_length=1, max_length=200, description="the key inside it")
+    topic: str | None = Field(
+        None,
+        min_length=1,
+        max_length=500,
+        description="a topic whose last message holding a value gives the label (read when "
+        "the episode is scored)",
+    )
+    field: str | None = Field(
+        None,
+        min_length=1,
+        max_length=500,
+        description="the field of the topic's messages; null: `data` (std_msgs), or the "
+        "message's only field",
+    )
+
+    @model_validator(mode="after")
+    def _one_place(self) -> LabelRef:
+        if self.topic is not None:
+            if self.record is not None or self.key is not None:
+                raise ValueError("a label comes from a record (record, key) or a topic, not both")
+        elif self.record is None or self.key is None:
+            raise ValueError("a label needs `record` and `key`, or `topic` (and `field`)")
+        elif self.field is not None:
+            raise ValueError("`field` belongs to a topic label; a record label has `key`")
+        return self
 
 
 Label = Literal["task", "success", "embodiment", "robot_id", "operator"]
@@ -69,8 +101,9 @@ class DatasetConfigIn(BaseModel):
     labels: dict[Label, LabelRef] | None = Field(
         None,
         description="where the recorder writes labels the `episode` record does not hold, "
-        'e.g. {"success": {"record": "final_metadata", "key": "success"}}; applied at '
-        "upload and on rescore (query parameters still win)",
+        'e.g. {"success": {"record": "final_metadata", "key": "success"}} or '
+        '{"task": {"topic": "/instruction"}}; applied at upload (topics: when scored) and on '
+        "rescore (query parameters still win)",
     )
     camera_topics: list[Annotated[str, Field(min_length=1, max_length=500)]] | None = Field(
         None,

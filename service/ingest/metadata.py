@@ -64,13 +64,25 @@ def _record(records: Records, name: str) -> Mapping[str, str] | None:
     return None
 
 
+TopicValues = Mapping[str, tuple[str | None, str]]  # label -> (value, "topic:/x.data")
+
+
 def mapped_labels(
-    records: Records, labels: Mapping[str, Mapping[str, str]] | None
+    records: Records,
+    labels: Mapping[str, Mapping[str, str]] | None,
+    topics: TopicValues | None = None,
 ) -> tuple[dict[str, str], dict[str, str]]:
-    """(label -> value, label -> "record.key") for the labels a dataset config maps."""
+    """(label -> value, label -> "record.key" or "topic:/t.field") for the labels a dataset
+    config maps. A label mapped to a topic is only known once a worker has read the file
+    (`topics`, from decoding); at upload it is not set here."""
     values: dict[str, str] = {}
     sources: dict[str, str] = {}
     for label, where in (labels or {}).items():
+        if "topic" in where:
+            value, source = (topics or {}).get(label, (None, ""))
+            if value is not None:
+                values[label], sources[label] = value, source
+            continue
         rec = _record(records, where.get("record", ""))
         key = where.get("key", "")
         if rec is not None and key in rec:
@@ -85,10 +97,11 @@ def merge(
     *,
     records: Records = (),
     labels: Mapping[str, Mapping[str, str]] | None = None,
+    topics: TopicValues | None = None,
 ) -> EpisodeMeta:
     values = dict(from_file or {})
     sources = {k: EPISODE_RECORD for k in values if k in LABELS}
-    mapped, mapped_from = mapped_labels(records, labels)
+    mapped, mapped_from = mapped_labels(records, labels, topics)
     values.update(mapped)
     sources.update(mapped_from)
     given = {k: v for k, v in overrides.items() if v is not None}
@@ -142,16 +155,18 @@ def rederive(
     current: Mapping[str, str | None],
     sources: Mapping[str, str],
     labels: Mapping[str, Mapping[str, str]] | None,
+    topics: TopicValues | None = None,
 ) -> EpisodeMeta:
-    """The labels a stored episode's records give under the dataset's config now; labels
-    that were given with the upload or edited since (source `query`, `edit`) stay as they
-    are."""
+    """The labels a stored episode's records (and, read by a worker, its label topics) give
+    under the dataset's config now; labels that were given with the upload or edited since
+    (source `query`, `edit`) stay as they are."""
     kept = {k: current.get(k) for k, src in sources.items() if src in (QUERY, EDIT)}
     meta = merge(
         _record(records, EPISODE_RECORD),
         {**kept, "dataset": dataset},
         records=records,
         labels=labels,
+        topics=topics,
     )
     edited = {k: EDIT for k, src in sources.items() if src == EDIT}
     return dataclasses.replace(meta, sources={**meta.sources, **edited}) if edited else meta

@@ -60,6 +60,7 @@ from service.mcapio.decode import (
     decode_episode,
     fit_layout,
 )
+from service.mcapio.labels import LabelTopic, TopicLabel
 from service.mcapio.reader import Limits
 from service.observability import tallies
 from service.observability.worker_http import WorkerMetrics
@@ -75,35 +76,69 @@ class JobTimeout(Exception):
     pass
 
 
-def _relabel(episode: Episode, labels: dict[str, Any] | None) -> dict[str, Any] | None:
-    """The episode's labels re-derived from its stored Metadata records under the dataset's
-    label config; None when nothing would change (or the episode predates stored records)."""
-    extra = episode.extra or {}
-    sources = extra.get("label_sources") or {}
-    if episode.metadata_records is None or not (labels or sources):
-        return None
-    current = {
-        "task": episode.task,
-        "success": None if episode.success is None else str(episode.success).lower(),
-        "embodiment": episode.embodiment,
-        "robot_id": episode.robot_id,
-        "operator": episode.operator,
-    }
-    try:
-        meta = rederive(episode.metadata_records, episode.dataset, current, sources, labels)
-    except Unprocessable:
-        return None
-    new = {
-        "task": meta.task,
-        "success": meta.success,
-        "embodiment": meta.embodiment,
-        "robot_id": meta.robot_id,
-        "operator": meta.operator,
-    }
-    old = {**current, "success": episode.success}
-    if new == old and meta.sources == sources and meta.notes == extra.get("label_notes", []):
-        return None
-    return {**new, "sources": meta.sources, "notes": meta.notes}
+@dataclass(frozen=True)
+class _Labelling:
+    """What re-deriving an episode's labels needs, read with its row: the labels can only be
+    settled after decoding when the dataset reads one from a topic."""
+
+    dataset: str
+    records: list[dict[str, Any]] | None
+    current: dict[str, str | None]
+    success: bool | None
+    sources: dict[str, str]
+    notes: list[str]
+    config: dict[str, Any] | None  # the dataset's `labels`
+    topics: dict[str, LabelTopic]  # those read from topics
+
+    @classmethod
+    def of(cls, episode: Episode, labels: dict[str, Any] | None) -> _Labelling:
+        extra = episode.extra or {}
+        return cls(
+            dataset=episode.dataset,
+            records=episode.metadata_records,
+            current={
+                "task": episode.task,
+                "success": None if episode.success is None else str(episode.success).lower(),
+                "embodiment": episode.embodiment,
+                "robot_id": episode.robot_id,
+                "operator": episode.operator,
+            },
+            success=episode.success,
+            sources=extra.get("label_sources") or {},
+            notes=extra.get("label_notes") or [],
+            config=labels,
+            topics={
+                label: LabelTopic(ref["topic"], ref.get("field"))
+                for label, ref in (labels or {}).items()
+                if "topic" in ref
+            },
+        )
+
+    def relabel(self, read: dict[str, TopicLabel] | None = None) -> dict[str, Any] | None:
+        """The episode's labels re-derived from its stored Metadata records (and the label
+        topics as decoded, `read`) under the dataset's label config; None when nothing would
+        change (or the episode predates stored records)."""
+        if self.records is None or not (self.config or self.sources):
+            return None
+        topics = {k: (v.value, v.source) for k, v in (read or {}).items()}
+        try:
+            meta = rederive(
+                self.records, self.dataset, self.current, self.sources, self.config, topics
+            )
+        except Unprocessable:
+            return None
+        notes = [*meta.notes, *(v.note for v in (read or {}).values() if v.note)]
+        new = {
+            "task": meta.task,
+            "success": meta.success,
+            "embodiment": meta.embodiment,
+            "robot_id": meta.robot_id,
+            "operator": meta.operator,
+        }
+        old = {**self.current, "success": self.success}
+        if new == old and meta.sources == self.sources and notes == self.notes:
+            return None
+        return {**new, "sources": meta.sources, "notes": notes}
 
 
 @contextmanager
@@ -147,6 +182,7 @@ class _Scoring:
     labels: dict[str, Any] | None
     ctx: Context
     policy_version: int
+    labelling: _Labelling | None = None  # set where a label is read from a topic
 
 
 @dataclass
@@ -391,7 +427,8 @@ class Worker:
         return [outcomes[c.id] for c in claims]
 
     def _prepare(self, claimed: queue.Claimed, episode: Episode, cfg: Any) -> _Scoring:
-        labels = _relabel(episode, cfg.labels)
+        labelling = _Labelling.of(episode, cfg.labels)
+        labels = labelling.relabel()
         return _Scoring(
             claimed=claimed,
             sha=episode.sha256,
@@ -408,6 +445,7 @@ class Worker:
                 observation_required=cfg.observation_topic != DEFAULT_OBSERVATION_TOPIC,
             ),
             policy_version=cfg.policy_version or 1,
+            labelling=labelling if labelling.topics else None,
         )
 
     def _score(self, job: _Scoring) -> _Scored | Outcome:
@@ -419,8 +457,14 @@ class Worker:
                 self.blobs.local_file(job.sha) as path,
             ):
                 decoded = decode_episode(
-                    path, job.mapping, self.limits, cameras=CameraSampler(job.camera_topics)
+                    path,
+                    job.mapping,
+                    self.limits,
+                    cameras=CameraSampler(job.camera_topics),
+                    labels=job.labelling.topics if job.labelling else None,
                 )
+                if job.labelling is not None:
+                    job, ctx = self._topic_labels(job, decoded)
                 self._in_pinned_order(job, decoded)
                 if decoded.cameras:
                     with reading(self.factory) as s:
@@ -446,6 +490,20 @@ class Worker:
             log.error("job %s failed:\n%s", claimed.id, traceback.format_exc())
             return self._failed(claimed, f"{type(exc).__name__}: {exc}", permanent=False)
         return _Scored(job, results, decoded.decoding, len(decoded.cameras))
+
+    @staticmethod
+    def _topic_labels(job: _Scoring, decoded: DecodedEpisode) -> tuple[_Scoring, Context]:
+        """The job with the labels its label topics gave, and the context it is scored in
+        (a success read from a topic decides `failed_episode`)."""
+        labelling = job.labelling
+        assert labelling is not None
+        # Settled now, with the topics read: what was derived before decoding (without them)
+        # is replaced, including by "no change" when the episode already holds these labels.
+        labels = labelling.relabel(decoded.labels)
+        task = labels["task"] if labels else labelling.current["task"] or ""
+        success = labels["success"] if labels else labelling.success
+        ctx = dataclasses.replace(job.ctx, task=task, success=success)
+        return dataclasses.replace(job, labels=labels, ctx=ctx), ctx
 
     def _in_pinned_order(self, job: _Scoring, decoded: DecodedEpisode) -> None:
         """Where the dataset has no dimension order yet for a role, pin this episode's (in a

@@ -5,7 +5,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import json
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -16,6 +16,7 @@ import numpy.typing as npt
 from service.mcapio.fastpath import INTEGERS, fixed_layout, json_channel
 from service.mcapio.format import FormatError
 from service.mcapio.gather import rows_at
+from service.mcapio.labels import LabelTopic, TopicLabel, read_label
 from service.mcapio.reader import Batch, ChannelInfo, Limits, SchemaInfo, read_messages
 from service.mcapio.values import (
     DEFAULT_FILL,
@@ -99,6 +100,8 @@ class DecodedEpisode:
     mismatched: dict[str, str] = field(default_factory=dict)
     # role -> its joined topics that hold no message (flagged missing_stream)
     missing_joined: dict[str, list[str]] = field(default_factory=dict)
+    # label -> what the topic the dataset reads it from says (decode_episode(..., labels=))
+    labels: dict[str, TopicLabel] = field(default_factory=dict)
 
 
 Decoder = Callable[[bytes], Any]
@@ -189,9 +192,13 @@ class _Collector:
     """Keeps the raw payloads of mapped channels; decoding happens per channel afterwards."""
 
     def __init__(
-        self, mapping: dict[str, TopicMapping], cameras: CameraSampler | None = None
+        self,
+        mapping: dict[str, TopicMapping],
+        cameras: CameraSampler | None = None,
+        labels: Mapping[str, LabelTopic] | None = None,
     ) -> None:
         self.topics = {t.topic for m in mapping.values() for t in (m, *m.join)}
+        self.topics |= {ref.topic for ref in (labels or {}).values()}
         self.seen: set[str] = set()  # every topic the file has, for "no messages on X"
         self.pending: dict[int, Pending] = {}
         self.cameras = cameras
@@ -473,6 +480,21 @@ def _stream(
     return Stream(m.topic, times, values, tuple(info["names"]), late), info, how
 
 
+def _topic_label(label: str, ref: LabelTopic, collector: _Collector) -> TopicLabel:
+    """A label read from its topic's messages; a topic that does not decode leaves the label
+    unknown with a note, it does not fail the episode."""
+    messages: list[tuple[int, bytes, Decoder]] = []
+    for p in collector.pending.values():
+        if p.channel.topic != ref.topic:
+            continue
+        try:
+            decoder = channel_decoder(p)
+        except DecodeError as exc:
+            return TopicLabel(None, f"topic:{ref.topic}", f"{label} from {ref.topic}: {exc}")
+        messages += [(int(t), b, decoder) for t, b in zip(p.times(), p.payloads(), strict=True)]
+    return read_label(label, ref, messages)
+
+
 def _no_values(role: str, m: TopicMapping, p: Pending) -> DecodeError:
     """A topic whose messages give no value at all (a velocity-controlled arm's JointState
     with `position` empty, a message of strings and clocks): what would, from its first
@@ -578,13 +600,15 @@ def decode_episode(
     *,
     fast: bool = True,
     cameras: CameraSampler | None = None,
+    labels: Mapping[str, LabelTopic] | None = None,
 ) -> DecodedEpisode:
-    """Decode only the mapped topics (and sample the camera topics `cameras` wants, in the
-    same pass); any failure, from any library, becomes a DecodeError.
+    """Decode only the mapped topics (and sample the camera topics `cameras` wants, and read
+    the `labels` published on topics, in the same pass); any failure, from any library,
+    becomes a DecodeError.
 
     `fast=False` forces the generic decoders (tests compare both paths).
     """
-    collector = _Collector(mapping, cameras)
+    collector = _Collector(mapping, cameras, labels)
     try:
         with open(path, "rb") as f:
             read_path = read_messages(f, limits, collector.wanted, collector.on_batch)
@@ -615,6 +639,9 @@ def decode_episode(
         raise DecodeError(f"cannot read MCAP: {type(exc).__name__}: {exc}") from None
     decoded = DecodedEpisode(streams, read_path, missing, paths, decoding, sorted(collector.seen))
     decoded.missing_joined = missing_joined
+    decoded.labels = {
+        label: _topic_label(label, ref, collector) for label, ref in (labels or {}).items()
+    }
     for role, m in mapping.items():
         fit_layout(decoded, role, m.names)
     if cameras is not None:
