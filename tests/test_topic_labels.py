@@ -157,3 +157,21 @@ def test_labels_from_topics_through_the_service(live: Live, api: httpx.Client) -
 def test_a_label_reference_is_checked(api: httpx.Client, ref: dict[str, str]) -> None:
     r = api.put("/datasets/gui/config", json={"labels": {"task": ref}})
     assert r.status_code == 422, r.text
+
+
+def test_inspect_suggests_the_label_topics(tmp_path: Path) -> None:
+    from winnow_client.inspect import inspect
+
+    path = tmp_path / "gui.mcap"
+    path.write_bytes(_bag(success=[True]))
+    suggested = inspect(path)["suggested"]
+    assert suggested["config"]["labels"] == CONFIG["labels"]
+    assert (
+        "task: /instruction carries std_msgs/msg/String messages — its last value"
+        in (suggested["reasons"])
+    )
+    # A task the `episode` record holds is not looked for on a topic.
+    path.write_bytes(_bag(success=[True], metadata={"dataset": "gui", "task": "wipe"}))
+    assert inspect(path)["suggested"]["config"]["labels"] == {
+        "success": {"topic": "/episode/success"}
+    }

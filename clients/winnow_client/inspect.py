@@ -33,7 +33,7 @@ _ACTION = re.compile(r"action|command|cmd|target|teleop|control", re.I)
 _STATE = re.compile(r"observation|state|joint_states|obs\b|proprio|feedback", re.I)
 # Where recorders put labels, by key name (compared case-insensitively).
 LABEL_KEYS: dict[str, tuple[str, ...]] = {
-    "task": ("task", "task_name", "instruction", "language_instruction", "prompt"),
+    "task": ("task", "task_name", "instruction", "language_instruction", "prompt", "language"),
     "success": ("success", "is_success", "succeeded", "outcome", "episode_success"),
     "embodiment": ("embodiment", "robot_type", "robot_model", "robot", "name"),
     "robot_id": ("robot_id", "robot_serial", "serial", "hostname"),
@@ -207,6 +207,7 @@ def suggest(topics: list[dict[str, Any]], meta: list[dict[str, Any]]) -> dict[st
         reasons.append(f"cameras: {', '.join(cameras)} carry image schemas")
     labels, label_reasons = _labels(meta)
     reasons += label_reasons
+    reasons += _label_topics(topics, labels, meta)
     config: dict[str, Any] = {
         "action_topic": action["topic"] if action else "/action",
         "action_field": None,
@@ -250,6 +251,37 @@ def _labels(meta: list[dict[str, Any]]) -> tuple[dict[str, dict[str, str]], list
                 reasons.append(f"{label}: {record['name']}.{hit} = {value!r}")
                 break
     return labels, reasons
+
+
+# Message types a recorder publishes a label as (their one field is `data`).
+_LABEL_SCHEMAS = {"task": ("String",), "success": ("Bool", "String")}
+
+
+def _label_topics(
+    topics: list[dict[str, Any]], labels: dict[str, dict[str, str]], meta: list[dict[str, Any]]
+) -> list[str]:
+    """A task or success no record holds, published on a topic named like it (a GUI's
+    `/instruction` as std_msgs/String, a detector's `/episode/success` as std_msgs/Bool):
+    mapped to the topic in `labels`; the reasons."""
+    episode: dict[str, str] = next((m["metadata"] for m in meta if m["name"] == "episode"), {})
+    reasons = []
+    for label, kinds in _LABEL_SCHEMAS.items():
+        if label in labels or label in episode:
+            continue
+        for t in topics:
+            words = set(re.split(r"[/_\-.]+", t["topic"].lower()))
+            kind = t["schema"].rsplit("/", 1)[-1]
+            if (
+                kind in kinds
+                and t["schema"].startswith("std_msgs")
+                and words & set(LABEL_KEYS[label])
+            ):
+                labels[label] = {"topic": t["topic"]}
+                reasons.append(
+                    f"{label}: {t['topic']} carries {t['schema']} messages — its last value"
+                )
+                break
+    return reasons
 
 
 def render(report: dict[str, Any]) -> str:
