@@ -175,3 +175,14 @@ def test_inspect_suggests_the_label_topics(tmp_path: Path) -> None:
     assert inspect(path)["suggested"]["config"]["labels"] == {
         "success": {"topic": "/episode/success"}
     }
+
+
+def test_a_dry_run_says_what_the_label_topics_give(live: Live, api: httpx.Client) -> None:
+    api.post("/episodes", content=_bag(success=[True]), headers=OCTET).raise_for_status()
+    api.post("/episodes", content=_bag("wipe", success=None), headers=OCTET).raise_for_status()
+    r = api.put("/datasets/gui/config", params={"dry_run": "true"}, json=CONFIG)
+    assert r.status_code == 200, r.text
+    got = {e["labels"]["task"]: e for e in r.json()["check"]["episodes"]}
+    assert got["pick up the red cup"]["labels"]["success"] == "true"
+    assert got["wipe"]["labels"]["success"] is None
+    assert got["wipe"]["label_notes"] == ["success: no message on /episode/success"]

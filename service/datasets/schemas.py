@@ -346,6 +346,12 @@ class EpisodeDecodes(BaseModel):
         description="per role, why its dimensions do not fit the dataset's order (it would "
         "be flagged dimension_mismatch)",
     )
+    labels: dict[str, str | None] = Field(
+        default_factory=dict,
+        description="per label mapped to a topic, what the topic gives (null: nothing; "
+        "`label_notes` says why)",
+    )
+    label_notes: list[str] = Field(default_factory=list)
 
 
 class ConfigCheck(BaseModel):

@@ -21,6 +21,7 @@ from service.db.engine import reading, transaction
 from service.errors import NotFound, Unprocessable
 from service.jobs.queue import enqueue_rescore
 from service.mcapio.decode import DecodeError, TopicMapping, decode_episode
+from service.mcapio.labels import LabelTopic
 from service.mcapio.reader import Limits
 from service.runtime import Runtime
 from service.scoring.policy import Policy
@@ -144,11 +145,16 @@ def check_config(
     with reading(rt.factory) as s:
         mapping = _mapping(s, name, body)
         files = repository.recent_files(s, name, CHECK_EPISODES)
+    topics: dict[str, LabelTopic] = {
+        label: LabelTopic(ref.topic, ref.field)
+        for label, ref in (body.labels or {}).items()
+        if ref.topic is not None
+    }
     out = []
     for eid, sha in files:
         try:
             with rt.blobs.local_file(sha) as path:
-                ep = decode_episode(path, mapping, limits)
+                ep = decode_episode(path, mapping, limits, labels=topics)
         except DecodeError as exc:
             out.append(
                 EpisodeDecodes(
@@ -174,6 +180,8 @@ def check_config(
                 names={r: list(st.names) for r, st in present.items()},
                 topics=ep.topics,
                 mismatched=ep.mismatched,
+                labels={label: got.value for label, got in ep.labels.items()},
+                label_notes=[got.note for got in ep.labels.values() if got.note],
             )
         )
     return out, mapping
