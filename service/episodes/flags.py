@@ -63,6 +63,10 @@ REASON_TEXT: dict[str, str] = {
     "observation_early_stop": "The observations stop well before the last action: a driver "
     "that crashed, a link that dropped. The last actions have no observation newer than "
     "the one before the stop, which no gap inside either stream shows.",
+    "stuck_joint": "One joint's reading held exactly one value for longer than the policy's "
+    "frozen_seconds while its command swept on and the rest of the robot moved: a stuck "
+    "encoder, a servo that lost torque or a joint jammed against something. Grippers are left "
+    "out (one closed on an object holds still while its command squeezes on).",
     "camera_frozen": "A camera's image stopped changing while the episode went on (a frozen "
     "driver or a stalled pipeline): the policy's camera_frozen_seconds or longer.",
     "camera_dark": "A camera's frames are black or nearly so for a stretch: a covered lens, "

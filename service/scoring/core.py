@@ -21,6 +21,7 @@ import numpy.typing as npt
 
 from service.mcapio.decode import DecodedEpisode, Stream
 from service.scoring import metrics as m
+from service.scoring import stuck
 from service.scoring.moments import NAME as MOMENTS
 from service.scoring.moments import DimMoments
 from service.scoring.policy import Policy
@@ -314,6 +315,8 @@ def _score(episode: DecodedEpisode, ctx: Context) -> ScoreResult:
         )
         if p.action_kind == "absolute" and obs is not None and len(obs):
             out["tracking_offset"] = m.tracking_offset(a, t, obs.values, obs.log_time_ns)
+        if obs is not None and len(obs) and "observation" not in episode.missing:
+            _stuck_flag(episode, action, obs, switches, p, flags, out)
     if obs is not None and len(obs):
         fp = m.fingerprint(obs.values)
         if fp is not None:
@@ -411,6 +414,57 @@ def _edge_flags(
                 "that crashed, a dropped link?)",
             )
         )
+
+
+def _stuck_flag(
+    episode: DecodedEpisode,
+    action: Stream,
+    obs: Stream,
+    switches: npt.NDArray[np.bool_],
+    p: Policy,
+    flags: list[Flag],
+    out: dict[str, float | None],
+) -> None:
+    """A joint whose reading holds still while its command sweeps on (service/scoring/stuck.py),
+    both streams on log time."""
+    joined = stuck.pairs(
+        obs.names,
+        action.names,
+        p.action_kind == "absolute",
+        obs.values.shape[1] if obs.values.ndim == 2 else 0,
+        action.values.shape[1] if action.values.ndim == 2 else 0,
+    )
+    if not joined:
+        return
+    found = stuck.stuck_joints(
+        obs.values,
+        obs.log_time_ns + _on_log_time(episode, "observation"),
+        action.values,
+        action.log_time_ns + _on_log_time(episode, "action"),
+        joined,
+        obs.names,
+        p.frozen_seconds,
+        switches,
+    )
+    out["stuck_joint_s"] = max((f.seconds for f in found), default=0.0)
+    if not found:
+        return
+    found.sort(key=lambda f: -f.seconds)
+    said = "; ".join(
+        f"{f.name} holds {f.value:.4g} for {f.seconds:.1f} s from {f.start_s:.1f} s while its "
+        f"command moves {f.moved:.3g}"
+        for f in found[:3]
+    )
+    more = f" (and {len(found) - 3} more)" if len(found) > 3 else ""
+    flags.append(
+        Flag(
+            "stuck_joint",
+            found[0].seconds,
+            p.frozen_seconds,
+            f"observation {obs.topic}: {said}{more} — a stuck encoder, a servo without torque "
+            "or a jammed joint?",
+        )
+    )
 
 
 def _never_finite(role: str, s: Stream, finite: npt.NDArray[np.bool_]) -> list[str]:
