@@ -106,7 +106,7 @@ def test_values_read_as_labels() -> None:
 def test_labels_from_topics_through_the_service(live: Live, api: httpx.Client) -> None:
     r = api.put("/datasets/gui/config", json=CONFIG)
     assert r.status_code == 200, r.text
-    assert r.json()["labels"]["task"]["topic"] == "/instruction"
+    assert r.json()["labels"] == CONFIG["labels"]  # as given: no nulls of the other form
     api.put("/datasets/gui/policy", json={"success_only": True}).raise_for_status()
     ok = api.post("/episodes", content=_bag(success=[False, True]), headers=OCTET).json()["id"]
     failed = api.post(

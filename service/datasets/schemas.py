@@ -9,7 +9,15 @@ from __future__ import annotations
 from collections import Counter
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    SerializerFunctionWrapHandler,
+    field_validator,
+    model_serializer,
+    model_validator,
+)
 from winnow_client.join import MAX_JOINED
 from winnow_client.layout import MAX_NAMES
 
@@ -46,6 +54,11 @@ class LabelRef(BaseModel):
         description="the field of the topic's messages; null: `data` (std_msgs), or the "
         "message's only field",
     )
+
+    @model_serializer(mode="wrap")
+    def _set_only(self, handler: SerializerFunctionWrapHandler) -> dict[str, Any]:
+        # A record label has no topic and a topic label no record: shown without those nulls.
+        return {k: v for k, v in handler(self).items() if v is not None}
 
     @model_validator(mode="after")
     def _one_place(self) -> LabelRef:

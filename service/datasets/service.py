@@ -230,9 +230,7 @@ def set_config(
             s,
             name,
             _given(body),
-            labels={k: v.model_dump(exclude_none=True) for k, v in body.labels.items()}
-            if body.labels
-            else None,
+            labels={k: v.model_dump() for k, v in body.labels.items()} if body.labels else None,
             camera_topics=body.camera_topics,
         )
         enqueue_rescore(s, max_attempts=rt.settings.max_attempts, dataset=name)
