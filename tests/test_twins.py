@@ -112,3 +112,32 @@ def test_twins_scored_at_once_take_turns_on_their_shared_band(live: Live) -> Non
         with transaction(factory) as other_bands:
             other_bands.execute(text("SET LOCAL lock_timeout = '200ms'"))
             locks.signature_bands(other_bands, [(1, 9), (3, 41)])
+
+
+def _reach(target: np.ndarray, seed: int) -> np.ndarray:
+    """A scripted reach: one smooth velocity profile from the same start to `target`, with
+    a real encoder's noise (1e-4)."""
+    s = (1 - np.cos(np.linspace(0, np.pi, 200))) / 2
+    start = np.array([0.4, 0.0, 0.3])
+    noise = np.random.default_rng(seed).normal(0, 1e-4, (200, 3))
+    return start + (target - start) * s[:, None] + noise
+
+
+def test_scripted_reaches_to_different_targets_are_not_twins(live: Live, api: httpx.Client) -> None:
+    """A scripted collection (one motion, randomised targets): standardised, every reach that
+    goes the same way hashes alike — 0 or 1 of 64 bits apart — so they were all flagged
+    near_duplicate and left out of mixes. Their levels differ; a replay's do not."""
+    rng = np.random.default_rng(3)
+    targets = [np.array([0.4, 0.0, 0.3]) + rng.uniform([0.05, 0.05, -0.25], [0.25, 0.2, -0.1])]
+    for _ in range(7):
+        targets.append(targets[-1] + rng.uniform([0.03, 0.03, 0.02], [0.06, 0.06, 0.04]))
+    reaches = [_reach(t, seed=i) for i, t in enumerate(targets)]
+    ids = [api.post("/episodes", content=_file(r), headers=OCTET).json()["id"] for r in reaches]
+    replay = api.post(
+        "/episodes", content=_file(_reach(targets[2], seed=99)), headers=OCTET
+    ).json()["id"]
+    live.drain()
+    assert all("near_duplicate" not in reasons(api, e) for e in ids)
+    flag = reasons(api, replay)["near_duplicate"]
+    assert f"twin {ids[2]}" in str(flag["detail"])
+    assert flag["scorer_version"].startswith("signature 2")

@@ -258,7 +258,8 @@ class WeightSet(Base):
 class EpisodeSignature(Base):
     """An episode's near-duplicate signature (service/scoring/signature.py), one row: the
     trajectory hash as four 16-bit bands, each indexed, so the episodes sharing a band are
-    found by equality lookups, never by a scan; the frame hash and the step count beside."""
+    found by equality lookups, never by a scan; the frame hash, the step count and the
+    actions' levels beside."""
 
     __tablename__ = "episode_signatures"
 
@@ -274,6 +275,8 @@ class EpisodeSignature(Base):
     f1: Mapped[int | None] = mapped_column(Integer, nullable=True)
     f2: Mapped[int | None] = mapped_column(Integer, nullable=True)
     f3: Mapped[int | None] = mapped_column(Integer, nullable=True)
+    # Each action dimension's mean then spread, float64 LE; NULL for older signatures.
+    levels: Mapped[bytes | None] = mapped_column(LargeBinary, nullable=True)
 
 
 class FrameThumbnail(Base):

@@ -11,11 +11,13 @@ naming its twin, whichever of the two is scored first.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import cache
 from types import SimpleNamespace
 from typing import Any
 
+import numpy as np
+import numpy.typing as npt
 from sqlalchemy import Executable, bindparam, delete, insert, or_, select
 from sqlalchemy.orm import Session
 
@@ -29,6 +31,10 @@ from service.scoring.signature import NAME, hamming, join
 MAX_TRAJECTORY_BITS = 3
 MAX_FRAME_BITS = 12  # of 64, when both episodes have a camera
 MAX_LENGTH_RATIO = 1.1  # a replay or a copy has (nearly) the same number of steps
+# How far apart two twins' levels (each action dimension's mean and spread) may be, as a share
+# of the dimension's spread: a replay's noise moves them by far less; reaches to targets a few
+# centimetres apart, which the standardised hash cannot tell apart, by far more.
+MAX_LEVEL_SHIFT = 0.25
 MAX_CANDIDATES = 200
 BATCH = 500
 
@@ -40,6 +46,8 @@ class Sig:
     frame: int | None
     steps: int
     bands: tuple[int, int, int, int]
+    # Means, then spreads; None: stored before levels were (the hash alone decides).
+    levels: npt.NDArray[np.float64] | None = field(default=None, compare=False)
 
 
 @dataclass(frozen=True)
@@ -57,7 +65,22 @@ def _of_row(r: Any) -> Sig:
     frame = None if None in frame_parts else join([float(x or 0) for x in frame_parts])
     trajectory = join([float(b) for b in bands])
     assert trajectory is not None
-    return Sig(r.episode_id, trajectory, frame, r.steps, bands)
+    raw = getattr(r, "levels", None)
+    levels = np.frombuffer(raw, dtype="<f8") if raw else None
+    return Sig(r.episode_id, trajectory, frame, r.steps, bands, levels)
+
+
+def same_levels(p: npt.NDArray[np.float64], q: npt.NDArray[np.float64]) -> bool:
+    """Whether two episodes' action levels agree within MAX_LEVEL_SHIFT of each dimension's
+    spread (a dimension held still in both: of its magnitude, so sensor noise is no shift)."""
+    if p.size != q.size or p.size % 2:
+        return False
+    d = p.size // 2
+    mean_p, mean_q, spread_p, spread_q = p[:d], q[:d], p[d:], q[d:]
+    floor = 1e-3 * np.maximum(np.abs(mean_p), np.abs(mean_q)) + 1e-9
+    scale = np.maximum(np.maximum(spread_p, spread_q), floor)
+    shift = np.maximum(np.abs(mean_p - mean_q), np.abs(spread_p - spread_q))
+    return bool((shift <= MAX_LEVEL_SHIFT * scale).all())
 
 
 def close(p: Sig, q: Sig) -> tuple[int, int | None] | None:
@@ -68,6 +91,8 @@ def close(p: Sig, q: Sig) -> tuple[int, int | None] | None:
         return None
     t_bits = hamming(p.trajectory, q.trajectory)
     if t_bits > MAX_TRAJECTORY_BITS:
+        return None
+    if p.levels is not None and q.levels is not None and not same_levels(p.levels, q.levels):
         return None
     f_bits = hamming(p.frame, q.frame) if p.frame is not None and q.frame is not None else None
     if f_bits is not None and f_bits > MAX_FRAME_BITS:
@@ -128,6 +153,7 @@ def store_signatures(
             continue
         frame = [int(x) if x >= 0 else None for x in parts[4:8]]
         row: dict[str, object] = {"episode_id": episode_id, "steps": int(parts[8])}
+        row["levels"] = np.asarray(parts[9:], dtype="<f8").tobytes() if len(parts) > 9 else None
         row.update({f"t{i}": int(parts[i]) for i in range(4)})
         row.update({f"f{i}": frame[i] for i in range(4)})
         rows.append(row)

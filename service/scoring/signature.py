@@ -3,7 +3,9 @@ re-exported with other compression, replayed), pure numpy.
 
 - Trajectory: the actions resampled to 32 points over the episode, each dimension
   standardised, hashed by 64 seeded random hyperplanes (SimHash): a replay with small noise or
-  another rate differs in a few bits, another demonstration in about half of them.
+  another rate differs in a few bits, another demonstration in about half of them. Beside it
+  the levels standardising removed (each dimension's mean and spread): reaches of one scripted
+  motion to different targets hash alike, and only the levels tell them apart.
 - Frames: a difference hash (dHash, 64 bits) of the middle camera sample: recompression and
   resizing change a few bits.
 
@@ -22,9 +24,10 @@ import numpy.typing as npt
 from service.mcapio.decode import DecodedEpisode
 from service.scoring.registry import Context, Scorer, ScoreResult
 
-VERSION = "1"
+VERSION = "2"
 POINTS = 32
-NAME = "signature"  # the vector: 4 trajectory bands, 4 frame bands (-1 when none), steps
+NAME = "signature"  # the vector: 4 trajectory bands, 4 frame bands (-1 when none), steps,
+# then the levels (each action dimension's mean, then its spread)
 
 
 @functools.lru_cache(maxsize=64)
@@ -46,7 +49,13 @@ def simhash(x: npt.NDArray[np.float64], seed: int) -> int:
     return _pack((_planes(seed, x.size) @ x) > 0)
 
 
-def trajectory_hash(actions: npt.NDArray[np.float64]) -> int | None:
+def trajectory_signature(
+    actions: npt.NDArray[np.float64],
+) -> tuple[int, npt.NDArray[np.float64]] | None:
+    """The trajectory hash, and the levels it does not see: each dimension's mean and spread
+    over the resampled steps (means first). The hash standardises every dimension, so only
+    the motion's shape counts — scripted reaches to different targets share one; the levels
+    tell them apart (service/episodes/neardup.py)."""
     a = np.asarray(actions, dtype=np.float64)
     # Absurd values (flagged out_of_range elsewhere) would overflow the moments: no signature.
     if a.ndim != 2 or a.shape[0] < 4 or not (np.abs(a) < 1e150).all():
@@ -56,9 +65,11 @@ def trajectory_hash(actions: npt.NDArray[np.float64]) -> int | None:
     lo = np.minimum(at.astype(np.int64), a.shape[0] - 2)
     frac = (at - lo)[:, None]
     r = a[lo] * (1 - frac) + a[lo + 1] * frac
-    r = r - r.mean(axis=0)
-    r = r / np.maximum(r.std(axis=0), 1e-9)
-    return simhash(r.ravel(), 0x51D) if np.isfinite(r).all() else None
+    mean, spread = r.mean(axis=0), r.std(axis=0)
+    z = (r - mean) / np.maximum(spread, 1e-9)
+    if not np.isfinite(z).all():
+        return None
+    return simhash(z.ravel(), 0x51D), np.concatenate([mean, spread])
 
 
 def dhash(gray: npt.NDArray[np.uint8]) -> int:
@@ -91,15 +102,17 @@ def hamming(a: int, b: int) -> int:
 
 def _score(decoded: DecodedEpisode, ctx: Context) -> ScoreResult:
     action = decoded.streams.get("action")
-    traj = trajectory_hash(action.values) if action is not None and len(action) else None
+    found = trajectory_signature(action.values) if action is not None and len(action) else None
     frame = None
     for _topic, cam in sorted(decoded.cameras.items()):
         if cam.gray and not cam.depth:  # a picture's hash; a depth map has none
             frame = dhash(cam.gray[len(cam.gray) // 2])
             break
-    if traj is None:
+    if found is None:
         return ScoreResult()
-    return ScoreResult(vectors={NAME: [*bands(traj), *bands(frame), float(len(action or ()))]})
+    traj, levels = found
+    steps = float(len(action or ()))
+    return ScoreResult(vectors={NAME: [*bands(traj), *bands(frame), steps, *levels.tolist()]})
 
 
 SIGNATURE = Scorer("signature", VERSION, _score)
