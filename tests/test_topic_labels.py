@@ -186,3 +186,28 @@ def test_a_dry_run_says_what_the_label_topics_give(live: Live, api: httpx.Client
     assert got["pick up the red cup"]["labels"]["success"] == "true"
     assert got["wipe"]["labels"]["success"] is None
     assert got["wipe"]["label_notes"] == ["success: no message on /episode/success"]
+
+
+def test_a_busy_label_topic_is_read_from_its_latest_messages(tmp_path: Path) -> None:
+    """A status topic at the rate of the arm, split over many chunks: the last value wins,
+    and only the latest messages are copied out."""
+    buf = io.BytesIO()
+    w = Writer(buf, chunk_size=4096)
+    js = w.register_msgdef(JS, realistic.MSGDEFS[JS])
+    status = w.register_msgdef("std_msgs/msg/String", realistic.MSGDEFS["std_msgs/msg/String"])
+    rows = smooth(600, 6, seed=1)
+    for i in range(600):
+        t = realistic.T0 + i * realistic.DT
+        w.write_message("/joint_states", js, realistic.ros2_message(JS, rows[i], i), t, t)
+        text = f"phase {i}" if i < 590 else ""  # the last ten say nothing
+        w.write_message("/status", status, {"data": text}, t, t)
+    w.finish()
+    path = tmp_path / "busy.mcap"
+    path.write_bytes(buf.getvalue())
+    ep = decode_episode(
+        path,
+        {"action": TopicMapping("/joint_states")},
+        Limits(64 << 20, 64 << 20),
+        labels={"task": LabelTopic("/status")},
+    )
+    assert ep.labels["task"].value == "phase 589"

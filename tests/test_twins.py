@@ -120,7 +120,8 @@ def _reach(target: np.ndarray, seed: int) -> np.ndarray:
     s = (1 - np.cos(np.linspace(0, np.pi, 200))) / 2
     start = np.array([0.4, 0.0, 0.3])
     noise = np.random.default_rng(seed).normal(0, 1e-4, (200, 3))
-    return start + (target - start) * s[:, None] + noise
+    reach: np.ndarray = start + (target - start) * s[:, None] + noise
+    return reach
 
 
 def test_scripted_reaches_to_different_targets_are_not_twins(live: Live, api: httpx.Client) -> None:

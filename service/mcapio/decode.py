@@ -16,7 +16,7 @@ import numpy.typing as npt
 from service.mcapio.fastpath import INTEGERS, fixed_layout, json_channel
 from service.mcapio.format import FormatError
 from service.mcapio.gather import rows_at
-from service.mcapio.labels import LabelTopic, TopicLabel, read_label
+from service.mcapio.labels import MAX_TRIED, LabelTopic, TopicLabel, read_label
 from service.mcapio.reader import Batch, ChannelInfo, Limits, SchemaInfo, read_messages
 from service.mcapio.values import (
     DEFAULT_FILL,
@@ -491,7 +491,14 @@ def _topic_label(label: str, ref: LabelTopic, collector: _Collector) -> TopicLab
             decoder = channel_decoder(p)
         except DecodeError as exc:
             return TopicLabel(None, f"topic:{ref.topic}", f"{label} from {ref.topic}: {exc}")
-        messages += [(int(t), b, decoder) for t, b in zip(p.times(), p.payloads(), strict=True)]
+        # Only the latest messages are read (a label mapped to a 1 kHz topic copies no more).
+        times = p.times()
+        ends = np.cumsum([len(b.times) for b in p.batches])
+        for k in np.argsort(times, kind="stable")[-MAX_TRIED:].tolist():
+            j = int(np.searchsorted(ends, k, side="right"))  # the batch holding message k
+            b, i = p.batches[j], k - (int(ends[j - 1]) if j else 0)
+            payload = b.data[int(b.starts[i]) : int(b.stops[i])]
+            messages.append((int(times[k]), bytes(payload), decoder))
     return read_label(label, ref, messages)
 
 
