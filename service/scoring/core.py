@@ -321,6 +321,7 @@ def _score(episode: DecodedEpisode, ctx: Context) -> ScoreResult:
         fp = m.fingerprint(obs.values)
         if fp is not None:
             vectors["fingerprint"] = fp.tolist()
+    kept: tuple[int, int] | None = None  # the main stream's steps a trainer keeps, on log time
     if main is not None and len(main):
         idle = m.idle_head_tail(main.values)
         out.update(
@@ -329,10 +330,19 @@ def _score(episode: DecodedEpisode, ctx: Context) -> ScoreResult:
             keep_start=float(idle.keep_start),
             keep_end=float(idle.keep_end),
         )
-    frozen = max(out.get("frozen_s") or 0.0, out.get("obs_frozen_s") or 0.0)
+        if idle.keep_end > idle.keep_start:
+            shift = _on_log_time(episode, "action" if main is action else "observation")
+            t_main = main.log_time_ns
+            kept = (int(t_main[idle.keep_start]) + shift, int(t_main[idle.keep_end - 1]) + shift)
+    # A robot at rest before and after the demonstration is trimmed by the keep range, not a
+    # frozen stream: with quantised encoders (or a leader arm's) it reads exactly the same.
+    streams = {"action": action, "observation": obs}
+    within = {role: _frozen_within(episode, role, s, kept) for role, s in streams.items()}
+    frozen = max(within.values())
+    out["frozen_kept_s"] = frozen
     frozen_frac = max(out.get("frozen_fraction") or 0.0, out.get("obs_frozen_fraction") or 0.0)
     if frozen > p.frozen_seconds or (length >= 2 and frozen_frac >= 1.0):
-        text = _frozen_text({"action": action, "observation": obs}, out, p.frozen_seconds)
+        text = _frozen_text(streams, within, p.frozen_seconds)
         flags.append(Flag("frozen_stream", frozen, p.frozen_seconds, text))
 
     idle_frac = ((out.get("idle_head_steps") or 0.0) + (out.get("idle_tail_steps") or 0.0)) / max(
@@ -499,8 +509,22 @@ def _nonfinite_text(out: dict[str, float | None]) -> str:
     return "; ".join(parts) or "non-finite values in the streams"
 
 
+def _frozen_within(
+    episode: DecodedEpisode, role: str, s: Stream | None, kept: tuple[int, int] | None
+) -> float:
+    """The role's longest run without change inside the kept steps (`kept`, on log time);
+    over the whole stream when nothing moves at all (no keep range)."""
+    if s is None or not len(s):
+        return 0.0
+    if kept is None:
+        return m.longest_frozen_s(s.values, s.log_time_ns)[0]
+    t = s.log_time_ns + _on_log_time(episode, role)
+    lo, hi = np.searchsorted(t, kept[0], side="left"), np.searchsorted(t, kept[1], side="right")
+    return m.longest_frozen_s(s.values[lo:hi], s.log_time_ns[lo:hi])[0]
+
+
 def _frozen_text(
-    streams: dict[str, Stream | None], out: dict[str, float | None], limit_s: float
+    streams: dict[str, Stream | None], within: dict[str, float], limit_s: float
 ) -> str:
     """What a frozen stream looks like, in words: a stream that never changes says so (and
     what it holds), a stream that stops for a while says for how long."""
@@ -512,10 +536,7 @@ def _frozen_text(
             constant.append(f"the {role} stream never changes ({held})")
     if constant:
         return "; ".join(constant)
-    longest = max(
-        (("action", out.get("frozen_s") or 0.0), ("observation", out.get("obs_frozen_s") or 0.0)),
-        key=lambda kv: kv[1],
-    )
+    longest = max(within.items(), key=lambda kv: kv[1])
     return (
         f"the {longest[0]} stream stops changing for {longest[1]:.1f} s "
         f"(the policy allows {limit_s:g} s)"
