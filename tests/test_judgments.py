@@ -156,3 +156,23 @@ def test_a_dropout_and_a_stale_stamp_are_measured_on_the_streams_own_clock() -> 
     timing = m.timing(stale, jump_s=60)
     assert timing.stray_stamps == 1 and abs(timing.duration_s - 9.98) < 1e-9
     assert timing.clock_jump_s > 1e9  # the 55 years, reported, not measured as duration
+
+
+def test_each_task_is_judged_among_its_own_episodes() -> None:
+    rng = np.random.default_rng(2)
+    lengths = np.concatenate([rng.normal(100, 3, 40), rng.normal(400, 10, 6), [900.0, 130.0]])
+    tasks = np.array([0] * 40 + [1] * 6 + [2, 0])
+    jerks = np.ones(lengths.size)
+    member = np.ones(lengths.size, dtype=bool)
+    pooled = judge("d", "mad", lengths, jerks, member)
+    assert pooled.length_out[40:46].all()  # one population: the six stackings are outliers
+    j = judge("d", "mad", lengths, jerks, member, tasks=tasks)
+    assert not j.length_out[40:46].any() and j.by_task[40:46].all()
+    assert j.length_out[47]  # a pick far beyond its task's
+    assert "of its task" in j.length_text(47) and "of its task" not in j.length_text(46)
+    # A task of one episode has no baseline of its own: judged against the whole dataset.
+    assert not j.by_task[46] and j.length_out[46] == pooled.length_out[46]
+    # One task throughout: the same judgement as without tasks.
+    same = judge("d", "mad", lengths, jerks, member, tasks=np.zeros(lengths.size, int))
+    np.testing.assert_array_equal(same.length_out, pooled.length_out)
+    assert not same.by_task.any()

@@ -179,6 +179,7 @@ def test_a_refresh_shares_unchanged_columns_and_keeps_the_judgement_that_reads_t
         "length": np.array([10.0, np.nan, 12.0, 11.0, 9.0, 10.5]),
         "jerk": np.ones(n),
         "cameras": np.full(n, np.nan),
+        "task": np.zeros(n, np.int32),
         "verdict": np.zeros(n, np.int8),
     }
     old = Segment("d", cols, 1)

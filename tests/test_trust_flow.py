@@ -399,3 +399,29 @@ def test_a_continuous_joint_reported_within_one_turn_is_not_jerk(
             for got in ManifestDataset(manifest, c, cache_dir=tmp_path / "cache")
         }
         np.testing.assert_allclose(read[wrapped], turning, atol=1e-9)
+
+
+def test_a_datasets_tasks_are_each_judged_among_their_own(live: Live, api: httpx.Client) -> None:
+    """A dataset of two tasks: 30 quick picks (~100 steps) and 7 slow stackings (~400). Judged
+    as one population every stacking was a length outlier (and left out of mixes); judged per
+    task none is, while a pick that ran three times too long still is, in the words of its
+    task. (With the MAD rule, which flagged all seven; the σ rule flags a task under ~10 %.)"""
+    api.put("/datasets/two/policy", json={"outlier_rule": "mad"}).raise_for_status()
+    rng = np.random.default_rng(12)
+    picks = [
+        upload(api, smooth(int(rng.integers(95, 106)), seed=i), dataset="two", task="pick")
+        for i in range(30)
+    ]
+    stacks = [
+        upload(api, smooth(int(rng.integers(380, 420)), seed=50 + i), dataset="two", task="stack")
+        for i in range(7)
+    ]
+    slow_pick = upload(api, smooth(300, seed=99), dataset="two", task="pick")
+    live.drain()
+    assert all("length_outlier" not in reasons(api, e) for e in stacks + picks)
+    flag = reasons(api, slow_pick)["length_outlier"]
+    assert "(median/MAD) of the 31 baseline episodes of its task" in str(flag["detail"])
+    mix = api.get("/mix", params={"datasets": "two", "n": 100}).json()
+    assert mix["datasets"]["two"]["excluded"]["length_outlier"] == 1  # the index agrees
+    page = api.get("/episodes", params={"dataset": "two", "reason": "length_outlier"}).json()
+    assert [e["id"] for e in page["items"]] == [slow_pick]

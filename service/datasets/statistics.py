@@ -72,7 +72,9 @@ def judged(session: Session, dataset: str) -> Judged:
     it."""
     rows = fetch_tuples(
         session,
-        select(Episode.id, Episode.status, Episode.length, Episode.jerk, Episode.cameras)
+        select(
+            Episode.id, Episode.status, Episode.length, Episode.jerk, Episode.cameras, Episode.task
+        )
         .where(Episode.dataset == dataset)
         .order_by(Episode.id),
     )
@@ -81,6 +83,8 @@ def judged(session: Session, dataset: str) -> Judged:
     lengths = np.array([r[2] for r in rows], dtype=np.float64)
     jerks = np.array([r[3] for r in rows], dtype=np.float64)
     cameras = np.array([r[4] for r in rows], dtype=np.float64)
+    # A code per task: the relative rules judge each task among its own episodes.
+    _, tasks = np.unique(np.array([r[5] or "" for r in rows], dtype=object), return_inverse=True)
     absolute = fetch_tuples(
         session,
         select(EpisodeFlag.episode_id)
@@ -94,7 +98,7 @@ def judged(session: Session, dataset: str) -> Judged:
         bad[pos[ids[pos] == want]] = True
     rule = policy_of(get_config(session, dataset)).outlier_rule
     member = scored & ~bad & np.isfinite(lengths)
-    judgement = judge(dataset, rule, lengths, jerks, member, cameras)
+    judgement = judge(dataset, rule, lengths, jerks, member, cameras, tasks=tasks)
     return Judged(ids, scored, judgement, member, jerks)
 
 

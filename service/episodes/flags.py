@@ -113,7 +113,7 @@ def relative_flags(j: Judged, episode_id: str, metrics: dict[str, float | None])
                 reason="length_outlier",
                 value=length,
                 threshold=_num(g.length_hi[i] if above else g.length_lo[i]),
-                detail=f"length beyond {g.length_text()}",
+                detail=f"length beyond {g.length_text(i)}",
                 scorer_version="relative",
                 relative=True,
             )
@@ -135,7 +135,7 @@ def relative_flags(j: Judged, episode_id: str, metrics: dict[str, float | None])
                 reason="jerk_outlier",
                 value=metrics.get(JERK_METRIC),
                 threshold=_num(g.jerk_hi[i]),
-                detail=g.jerk_text(),
+                detail=g.jerk_text(i),
                 scorer_version="relative",
                 relative=True,
             )

@@ -165,7 +165,9 @@ def judged_of(snap: Snapshot, seg: Segment) -> Judged:
         scored = np.isin(c["status"], snap.statuses.known(["scored"]))
         absolute = np.uint64(snap.reasons.bits(ABSOLUTE_REASONS))
         member = scored & ((c["flags"] & absolute) == 0) & np.isfinite(c["length"])
-        judgement = judge(seg.dataset, rule, c["length"], c["jerk"], member, c["cameras"])
+        judgement = judge(
+            seg.dataset, rule, c["length"], c["jerk"], member, c["cameras"], tasks=c["task"]
+        )
         stored = c["flags"] != 0  # every stored flag reason has a bit; relative ones are not stored
         return Judged(c["id"], scored, judgement, member, c["jerk"], stored)
 

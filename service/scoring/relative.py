@@ -29,6 +29,7 @@ calls `judge` on the same arrays, so they agree.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -76,8 +77,26 @@ class Judgement:
     camera_out: B = field(default_factory=lambda: np.zeros(0, dtype=bool))
     camera_share: F64 = field(default_factory=lambda: np.zeros(0))  # of others with more
     camera_others: F64 = field(default_factory=lambda: np.zeros(0))  # judged against
+    # Per episode, judged among the episodes of its own task (its task's baseline is large
+    # enough), and that task's baseline size, mean and σ of the lengths (NaN where not).
+    by_task: B = field(default_factory=lambda: np.zeros(0, dtype=bool))
+    task_members: F64 = field(default_factory=lambda: np.zeros(0))
+    task_length_mean: F64 = field(default_factory=lambda: np.zeros(0))
+    task_length_std: F64 = field(default_factory=lambda: np.zeros(0))
 
-    def length_text(self) -> str:
+    def _of_task(self, i: int | None) -> bool:
+        return i is not None and self.by_task.size > i and bool(self.by_task[i])
+
+    def length_text(self, i: int | None = None) -> str:
+        if self._of_task(i):
+            assert i is not None
+            n = int(self.task_members[i])
+            if self.rule == "mad":
+                return f"robust z > {MAD_Z:g} (median/MAD) of the {n} baseline episodes of its task"
+            return (
+                f"3σ from the mean of the other baseline episodes of its task ({n} with it: "
+                f"mean {self.task_length_mean[i]:.1f}, σ {self.task_length_std[i]:.1f})"
+            )
         if self.rule == "mad":
             return f"robust z > {MAD_Z:g} (median/MAD) of {self.members} baseline episodes"
         return (
@@ -91,7 +110,13 @@ class Judgement:
             f"{int(self.camera_others[i])} baseline episodes"
         )
 
-    def jerk_text(self) -> str:
+    def jerk_text(self, i: int | None = None) -> str:
+        if self._of_task(i):
+            assert i is not None
+            return (
+                f"time-normalised jerk above mean + {SIGMA_JERK:g}σ of the other "
+                f"{int(self.task_members[i]) - 1} baseline episodes of its task"
+            )
         return (
             f"time-normalised jerk above mean + {SIGMA_JERK:g}σ of the other "
             f"{self.members} baseline episodes"
@@ -171,20 +196,52 @@ def _fewer_cameras(counts: F64, member: B) -> tuple[B, F64, F64]:
     return out, share, others
 
 
+def _length_rule(rule: str, lengths: F64, member: B) -> tuple[B, F64, F64]:
+    if rule == "mad":
+        return _robust(lengths, member)
+    return _sigma(lengths, member, SIGMA_LENGTH, two_sided=True)
+
+
 def judge(
-    dataset: str, rule: str, lengths: F64, jerks: F64, member: B, cameras: F64 | None = None
+    dataset: str,
+    rule: str,
+    lengths: F64,
+    jerks: F64,
+    member: B,
+    cameras: F64 | None = None,
+    tasks: npt.NDArray[np.integer[Any]] | None = None,
 ) -> Judgement:
     """Judge every episode of a dataset. `member`: in the baseline (scored, no absolute flag).
     Only members are judged: the course's pipeline applies the relative rules to what passed
-    the absolute ones, and an aborted 3-step upload is `too_short`, not also an outlier."""
+    the absolute ones, and an aborted 3-step upload is `too_short`, not also an outlier.
+
+    `tasks` (a code per episode): where the dataset holds several tasks, each episode's
+    length and jerk are judged among the episodes of its own task when that task's baseline
+    has more than MIN_BASELINE members — a 40 s stacking task is not a length outlier of a
+    dataset of 10 s picks. A task with fewer is judged against the whole dataset."""
     lengths = np.asarray(lengths, dtype=np.float64)
     jerks = np.asarray(jerks, dtype=np.float64)
     member = np.asarray(member, dtype=bool)
-    if rule == "mad":
-        l_out, l_lo, l_hi = _robust(lengths, member)
-    else:
-        l_out, l_lo, l_hi = _sigma(lengths, member, SIGMA_LENGTH, two_sided=True)
+    l_out, l_lo, l_hi = _length_rule(rule, lengths, member)
     j_out, _, j_hi = _sigma(jerks, member, SIGMA_JERK, two_sided=False)
+    size = lengths.shape[0]
+    by_task = np.zeros(size, dtype=bool)
+    t_n, t_mean, t_std = np.full(size, np.nan), np.full(size, np.nan), np.full(size, np.nan)
+    if tasks is not None and size:
+        codes = np.asarray(tasks)
+        present = np.unique(codes[member])
+        for code in present.tolist() if present.size > 1 else []:
+            rows = np.flatnonzero(codes == code)
+            sub = member[rows]
+            if int(sub.sum()) <= MIN_BASELINE:
+                continue
+            o, lo, hi = _length_rule(rule, lengths[rows], sub)
+            l_out[rows], l_lo[rows], l_hi[rows] = o, lo, hi
+            jo, _, jh = _sigma(jerks[rows], sub, SIGMA_JERK, two_sided=False)
+            j_out[rows], j_hi[rows] = jo, jh
+            by_task[rows] = True
+            m_, s_ = _mean_std(lengths[rows][sub & np.isfinite(lengths[rows])])
+            t_n[rows], t_mean[rows], t_std[rows] = float(sub.sum()), m_, s_
     counts = np.full(lengths.shape, np.nan) if cameras is None else np.asarray(cameras, np.float64)
     c_out, c_share, c_others = _fewer_cameras(counts, member)
     l_out &= member
@@ -207,4 +264,8 @@ def judge(
         c_out,
         c_share,
         c_others,
+        by_task,
+        t_n,
+        t_mean,
+        t_std,
     )
