@@ -8,6 +8,7 @@ import io
 import json
 import struct
 from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -426,3 +427,139 @@ def teleop_episode(
     w.add_metadata("final_metadata", {"success": success, "duration_s": "12.0"})
     w.finish()
     return buf.getvalue()
+
+
+# rosbag2's QoS string for a reliable, volatile topic, as `ros2 bag record` keeps it.
+ROSBAG2_QOS = (
+    "- history: 3\n  depth: 0\n  reliability: 1\n  durability: 2\n  deadline:\n    sec: "
+    "9223372036\n    nsec: 854775807\n  lifespan:\n    sec: 9223372036\n    nsec: 854775807\n"
+    "  liveliness: 1\n  liveliness_lease_duration:\n    sec: 9223372036\n    nsec: 854775807\n"
+    "  avoid_ros_namespace_conventions: false"
+)
+
+
+def rosbag2_bag(
+    folder: Path,
+    streams: Sequence[tuple[str, str, np.ndarray]],
+    *,
+    split_every: int | None = None,
+    custom_data: Mapping[str, str] | None = None,
+    compress_file: bool = False,
+    write_metadata: bool = True,
+    distro: str = "jazzy",
+) -> list[Path]:
+    """A bag folder as `ros2 bag record -s mcap -o folder [--max-bag-duration ...]` leaves it:
+    `<name>_0.mcap`, `<name>_1.mcap`, ... (a new file every `split_every` steps), each with
+    its own schemas and channels (QoS and type hash in the channel metadata), chunks neither
+    compressed nor CRC'd (the plugin's defaults) and the plugin's `rosbag2` record (only
+    ROS_DISTRO); then metadata.yaml (version 9, as yaml-cpp writes it) listing the files and
+    holding `--custom-data`. `compress_file`: `--compression-mode file --compression-format
+    zstd` (each closed file a zstd stream, `.mcap.zstd`). Returns the files."""
+    from mcap.writer import CompressionType, Writer
+    from mcap_ros2._dynamic import serialize_dynamic
+
+    folder.mkdir(parents=True, exist_ok=True)
+    n = max(len(rows) for _, _, rows in streams)
+    every = split_every or n
+    encoders = {name: serialize_dynamic(name, MSGDEFS[name])[name] for _, name, _ in streams}
+    files: list[Path] = []
+    counts: dict[str, int] = {topic: 0 for topic, _, _ in streams}
+    entries = []
+    for start in range(0, n, every):
+        path = folder / f"{folder.name}_{len(files)}.mcap"
+        with open(path, "wb") as f:
+            w = Writer(
+                f, chunk_size=768 * 1024, compression=CompressionType.NONE, enable_crcs=False
+            )
+            w.start(profile="ros2", library="libmcap 1.4.0")
+            channels = {}
+            for topic, name, _ in streams:
+                sid = w.register_schema(name, "ros2msg", MSGDEFS[name].encode())
+                meta = {
+                    "offered_qos_profiles": ROSBAG2_QOS,
+                    "topic_type_hash": "RIHS01_" + "ab" * 32,
+                }
+                channels[topic] = w.register_channel(topic, "cdr", sid, meta)
+            written = 0
+            for i in range(start, min(start + every, n)):
+                t = T0 + i * DT
+                for topic, name, rows in streams:
+                    if i < len(rows):
+                        data = encoders[name](ros2_message(name, rows[i], i, None))
+                        w.add_message(channels[topic], t, data, t)
+                        counts[topic] += 1
+                        written += 1
+            w.add_metadata("rosbag2", {"ROS_DISTRO": distro})
+            w.finish()
+        end = min(start + every, n) - 1
+        if compress_file:
+            import zstandard
+
+            packed = path.with_name(path.name + ".zstd")
+            packed.write_bytes(zstandard.ZstdCompressor().compress(path.read_bytes()))
+            path.unlink()
+            path = packed
+        files.append(path)
+        entries.append((path.name, T0 + start * DT, (end - start) * DT, written))
+    if write_metadata:
+        (folder / "metadata.yaml").write_text(
+            _bag_metadata(streams, counts, entries, custom_data or {}, compress_file, distro)
+        )
+    return files
+
+
+def _bag_metadata(
+    streams: Sequence[tuple[str, str, np.ndarray]],
+    counts: Mapping[str, int],
+    entries: Sequence[tuple[str, int, int, int]],
+    custom: Mapping[str, str],
+    compressed: bool,
+    distro: str,
+) -> str:
+    """metadata.yaml in the layout yaml-cpp gives it (block style, `~` for an empty map)."""
+    start, end = entries[0][1], entries[-1][1] + entries[-1][2]
+    out = [
+        "rosbag2_bagfile_information:",
+        "  version: 9",
+        "  storage_identifier: mcap",
+        "  duration:",
+        f"    nanoseconds: {end - start}",
+        "  starting_time:",
+        f"    nanoseconds_since_epoch: {start}",
+        f"  message_count: {sum(counts.values())}",
+        "  topics_with_message_count:",
+    ]
+    qos = ROSBAG2_QOS.replace("\n", "\\n")
+    for topic, name, _ in streams:
+        out += [
+            "    - topic_metadata:",
+            f"        name: {topic}",
+            f"        type: {name}",
+            "        serialization_format: cdr",
+            f'        offered_qos_profiles: "{qos}"',
+            f"        type_description_hash: RIHS01_{'ab' * 32}",
+            f"      message_count: {counts[topic]}",
+        ]
+    empty = '""'
+    out += [
+        f"  compression_format: {'zstd' if compressed else empty}",
+        f"  compression_mode: {'FILE' if compressed else empty}",
+        "  relative_file_paths:",
+        *[f"    - {name}" for name, *_ in entries],
+        "  files:",
+    ]
+    for name, t0, dur, count in entries:
+        out += [
+            f"    - path: {name}",
+            "      starting_time:",
+            f"        nanoseconds_since_epoch: {t0}",
+            "      duration:",
+            f"        nanoseconds: {dur}",
+            f"      message_count: {count}",
+        ]
+    if custom:
+        out += ["  custom_data:", *[f"    {k}: {v}" for k, v in custom.items()]]
+    else:
+        out.append("  custom_data: ~")
+    out.append(f"  ros_distro: {distro}")
+    return "\n".join(out) + "\n"

@@ -130,7 +130,7 @@ def cmd_upload(args: argparse.Namespace) -> int:
                 return 0
         else:
             files = find_files(paths)
-            progress = Progress(sum(f.stat().st_size for f in files), len(files), args.progress)
+            progress = Progress(sum(map(_bytes_in, files)), len(files), args.progress)
             up = Uploader(
                 c,
                 Record(record_path),
@@ -151,6 +151,13 @@ def cmd_upload(args: argparse.Namespace) -> int:
     for line in summary.lines():
         print(in_cli_words(line, args.flags))
     return 1 if summary.count("failed") else 0
+
+
+def _bytes_in(path: Path) -> int:
+    """A file's size; a bag folder's, its files' (what will be read to send it)."""
+    if path.is_dir():
+        return sum(q.stat().st_size for q in path.iterdir() if q.is_file())
+    return path.stat().st_size
 
 
 def _default_record(paths: list[Path]) -> Path:
@@ -252,15 +259,25 @@ def cmd_edit(args: argparse.Namespace) -> int:
 
 def cmd_inspect(args: argparse.Namespace) -> int:
     """Offline: no server, no key."""
-    from winnow_client.inspect import inspect, render
+    import tempfile
+
+    from winnow_client.inspect import inspect, inspect_bag, render
+    from winnow_client.rosbag2 import BagError, is_bag
 
     path = Path(args.file)
-    if not path.is_file():
-        raise SystemExit(f"error: no such file: {path}")
-    try:
-        report = inspect(path)
-    except Exception as exc:  # not MCAP, truncated, ...: say so, no traceback
-        raise SystemExit(f"error: {path} cannot be read as MCAP: {exc}") from None
+    if path.is_dir() and is_bag(path):
+        try:
+            with tempfile.TemporaryDirectory(prefix="winnow-inspect-") as scratch:
+                report = inspect_bag(path, Path(scratch))
+        except BagError as exc:
+            raise SystemExit(f"error: {exc}") from None
+    elif not path.is_file():
+        raise SystemExit(f"error: no such file or rosbag2 bag folder: {path}")
+    else:
+        try:
+            report = inspect(path)
+        except Exception as exc:  # not MCAP, truncated, ...: say so, no traceback
+            raise SystemExit(f"error: {path} cannot be read as MCAP: {exc}") from None
     if args.json:
         print(json.dumps(report, indent=2, allow_nan=False))
     else:
@@ -469,7 +486,7 @@ def parser() -> argparse.ArgumentParser:
     i = sub.add_parser(
         "inspect", help="what an MCAP file holds and the dataset config to score it (offline)"
     )
-    i.add_argument("file")
+    i.add_argument("file", help="an MCAP file, or a rosbag2 bag folder (read as one episode)")
     i.add_argument("--json", action="store_true", help="the report as JSON")
     i.set_defaults(fn=cmd_inspect)
 

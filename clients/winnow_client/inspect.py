@@ -23,6 +23,7 @@ from typing import Any
 
 from winnow_client.dataset import decoder_factories
 from winnow_client.models import EPISODE_FIELDS
+from winnow_client.rosbag2 import CUSTOM_DATA_RECORD
 from winnow_client.vectors import default_for, describe_rule, explain, select, time_ns
 
 SAMPLE = 3  # messages decoded per topic for its fields
@@ -98,6 +99,24 @@ def inspect(path: str | Path) -> dict[str, Any]:
         "metadata": meta,
         "suggested": suggest(out_topics, meta),
     }
+
+
+def inspect_bag(folder: Path, scratch: Path) -> dict[str, Any]:
+    """The report for a rosbag2 bag folder, read as the uploader sends it: one episode."""
+    from winnow_client.rosbag2 import read_bag, write_episode
+
+    bag = read_bag(folder)
+    path = bag.as_recorded
+    if path is None:
+        path = scratch / f"{folder.name}.mcap"
+        write_episode(bag, path)
+    report = inspect(path)
+    report["bag"] = {
+        "folder": str(folder),
+        "files": [f.name for f in bag.files],
+        "custom_data": bag.custom_data,
+    }
+    return report
 
 
 def _topic(
@@ -233,14 +252,20 @@ def suggest(topics: list[dict[str, Any]], meta: list[dict[str, Any]]) -> dict[st
 
 
 def _labels(meta: list[dict[str, Any]]) -> tuple[dict[str, dict[str, str]], list[str]]:
-    """Where each label lives when no `episode` record holds it."""
+    """Where each label lives when no `episode` record holds it (nor a bag's custom data,
+    which the server reads for the convention's keys)."""
     episode: dict[str, str] = next((m["metadata"] for m in meta if m["name"] == "episode"), {})
+    custom: dict[str, str] = next(
+        (m["metadata"] for m in meta if m["name"] == CUSTOM_DATA_RECORD), {}
+    )
     labels: dict[str, dict[str, str]] = {}
     reasons: list[str] = []
     for label in EPISODE_FIELDS:
-        if label == "dataset" or label in episode:
+        if label == "dataset" or label in episode or label in custom:
             if label in episode and label != "dataset":
                 reasons.append(f"{label}: in the `episode` record, as the convention has it")
+            elif label in custom and label != "dataset":
+                reasons.append(f"{label}: in the bag's custom data ({custom[label]!r}), read as is")
             continue
         for record in meta:
             keys = {k.lower(): k for k in record["metadata"]}
@@ -286,7 +311,14 @@ def _label_topics(
 
 def render(report: dict[str, Any]) -> str:
     """The report as a person reads it in a terminal."""
-    lines = ["Topics:"]
+    lines = []
+    if bag := report.get("bag"):
+        n = len(bag["files"])
+        lines.append(
+            f"rosbag2 bag {bag['folder']}: {n} file{'s' if n > 1 else ''} "
+            f"({', '.join(bag['files'])}), uploaded as one episode"
+        )
+    lines.append("Topics:")
     for t in report["topics"]:
         rate = f"{t['rate_hz']:.1f} Hz" if t["rate_hz"] else "—"
         lines.append(

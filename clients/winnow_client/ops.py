@@ -121,6 +121,22 @@ def _params(values: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
+MAGIC = b"\x89MCAP0\r\n"
+
+
+def looks_complete(path: Path) -> bool:
+    """An MCAP file being written does not end with the magic yet."""
+    try:
+        size = path.stat().st_size
+        if size < 2 * len(MAGIC):
+            return False
+        with open(path, "rb") as f:
+            f.seek(size - len(MAGIC))
+            return f.read() == MAGIC
+    except OSError:
+        return False
+
+
 def sha256_file(path: Path) -> str:
     h = hashlib.sha256()
     with open(path, "rb") as f:

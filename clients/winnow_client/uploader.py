@@ -12,6 +12,7 @@ to a staging server, then to production, is sent to production.
 from __future__ import annotations
 
 import base64
+import contextlib
 import hashlib
 import json
 import os
@@ -30,7 +31,17 @@ import httpx
 from winnow_client import ops
 from winnow_client.client import WinnowClient
 from winnow_client.errors import WinnowAPIError
-from winnow_client.ops import raise_for, sha256_file
+from winnow_client.ops import looks_complete, raise_for, sha256_file
+from winnow_client.rosbag2 import (
+    METADATA,
+    Bag,
+    BagError,
+    is_bag,
+    read_bag,
+    ready,
+    split_file,
+    write_episode,
+)
 
 TUS = {"Tus-Resumable": "1.0.0"}
 CHUNK = 8 << 20
@@ -39,7 +50,6 @@ CHUNK = 8 << 20
 BATCH_FILE_MAX = 16 << 20
 BATCH_FILES = 100
 BATCH_BYTES = 64 << 20
-MAGIC = b"\x89MCAP0\r\n"
 
 
 class Record:
@@ -104,12 +114,12 @@ class Summary:
         return out
 
 
-def _groups(paths: list[Path]) -> list[list[Path]]:
+def _groups(paths: list[Path], size_of: Callable[[Path], int]) -> list[list[Path]]:
     """Consecutive runs of at most BATCH_FILES files and about BATCH_BYTES."""
     groups: list[list[Path]] = [[]]
     size = 0
     for path in paths:
-        n = path.stat().st_size
+        n = size_of(path)
         if groups[-1] and (len(groups[-1]) >= BATCH_FILES or size + n > BATCH_BYTES):
             groups.append([])
             size = 0
@@ -119,27 +129,25 @@ def _groups(paths: list[Path]) -> list[list[Path]]:
 
 
 def find_files(paths: Iterable[Path]) -> list[Path]:
-    """Files as given, and every *.mcap under the folders given, in a stable order."""
+    """Files as given; under each folder given, every rosbag2 bag folder (one item, the
+    folder: one recording) and every other *.mcap, in a stable order."""
     found: list[Path] = []
     for p in paths:
-        if p.is_dir():
-            found += sorted(q for q in p.rglob("*.mcap") if q.is_file())
-        else:
+        if not p.is_dir() or is_bag(p):
             found.append(p)
+        else:
+            bags = {m.parent for m in p.rglob(METADATA) if is_bag(m.parent)}
+            files = [
+                q
+                for q in p.rglob("*.mcap")
+                if q.is_file() and not any(b in q.parents for b in bags)
+            ]
+            found += sorted([*bags, *files])
     return found
 
 
-def looks_complete(path: Path) -> bool:
-    """An MCAP file being written does not end with the magic yet."""
-    try:
-        size = path.stat().st_size
-        if size < 2 * len(MAGIC):
-            return False
-        with open(path, "rb") as f:
-            f.seek(size - len(MAGIC))
-            return f.read() == MAGIC
-    except OSError:
-        return False
+def _bag_key(bag: Bag) -> str:
+    return f"bag:{bag.key()}"
 
 
 def _metadata(values: dict[str, str]) -> str:
@@ -157,6 +165,7 @@ class Uploader:
         on_bytes: Callable[[int], None] = lambda n: None,
         on_file: Callable[[Outcome], None] = lambda o: None,
         resend: bool = False,
+        cache: Path | None = None,
     ) -> None:
         self.client = client
         # Send files the record says this server had and it no longer holds.
@@ -167,6 +176,10 @@ class Uploader:
         self.on_bytes = on_bytes
         self.on_file = on_file
         self.server = str(client.http.base_url).rstrip("/")
+        self.cache = cache or record.path.parent / ".winnow-bags"
+        self._bags: dict[Path, Bag] = {}
+        self._sources: dict[Path, Path] = {}
+        self._hashes: dict[Path, str] = {}
 
     def _done(self, sha: str) -> str | None:
         """The episode id the record has for `sha` on this server."""
@@ -186,20 +199,27 @@ class Uploader:
     def run(self, files: list[Path], concurrency: int = 4) -> Summary:
         """Upload `files`: small ones together in tar batches (one request and one commit for
         many), large ones alone over tus (resumable); what the server holds is skipped."""
-        hashes = {p: sha256_file(p) for p in files}
+        outcomes: dict[Path, Outcome] = {}
+        hashes: dict[Path, str] = {}
+        for p in dict.fromkeys(files):
+            try:
+                hashes[p] = self._hash(p)
+            except (BagError, OSError) as exc:  # this bag or file alone
+                outcomes[p] = Outcome(p, "failed", reason=str(exc)[:300])
+                self.on_file(outcomes[p])
+        self._hashes = hashes
         # The server is asked about every file, recorded or not (one request per 1,000): a
         # record cannot know that an episode was deleted there since, or the server reset.
         shas = list(dict.fromkeys(hashes.values()))
         stored = self.already_stored(shas) if shas else {}
-        outcomes: dict[Path, Outcome] = {}
         send: list[Path] = []
-        for path in dict.fromkeys(files):
+        for path in hashes:
             sha = hashes[path]
             done, recorded = stored.get(sha), self._done(sha)
             if not done and (self.resend or not recorded):
                 send.append(path)
                 continue
-            self.on_bytes(path.stat().st_size)
+            self.on_bytes(self._size(path))
             if done is None:
                 # Not sent again unasked: a curator may have deleted it on purpose.
                 reason = (
@@ -212,28 +232,84 @@ class Uploader:
                     self._finished(sha, done)
                 outcomes[path] = Outcome(path, "skipped", done)
             self.on_file(outcomes[path])
-        small = [p for p in send if p.stat().st_size <= BATCH_FILE_MAX]
-        groups = _groups(small) if len(small) > 1 else []
+        small = [p for p in send if self._size(p) <= BATCH_FILE_MAX]
+        groups = _groups(small, self._size) if len(small) > 1 else []
         grouped = {p for group in groups for p in group}
-        tasks = [partial(self._send_batch, group, hashes) for group in groups]
+        tasks = [partial(self._send_batch, group) for group in groups]
         tasks += [partial(self._send_one, p, hashes[p]) for p in send if p not in grouped]
         with ThreadPoolExecutor(max(1, concurrency)) as pool:
             for done_now in pool.map(lambda task: task(), tasks):
                 for outcome in done_now:
                     outcomes[outcome.path] = outcome
                     self.on_file(outcome)
-        return Summary([outcomes[p] for p in files])
+        for path, outcome in outcomes.items():
+            if outcome.status in ("uploaded", "skipped"):
+                self._drop_written(path)
+        return Summary([outcomes[p] for p in dict.fromkeys(files)])
+
+    # A bag folder (rosbag2) is sent as one file: as recorded when it is one plain file,
+    # else written as one MCAP under `cache`. The record keeps which sha256 a bag's contents
+    # gave, so a later run skips a bag the server holds without writing it again.
+
+    def _hash(self, path: Path) -> str:
+        if not path.is_dir():
+            return sha256_file(path)
+        bag = self._bags[path] = read_bag(path)
+        if (plain := bag.as_recorded) is not None:
+            self._sources[path] = plain
+            return sha256_file(plain)
+        sha = self.record.get(_bag_key(bag)).get("sha256")
+        return sha or self._write_bag(path)
+
+    def _write_bag(self, path: Path) -> str:
+        """Write the bag's episode file; its sha256 (also kept in the record)."""
+        bag = self._bags[path]
+        out = self.cache / bag.key()[:16] / f"{path.name}.mcap"
+        if not out.is_file():
+            write_episode(bag, out)
+        self._sources[path] = out
+        sha = sha256_file(out)
+        self.record.set(_bag_key(bag), sha256=sha)
+        return sha
+
+    def _source(self, path: Path) -> tuple[Path, str]:
+        """The file to send for `path` and its sha256 (a bag skipped by its record before is
+        written now; its bytes may hash otherwise than they did)."""
+        if path not in self._bags:
+            return path, self._hashes[path]
+        if path in self._sources:
+            return self._sources[path], self._hashes[path]
+        self._hashes[path] = self._write_bag(path)
+        return self._sources[path], self._hashes[path]
+
+    def _size(self, path: Path) -> int:
+        if path in self._sources:
+            return self._sources[path].stat().st_size
+        return self._bags[path].size if path in self._bags else path.stat().st_size
+
+    def _drop_written(self, path: Path) -> None:
+        """A bag's written file once the server holds it (the record remembers its hash)."""
+        written = self._sources.pop(path, None)
+        if written is not None and self.cache in written.parents:
+            written.unlink(missing_ok=True)
+            with contextlib.suppress(OSError):
+                written.parent.rmdir()
 
     def _send_one(self, path: Path, sha: str) -> list[Outcome]:
         try:
-            return [Outcome(path, "uploaded", self.upload(path, sha))]
-        except (WinnowAPIError, httpx.HTTPError, OSError) as exc:
+            source, sha = self._source(path)
+            return [Outcome(path, "uploaded", self.upload(source, sha))]
+        except (WinnowAPIError, httpx.HTTPError, OSError, BagError) as exc:
             return [Outcome(path, "failed", reason=str(exc)[:300])]
 
-    def _send_batch(self, group: list[Path], hashes: dict[Path, str]) -> list[Outcome]:
+    def _send_batch(self, group: list[Path]) -> list[Outcome]:
         """One tar archive of `group` to POST /episodes/batch; each file's own answer."""
         try:
-            result = self.client.call(ops.upload_batch(group, **self.metadata))
+            sources = [self._source(p) for p in group]
+            hashes = {p: sha for p, (_, sha) in zip(group, sources, strict=True)}
+            result = self.client.call(ops.upload_batch([f for f, _ in sources], **self.metadata))
+        except BagError as exc:
+            return [Outcome(p, "failed", reason=str(exc)[:300]) for p in group]
         except WinnowAPIError as exc:
             if exc.status in (404, 405):  # a server from before batches: one at a time
                 return [o for p in group for o in self._send_one(p, hashes[p])]
@@ -260,7 +336,7 @@ class Uploader:
                 error = item.get("error") or {}
                 reason = f"{item['status']} {error.get('code', '')}: {error.get('message', '')}"
                 out.append(Outcome(path, "failed", reason=reason[:300]))
-            self.on_bytes(path.stat().st_size)
+            self.on_bytes(self._size(path))
         self.record.set_many(done)
         return out
 
@@ -355,26 +431,30 @@ def watch(
     report: Callable[[Outcome], None] = lambda o: None,
 ) -> Summary:
     """Upload each new *.mcap under `folder` once it is complete: ends with the MCAP magic and
-    has not changed for `settle_s`. Runs until stopped, `max_uploads` or `stop_after_s`."""
+    has not changed for `settle_s`. A rosbag2 bag folder goes as one episode once its
+    recording has stopped (its metadata.yaml is written and lists complete files); a file
+    named like a bag's split file waits for that. Runs until stopped, `max_uploads` or
+    `stop_after_s`."""
     summary = Summary()
-    seen: dict[Path, tuple[int, float, float]] = {}  # size, mtime, since
+    seen: dict[Path, tuple[tuple[int, float], ...]] = {}
+    since: dict[Path, float] = {}
     handled: set[Path] = set()
     deadline = None if stop_after_s is None else time.monotonic() + stop_after_s
     while deadline is None or time.monotonic() < deadline:
         now = time.monotonic()
         for path in find_files([folder]):
-            if path in handled:
+            if path in handled or (not path.is_dir() and split_file(path)):
                 continue
             try:
-                st = path.stat()
+                parts = sorted(path.iterdir()) if path.is_dir() else [path]
+                sig = tuple((st.st_size, st.st_mtime) for st in (q.stat() for q in parts))
             except OSError:
                 continue
-            sig = (st.st_size, st.st_mtime)
-            prev = seen.get(path)
-            if prev is None or prev[:2] != sig:
-                seen[path] = (*sig, now)
+            if seen.get(path) != sig:
+                seen[path], since[path] = sig, now
                 continue
-            if now - prev[2] < settle_s or not looks_complete(path):
+            complete = ready(path) if path.is_dir() else looks_complete(path)
+            if now - since[path] < settle_s or not complete:
                 continue
             handled.add(path)
             outcome = uploader.run([path], concurrency=1).outcomes[0]

@@ -139,7 +139,7 @@ class _Batch:
             return
         entry.sha = sink.hasher.hexdigest()
         try:
-            entry.meta = merge(entry.scan.episode, self.req.overrides)
+            entry.meta = merge(entry.scan.episode, self.req.overrides, records=entry.scan.metadata)
         except Unprocessable as exc:  # this file's labels (no dataset, say): it alone
             entry.drop(exc)
             return

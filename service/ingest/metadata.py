@@ -3,7 +3,8 @@
 Precedence, per label: a query parameter (or tus Upload-Metadata) given with the upload, then
 the record and key the dataset's config names for it (`labels`, for recorders that write
 their own records, e.g. `final_metadata.success = "True"`), then the convention's `episode`
-record. Where each label came from is kept in the episode's `extra.label_sources`, so a
+record, then a rosbag2 bag's custom data (`rosbag2_custom_data`, for the convention's
+keys). Where each label came from is kept in the episode's `extra.label_sources`, so a
 rescore can re-derive the file-based ones after the config changes.
 """
 
@@ -15,6 +16,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from winnow_client.models import EPISODE_FIELDS
+from winnow_client.rosbag2 import CUSTOM_DATA_RECORD
 
 from service.errors import Unprocessable
 
@@ -99,8 +101,12 @@ def merge(
     labels: Mapping[str, Mapping[str, str]] | None = None,
     topics: TopicValues | None = None,
 ) -> EpisodeMeta:
-    values = dict(from_file or {})
-    sources = {k: EPISODE_RECORD for k in values if k in LABELS}
+    # A rosbag2 bag's --custom-data (written into the file by the client, rosbag2.py), for
+    # the convention's keys, below the convention's own record.
+    custom = {k: v for k, v in (_record(records, CUSTOM_DATA_RECORD) or {}).items() if k in KNOWN}
+    values = {**custom, **(from_file or {})}
+    sources = {k: f"{CUSTOM_DATA_RECORD}.{k}" for k in custom if k in LABELS}
+    sources.update({k: EPISODE_RECORD for k in from_file or {} if k in LABELS})
     mapped, mapped_from = mapped_labels(records, labels, topics)
     values.update(mapped)
     sources.update(mapped_from)
@@ -108,13 +114,13 @@ def merge(
     values.update(given)
     sources.update({k: QUERY for k in given if k in LABELS})
     notes: list[str] = []
-    if "success" in mapped_from and sources.get("success") != QUERY:
+    if sources.get("success") not in (None, QUERY, EPISODE_RECORD):
         try:
             parse_success(values.get("success"))
         except Unprocessable:
             # A recorder's own value that reads as neither: unknown, and the episode says so.
             notes.append(
-                f"success from {mapped_from['success']} is {values['success']!r}: "
+                f"success from {sources['success']} is {values['success']!r}: "
                 "neither true nor false, so unknown"
             )
             values["success"] = ""

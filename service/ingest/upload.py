@@ -203,7 +203,7 @@ class _Receiving:
                 "nothing was stored",
                 detail={"expected": req.client_sha256, "actual": sha},
             )
-        meta = merge(scan.episode, req.overrides)
+        meta = merge(scan.episode, req.overrides, records=scan.metadata)
         return store_one(self.rt, sink, scan, meta, sha, req)
 
     def abort(self) -> None:
