@@ -92,7 +92,8 @@ def test_power_law_fit_recovers_the_exponent_with_a_confidence_interval() -> Non
 
 
 def test_client_installs_without_the_server(tmp_path: Path) -> None:
-    """The client's declared dependencies are httpx, numpy and mcap; it imports no server code."""
+    """The client's declared dependencies are httpx, numpy, mcap and pyyaml (rosbag2 folders);
+    it imports no server code."""
     import ast
 
     root = Path(__file__).resolve().parents[1] / "clients" / "winnow_client"
@@ -107,5 +108,5 @@ def test_client_installs_without_the_server(tmp_path: Path) -> None:
             for name in names:
                 assert not name.startswith(("service", "tests")), f"{source.name}: {name}"
     text = (root.parent / "pyproject.toml").read_text()
-    assert 'dependencies = ["httpx>=0.27", "numpy>=1.26", "mcap>=1.2"]' in text
+    assert 'dependencies = ["httpx>=0.27", "numpy>=1.26", "mcap>=1.2", "pyyaml>=6"]' in text
     assert httpx.__name__ == "httpx"

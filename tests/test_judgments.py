@@ -83,6 +83,9 @@ def test_the_judged_episode_is_left_out_of_its_own_baseline() -> None:
     # With itself in its baseline, a point among n = 10 can never be 3σ out.
     z = abs(150 - lengths.mean()) / lengths.std()
     assert z < 3
+    # The detail counts the others: nine, not the ten with it.
+    assert "mean of the 9 other baseline episodes" in j.length_text()
+    assert "of the other 9 baseline episodes" in j.jerk_text()
 
 
 def test_mad_rule_falls_back_to_mean_absolute_deviation_when_mad_is_zero() -> None:

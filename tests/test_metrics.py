@@ -104,6 +104,26 @@ def test_idle_head_and_tail_give_keep_range() -> None:
     assert m.idle_head_tail(np.ones((5, 1))).keep_end == 0
 
 
+@pytest.mark.parametrize("noise", [0.0, 0.001])
+@pytest.mark.parametrize("hz", [50, 500])
+def test_a_smooth_demonstration_at_a_high_rate_is_not_idle(hz: int, noise: float) -> None:
+    """1 s at rest, a 3 s sweep of 1 rad, 1 s at rest, quantised or with sensor noise: at
+    50 Hz the sweep moves 0.7 % of the range a step, at 500 Hz 0.07 %. A step-to-step rule
+    called all of it idle and the keep range empty at 500 Hz, kept 0.6 s of 3 at 50 Hz, and
+    read noise at rest as motion."""
+    rng = np.random.default_rng(hz)
+    rest, sweep = hz, 3 * hz
+    t = np.linspace(0, np.pi, sweep)
+    joint = np.concatenate([np.zeros(rest), (1 - np.cos(t)) / 2, np.ones(rest)])
+    x = np.column_stack([joint, 0.3 * joint]) + rng.normal(0, noise, (joint.size, 2))
+    idle = m.idle_head_tail(x)
+    # The sweep is kept but for its first and last 6 % (under 1 % of the range from
+    # the rest pose), and at most 0.1 s of the rest.
+    assert rest - hz // 10 <= idle.keep_start <= rest + 0.08 * sweep
+    assert rest + 0.92 * sweep <= idle.keep_end <= rest + sweep + hz // 10
+    assert idle.head_steps == idle.keep_start and idle.tail_steps == x.shape[0] - idle.keep_end
+
+
 def test_tracking_offset_against_latest_state() -> None:
     t_a = ns([0.0, 0.1, 0.2, 0.3])
     actions = np.array([[1.0, 1.0], [2.0, 2.0], [3.0, 3.0], [4.0, 4.0]])

@@ -53,7 +53,10 @@ def _summary(path: Path) -> tuple[dict[str, int], list[tuple[str, dict[str, str]
 def test_a_split_bag_is_written_as_one_file_with_its_custom_data(tmp_path: Path) -> None:
     bag = tmp_path / "pick_0001"
     files = realistic.rosbag2_bag(
-        bag, _streams(), split_every=120, custom_data={"task": "pick the cube", "operator": "ana"}
+        bag,
+        _streams(),
+        split_every=120,
+        custom_data={"task": "pick the cube", "operator": "ana", "robot_id": "007", "ok": "true"},
     )
     assert [f.name for f in files] == ["pick_0001_0.mcap", "pick_0001_1.mcap", "pick_0001_2.mcap"]
     read = rosbag2.read_bag(bag)
@@ -66,7 +69,11 @@ def test_a_split_bag_is_written_as_one_file_with_its_custom_data(tmp_path: Path)
     # rosbag2's own record once (every file has it), and the custom data.
     assert records == [
         ("rosbag2", {"ROS_DISTRO": "jazzy"}),
-        ("rosbag2_custom_data", {"task": "pick the cube", "operator": "ana"}),
+        # Strings as rosbag2 keeps them, though yaml-cpp writes them unquoted.
+        (
+            "rosbag2_custom_data",
+            {"task": "pick the cube", "operator": "ana", "robot_id": "007", "ok": "true"},
+        ),
     ]
     assert not list(out.parent.glob(".winnow-bag-*"))  # no half-written file left
 
@@ -173,7 +180,7 @@ def test_bag_folders_upload_as_one_episode_each_and_are_skipped_after(
     # The one-file bag is the recorder's own bytes.
     sent = api.get(f"/episodes/{out['plain'].episode_id}").json()
     assert sent["sha256"] == hashlib.sha256(plain.read_bytes()).hexdigest()
-    assert not any((tmp_path / ".winnow-bags").rglob("*.mcap"))  # written files removed
+    assert not (tmp_path / ".winnow-bags").exists()  # what was written for the bags is gone
     # Again: all skipped, no bag written again (the record has what each one hashed to).
     monkeypatch.setattr(uploader, "write_episode", _must_not_write)
     again = _upload(live, logs, record, dataset="fallback")

@@ -29,7 +29,7 @@ def test_scoring_time_flags_with_reasons(live: Live, api: httpx.Client) -> None:
     ep = api.get(f"/episodes/{good}").json()
     assert ep["metrics"]["rate_hz"]["value"] == 10.0 and ep["metrics"]["quality"]["value"] > 0.5
     flag = reasons(api, bad_nan)["nan_or_inf"]
-    assert flag["value"] == 1 and flag["scorer_version"] == "core 7.p1"
+    assert flag["value"] == 1 and flag["scorer_version"] == "core 8.p1"
     assert flag["detail"] == "1 NaN/Inf value in 1 step of the action stream, the first at step 10"
     assert api.get(f"/episodes/{bad_nan}").json()["metrics"]["quality"]["value"] == 0
     assert reasons(api, short)["too_short"]["threshold"] == 10
@@ -97,7 +97,7 @@ def test_policy_change_rescores_without_reupload(live: Live, api: httpx.Client) 
     live.drain()
     too_short = {i for i in ids if "too_short" in reasons(api, i)}
     assert too_short == set(ids[:2])
-    assert reasons(api, ids[0])["too_short"]["scorer_version"] == "core 7.p2"
+    assert reasons(api, ids[0])["too_short"]["scorer_version"] == "core 8.p2"
     bad = api.put("/datasets/p/policy", json={"min_length": 5, "max_length": 2})
     assert bad.status_code == 422
     assert api.post("/datasets/p/rescore").json() == {"dataset": "p", "jobs": 3}

@@ -53,7 +53,7 @@ def test_upload_is_accepted_claimed_and_scored(live: Live, api: httpx.Client) ->
     assert ep["status"] == "scored"
     assert ep["metrics"]["length"]["value"] == 50
     assert abs(ep["metrics"]["duration_s"]["value"] - 4.9) < 1e-9
-    assert ep["metrics"]["length"]["scorer_version"] == "7.p1"  # core scorer 7, policy 1
+    assert ep["metrics"]["length"]["scorer_version"] == "8.p1"  # core scorer 8, policy 1
     with transaction(live.runtime.factory) as s:
         job = s.query(Job).one()
         assert (job.state, job.attempts, job.worker is not None) == ("done", 1, True)

@@ -95,7 +95,9 @@ def read_bag(folder: Path) -> Bag:
 
     path = folder / METADATA
     try:
-        doc = yaml.safe_load(path.read_text())
+        # Every scalar as the string it is: custom data are strings to rosbag2, which writes
+        # them unquoted (`robot_id: 007`, `success: true` stay "007" and "true").
+        doc = yaml.load(path.read_text(), Loader=yaml.BaseLoader)
     except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
         raise BagError(f"{path} cannot be read: {exc}") from None
     info = doc.get(_ROOT) if isinstance(doc, dict) else None
@@ -118,12 +120,14 @@ def read_bag(folder: Path) -> Bag:
         raise BagError(f"{path} lists no files (relative_file_paths)")
     files = tuple(_locate(folder, str(n)) for n in names)
     custom = info.get("custom_data") or {}
+    if custom in ("~", "null"):  # yaml-cpp's empty map
+        custom = {}
     if not isinstance(custom, dict):
         raise BagError(f"{path}: custom_data is not a mapping")
     return Bag(
         folder=folder,
         files=files,
-        custom_data={str(k): "" if v is None else str(v) for k, v in custom.items()},
+        custom_data={str(k): str(v) for k, v in custom.items()},
         compressed=mode == "file",
     )
 

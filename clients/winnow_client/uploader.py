@@ -245,6 +245,8 @@ class Uploader:
         for path, outcome in outcomes.items():
             if outcome.status in ("uploaded", "skipped"):
                 self._drop_written(path)
+        with contextlib.suppress(OSError):
+            self.cache.rmdir()  # when nothing is left in it
         return Summary([outcomes[p] for p in dict.fromkeys(files)])
 
     # A bag folder (rosbag2) is sent as one file: as recorded when it is one plain file,

@@ -28,7 +28,7 @@ from service.scoring.policy import Policy
 from service.scoring.registry import Context, Flag, Scorer, ScoreResult
 from service.scoring.relative import CAMERA_METRIC
 
-VERSION = "7"
+VERSION = "8"
 SAMPLE_ROWS = 32
 MAX_POSITIONS = 100
 

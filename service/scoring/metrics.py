@@ -265,7 +265,13 @@ class Idle:
 
 
 def idle_head_tail(values: F64, rel_tol: float = 0.01) -> Idle:
-    """Steps at the start and end where nothing moves more than rel_tol of its range."""
+    """Steps at the start where no dimension has yet moved more than rel_tol of its range
+    away from where it started, and at the end where none is that far from where it ends.
+
+    Measured as distance from the first (last) pose, not step to step: at 50 Hz a joint
+    sweeping its range in 3 s moves under 1 % of it per step, and at 500 Hz a tenth of that,
+    so a step-to-step rule called a whole smooth demonstration idle. Sensor noise within the
+    tolerance of the resting pose stays idle."""
     n = values.shape[0]
     if n < 2:
         return Idle(0, 0, 0, n)
@@ -273,13 +279,31 @@ def idle_head_tail(values: F64, rel_tol: float = 0.01) -> Idle:
     ok = np.isfinite(v)
     finite = v if ok.all() else np.where(ok, v, 0.0)
     span = finite.max(axis=1) - finite.min(axis=1)
-    tol = np.maximum(span * rel_tol, 1e-9)
-    moving = (np.abs(np.diff(finite, axis=1)) > tol[:, None]).any(axis=0)
-    idx = np.flatnonzero(moving)
-    if idx.size == 0:
+    tol = np.maximum(span * rel_tol, 1e-9)[:, None]
+    away = np.flatnonzero(_held((np.abs(finite - finite[:, :1]) > tol).any(axis=0)))
+    if away.size == 0:
         return Idle(n, n, 0, 0)
-    first, last = int(idx[0]), int(idx[-1])
+    first = max(0, int(away[0]) - 1)  # the last row of the rest, kept as the motion's start
+    from_end = _held((np.abs(finite - finite[:, -1:]) > tol).any(axis=0)[::-1])
+    before_end = np.flatnonzero(from_end[::-1])
+    # None at all: every pose is within the tolerance of the last one; nothing is trimmed.
+    last = int(before_end[-1]) if before_end.size else n - 2
     return Idle(first, n - 2 - last, first, last + 2)
+
+
+HELD_ROWS = 3  # a move away from the rest pose counts once it lasts this many rows
+
+
+def _held(away: npt.NDArray[np.bool_]) -> npt.NDArray[np.bool_]:
+    """Rows that start a run of HELD_ROWS away from the pose: a noise spike past the
+    tolerance is one row, a motion stays away."""
+    if away.size < HELD_ROWS:
+        return away
+    run = away.copy()
+    for k in range(1, HELD_ROWS):
+        run[:-k] &= away[k:]
+    run[away.size - HELD_ROWS + 1 :] = False
+    return run
 
 
 def tracking_offset(actions: F64, t_a: I64, state: F64, t_s: I64) -> float | None:

@@ -64,7 +64,7 @@ class Judgement:
 
     dataset: str
     rule: str
-    members: int  # episodes in the baseline
+    members: int  # episodes in the baseline (a judged episode is one of them)
     length_out: B
     length_lo: F64
     length_hi: F64
@@ -100,7 +100,7 @@ class Judgement:
         if self.rule == "mad":
             return f"robust z > {MAD_Z:g} (median/MAD) of {self.members} baseline episodes"
         return (
-            f"3σ from the mean of the {self.members} other baseline episodes "
+            f"3σ from the mean of the {self.members - 1} other baseline episodes "
             f"(mean {self.length_mean:.1f}, σ {self.length_std:.1f} with all of them)"
         )
 
@@ -119,7 +119,7 @@ class Judgement:
             )
         return (
             f"time-normalised jerk above mean + {SIGMA_JERK:g}σ of the other "
-            f"{self.members} baseline episodes"
+            f"{self.members - 1} baseline episodes"
         )
 
 
