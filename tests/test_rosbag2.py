@@ -76,6 +76,9 @@ def test_a_split_bag_is_written_as_one_file_with_its_custom_data(tmp_path: Path)
         ),
     ]
     assert not list(out.parent.glob(".winnow-bag-*"))  # no half-written file left
+    with open(out, "rb") as f:
+        header = make_reader(f).get_header()
+    assert header.profile == "ros2" and "rosbag2 bag pick_0001 (3 files)" in header.library
 
 
 def test_what_a_bag_folder_holds_decides_how_it_is_sent(tmp_path: Path) -> None:

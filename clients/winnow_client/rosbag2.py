@@ -140,9 +140,12 @@ def _locate(folder: Path, name: str) -> Path:
     raise BagError(f"{folder}: {name}, listed in {METADATA}, is missing")
 
 
-def write_episode(bag: Bag, out: Path, *, library: str = "winnow-client") -> None:
+def write_episode(bag: Bag, out: Path) -> None:
     """The bag as one MCAP file at `out`, written beside it under another name and renamed
-    when complete, so `out` is never a half-written file."""
+    when complete, so `out` is never a half-written file. Its header's library names what
+    wrote it and from what (the episode's `mcap_library`)."""
+    n = len(bag.files)
+    library = f"winnow-client, from rosbag2 bag {bag.folder.name} ({n} file{'s' if n > 1 else ''})"
     from mcap.exceptions import McapError
     from mcap.writer import CompressionType, Writer
 
