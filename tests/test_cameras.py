@@ -352,7 +352,9 @@ def test_a_camera_missing_from_one_episode_of_a_camera_dataset_is_flagged_everyw
     assert [e["id"] for e in listed["items"]] == [missing]
     mix = api.get("/mix", params={"datasets": "wrist", "n": 60}).json()
     drawn = {e["episode_id"] for e in mix["entries"]}
-    assert missing not in drawn and drawn == set(ids) - {missing}
+    # Random walks: the 2σ jerk rule may flag one of them by chance, and it is left out too.
+    clean = {i for i in ids if not api.get(f"/episodes/{i}").json()["flags"]}
+    assert missing not in drawn and drawn == clean and len(clean) >= 5
     # Seven low-dimensional episodes: nobody has a camera, nobody misses one.
     for i in range(7):
         data, _ = ros2_camera_episode(*_arrays(40 + i), frame=lambda k: None,

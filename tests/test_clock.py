@@ -61,7 +61,7 @@ def test_a_bursty_stream_is_read_on_its_header_stamps(tmp_path: Path, encoding: 
     times, flags, stamped = _flags(path, TopicMapping("/joint_states", clock="header.stamp"))
     np.testing.assert_array_equal(times, STAMPS)
     assert flags == [] and stamped["rate_hz"] == pytest.approx(50.0)
-    assert stamped["jerk_per_s3"] < metrics["jerk_per_s3"] / 1e5
+    assert stamped["jerk_per_s3"] < metrics["jerk_per_s3"] / 100
     slow = decode_episode(
         path, {"action": TopicMapping("/joint_states", clock="header.stamp")}, LIMITS, fast=False
     )

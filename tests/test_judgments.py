@@ -132,6 +132,27 @@ def test_mixed_control_rates_are_judged_on_time_normalised_jerk() -> None:
     assert not judge("d", "sigma", lengths, per_s3, member).jerk_out.any()
 
 
+def test_a_driver_that_doubled_its_rate_does_not_make_jerk_outliers() -> None:
+    """12 episodes at 30 Hz, then 4 at 60 Hz after a driver update, each with the encoder's
+    noise and the operator's own pace: read per sample, the noise made the 60 Hz episodes
+    8 times as jerky (1,480-1,590 against 180-210 here), and they were the dataset's jerk
+    outliers."""
+    rng = np.random.default_rng(7)
+    jerks = []
+    for i in range(16):
+        hz = 30 if i < 12 else 60
+        t = np.arange(0, 10, 1 / hz)
+        pace = rng.uniform(0.8, 1.25)
+        a = np.sin(t * pace)[:, None] * rng.uniform(0.7, 1.3) + rng.normal(0, 2e-3, (t.size, 1))
+        jerks.append(m.jerk_per_second(a, (t * 1e9).astype(np.int64)))
+    values = np.array(jerks, dtype=float)
+    j = judge("d", "sigma", np.full(16, 300.0), values, np.ones(16, dtype=bool))
+    assert 0.8 < values[12:].mean() / values[:12].mean() < 1.25  # one scale
+    # The 2σ rule on a tight population flags its tail by chance (one episode here; either
+    # rate can hold it); per sample it flagged two of the four 60 Hz episodes, none at 30 Hz.
+    assert j.jerk_out[12:].sum() <= 1
+
+
 def test_noise_is_one_cluster_and_separate_strategies_are_several() -> None:
     rng = np.random.default_rng(4)
     noise = rng.standard_normal((40, 6))

@@ -34,21 +34,30 @@ def test_jerk_per_step_is_the_course_formula() -> None:
 
 
 def test_time_normalised_jerk_uses_the_real_clock() -> None:
-    # x(t) = t³ has a third derivative of exactly 6 everywhere; divided differences are exact
-    # for cubics, so irregular sampling must still give 6.
+    # x(t) = t³ has a third derivative of exactly 6 everywhere; the cubic through every four
+    # samples is exact for it, so irregular sampling must still give 6.
     t = np.array([0.0, 0.1, 0.25, 0.3, 0.55, 0.6, 0.9])
     a = (t**3)[:, None]
     assert m.jerk_per_second(a, ns(t)) == pytest.approx(6.0, rel=1e-6)
-    # Uniform step h: jerk_per_second = jerk_per_step / h³.
-    h = 0.02
-    u = np.random.default_rng(0).normal(size=(40, 3))
-    tu = ns(np.arange(40) * h)
-    assert m.jerk_per_second(u, tu) == pytest.approx(m.jerk_per_step(u) / h**3, rel=1e-6)
-    # The per-step value cannot tell a 10 Hz from a 100 Hz recording; this one can.
-    slow = m.jerk_per_second(u, ns(np.arange(40) * 0.1))
-    fast = m.jerk_per_second(u, ns(np.arange(40) * 0.01))
-    assert slow is not None and fast is not None and fast == pytest.approx(slow * 1000, rel=1e-6)
-    assert m.jerk_per_second(u[:3], tu[:3]) is None
+    # A stray stamp years away or a dropout is not read across; fewer than 4 steps is None.
+    stray = ns(np.arange(40) * 0.02)
+    stray[0] = -(10**18)
+    assert m.jerk_per_second(np.power(np.arange(40) * 0.02, 3.0)[:, None], stray) == pytest.approx(
+        6.0
+    )
+    assert m.jerk_per_second(a[:3], ns(t[:3])) is None
+
+
+@pytest.mark.parametrize("hz", [25, 30, 50, 60, 125, 1000])
+def test_time_normalised_jerk_is_one_scale_at_every_control_rate(hz: int) -> None:
+    """The same motion with the same sensor noise reads the same at any rate from 20 Hz. Per
+    step, noise σ is a jerk of ~4.5σ·hz³: 60 Hz read 8 times as jerky as 30 Hz."""
+    t = np.arange(0, 10, 1 / hz)
+    clean = np.sin(t)[:, None] * np.ones((1, 3))
+    noisy = clean + np.random.default_rng(hz).normal(0, 1e-3, clean.shape)
+    # A sine's mean |third derivative| over 10 s: (2/π)·(1 - cos 10 + ...) ≈ 0.650.
+    assert m.jerk_per_second(clean, ns(t)) == pytest.approx(0.650, rel=0.01)
+    assert 22 < (m.jerk_per_second(noisy, ns(t)) or 0) < 32  # at 30 Hz this was 96, at 1 kHz 3.6e6
 
 
 def test_timing_rate_jitter_and_gaps() -> None:

@@ -155,26 +155,73 @@ def jerk_per_step(actions: F64) -> float:
         return float(np.mean(np.abs(np.diff(_dims_first(actions), n=3, axis=1))))
 
 
-def jerk_per_second(actions: F64, t_ns: I64) -> float | None:
-    """Mean |d³a/dt³| from the real timestamps (third divided difference × 3!).
+JERK_STEP_S = 0.05  # the time step jerk is measured over (a 20 Hz grid)
+JERK_RUN_GAP_S = 1.0  # a pause that long splits the stream into runs measured apart
 
-    With a uniform step h this is jerk_per_step / h³; with irregular sampling it does not
-    mistake a slow clock for smooth motion. Steps with repeated timestamps are left out.
-    """
+
+def jerk_per_second(actions: F64, t_ns: I64) -> float | None:
+    """Mean |d³a/dt³| on one time scale whatever the control rate: the actions are read off
+    their real timestamps onto a grid of JERK_STEP_S (or the median step, where slower) and
+    differenced there.
+
+    Per step, sensor noise σ gives a third difference of about 4.5σ, and over the step h a
+    jerk of 4.5σ/h³: the same noise at 60 Hz read 8 times as jerky as at 30 Hz, at 1 kHz
+    37,000 times, so the faster episodes of a dataset whose driver changed rate were its
+    jerk outliers. On a fixed grid the noise weighs the same at every rate, and a smooth
+    motion's jerk is what it is. Irregular sampling does not fake smoothness either: the
+    grid is laid on the real times (a repeated or out-of-order timestamp is dropped)."""
     if actions.shape[0] < 4:
         return None
     t = (t_ns - t_ns[0]).astype(np.float64) / 1e9
     a = _dims_first(actions)
-    with np.errstate(all="ignore"):
-        d1 = np.diff(a, axis=1) / np.diff(t)
-        d2 = np.diff(d1, axis=1) / (t[2:] - t[:-2])
-        d3 = 6.0 * np.diff(d2, axis=1) / (t[3:] - t[:-3])
+    if not (np.diff(t) > 0).all():
+        t, first = np.unique(t, return_index=True)
+        a = a[:, first]
+    if t.size < 4:
+        return None
+    dt = np.diff(t)
+    median = float(np.median(dt))
+    # Read within runs without a long pause: not across a dropout (a gap is its own flag)
+    # nor a stray stamp years away. A bursty stream (five messages at once every 100 ms) is
+    # read as it was logged.
+    cuts = np.flatnonzero(dt > max(10 * median, JERK_RUN_GAP_S)) + 1
+    runs = list(zip(np.r_[0, cuts], np.r_[cuts, t.size], strict=True))
+    spans = sum(float(t[hi - 1] - t[lo]) for lo, hi in runs)
+    # The grid is at most 4 points a sample, whatever the stamps (hostile ones included).
+    step = max(JERK_STEP_S, median, spans / (4 * t.size))
+    parts: list[F64] = []
+    for lo, hi in runs:
+        k = int((t[hi - 1] - t[lo]) / step) + 1
+        if hi - lo >= 4 and k >= 4:
+            grid = t[lo] + step * np.arange(k)
+            with np.errstate(all="ignore"):
+                parts.append(np.diff(_cubic_at(t[lo:hi], a[:, lo:hi], grid), n=3, axis=1))
+    if not parts:
+        return None
+    d3 = (np.concatenate(parts, axis=1) if len(parts) > 1 else parts[0]) / step**3
     finite = np.isfinite(d3).all(axis=0)
     if not finite.any():
         return None
     with np.errstate(all="ignore"):
         value = float(np.mean(np.abs(d3 if finite.all() else d3[:, finite])))
     return value if math.isfinite(value) else None
+
+
+def _cubic_at(t: F64, a: F64, x: F64) -> F64:
+    """a (dims, steps) at times `x`, each from the cubic through the 4 samples around it:
+    a straight line between samples puts a kink at every one, which is jerk the motion does
+    not have (a sine read at 30 Hz onto a 20 Hz grid came out 4 times as jerky)."""
+    n = t.size
+    start = np.clip(np.searchsorted(t, x, side="right") - 2, 0, n - 4)
+    nodes = t[start[:, None] + np.arange(4)]  # (k, 4)
+    out = np.zeros((a.shape[0], x.size))
+    for j in range(4):
+        w = np.ones(x.size)
+        for i in range(4):
+            if i != j:
+                w *= (x - nodes[:, i]) / (nodes[:, j] - nodes[:, i])
+        out += w * a[:, start + j]
+    return out
 
 
 @dataclass(frozen=True)
