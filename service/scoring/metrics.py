@@ -180,12 +180,12 @@ def jerk_per_second(actions: F64, t_ns: I64) -> float | None:
     if t.size < 4:
         return None
     dt = np.diff(t)
-    median = float(np.median(dt))
+    median = float(np.partition(dt, dt.size // 2)[dt.size // 2])
     # Read within runs without a long pause: not across a dropout (a gap is its own flag)
     # nor a stray stamp years away. A bursty stream (five messages at once every 100 ms) is
     # read as it was logged.
-    cuts = np.flatnonzero(dt > max(10 * median, JERK_RUN_GAP_S)) + 1
-    runs = list(zip(np.r_[0, cuts], np.r_[cuts, t.size], strict=True))
+    cuts = (np.flatnonzero(dt > max(10 * median, JERK_RUN_GAP_S)) + 1).tolist()
+    runs = list(zip([0, *cuts], [*cuts, t.size], strict=True))
     spans = sum(float(t[hi - 1] - t[lo]) for lo, hi in runs)
     # The grid is at most 4 points a sample, whatever the stamps (hostile ones included).
     step = max(JERK_STEP_S, median, spans / (4 * t.size))
@@ -211,16 +211,23 @@ def _cubic_at(t: F64, a: F64, x: F64) -> F64:
     """a (dims, steps) at times `x`, each from the cubic through the 4 samples around it:
     a straight line between samples puts a kink at every one, which is jerk the motion does
     not have (a sine read at 30 Hz onto a 20 Hz grid came out 4 times as jerky)."""
-    n = t.size
-    start = np.clip(np.searchsorted(t, x, side="right") - 2, 0, n - 4)
-    nodes = t[start[:, None] + np.arange(4)]  # (k, 4)
-    out = np.zeros((a.shape[0], x.size))
-    for j in range(4):
-        w = np.ones(x.size)
-        for i in range(4):
-            if i != j:
-                w *= (x - nodes[:, i]) / (nodes[:, j] - nodes[:, i])
-        out += w * a[:, start + j]
+    start = np.searchsorted(t, x, side="right") - 2
+    np.maximum(start, 0, out=start)
+    np.minimum(start, t.size - 4, out=start)
+    t0, t1, t2, t3 = (np.take(t, start + j) for j in range(4))
+    # Lagrange weights w_j = Π_{i≠j} (x - t_i) / (t_j - t_i), with the shared products once.
+    d0, d1, d2, d3 = x - t0, x - t1, x - t2, x - t3
+    p01, p23 = d0 * d1, d2 * d3
+    h01, h02, h03, h12, h13, h23 = t1 - t0, t2 - t0, t3 - t0, t2 - t1, t3 - t1, t3 - t2
+    weights = (
+        d1 * p23 / -(h01 * h02 * h03),
+        d0 * p23 / (h01 * h12 * h13),
+        p01 * d3 / -(h02 * h12 * h23),
+        p01 * d2 / (h03 * h13 * h23),
+    )
+    out = weights[0] * np.take(a, start, axis=1)
+    for j in (1, 2, 3):
+        out += weights[j] * np.take(a, start + j, axis=1)
     return out
 
 
