@@ -144,6 +144,9 @@ def cmd_worker(args: argparse.Namespace) -> int:
         stale = 3 * max(settings.poll_seconds, settings.lease_seconds)
         server = worker_http.serve(metrics, args.metrics_host, args.metrics_port, stale)
     try:
+        from service.mcapio.decode import preload
+
+        preload()
         worker = Worker(
             settings, rt.factory, rt.blobs, load_scorers(settings.scorers), metrics=metrics
         )

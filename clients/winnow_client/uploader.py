@@ -140,7 +140,7 @@ def find_files(paths: Iterable[Path]) -> list[Path]:
             files = [
                 q
                 for q in p.rglob("*.mcap")
-                if q.is_file() and not any(b in q.parents for b in bags)
+                if q.is_file() and not any(parent in bags for parent in q.parents)
             ]
             found += sorted([*bags, *files])
     return found

@@ -112,6 +112,16 @@ def _json_decoder(data: bytes) -> Any:
     return json.loads(data)
 
 
+def preload() -> None:
+    """Import what decoding imports on first use (the ROS 1, ROS 2 and protobuf decoders,
+    numpy's masked arrays behind `np.unique`), so a worker pays ~0.1 s for them when it
+    starts, not inside its first batch."""
+    import importlib
+
+    for name in ("mcap_protobuf.decoder", "mcap_ros1.decoder", "mcap_ros2.decoder", "numpy.ma"):
+        importlib.import_module(name)
+
+
 def _make_decoder(channel: ChannelInfo, schema: SchemaInfo | None) -> Decoder:
     encoding = channel.message_encoding
     if encoding == "json":

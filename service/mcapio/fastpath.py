@@ -30,6 +30,9 @@ F64 = npt.NDArray[np.float64]
 Row = Callable[[bytes], list[float]]
 
 _SAMPLE = 8  # messages decoded generically to find, and again to verify, the layout
+# A layout a worker found before for the same schema, selector and width is verified on
+# fewer: the first, the last and two more (a generic decode costs ~10 µs a message).
+_KNOWN_CHECK = 4
 _LAYOUTS = (("<f8", 8), ("<f4", 4))
 # A time's seconds and nanoseconds: ROS 2 int32 + uint32, ROS 1 uint32 + uint32.
 INTEGERS = (("<u4", 4), ("<i4", 4), ("<u8", 8), ("<i8", 8))
@@ -78,7 +81,7 @@ def fixed_layout(
     with np.errstate(all="ignore"):
         known = _LAYOUTS_SEEN.get(key) if key is not None else None
         if known is not None:
-            values = _checked(raw, row, known)
+            values = _checked(raw, row, known, _KNOWN_CHECK)
             if values is not None:
                 return values
         layout = _find_layout(raw, row, dtypes)
@@ -134,7 +137,9 @@ def _find_layout(
     return tuple(layout)
 
 
-def _checked(raw: npt.NDArray[np.uint8], row: Row, layout: Layout) -> F64 | None:
+def _checked(
+    raw: npt.NDArray[np.uint8], row: Row, layout: Layout, samples: int = _SAMPLE
+) -> F64 | None:
     """Every value read through `layout`, if a sample decoded generically agrees exactly."""
     n, width = raw.shape
     if n < 2 or any(offset + size > width for offset, _dt, size in layout):
@@ -147,7 +152,7 @@ def _checked(raw: npt.NDArray[np.uint8], row: Row, layout: Layout) -> F64 | None
         # the bytes (unaligned reads are fine for numpy) and one converting copy.
         view = np.ndarray((n, count), dt, buffer=rows, offset=offset, strides=(width, step))
         values[:, k : k + count] = view
-    check = _sample(n, _SAMPLE, seed=2)
+    check = _sample(n, samples, seed=2)
     if not _same_lead(raw, layout, check):
         return None
     return values if _agrees(values, [row(raw[i].tobytes()) for i in check], check) else None
