@@ -113,6 +113,16 @@ def test_idle_head_and_tail_give_keep_range() -> None:
     assert m.idle_head_tail(np.ones((5, 1))).keep_end == 0
 
 
+def test_a_noisy_dimension_that_barely_moves_does_not_hide_the_rest() -> None:
+    """A wrist roll that turns 0.1 rad with 2 mrad of sensor noise: 1 % of its range is
+    under the noise, so it read as moving from the first row and nothing was trimmed."""
+    rng = np.random.default_rng(3)
+    joint = np.concatenate([np.zeros(15), (1 - np.cos(np.linspace(0, np.pi, 90))) / 2, np.ones(15)])
+    x = np.column_stack([joint, 0.1 * joint]) + rng.normal(0, [1e-4, 2e-3], (joint.size, 2))
+    idle = m.idle_head_tail(x)
+    assert 13 <= idle.keep_start <= 15 + 9 and 105 - 9 <= idle.keep_end <= 107
+
+
 @pytest.mark.parametrize("noise", [0.0, 0.001])
 @pytest.mark.parametrize("hz", [50, 500])
 def test_a_smooth_demonstration_at_a_high_rate_is_not_idle(hz: int, noise: float) -> None:

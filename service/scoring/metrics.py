@@ -333,7 +333,15 @@ def idle_head_tail(values: F64, rel_tol: float = 0.01) -> Idle:
     ok = np.isfinite(v)
     finite = v if ok.all() else np.where(ok, v, 0.0)
     span = finite.max(axis=1) - finite.min(axis=1)
-    tol = np.maximum(span * rel_tol, 1e-9)[:, None]
+    tol = np.maximum(span * rel_tol, 1e-9)
+    if n >= 8:
+        # Nor within 3× the sensor's noise: a dimension that barely moves (a wrist roll
+        # over 0.1 rad, with 2 mrad of noise) was "away" from its rest pose by noise alone.
+        # The noise from the median third difference (white noise: √20 σ), which a smooth
+        # motion barely adds to.
+        d3 = np.abs(finite[:, 3:] - 3 * finite[:, 2:-1] + 3 * finite[:, 1:-2] - finite[:, :-3])
+        tol = np.maximum(tol, 3 * np.median(d3, axis=1) / (0.6745 * np.sqrt(20.0)))
+    tol = tol[:, None]
     away = np.flatnonzero(_held((np.abs(finite - finite[:, :1]) > tol).any(axis=0)))
     if away.size == 0:
         return Idle(n, n, 0, 0)
