@@ -257,6 +257,28 @@ def cmd_edit(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_split(args: argparse.Namespace) -> int:
+    """Offline: a session recording -> one MCAP per episode its marks delimit."""
+    from winnow_client.split import SplitError, split
+
+    src = Path(args.file)
+    if not src.is_file():
+        raise SystemExit(f"error: no such file: {src}")
+    out = Path(args.out) if args.out else src.with_name(src.stem + "_episodes")
+    try:
+        done = split(src, args.topic, out, field=args.field, mode=args.mode)
+    except SplitError as exc:
+        raise SystemExit(f"error: {exc}") from None
+    except Exception as exc:  # not MCAP, a mark that does not decode, ...: say so
+        raise SystemExit(f"error: {src} cannot be split: {exc}") from None
+    first = done[0][1].start_ns if done else 0
+    for path, span in done:
+        a, b = (span.start_ns - first) / 1e9, (span.end_ns - first) / 1e9
+        print(f"{path}  {a:.2f}-{b:.2f} s ({b - a:.2f} s)")
+    print(f"{len(done)} episodes in {out}; upload them with `winnow-client upload {out}`")
+    return 0
+
+
 def cmd_inspect(args: argparse.Namespace) -> int:
     """Offline: no server, no key."""
     import tempfile
@@ -483,6 +505,21 @@ def parser() -> argparse.ArgumentParser:
     e.add_argument("--success", choices=["true", "false", "unknown"])
     e.add_argument("--note", default="", help="why: kept with the change")
     e.set_defaults(fn=cmd_edit)
+    sp = sub.add_parser(
+        "split", help="cut a session recording into episodes at a topic's marks (offline)"
+    )
+    sp.add_argument("file", help="the session's MCAP file")
+    sp.add_argument("--topic", required=True, help="the topic that marks episodes")
+    sp.add_argument("--field", help="the mark's field (default: `data`, or none)")
+    sp.add_argument(
+        "--mode",
+        choices=["auto", "level", "start"],
+        default="auto",
+        help="level: episodes while the mark reads true; start: each mark (or change of its "
+        "value) starts one; auto: level when every mark reads as true or false",
+    )
+    sp.add_argument("--out", help="the folder to write to (default: <file>_episodes)")
+    sp.set_defaults(fn=cmd_split)
     i = sub.add_parser(
         "inspect", help="what an MCAP file holds and the dataset config to score it (offline)"
     )
