@@ -13,10 +13,10 @@ from pathlib import Path
 import httpx
 import numpy as np
 import pytest
+import winnow_client.split as splitting
 from mcap.reader import make_reader
 from mcap_ros2.writer import Writer
 from winnow_client import WinnowClient, uploader
-from winnow_client import split as splitting
 
 from tests import realistic
 from tests.conftest import Live
