@@ -5,9 +5,12 @@ error mapping, parsing) and differ only in how they wait and send."""
 from __future__ import annotations
 
 import hashlib
+import os
 import random
 import tarfile
+import tempfile
 from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Generic, TypeVar
@@ -122,6 +125,23 @@ def _params(values: dict[str, Any]) -> dict[str, Any]:
 
 
 MAGIC = b"\x89MCAP0\r\n"
+
+
+@contextmanager
+def atomic_file(target: Path, prefix: str = ".winnow-") -> Iterator[Any]:
+    """A binary file that becomes `target` only once the block ends without an error:
+    written beside it under another name, synced, then renamed; removed on an error."""
+    target.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=prefix)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            yield f
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, target)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
 
 
 def looks_complete(path: Path) -> bool:

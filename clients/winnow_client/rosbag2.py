@@ -16,7 +16,6 @@ rewrite: it is sent as recorded.
 from __future__ import annotations
 
 import hashlib
-import os
 import tempfile
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -24,7 +23,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
 
-from winnow_client.ops import looks_complete
+from winnow_client.ops import atomic_file, looks_complete
 
 METADATA = "metadata.yaml"
 CUSTOM_DATA_RECORD = "rosbag2_custom_data"
@@ -149,27 +148,18 @@ def write_episode(bag: Bag, out: Path) -> None:
     from mcap.exceptions import McapError
     from mcap.writer import CompressionType, Writer
 
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=out.parent, prefix=".winnow-bag-", suffix=".mcap")
-    try:
-        with os.fdopen(fd, "wb") as sink:
-            w = Writer(sink, compression=CompressionType.ZSTD)
-            merger = _Merger(w)
-            for i, f in enumerate(bag.files):
-                try:
-                    with _opened(f, bag.compressed, out.parent) as src:
-                        merger.add(src, first=i == 0, library=library)
-                except (McapError, OSError, ValueError, EOFError) as exc:
-                    raise BagError(f"{f} cannot be read as MCAP: {exc}") from None
-            if bag.custom_data:
-                w.add_metadata(CUSTOM_DATA_RECORD, bag.custom_data)
-            w.finish()  # type: ignore[no-untyped-call]
-            sink.flush()
-            os.fsync(sink.fileno())
-        os.replace(tmp, out)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_file(out, ".winnow-bag-") as sink:
+        w = Writer(sink, compression=CompressionType.ZSTD)
+        merger = _Merger(w)
+        for i, f in enumerate(bag.files):
+            try:
+                with _opened(f, bag.compressed, out.parent) as src:
+                    merger.add(src, first=i == 0, library=library)
+            except (McapError, OSError, ValueError, EOFError) as exc:
+                raise BagError(f"{f} cannot be read as MCAP: {exc}") from None
+        if bag.custom_data:
+            w.add_metadata(CUSTOM_DATA_RECORD, bag.custom_data)
+        w.finish()  # type: ignore[no-untyped-call]
 
 
 @contextmanager

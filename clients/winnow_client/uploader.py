@@ -15,8 +15,6 @@ import base64
 import contextlib
 import hashlib
 import json
-import os
-import tempfile
 import threading
 import time
 from collections.abc import Callable, Iterable
@@ -31,7 +29,7 @@ import httpx
 from winnow_client import ops
 from winnow_client.client import WinnowClient
 from winnow_client.errors import WinnowAPIError
-from winnow_client.ops import looks_complete, raise_for, sha256_file
+from winnow_client.ops import atomic_file, looks_complete, raise_for, sha256_file
 from winnow_client.rosbag2 import (
     METADATA,
     Bag,
@@ -75,13 +73,8 @@ class Record:
         """Several entries, in one write of the record."""
         with self._lock:
             self.entries.update(entries)
-            self.path.parent.mkdir(parents=True, exist_ok=True)
-            fd, tmp = tempfile.mkstemp(dir=self.path.parent, prefix=".winnow-record-")
-            with os.fdopen(fd, "w") as f:
-                json.dump(self.entries, f, indent=1, sort_keys=True)
-                f.flush()
-                os.fsync(f.fileno())
-            os.replace(tmp, self.path)
+            with atomic_file(self.path, ".winnow-record-") as f:
+                f.write(json.dumps(self.entries, indent=1, sort_keys=True).encode())
 
 
 @dataclass
