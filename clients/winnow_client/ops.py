@@ -128,11 +128,12 @@ MAGIC = b"\x89MCAP0\r\n"
 
 
 @contextmanager
-def atomic_file(target: Path, prefix: str = ".winnow-") -> Iterator[Any]:
+def atomic_file(target: Path, prefix: str = ".winnow-", suffix: str = "") -> Iterator[Any]:
     """A binary file that becomes `target` only once the block ends without an error:
-    written beside it under another name, synced, then renamed; removed on an error."""
+    written beside it under a name of its own (two writers never mix), synced, then
+    renamed; removed on an error."""
     target.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=prefix)
+    fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=prefix, suffix=suffix)
     try:
         with os.fdopen(fd, "wb") as f:
             yield f

@@ -16,8 +16,6 @@ from __future__ import annotations
 import contextlib
 import json
 import logging
-import os
-import tempfile
 import time
 import zipfile
 from pathlib import Path
@@ -25,6 +23,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import numpy.typing as npt
+from winnow_client.ops import atomic_file
 
 from service.db.generation import Marks
 from service.mixing.columns import CODED, COLUMNS, Columns, Vocab
@@ -60,17 +59,9 @@ def save(directory: Path, snap: Snapshot, token: int) -> Path:
         for col, values in snap.segments[name].cols.items():
             arrays[f"{i}.{col}"] = values
     target = directory / FILENAME
-    # A name of its own: two writers (threads or processes sharing the directory) never mix.
-    fd, tmp = tempfile.mkstemp(dir=directory, prefix=f".{FILENAME}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            np.savez(f, **arrays)  # type: ignore[arg-type]
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, target)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    # Threads or processes sharing the directory each write under a name of their own.
+    with atomic_file(target, prefix=f".{FILENAME}.", suffix=".tmp") as f:
+        np.savez(f, **arrays)  # type: ignore[arg-type]
     return target
 
 
