@@ -25,6 +25,9 @@ REASON_TEXT: dict[str, str] = {
     "failed_episode": "The episode is marked as a failure and the dataset keeps successes only.",
     "high_jerk": "The actions' jerk (third difference) exceeds the dataset's absolute "
     "threshold: shaky teleoperation or a controller glitch.",
+    "discontinuity": "In one step a dimension moved a large share of its range, many times its "
+    "usual largest step: the stream teleports (a teleop device that reconnected, an IK "
+    "solution that flipped, an encoder that read garbage, a state reset).",
     "frozen_stream": "A stream did not change for longer than the policy allows: a stuck "
     "sensor or a paused robot.",
     "bad_instruction": "The task instruction is empty, a placeholder or unreadable.",

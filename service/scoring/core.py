@@ -20,7 +20,7 @@ import numpy as np
 import numpy.typing as npt
 
 from service.mcapio.decode import DecodedEpisode, Stream
-from service.scoring import between
+from service.scoring import between, jumps
 from service.scoring import metrics as m
 from service.scoring.moments import NAME as MOMENTS
 from service.scoring.moments import DimMoments
@@ -60,6 +60,21 @@ def _stream_metrics(
         }
     )
     return t
+
+
+def _jump_flag(
+    role: str,
+    prefix: str,
+    s: Stream,
+    switches: npt.NDArray[np.bool_],
+    p: Policy,
+    flags: list[Flag],
+    out: dict[str, float | None],
+) -> None:
+    share, detail = jumps.judge(role, s.values, s.log_time_ns, s.names, switches, p.jump_fraction)
+    out[f"{prefix}jump_share"] = share
+    if detail is not None:
+        flags.append(Flag("discontinuity", share, p.jump_fraction, detail))
 
 
 def _time_flags(
@@ -280,6 +295,7 @@ def _score(episode: DecodedEpisode, ctx: Context) -> ScoreResult:
         switches = m.discrete_dims(a)
         out["discrete_dims"] = float(np.count_nonzero(switches))
         out["jerk_per_s3"] = m.jerk_per_second(m.continuous(a, switches), t)
+        _jump_flag("actions", "", action, switches, p, flags, out)
         if p.jerk_threshold is not None and jerk > p.jerk_threshold:
             flags.append(
                 Flag(
@@ -318,6 +334,7 @@ def _score(episode: DecodedEpisode, ctx: Context) -> ScoreResult:
         if obs is not None and len(obs) and "observation" not in episode.missing:
             between.stuck_flag(episode, action, obs, switches, p, flags, out)
     if obs is not None and len(obs):
+        _jump_flag("observations", "obs_", obs, m.discrete_dims(obs.values), p, flags, out)
         fp = m.fingerprint(obs.values)
         if fp is not None:
             vectors["fingerprint"] = fp.tolist()

@@ -38,6 +38,15 @@ class Policy(BaseModel):
         allow_inf_nan=False,
         description="a stream unchanged longer than this: `frozen_stream`",
     )
+    jump_fraction: float | None = Field(
+        0.25,
+        gt=0,
+        le=1,
+        allow_inf_nan=False,
+        description="one step moving a continuous dimension by more than this share of its "
+        "range in the episode, and over 10× its 99th-percentile step: `discontinuity` "
+        "(a teleop device that reconnected, an IK flip, an encoder glitch); null disables",
+    )
     observation_edge_seconds: float = Field(
         1.0,
         gt=0,

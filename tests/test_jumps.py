@@ -1,0 +1,103 @@
+"""Streams that teleport in one step: a teleop device that reconnected, an IK solution that
+flipped elbow up to elbow down, an encoder that read garbage for one message. Finite, in
+range, one spike in thousands of steps: nothing flagged them."""
+
+from __future__ import annotations
+
+import httpx
+import numpy as np
+import pytest
+
+from service.scoring import jumps
+from tests import realistic
+from tests.conftest import Live
+from tests.factory import OCTET, reasons
+
+HZ = 50
+JS = "sensor_msgs/msg/JointState"
+
+
+def _reach(n: int = 600, dims: int = 6, seed: int = 0) -> np.ndarray:
+    """A smooth demonstration: each joint eases between two poses."""
+    rng = np.random.default_rng(seed)
+    s = np.linspace(0, 1, n)[:, None]
+    ease = 10 * s**3 - 15 * s**4 + 6 * s**5
+    a, b = rng.uniform(-1, 1, dims), rng.uniform(-1, 1, dims)
+    return a + (b - a) * ease + rng.normal(0, 1e-4, (n, dims))
+
+
+def _t(n: int, hz: float = HZ) -> np.ndarray:
+    return (np.arange(n) * 1e9 / hz).astype(np.int64)
+
+
+NAMES = tuple(realistic.JOINTS[:6])
+
+
+def test_an_ik_flip_is_found_where_and_how_large_it_is() -> None:
+    x = _reach()
+    x[350:, 2] += 1.2  # elbow up to elbow down: the elbow jumps and stays
+    jump = jumps.largest_jump(x, _t(len(x)), NAMES)
+    assert jump is not None and (jump.dim, jump.name, jump.step) == (2, "elbow", 350)
+    assert jump.at_s == pytest.approx(350 / HZ) and jump.size == pytest.approx(1.2, abs=0.02)
+    share, detail = jumps.judge("observations", x, _t(len(x)), NAMES, None, 0.25)
+    assert share == jump.share and detail is not None
+    assert detail.startswith("the observations jump in one step at 7.00 s: elbow moves 1.2")
+
+
+def test_one_garbage_reading_is_a_jump() -> None:
+    x = _reach()
+    x[200, 4] = x[200, 4] + 0.9 * (np.ptp(x[:, 4]) + 0.5)  # one message out and back
+    assert jumps.largest_jump(x, _t(len(x)), NAMES) is not None
+
+
+@pytest.mark.parametrize(
+    "case",
+    ["smooth", "random walk", "slow rate", "gripper", "switch", "across a pause", "short"],
+)
+def test_what_is_not_a_jump(case: str) -> None:
+    x, t, names, switches = _reach(), _t(600), NAMES, None
+    if case == "random walk":
+        x = np.cumsum(np.random.default_rng(1).normal(0, 0.02, (600, 6)), axis=0)
+    elif case == "slow rate":  # 5 Hz: a fast reach is a few large steps, as every step is
+        x, t = _reach(15 * 5), _t(15 * 5, 5)
+        x[30:34] = x[30:34] + np.linspace(0, 0.5, 4)[:, None]
+        x[34:] += 0.5
+    elif case == "gripper":  # a trigger squeezed at once, as a continuous command
+        x = np.column_stack([x[:, :5], np.r_[np.zeros(300), np.linspace(0.07, 0.08, 300)]])
+        names = (*NAMES[:5], "gripper")
+    elif case == "switch":
+        x[:, 5] = np.r_[np.zeros(300), np.ones(300)]
+        switches = np.array([False] * 5 + [True])
+    elif case == "across a pause":  # 2 s without a message; the arm moved meanwhile
+        t = t.copy()
+        t[300:] += 2_000_000_000
+        x[300:, 1] += 1.0
+    elif case == "short":
+        x, t = x[:12], t[:12]
+        x[6:, 0] += 5
+    assert jumps.largest_jump(x, t, names, switches) is None
+    _, detail = jumps.judge("actions", x, t, names, switches, 0.25)
+    assert detail is None, detail
+
+
+@pytest.mark.parametrize("settings", ["sqlite"], indirect=True)
+def test_an_episode_whose_state_teleports_is_flagged(live: Live, api: httpx.Client) -> None:
+    """ROS 2 bags as `ros2 bag record` writes them: joint states at 50 Hz; in one the
+    driver's IK flipped the elbow halfway through."""
+    api.put("/datasets/arm/config", json={"action_topic": "/joint_states"}).raise_for_status()
+    ids = []
+    for i in range(4):
+        rows = _reach(seed=i)
+        if i == 2:
+            rows[350:, 2] += 1.2
+        data = realistic.ros2_episode([("/joint_states", JS, rows)], metadata={"dataset": "arm"})
+        r = api.post("/episodes", content=data, headers=OCTET)
+        assert r.status_code == 202, r.text
+        ids.append(r.json()["id"])
+    live.drain()
+    flagged = [i for i in ids if "discontinuity" in reasons(api, i)]
+    assert flagged == [ids[2]]
+    flag = reasons(api, ids[2])["discontinuity"]
+    assert flag["threshold"] == 0.25 and "elbow moves 1.2" in flag["detail"]
+    ep = api.get(f"/episodes/{ids[0]}").json()
+    assert ep["metrics"]["jump_share"]["value"] == 0.0
