@@ -50,7 +50,9 @@ def test_a_joint_whose_reading_stops_while_its_command_goes_on_is_flagged(tmp_pa
     reading = command - 0.01  # the arm follows 0.01 rad behind
     reading[100:220, 2] = reading[100, 2]  # the elbow's encoder repeats its last value
     flags, metrics = _scored(tmp_path, command, reading)
-    assert set(flags) == {"stuck_joint"}
+    # When the encoder recovers, the reading jumps to where the elbow went: a discontinuity.
+    assert set(flags) == {"stuck_joint", "discontinuity"}
+    assert "at 4.40 s: elbow moves" in flags["discontinuity"].detail
     flag = flags["stuck_joint"]
     assert flag.value == 2.38 and flag.threshold == 2.0
     assert flag.detail.startswith(f"observation /joint_states: elbow holds {reading[100, 2]:.4g}")
@@ -84,6 +86,7 @@ def test_unnamed_commands_pair_by_position_only_for_absolute_targets(tmp_path: P
     reading = command - 0.01
     reading[100:220, 2] = reading[100, 2]
     flags, _ = _scored(tmp_path, command, reading, schema=ARRAY)  # data[i]: no names to pair
-    assert flags == {}
+    assert set(flags) == {"discontinuity"}  # its recovery, seen on its own
     flags, _ = _scored(tmp_path, command, reading, schema=ARRAY, action_kind="absolute")
-    assert set(flags) == {"stuck_joint"} and "elbow holds" in flags["stuck_joint"].detail
+    assert set(flags) == {"stuck_joint", "discontinuity"}
+    assert "elbow holds" in flags["stuck_joint"].detail
