@@ -4,6 +4,8 @@ range, one spike in thousands of steps: nothing flagged them."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import httpx
 import numpy as np
 import pytest
@@ -101,3 +103,24 @@ def test_an_episode_whose_state_teleports_is_flagged(live: Live, api: httpx.Clie
     assert flag["threshold"] == 0.25 and "elbow moves 1.2" in flag["detail"]
     ep = api.get(f"/episodes/{ids[0]}").json()
     assert ep["metrics"]["jump_share"]["value"] == 0.0
+
+
+def test_both_streams_jumping_is_one_flag_that_names_both(tmp_path: Path) -> None:
+    from service.mcapio.decode import TopicMapping, decode_episode
+    from service.mcapio.reader import Limits
+    from service.scoring.core import score
+    from service.scoring.policy import Policy
+    from service.scoring.registry import Context
+
+    rows = _reach()
+    rows[350:, 2] += 1.2
+    path = tmp_path / "e.mcap"
+    path.write_bytes(
+        realistic.ros2_episode([("/cmd", JS, rows), ("/joint_states", JS, rows + 0.01)])
+    )
+    mapping = {"action": TopicMapping("/cmd"), "observation": TopicMapping("/joint_states")}
+    ep = decode_episode(path, mapping, Limits(1 << 26, 1 << 26))
+    flags = score(ep, Context("e", "pick", True, Policy())).flags
+    jumped = [f for f in flags if f.reason == "discontinuity"]
+    assert len(jumped) == 1
+    assert "the actions jump" in jumped[0].detail and "; the observations jump" in jumped[0].detail

@@ -73,8 +73,15 @@ def _jump_flag(
 ) -> None:
     share, detail = jumps.judge(role, s.values, s.log_time_ns, s.names, switches, p.jump_fraction)
     out[f"{prefix}jump_share"] = share
-    if detail is not None:
-        flags.append(Flag("discontinuity", share, p.jump_fraction, detail))
+    if detail is None:
+        return
+    # One flag a reason: where both streams jump, one says both.
+    for i, f in enumerate(flags):
+        if f.reason == "discontinuity":
+            both = f"{f.detail}; {detail}"
+            flags[i] = Flag("discontinuity", max(f.value or 0.0, share), p.jump_fraction, both)
+            return
+    flags.append(Flag("discontinuity", share, p.jump_fraction, detail))
 
 
 def _time_flags(
