@@ -274,3 +274,23 @@ def test_inspect_reads_a_bag_folder_as_one_episode(tmp_path: Path) -> None:
     ).stdout
     assert text.startswith(f"rosbag2 bag {bag}: 3 files")
     assert io.StringIO(text).readline().rstrip().endswith("uploaded as one episode")
+
+
+@SQLITE
+def test_a_bag_whose_pieces_an_older_client_sent_says_so(live: Live, tmp_path: Path) -> None:
+    """Before bags were one episode, each split file was sent alone. The bag sent now is
+    the recording once more: the summary names the pieces, for a curator to delete."""
+    logs = tmp_path / "recordings"
+    pieces = realistic.rosbag2_bag(logs / "run_3", _streams(6), split_every=100)
+    with WinnowClient(live.url, live.key("robot")) as c:
+        old = uploader.Uploader(
+            c, uploader.Record(tmp_path / "old.json"), metadata={"dataset": "d"}
+        )
+        ids = [o.episode_id for o in old.run(pieces).outcomes]
+        up = uploader.Uploader(c, uploader.Record(tmp_path / "new.json"), metadata={"dataset": "d"})
+        (outcome,) = up.run(uploader.find_files([logs])).outcomes
+    assert outcome.status == "uploaded" and outcome.episode_id not in ids
+    assert f"holds 3 of this bag's files as episodes of their own ({', '.join(map(str, ids))})" in (
+        outcome.note
+    )
+    assert "note: the server also holds 3" in uploader.describe(outcome)

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import base64
 import contextlib
+import dataclasses
 import hashlib
 import json
 import threading
@@ -83,6 +84,7 @@ class Outcome:
     status: str  # uploaded | skipped | gone (uploaded before, no longer on the server) | failed
     episode_id: str | None = None
     reason: str = ""
+    note: str = ""  # something to act on, whatever the status
 
 
 @dataclass
@@ -173,6 +175,7 @@ class Uploader:
         self._bags: dict[Path, Bag] = {}
         self._sources: dict[Path, Path] = {}
         self._hashes: dict[Path, str] = {}
+        self._members: dict[Path, list[str]] = {}  # a bag written this run: its files' sha256
 
     def _done(self, sha: str) -> str | None:
         """The episode id the record has for `sha` on this server."""
@@ -203,8 +206,13 @@ class Uploader:
         self._hashes = hashes
         # The server is asked about every file, recorded or not (one request per 1,000): a
         # record cannot know that an episode was deleted there since, or the server reset.
-        shas = list(dict.fromkeys(hashes.values()))
+        shas = list(
+            dict.fromkeys([*hashes.values(), *(h for m in self._members.values() for h in m)])
+        )
         stored = self.already_stored(shas) if shas else {}
+        pieces = {
+            p: [stored[h] for h in members if h in stored] for p, members in self._members.items()
+        }
         send: list[Path] = []
         for path in hashes:
             sha = hashes[path]
@@ -238,6 +246,9 @@ class Uploader:
         for path, outcome in outcomes.items():
             if outcome.status in ("uploaded", "skipped"):
                 self._drop_written(path)
+            if pieces.get(path):
+                outcomes[path] = dataclasses.replace(outcome, note=_pieces_note(pieces[path]))
+        self._members.clear()
         with contextlib.suppress(OSError):
             self.cache.rmdir()  # when nothing is left in it
         return Summary([outcomes[p] for p in dict.fromkeys(files)])
@@ -265,6 +276,9 @@ class Uploader:
         self._sources[path] = out
         sha = sha256_file(out)
         self.record.set(_bag_key(bag), sha256=sha)
+        # A client from before bags were one episode sent each file alone: the server may
+        # hold the pieces too, which the summary then names.
+        self._members[path] = [sha256_file(f) for f in bag.files if f.suffix == ".mcap"]
         return sha
 
     def _source(self, path: Path) -> tuple[Path, str]:
@@ -463,7 +477,17 @@ def watch(
 
 def describe(o: Outcome) -> str:
     tail = f" -> {o.episode_id}" if o.episode_id else f": {o.reason}"
-    return f"{o.status:8} {o.path}{tail}"
+    note = f"\n         note: {o.note}" if o.note else ""
+    return f"{o.status:8} {o.path}{tail}{note}"
+
+
+def _pieces_note(episodes: list[str]) -> str:
+    n = len(episodes)
+    return (
+        f"the server also holds {n} of this bag's files as episode{'s' if n > 1 else ''} of "
+        f"their own ({', '.join(episodes)}), uploaded one by one by an older client: the "
+        f"bag is in twice; delete {'them' if n > 1 else 'it'} (DELETE /episodes/ID, admin)"
+    )
 
 
 def as_json(summary: Summary) -> dict[str, Any]:
@@ -476,4 +500,5 @@ def as_json(summary: Summary) -> dict[str, Any]:
             for o in summary.outcomes
             if o.status == "failed"
         ],
+        "notes": [{"path": str(o.path), "note": o.note} for o in summary.outcomes if o.note],
     }
