@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 import winnow_client.split as splitting
 from mcap.reader import make_reader
+from mcap_ros2._dynamic import serialize_dynamic
 from mcap_ros2.writer import Writer
 from winnow_client import WinnowClient, uploader
 
@@ -46,6 +47,15 @@ def _session(marks: str = "bool") -> bytes:
         "std_msgs/msg/String", realistic.MSGDEFS["std_msgs/msg/String"]
     )
     schemas[EMPTY] = w.register_msgdef(EMPTY, "")
+    # The robot description, latched (transient local, as rosbag2 keeps the QoS), once at
+    # the start: each episode gets it, as a subscriber joining then would.
+    text = schemas["std_msgs/msg/String"]
+    latched = w._writer.register_channel(
+        "/robot_description", "cdr", text.id, {"offered_qos_profiles": "- durability: 1"}
+    )
+    cdr = serialize_dynamic("std_msgs/msg/String", realistic.MSGDEFS["std_msgs/msg/String"])
+    urdf = cdr["std_msgs/msg/String"]({"data": "<robot name='arm'/>"})
+    w._writer.add_message(latched, realistic.T0, urdf, realistic.T0)
     pose = np.zeros(7)
     n = int(SESSION_S * HZ)
     for i in range(n):
@@ -97,6 +107,7 @@ def test_a_recording_flag_cuts_a_session_into_its_demonstrations(tmp_path: Path)
         assert span.end_ns == realistic.T0 + int(b * 1e9)
         counts, records = _counts(path)
         assert counts["/action"] == counts["/observation/state"] == int((b - a) * HZ)
+        assert counts["/robot_description"] == 1  # logged before the first episode
         assert records["episode"] == {"dataset": "sessions", "operator": "ana"}
         assert records["winnow_split"]["session"] == "session.mcap"
     assert not list((tmp_path / "eps").glob(".winnow-split-*"))

@@ -15,8 +15,10 @@ Two ways to read the marks (`mode`):
 `auto` (the default) is `level` when every mark reads as true or false, else `start`.
 
 Each episode's file holds every message logged in its span (the marks' own included), the
-session's schemas, channels, Metadata records and attachments, and a `winnow_split` Metadata
-record naming the session, the episode's index and span.
+last message before it of each latched topic (a robot description, static transforms, as
+a subscriber joining then would get them), the session's schemas, channels, Metadata
+records and attachments, and a `winnow_split` Metadata record naming the session, the
+episode's index and span.
 """
 
 from __future__ import annotations
@@ -160,6 +162,17 @@ def split(
     return writer.done
 
 
+def latched(channel: Any) -> bool:
+    """A topic whose last message stands for later subscribers (a robot description, static
+    transforms): ROS 1's `latching`, ROS 2's transient-local durability (rosbag2 keeps the
+    QoS in the channel's metadata)."""
+    meta = channel.metadata or {}
+    if meta.get("latching") == "1":
+        return True
+    qos = meta.get("offered_qos_profiles", "")
+    return "durability: 1" in qos or "durability: transient_local" in qos
+
+
 class _Segments:
     """Routes messages, in log-time order, to the file of the span they fall in."""
 
@@ -185,14 +198,23 @@ class _Segments:
         self._open: tuple[Any, IO[bytes], str, Path] | None = None
         self._channels: dict[int, int] = {}
         self._schemas: dict[int, int] = {}
+        self._latched: dict[int, tuple[Any, Any, Any]] = {}  # channel id -> its last message
 
     def add(self, schema: Any, channel: Any, message: Any) -> None:
         t = message.log_time
         while self.i < len(self.cut) and t >= self.cut[self.i].end_ns:
             self._finish()
             self.i += 1
-        if self.i >= len(self.cut) or t < self.cut[self.i].start_ns:
-            return  # between episodes
+        inside = self.i < len(self.cut) and t >= self.cut[self.i].start_ns
+        if inside:
+            if self._open is None:  # a new episode: what latched topics hold goes first
+                for held in list(self._latched.values()):
+                    self._write(*held)
+            self._write(schema, channel, message)
+        if latched(channel):
+            self._latched[channel.id] = (schema, channel, message)
+
+    def _write(self, schema: Any, channel: Any, message: Any) -> None:
         w = self._writer()
         cid = self._channels.get(channel.id)
         if cid is None:
@@ -206,7 +228,7 @@ class _Segments:
             cid = self._channels[channel.id] = w.register_channel(
                 channel.topic, channel.message_encoding, sid, dict(channel.metadata)
             )
-        w.add_message(cid, t, message.data, message.publish_time, message.sequence)
+        w.add_message(cid, message.log_time, message.data, message.publish_time, message.sequence)
 
     def _writer(self) -> Any:
         if self._open is None:
