@@ -124,3 +124,4 @@ def test_both_streams_jumping_is_one_flag_that_names_both(tmp_path: Path) -> Non
     jumped = [f for f in flags if f.reason == "discontinuity"]
     assert len(jumped) == 1
     assert "the actions jump" in jumped[0].detail and "; the observations jump" in jumped[0].detail
+    assert jumped[0].detail.count("IK solution") == 1  # why, once

@@ -75,13 +75,13 @@ def _jump_flag(
     out[f"{prefix}jump_share"] = share
     if detail is None:
         return
-    # One flag a reason: where both streams jump, one says both.
+    # One flag a reason: where both streams jump, one says both (and why, once).
     for i, f in enumerate(flags):
         if f.reason == "discontinuity":
-            both = f"{f.detail}; {detail}"
+            both = f"{f.detail.removesuffix(f' — {jumps.WHY}')}; {detail} — {jumps.WHY}"
             flags[i] = Flag("discontinuity", max(f.value or 0.0, share), p.jump_fraction, both)
             return
-    flags.append(Flag("discontinuity", share, p.jump_fraction, detail))
+    flags.append(Flag("discontinuity", share, p.jump_fraction, f"{detail} — {jumps.WHY}"))
 
 
 def _time_flags(

@@ -106,6 +106,8 @@ def judge(
         return jump.share, None
     return jump.share, (
         f"the {role} jump in one step at {jump.at_s:.2f} s: {jump.name} moves {jump.size:.3g} "
-        f"({jump.share:.0%} of its range), {jump.ratio:.0f}× its usual largest step — a "
-        "teleop device that reconnected, an IK solution that flipped, an encoder glitch?"
+        f"({jump.share:.0%} of its range), {jump.ratio:.0f}× its usual largest step"
     )
+
+
+WHY = "a teleop device that reconnected, an IK solution that flipped, an encoder glitch?"
