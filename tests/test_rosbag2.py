@@ -109,6 +109,9 @@ def test_what_a_bag_folder_holds_decides_how_it_is_sent(tmp_path: Path) -> None:
         (lambda t: t.replace("relative_file_paths:", "relative_file_paths: []\n  old:"),
          "lists no files"),
         (lambda t: t + "  : [\n", "cannot be read"),
+        # Aliases that a string conversion would expand without end: refused, not read.
+        (lambda t: t.replace("custom_data: ~", "custom_data:\n    a: &x [1, 2]\n    b: [*x, *x]"),
+         "custom_data is not a mapping of strings"),
     ],
 )  # fmt: skip
 def test_a_bag_that_cannot_be_sent_says_why(

@@ -27,6 +27,7 @@ from winnow_client.ops import atomic_file, looks_complete
 
 METADATA = "metadata.yaml"
 CUSTOM_DATA_RECORD = "rosbag2_custom_data"
+MAX_METADATA_BYTES = 16 << 20  # rosbag2's for thousands of files and topics is far less
 _ROOT = "rosbag2_bagfile_information"
 
 
@@ -94,6 +95,8 @@ def read_bag(folder: Path) -> Bag:
 
     path = folder / METADATA
     try:
+        if path.stat().st_size > MAX_METADATA_BYTES:
+            raise BagError(f"{path} is over {MAX_METADATA_BYTES >> 20} MiB: not rosbag2's")
         # Every scalar as the string it is: custom data are strings to rosbag2, which writes
         # them unquoted (`robot_id: 007`, `success: true` stay "007" and "true").
         doc = yaml.load(path.read_text(), Loader=yaml.BaseLoader)
@@ -115,14 +118,14 @@ def read_bag(folder: Path) -> Bag:
     if mode == "file" and fmt != "zstd":
         raise BagError(f"{folder} is compressed with {fmt!r}; only zstd is read")
     names = info.get("relative_file_paths")
-    if not isinstance(names, list) or not names:
+    if not isinstance(names, list) or not names or not all(isinstance(n, str) for n in names):
         raise BagError(f"{path} lists no files (relative_file_paths)")
     files = tuple(_locate(folder, str(n)) for n in names)
     custom = info.get("custom_data") or {}
     if custom in ("~", "null"):  # yaml-cpp's empty map
         custom = {}
-    if not isinstance(custom, dict):
-        raise BagError(f"{path}: custom_data is not a mapping")
+    if not isinstance(custom, dict) or not all(isinstance(v, str) for v in custom.values()):
+        raise BagError(f"{path}: custom_data is not a mapping of strings, as rosbag2 writes it")
     return Bag(
         folder=folder,
         files=files,
