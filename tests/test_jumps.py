@@ -82,6 +82,48 @@ def test_what_is_not_a_jump(case: str) -> None:
     assert detail is None, detail
 
 
+def _direct(x: np.ndarray, t: np.ndarray) -> float:
+    """The rule read straight off its definition, sorting every dimension's steps."""
+    step = np.abs(np.diff(x, axis=0))
+    dt = np.diff(t)
+    step[dt > jumps.PAUSE_FACTOR * np.median(dt)] = 0.0
+    step[~np.isfinite(step)] = 0.0
+    finite = np.where(np.isfinite(x), x, np.nan)
+    span = np.nanmax(finite, axis=0) - np.nanmin(finite, axis=0)
+    usual = np.maximum(np.percentile(step, 99, axis=0), 1e-12)
+    share = np.where(step / usual > jumps.JUMP_RATIO, step / np.where(span > 0, span, np.inf), 0)
+    return float(share.max())
+
+
+@pytest.mark.parametrize("seed", range(40))
+def test_the_sort_free_bound_never_changes_the_answer(seed: int) -> None:
+    """Most dimensions skip the percentile by a bound on it; the answer must be the one the
+    direct rule gives, on streams built to sit near the bound: spikes of every size, long
+    rests with one move, constant dimensions, NaNs, pauses."""
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(20, 400))
+    x = _reach(n, 6, seed)
+    t = _t(n)
+    for d in range(6):
+        kind = rng.integers(6)
+        if kind == 0:  # one spike of a random size
+            x[rng.integers(n), d] += rng.uniform(0, 2) * rng.choice([1e-3, 1e-1, 1])
+        elif kind == 1:  # at rest but for one step, whose size decides
+            x[:, d] = np.r_[np.zeros(n // 2), np.full(n - n // 2, rng.uniform(0, 1))]
+            x[:, d] += rng.normal(0, rng.choice([0, 1e-4, 1e-2]), n)
+        elif kind == 2:
+            x[:, d] = 0.5
+        elif kind == 3:
+            x[rng.integers(n, size=3), d] = np.nan
+        elif kind == 4:  # a few steps, each a few times the others
+            x[rng.integers(n, size=int(rng.integers(1, 8))), d] += rng.uniform(0, 0.05)
+    if seed % 5 == 0:
+        t = t.copy()
+        t[n // 3 :] += 10**9
+    jump = jumps.largest_jump(x, t, ("a", "b", "c", "d", "e", "f"))
+    assert (0.0 if jump is None else jump.share) == pytest.approx(_direct(x, t), rel=1e-12)
+
+
 @pytest.mark.parametrize("settings", ["sqlite"], indirect=True)
 def test_an_episode_whose_state_teleports_is_flagged(live: Live, api: httpx.Client) -> None:
     """ROS 2 bags as `ros2 bag record` writes them: joint states at 50 Hz; in one the

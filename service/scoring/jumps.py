@@ -25,6 +25,8 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from service.scoring import metrics
+
 F64 = npt.NDArray[np.float64]
 I64 = npt.NDArray[np.int64]
 
@@ -59,34 +61,58 @@ def largest_jump(
     with np.errstate(all="ignore"):
         step = np.abs(np.diff(v, axis=1))
         dt = np.diff(t_ns).astype(np.float64)
-        median = float(np.median(dt)) if dt.size else 0.0
+        median = metrics.median(dt) if dt.size else 0.0
         if median > 0:
             step[:, dt > PAUSE_FACTOR * median] = 0.0
         step[~np.isfinite(step)] = 0.0
-        ok = np.isfinite(v)
-        span = np.where(ok, v, -np.inf).max(axis=1) - np.where(ok, v, np.inf).min(axis=1)
-        usual = np.percentile(step, 99, axis=1)
-        share = step / np.where(span > 0, span, np.inf)[:, None]
-        ratio = step / np.maximum(usual, 1e-12)[:, None]
     skip = np.zeros(v.shape[0], dtype=bool) if switches is None else switches.copy()
     for d in range(v.shape[0]):
         if d < len(names) and _GRIPPER.search(names[d]):
             skip[d] = True
-    share[skip] = 0.0
+    rows = np.flatnonzero(~skip & _may_jump(step))
+    if rows.size == 0:
+        return None
+    sub = step[rows]
+    with np.errstate(all="ignore"):
+        w = v[rows]
+        ok = np.isfinite(w)
+        span = np.where(ok, w, -np.inf).max(axis=1) - np.where(ok, w, np.inf).min(axis=1)
+        usual = np.percentile(sub, 99, axis=1)
+        share = sub / np.where(span > 0, span, np.inf)[:, None]
+        ratio = sub / np.maximum(usual, 1e-12)[:, None]
     share[ratio <= JUMP_RATIO] = 0.0
     flat = int(np.argmax(share))
-    d, k = divmod(flat, share.shape[1])
-    if share[d, k] <= 0:
+    r, k = divmod(flat, share.shape[1])
+    if share[r, k] <= 0:
         return None
+    d = int(rows[r])
     return Jump(
-        dim=int(d),
+        dim=d,
         name=names[d] if d < len(names) else f"[{d}]",
         step=int(k + 1),
         at_s=float(t_ns[k + 1] - t_ns[0]) / 1e9,
-        size=float(step[d, k]),
-        share=float(share[d, k]),
-        ratio=float(ratio[d, k]),
+        size=float(sub[r, k]),
+        share=float(share[r, k]),
+        ratio=float(ratio[r, k]),
     )
+
+
+def _may_jump(step: F64) -> npt.NDArray[np.bool_]:
+    """Per dimension (row): whether its largest step can be over JUMP_RATIO times its
+    99th-percentile step, by a bound that needs no sort.
+
+    np.percentile's 99th interpolates up from the sorted value at index lo = ⌊0.99·(n−1)⌋.
+    The lo+1 steps at or below that index are each at most that value and the rest at most
+    the largest step M, so sum ≤ (lo+1)·s_lo + (n−lo−1)·M gives s_lo ≥ L. Where M ≤
+    JUMP_RATIO·L no step is a jump, and the sort is skipped: in smooth motion every
+    dimension, since the mean step is well over a tenth of the largest. The margin absorbs
+    the rounding of the sum, so the bound never rules out a real jump."""
+    n = step.shape[1]
+    lo = int(np.floor(0.99 * (n - 1)))
+    top = step.max(axis=1)
+    total = step.sum(axis=1)
+    bound = (total - (n - lo - 1) * top) / (lo + 1) - 1e-9 * (total + top)
+    return top > JUMP_RATIO * np.maximum(bound, 1e-12) * (1 - 1e-9)
 
 
 def judge(

@@ -50,7 +50,7 @@ def _main_run(steps: I64, n: int, jump_s: float) -> tuple[int, int]:
     return int(edges[k]), int(edges[k + 1])
 
 
-def _median(x: F64) -> float:
+def median(x: F64) -> float:
     """np.median of a NaN-free vector, the same number: a partition, without its overhead."""
     k = x.size // 2
     if x.size % 2:
@@ -89,7 +89,7 @@ def timing(t_ns: I64, jump_s: float = math.inf) -> Timing:
         max_gap_s=float(dt[gap]),
         max_gap_at_s=float(core[gap] - core[0]) / 1e9,
         duplicate_stamps=int(np.count_nonzero(dt == 0)),
-        median_dt_s=_median(dt),
+        median_dt_s=median(dt),
         stray_stamps=stray,
         clock_jump_s=jump,
         start_ns=first,
@@ -340,7 +340,12 @@ def idle_head_tail(values: F64, rel_tol: float = 0.01) -> Idle:
         # The noise from the median third difference (white noise: √20 σ), which a smooth
         # motion barely adds to.
         d3 = np.abs(finite[:, 3:] - 3 * finite[:, 2:-1] + 3 * finite[:, 1:-2] - finite[:, :-3])
-        tol = np.maximum(tol, 3 * np.median(d3, axis=1) / (0.6745 * np.sqrt(20.0)))
+        per_median = 3 / (0.6745 * np.sqrt(20.0))
+        # A median is at most twice the mean of what is not negative: where even that is
+        # within the range's tolerance, the noise cannot raise it and the sort is skipped.
+        noisy = np.flatnonzero(2 * per_median * d3.mean(axis=1) > tol)
+        if noisy.size:
+            tol[noisy] = np.maximum(tol[noisy], per_median * np.median(d3[noisy], axis=1))
     tol = tol[:, None]
     away = np.flatnonzero(_held((np.abs(finite - finite[:, :1]) > tol).any(axis=0)))
     if away.size == 0:
