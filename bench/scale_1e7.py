@@ -103,7 +103,7 @@ def load(dsn: str, lo: int, hi: int) -> dict[str, float]:
                 eps.append(
                     f"{eid}\t{i:064x}\t{int(sizes[j])}\t{d}\ttask{i % 7}\tfranka\tr{i % 200}\t"
                     f"\\N\t{extra}\tscored\t2026-12-01 00:00:00\t2026-12-01 00:00:01\t{seq}\tt\t0\t"
-                    f"{lengths[j]}\t{jerks[j]}\n"
+                    f"{lengths[j]}\t{jerks[j]}\t{lengths[j] / 50}\n"
                 )
                 mets.append(f"{eid}\tlength\t{lengths[j]}\tcore\t4.p1\t{d}\n")
                 mets.append(f"{eid}\tjerk_per_s3\t{jerks[j]}\tcore\t4.p1\t{d}\n")
@@ -115,7 +115,7 @@ def load(dsn: str, lo: int, hi: int) -> dict[str, float]:
                 )
             _copy(cur, "episodes", "id, sha256, size_bytes, dataset, task, embodiment, robot_id, "
                   "operator, extra, status, created_at, scored_at, change_seq, success, cameras, "
-                  "length, jerk",
+                  "length, jerk, duration",
                   eps)  # fmt: skip
             _copy(cur, "episode_metrics", "episode_id, name, value, scorer, scorer_version, "
                   "dataset", mets)  # fmt: skip

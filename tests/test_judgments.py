@@ -153,6 +153,52 @@ def test_a_driver_that_doubled_its_rate_does_not_make_jerk_outliers() -> None:
     assert j.jerk_out[12:].sum() <= 1
 
 
+def test_a_minority_control_rate_is_not_a_length_outlier() -> None:
+    """14 demonstrations of ~10 s at 30 Hz and 2 after a driver update at 60 Hz: by steps the
+    two were 3.7σ out and left every mix; by how long they ran they are the dataset's own.
+    An episode that ran twice as long is still found, at either rate."""
+    rng = np.random.default_rng(11)
+    seconds = rng.normal(10, 0.6, 17)
+    seconds[16] = 20.0  # left recording
+    hz = np.array([30] * 14 + [60, 60, 30], dtype=float)
+    steps = np.round(seconds * hz)
+    member = np.ones(17, dtype=bool)
+    by_steps = judge("d", "sigma", steps[:16], np.zeros(16), member[:16])
+    assert by_steps.length_out[14:].all() and by_steps.length_unit == "steps"
+    j = judge("d", "sigma", steps, np.zeros(17), member, durations=seconds)
+    assert j.length_unit == "s" and j.length_basis() == "duration"
+    assert j.length_out.tolist() == [False] * 16 + [True]
+    assert j.length_text().endswith("(mean 10.7 s, σ 2.38 s with all of them)")
+    fast_long = seconds.copy()
+    fast_long[[15, 16]] = [20.0, 10.0]  # now a 60 Hz episode is the one left recording
+    assert judge("d", "mad", steps, np.zeros(17), member, durations=fast_long).length_out[15]
+
+
+def test_episodes_that_all_last_alike_are_not_outliers_by_rounding() -> None:
+    """σ 0: the mean of the others is the episode's own value give or take an ulp."""
+    for value in (4.98, 0.1 * 3, 1e-7 * 3, 123456.789):
+        x = np.full(14, value)
+        j = judge("d", "sigma", x, x, np.ones(14, dtype=bool), durations=x)
+        assert not j.length_out.any() and not j.jerk_out.any(), value
+
+
+def test_an_episode_without_a_clock_makes_its_dataset_judge_steps() -> None:
+    """A converter that stamped every message alike: duration 0 says nothing of its length,
+    and one such baseline episode would be 10σ out. The dataset judges steps and says why;
+    an unclocked episode outside the baseline (too_short) changes nothing."""
+    steps = np.array([300.0] * 8 + [310.0, 600.0])
+    seconds = steps / 30
+    seconds[3] = 0.0
+    member = np.ones(10, dtype=bool)
+    j = judge("d", "sigma", steps, np.zeros(10), member, durations=seconds)
+    assert j.length_unit == "steps" and j.unclocked == 1
+    assert j.length_basis() == "steps (1 baseline episodes have no clock that ran)"
+    assert j.length_out.tolist() == [False] * 9 + [True]
+    seconds[3] = np.nan
+    member[3] = False
+    assert judge("d", "sigma", steps, np.zeros(10), member, durations=seconds).length_unit == "s"
+
+
 def test_noise_is_one_cluster_and_separate_strategies_are_several() -> None:
     rng = np.random.default_rng(4)
     noise = rng.standard_normal((40, 6))

@@ -75,8 +75,9 @@ def test_replicas_starting_together_migrate_once(
         e.dispose()
 
 
-def test_length_and_jerk_are_copied_onto_the_episodes(tmp_path: Path) -> None:
-    """0022: episodes scored before it carry their length and jerk metrics on the row."""
+def test_length_jerk_and_duration_are_copied_onto_the_episodes(tmp_path: Path) -> None:
+    """0022 and 0026: episodes scored before them carry their length, jerk and duration
+    metrics on the row."""
     from sqlalchemy import text
 
     engine = make_engine(f"sqlite:///{tmp_path / 'm.db'}")
@@ -92,7 +93,8 @@ def test_length_and_jerk_are_copied_onto_the_episodes(tmp_path: Path) -> None:
                     ),
                     {"id": eid, "h": eid * 32},
                 )
-            for name, value in (("length", 120.0), ("jerk_per_s3", 3.5), ("quality", 0.9)):
+            metrics = (("length", 120.0), ("jerk_per_s3", 3.5), ("duration_s", 2.38))
+            for name, value in (*metrics, ("quality", 0.9), ("obs_duration_s", 9.0)):
                 conn.execute(
                     text(
                         "INSERT INTO episode_metrics (episode_id, name, value, scorer, "
@@ -102,7 +104,9 @@ def test_length_and_jerk_are_copied_onto_the_episodes(tmp_path: Path) -> None:
                 )
         migrate.upgrade(engine)
         with engine.connect() as conn:
-            rows = conn.execute(text("SELECT id, length, jerk FROM episodes ORDER BY id")).all()
-        assert [tuple(r) for r in rows] == [("e1", 120.0, 3.5), ("e2", None, None)]
+            rows = conn.execute(
+                text("SELECT id, length, jerk, duration FROM episodes ORDER BY id")
+            ).all()
+        assert [tuple(r) for r in rows] == [("e1", 120.0, 3.5, 2.38), ("e2", None, None, None)]
     finally:
         engine.dispose()

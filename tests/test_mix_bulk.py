@@ -69,6 +69,7 @@ def test_bulk_load_equals_the_row_read(
                 + dt.timedelta(microseconds=int(rng.integers(0, 10**12))),
                 length=None if i % 4 == 0 else float(rng.normal(100, 10)),
                 jerk=None if i % 6 == 0 else float(rng.gamma(2.0)),
+                duration=None if i % 8 == 1 else float(rng.normal(2, 0.2)),
                 cameras=None if i % 7 == 0 else i % 3,
             )
             if odd is not None and i == 150:

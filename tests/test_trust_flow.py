@@ -17,7 +17,13 @@ from winnow_client.dataset import ManifestDataset
 from service.episodes.series import hotspots
 from tests import realistic
 from tests.conftest import ADMIN_KEY, Live
-from tests.factory import assert_counter_first, reasons, smooth, updates_by_transaction, upload
+from tests.factory import (
+    assert_counter_first,
+    reasons,
+    smooth,
+    updates_by_transaction,
+    upload,
+)
 
 OCTET = {"Content-Type": "application/octet-stream"}
 
@@ -77,6 +83,44 @@ def test_aborted_uploads_do_not_hide_a_length_outlier(live: Live, api: httpx.Cli
     assert report["relative"]["length_outliers"] == 1
     mix = api.get("/mix", params={"datasets": "len", "n": 10}).json()
     assert mix["datasets"]["len"]["excluded"]["length_outlier"] == 1
+
+
+def test_episodes_at_a_second_control_rate_are_not_length_outliers(
+    live: Live, api: httpx.Client
+) -> None:
+    """Joint states as `ros2 bag record` writes them: 12 demonstrations of ~8 s at 30 Hz,
+    then 2 after a driver update at 60 Hz. By steps those two were 3.7σ out, length
+    outliers, and left the mix. Then one at 60 Hz left recording for 20 s: that one is."""
+    api.put("/datasets/rates/config", json={"action_topic": "/joint_states"}).raise_for_status()
+    rng = np.random.default_rng(5)
+
+    def record(i: int, hz: int, seconds: float) -> str:
+        step = int(1e9 / hz)
+        data = realistic.ros2_episode(
+            [("/joint_states", "sensor_msgs/msg/JointState", smooth(int(seconds * hz), 6, i))],
+            metadata={"dataset": "rates", "task": "pick"},
+            times=lambda k: realistic.T0 + k * step,
+        )
+        r = api.post("/episodes", content=data, headers=OCTET)
+        assert r.status_code == 202, r.text
+        return str(r.json()["id"])
+
+    rates = [(30, float(s)) for s in rng.normal(8, 0.4, 12)] + [(60, 8.1), (60, 7.8)]
+    ids = [record(i, hz, seconds) for i, (hz, seconds) in enumerate(rates)]
+    live.drain()
+    assert not [i for i in ids if "length_outlier" in reasons(api, i)]
+    report = api.get("/datasets/rates/report").json()
+    assert report["relative"]["length_judged_by"] == "duration"
+    long = record(99, 60, 20.0)
+    live.drain()
+    assert [i for i in [*ids, long] if "length_outlier" in reasons(api, i)] == [long]
+    flag = reasons(api, long)["length_outlier"]
+    assert flag["detail"].startswith("lasts 20 s (1200 steps), beyond 3σ from the mean")
+    assert abs(flag["value"] - 19.983) < 1e-3 and flag["threshold"] < 10  # seconds
+    mix = api.get("/mix", params={"datasets": "rates", "n": 10}).json()
+    # The index agrees. (One 30 Hz episode is its dataset's jerk outlier: smooth() draws
+    # each episode's frequencies, and the 2σ rule takes the tail of whatever it is given.)
+    assert mix["datasets"]["rates"]["excluded"]["length_outlier"] == 1
 
 
 def test_a_dropout_and_a_stale_stamp_are_flagged(live: Live, api: httpx.Client) -> None:

@@ -326,6 +326,10 @@ class SuccessStats(Strict):
 class RelativeStats(Strict):
     baseline_episodes: int
     length_outliers: int
+    length_judged_by: str = Field(
+        description="what the length rule measured: `duration` (how long each episode's "
+        "clock ran), or `steps` where some baseline episode has no clock that ran"
+    )
     jerk_outliers: int
 
 

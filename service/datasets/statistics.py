@@ -68,12 +68,18 @@ class Judged:
 
 def judged(session: Session, dataset: str) -> Judged:
     """Read what the relative rules need (one pass over the dataset's episodes, whose rows
-    carry the two metrics they judge since migration 0022, plus its absolute flags) and judge
+    carry the metrics they judge since migrations 0022 and 0026, plus its absolute flags) and judge
     it."""
     rows = fetch_tuples(
         session,
         select(
-            Episode.id, Episode.status, Episode.length, Episode.jerk, Episode.cameras, Episode.task
+            Episode.id,
+            Episode.status,
+            Episode.length,
+            Episode.jerk,
+            Episode.cameras,
+            Episode.task,
+            Episode.duration,
         )
         .where(Episode.dataset == dataset)
         .order_by(Episode.id),
@@ -83,6 +89,7 @@ def judged(session: Session, dataset: str) -> Judged:
     lengths = np.array([r[2] for r in rows], dtype=np.float64)
     jerks = np.array([r[3] for r in rows], dtype=np.float64)
     cameras = np.array([r[4] for r in rows], dtype=np.float64)
+    durations = np.array([r[6] for r in rows], dtype=np.float64)
     # A code per task: the relative rules judge each task among its own episodes.
     _, tasks = np.unique(np.array([r[5] or "" for r in rows], dtype=object), return_inverse=True)
     absolute = fetch_tuples(
@@ -98,7 +105,9 @@ def judged(session: Session, dataset: str) -> Judged:
         bad[pos[ids[pos] == want]] = True
     rule = policy_of(get_config(session, dataset)).outlier_rule
     member = scored & ~bad & np.isfinite(lengths)
-    judgement = judge(dataset, rule, lengths, jerks, member, cameras, tasks=tasks)
+    judgement = judge(
+        dataset, rule, lengths, jerks, member, cameras, tasks=tasks, durations=durations
+    )
     return Judged(ids, scored, judgement, member, jerks)
 
 
@@ -282,6 +291,7 @@ def report_input(session: Session, dataset: str, judge: Judge = judgements) -> R
         flagged=len(flagged_ids),
         jerk_outliers=len(by_reason.get("jerk_outlier", ())),
         length_outliers=len(by_reason.get("length_outlier", ())),
+        length_basis=j.judgement.length_basis(),
         baseline=j.judgement.members,
         dim_names=dimension_names(session, dataset).get("action", []),
     )

@@ -80,6 +80,9 @@ class Episode(Base):
     # so the mixing index loads from this one table: its relative rules judge them.
     length: Mapped[float | None] = mapped_column(Float, nullable=True)
     jerk: Mapped[float | None] = mapped_column(Float, nullable=True)
+    # Its `duration_s` (migration 0026): what the length rule judges where every baseline
+    # episode has a clock.
+    duration: Mapped[float | None] = mapped_column(Float, nullable=True)
     # How the last scoring decoded it (per role: topic, field, rule, dimension names, skipped
     # clock fields, notes), and every Metadata record of the file as [{name, metadata}].
     decoding: Mapped[dict[str, Any] | None] = mapped_column(JSON, nullable=True)

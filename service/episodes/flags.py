@@ -55,7 +55,9 @@ REASON_TEXT: dict[str, str] = {
     "first scored episode or set in its config (action_names, observation_names); an episode "
     "that lists the same names in another order is read in the dataset's order instead.",
     "length_outlier": "The length is far from the dataset's other episodes (3σ, or the "
-    "robust MAD rule), judged against the dataset as it is now.",
+    "robust MAD rule), judged against the dataset as it is now. Length is how long the "
+    "episode's clock ran, so episodes recorded at another control rate are judged alike; "
+    "steps where some episode has no clock that ran.",
     "jerk_outlier": "The time-normalised jerk is above the dataset's mean + 2σ, judged "
     "against the dataset as it is now: much less smooth than its peers.",
     "worst_fraction": "A curator flagged the dataset's lowest-quality fraction in one step.",
@@ -109,14 +111,22 @@ def relative_flags(j: Judged, episode_id: str, metrics: dict[str, float | None])
     g = j.judgement
     out: list[FlagOut] = []
     if g.length_out[i]:
-        length = metrics.get("length")
+        steps = metrics.get("length")
+        # The value and threshold are in what was judged: seconds where the dataset's
+        # episodes all have a clock that ran, steps otherwise (Judgement.length_unit).
+        length = metrics.get("duration_s") if g.length_unit == "s" else steps
         above = length is not None and length > g.length_hi[i]
+        what = (
+            f"lasts {length:.3g} s ({steps:.0f} steps)"
+            if g.length_unit == "s" and length is not None and steps is not None
+            else f"length ({g.length_basis()})"
+        )
         out.append(
             FlagOut(
                 reason="length_outlier",
                 value=length,
                 threshold=_num(g.length_hi[i] if above else g.length_lo[i]),
-                detail=f"length beyond {g.length_text(i)}",
+                detail=f"{what}, beyond {g.length_text(i)}",
                 scorer_version="relative",
                 relative=True,
             )

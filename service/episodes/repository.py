@@ -216,7 +216,9 @@ def clear_results(session: Session, episode_id: str) -> None:
     for table in (EpisodeMetric, EpisodeFlag, EpisodeVector):
         session.execute(delete(table).where(table.episode_id == episode_id))
     session.connection().execute(
-        update(Episode).where(Episode.id == episode_id).values(length=None, jerk=None)
+        update(Episode)
+        .where(Episode.id == episode_id)
+        .values(length=None, jerk=None, duration=None)
     )
 
 
@@ -263,6 +265,7 @@ class Scored:
     cameras: int | None = None
     length: float | None = None  # the `length` metric
     jerk: float | None = None  # the `jerk_per_s3` metric (JERK_METRIC)
+    duration: float | None = None  # the `duration_s` metric
 
 
 def mark_scored_many(session: Session, episodes: Sequence[Scored]) -> None:
@@ -277,6 +280,7 @@ def mark_scored_many(session: Session, episodes: Sequence[Scored]) -> None:
                 "cameras": e.cameras,
                 "length": _finite(e.length),
                 "jerk": _finite(e.jerk),
+                "duration": _finite(e.duration),
             }
             for e in episodes
         ],

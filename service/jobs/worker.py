@@ -601,6 +601,7 @@ class Worker:
                         b.cameras,
                         length=metrics.get("length"),
                         jerk=metrics.get(JERK_METRIC),
+                        duration=metrics.get("duration_s"),
                     )
                 )
             rows.insert(s)

@@ -44,7 +44,7 @@ _FIXED = "convert_to(string_agg({0}, ''), 'UTF8')"
 _FLOAT = "string_agg(float8send(coalesce(CAST({0} AS float8), 'NaN'::float8)), ''::bytea)"
 _OUTCOME = "string_agg(CASE WHEN success IS NULL THEN '2' WHEN success THEN '1' ELSE '0' END, '')"
 _LABELS = ("task", "embodiment", "robot_id", "operator", "status")
-_NUMBERS = tuple(_FLOAT.format(c) for c in ("length", "jerk", "cameras"))
+_NUMBERS = tuple(_FLOAT.format(c) for c in ("length", "jerk", "cameras", "duration"))
 SAFE = ", ".join(
     [
         "count(*)",

@@ -27,6 +27,7 @@ NAMES = (
     "length",
     "jerk",
     "cameras",
+    "duration",
 )
 
 

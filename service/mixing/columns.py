@@ -27,6 +27,7 @@ COLUMNS: dict[str, tuple[Any, Any]] = {
     "length": (np.float64, math.nan),
     "jerk": (np.float64, math.nan),
     "cameras": (np.float64, math.nan),  # episodes.cameras: the camera_missing rule
+    "duration": (np.float64, math.nan),  # episodes.duration: what the length rule judges
     "flags": (np.uint64, 0),  # one bit per stored flag reason (Vocab.reasons)
     "verdict": (np.int8, 0),  # 0 none, VERDICTS otherwise
     "fail_u": (np.float64, math.nan),  # kept_failure's draw, for flagged failures only

@@ -166,7 +166,14 @@ def judged_of(snap: Snapshot, seg: Segment) -> Judged:
         absolute = np.uint64(snap.reasons.bits(ABSOLUTE_REASONS))
         member = scored & ((c["flags"] & absolute) == 0) & np.isfinite(c["length"])
         judgement = judge(
-            seg.dataset, rule, c["length"], c["jerk"], member, c["cameras"], tasks=c["task"]
+            seg.dataset,
+            rule,
+            c["length"],
+            c["jerk"],
+            member,
+            c["cameras"],
+            tasks=c["task"],
+            durations=c["duration"],
         )
         stored = c["flags"] != 0  # every stored flag reason has a bit; relative ones are not stored
         return Judged(c["id"], scored, judgement, member, c["jerk"], stored)

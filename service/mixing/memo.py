@@ -18,7 +18,7 @@ if TYPE_CHECKING:
 
 ENTRIES = 32  # derived results kept per segment (pools for distinct filters)
 # Kinds of result (a key's first item) that depend on nothing but these columns of the segment.
-COLUMNS_OF = {"judged": ("id", "status", "flags", "length", "jerk", "cameras", "task")}
+COLUMNS_OF = {"judged": ("id", "status", "flags", "length", "jerk", "cameras", "task", "duration")}
 _lock = threading.Lock()
 T = TypeVar("T")
 

@@ -52,8 +52,8 @@ class Reader:
         """Every episode (ids None), or those in `ids`, by dataset, sorted by id. `bulk`: load
         everything as aggregated columns where the database has them (PostgreSQL); False reads
         rows through the driver (benchmarks compare the two)."""
-        # One table: the length and jerk the relative rules judge are kept on the episode's
-        # row (migration 0022), so a full load is one scan with no join per episode.
+        # One table: the length, jerk and duration the relative rules judge are kept on the
+        # episode's row (migrations 0022, 0026): a full load is one scan, no join per episode.
         query = select(
             Episode.dataset,
             Episode.id,
@@ -68,6 +68,7 @@ class Reader:
             Episode.length,
             Episode.jerk,
             Episode.cameras,
+            Episode.duration,
         )
         names = Vocab()
         parts: list[Columns]
@@ -131,6 +132,7 @@ class Reader:
             lengths,
             jerks,
             cameras,
+            durations,
         ) = zip(*rows, strict=True)
         v = self.vocabs
         cols: Columns = {
@@ -147,6 +149,7 @@ class Reader:
             "length": np.array(lengths, dtype=np.float64),  # None (no metric) becomes NaN
             "jerk": np.array(jerks, dtype=np.float64),
             "cameras": np.array(cameras, dtype=np.float64),
+            "duration": np.array(durations, dtype=np.float64),
         }
         for name, (dtype, fill) in COLUMNS.items():
             if name not in cols:
@@ -171,6 +174,7 @@ class Reader:
             "length": arrow.floats(col(10)),
             "jerk": arrow.floats(col(11)),
             "cameras": arrow.floats(col(12)),
+            "duration": arrow.floats(col(13)),
         }
         for name, (dtype, fill) in COLUMNS.items():
             if name not in cols:

@@ -112,7 +112,8 @@ def _may_jump(step: F64) -> npt.NDArray[np.bool_]:
     top = step.max(axis=1)
     total = step.sum(axis=1)
     bound = (total - (n - lo - 1) * top) / (lo + 1) - 1e-9 * (total + top)
-    return top > JUMP_RATIO * np.maximum(bound, 1e-12) * (1 - 1e-9)
+    out: npt.NDArray[np.bool_] = top > JUMP_RATIO * np.maximum(bound, 1e-12) * (1 - 1e-9)
+    return out
 
 
 def judge(

@@ -12,6 +12,11 @@ inflates the σ it is judged by; with ≤ 10 episodes it could never reach 3σ o
   fixed-length dataset) the mean absolute deviation stands in: |length − median| /
   (1.2533·MeanAD) > 3.5. The robust statistics include the judged episode: one point cannot
   move a median.
+  An episode's length is how long its clock ran (`episodes.duration`, the `duration_s`
+  metric) where every baseline episode has a clock that ran; otherwise its steps, the
+  course's own measure. For one control rate the two judge alike, but a dataset whose driver
+  doubled its rate, or whose robots run at 15 and 30 Hz, doubled its steps and not its
+  episodes: by steps the minority rate was flagged (`tests/test_judgments.py`).
 - `jerk_outlier`: time-normalised jerk (`jerk_per_s3`, from the real timestamps) > mean + 2σ,
   so a dataset that mixes 100 Hz and 10 Hz robots does not flag every slow one.
 - `camera_missing`: the episode has fewer cameras (`episodes.cameras`, read with the row)
@@ -65,7 +70,7 @@ class Judgement:
     dataset: str
     rule: str
     members: int  # episodes in the baseline (a judged episode is one of them)
-    length_out: B
+    length_out: B  # the bounds below are in `length_unit`
     length_lo: F64
     length_hi: F64
     jerk_out: B
@@ -83,6 +88,12 @@ class Judgement:
     task_members: F64 = field(default_factory=lambda: np.zeros(0))
     task_length_mean: F64 = field(default_factory=lambda: np.zeros(0))
     task_length_std: F64 = field(default_factory=lambda: np.zeros(0))
+    length_unit: str = "steps"  # or "s": the lengths judged were durations
+    # Why the steps where durations were given: baseline episodes without a clock that ran.
+    unclocked: int = 0
+
+    def _len(self, x: float) -> str:
+        return f"{x:.1f}" if self.length_unit == "steps" else f"{x:.3g} s"
 
     def _of_task(self, i: int | None) -> bool:
         return i is not None and self.by_task.size > i and bool(self.by_task[i])
@@ -95,14 +106,24 @@ class Judgement:
                 return f"robust z > {MAD_Z:g} (median/MAD) of the {n} baseline episodes of its task"
             return (
                 f"3σ from the mean of the other baseline episodes of its task ({n} with it: "
-                f"mean {self.task_length_mean[i]:.1f}, σ {self.task_length_std[i]:.1f})"
+                f"mean {self._len(self.task_length_mean[i])}, "
+                f"σ {self._len(self.task_length_std[i])})"
             )
         if self.rule == "mad":
             return f"robust z > {MAD_Z:g} (median/MAD) of {self.members} baseline episodes"
         return (
             f"3σ from the mean of the {self.members - 1} other baseline episodes "
-            f"(mean {self.length_mean:.1f}, σ {self.length_std:.1f} with all of them)"
+            f"(mean {self._len(self.length_mean)}, σ {self._len(self.length_std)} with all "
+            "of them)"
         )
+
+    def length_basis(self) -> str:
+        """What the length rule measured, for a flag's detail and the dataset report."""
+        if self.length_unit == "s":
+            return "duration"
+        if self.unclocked:
+            return f"steps ({self.unclocked} baseline episodes have no clock that ran)"
+        return "steps"
 
     def camera_text(self, i: int) -> str:
         return (
@@ -158,9 +179,12 @@ def _sigma(values: F64, member: B, k: float, two_sided: bool) -> tuple[B, F64, F
         lo = np.where(n_out >= MIN_BASELINE, mean - k * std, np.nan)
         hi = np.where(n_out >= MIN_BASELINE, mean + k * std, np.nan)
         finite = np.isfinite(values) & np.isfinite(hi)
-        out = finite & (values > hi)
+        # Beyond the bound by more than rounding: where every other episode lasted 4.98 s, σ
+        # is 0 and the mean of the others can come out one ulp off the episode's own 4.98.
+        slack = 1e-9 * np.abs(mean)
+        out = finite & (values > hi + slack)
         if two_sided:
-            out |= finite & (values < lo)
+            out |= finite & (values < lo - slack)
     return out, lo, hi
 
 
@@ -210,6 +234,7 @@ def judge(
     member: B,
     cameras: F64 | None = None,
     tasks: npt.NDArray[np.integer[Any]] | None = None,
+    durations: F64 | None = None,
 ) -> Judgement:
     """Judge every episode of a dataset. `member`: in the baseline (scored, no absolute flag).
     Only members are judged: the course's pipeline applies the relative rules to what passed
@@ -218,10 +243,20 @@ def judge(
     `tasks` (a code per episode): where the dataset holds several tasks, each episode's
     length and jerk are judged among the episodes of its own task when that task's baseline
     has more than MIN_BASELINE members — a 40 s stacking task is not a length outlier of a
-    dataset of 10 s picks. A task with fewer is judged against the whole dataset."""
+    dataset of 10 s picks. A task with fewer is judged against the whole dataset.
+
+    `durations` (seconds, per episode): judged in place of `lengths` where every member has
+    one above 0; `lengths` stay what decides membership."""
     lengths = np.asarray(lengths, dtype=np.float64)
     jerks = np.asarray(jerks, dtype=np.float64)
     member = np.asarray(member, dtype=bool)
+    unit, unclocked = "steps", 0
+    if durations is not None:
+        d = np.asarray(durations, dtype=np.float64)
+        with np.errstate(invalid="ignore"):
+            unclocked = int(np.count_nonzero(member & ~(d > 0)))  # NaN, 0: no clock ran
+        if unclocked == 0:
+            lengths, unit = d, "s"
     l_out, l_lo, l_hi = _length_rule(rule, lengths, member)
     j_out, _, j_hi = _sigma(jerks, member, SIGMA_JERK, two_sided=False)
     size = lengths.shape[0]
@@ -268,4 +303,6 @@ def judge(
         t_n,
         t_mean,
         t_std,
+        unit,
+        unclocked if unit == "steps" else 0,
     )
