@@ -101,7 +101,7 @@ case "${1:-}" in
         # Chromium; idle workers take queued tests from busy ones (worksteal), since a few tests
         # run for minutes. `./dev.sh test -n 0` runs it in one process.
         exec "$VENV/bin/pytest" -n "${WINNOW_TEST_PROCESSES:-auto}" --dist worksteal \
-            --cov --cov-report=term:skip-covered "$@"
+            --cov --cov-report=term:skip-covered --durations=15 "$@"
         ;;
     *)
         echo "usage: ./dev.sh serve [winnow serve options] | ./dev.sh test [pytest options]" >&2

@@ -180,6 +180,7 @@ def test_a_refresh_shares_unchanged_columns_and_keeps_the_judgement_that_reads_t
         "jerk": np.ones(n),
         "cameras": np.full(n, np.nan),
         "task": np.zeros(n, np.int32),
+        "duration": np.array([2.0, 2.4, np.nan, 2.2, 1.8, 2.1]),
         "verdict": np.zeros(n, np.int8),
     }
     old = Segment("d", cols, 1)
@@ -203,6 +204,9 @@ def test_a_refresh_shares_unchanged_columns_and_keeps_the_judgement_that_reads_t
     again = Segment("d", rescored, 3)
     memo.carry(new, again)
     assert memo.memo(again, ("judged", "mad"), lambda: "rejudged") == "rejudged"
+    longer = Segment("d", _upsert(rescored, row(3, duration=9.0)), 4)  # what the rule judges
+    memo.carry(again, longer)
+    assert memo.memo(longer, ("judged", "mad"), lambda: "by duration") == "by duration"
 
     inserted = _upsert(old.cols, {k: v[:1] for k, v in row(0).items()} | {
         "id": np.array([f"{99:032x}"], dtype="S32")
