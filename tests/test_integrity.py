@@ -8,6 +8,7 @@ import json
 import struct
 import zlib
 from collections.abc import Callable
+from typing import Any
 
 import httpx
 import numpy as np
@@ -221,15 +222,21 @@ def test_a_wrong_message_deep_in_a_ros2_chunk_is_refused(
 
 
 @pytest.mark.parametrize("compression", ["zstd", "lz4", ""])
-def test_each_chunks_decompressor_is_freed_when_the_chunk_ends(compression: str) -> None:
+def test_each_chunks_decompressor_is_freed_when_the_chunk_ends(
+    compression: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
     """No reference cycle keeps a chunk's check (and its decompressor's buffers) alive until
     the garbage collector runs: with one, every chunk of every upload decompressed into fresh
-    memory, ~20 % of the check's time."""
+    memory, ~20 % of the check's time. With the collector off, what a cycle holds stays
+    alive; weak references to each check's parts tell (no gc.collect(), which costs seconds
+    in a test process whose heap holds the whole suite's objects)."""
     import gc
+    import weakref
 
     from mcap.writer import CompressionType, Writer
 
     from service.ingest.scanner import McapScanner
+    from service.mcapio import verify
 
     kind = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "": CompressionType.NONE}
     buf = io.BytesIO()
@@ -241,20 +248,23 @@ def test_each_chunks_decompressor_is_freed_when_the_chunk_ends(compression: str)
         w.add_message(cid, log_time=i, publish_time=i, data=json.dumps({"x": i}).encode())
     w.finish()
     data = buf.getvalue()
-    gc.collect()
+    parts: list[weakref.ref[object]] = []
+    made = verify.ChunkCheck.__init__
+
+    def watched(self: verify.ChunkCheck, **kwargs: Any) -> None:
+        made(self, **kwargs)
+        parts.extend(weakref.ref(o) for o in (self, self._out, self._out.records))
+
+    monkeypatch.setattr(verify.ChunkCheck, "__init__", watched)
     gc.disable()
     try:
         scanner = McapScanner(max_metadata_bytes=1 << 20)
         for i in range(0, len(data), 1000):
             scanner.feed(data[i : i + 1000])
-        result = scanner.finish()
-        assert result.chunks > 3
+        chunks = scanner.finish().chunks
         del scanner
-        gc.set_debug(gc.DEBUG_SAVEALL)
-        gc.collect()
-        left = [type(o).__name__ for o in gc.garbage]
+        left = [type(o).__name__ for o in (ref() for ref in parts) if o is not None]
     finally:
-        gc.set_debug(0)
-        gc.garbage.clear()
         gc.enable()
+    assert chunks > 3 and len(parts) == 3 * chunks
     assert not left, f"reference cycles left behind: {left}"
