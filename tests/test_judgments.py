@@ -7,6 +7,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import numpy as np
+import pytest
 
 from service.datasets.report import diversity
 from service.scoring import metrics as m
@@ -197,6 +198,32 @@ def test_an_episode_without_a_clock_makes_its_dataset_judge_steps() -> None:
     seconds[3] = np.nan
     member[3] = False
     assert judge("d", "sigma", steps, np.zeros(10), member, durations=seconds).length_unit == "s"
+
+
+def test_a_tight_dataset_has_no_jerk_outlier_a_few_percent_above_its_mean() -> None:
+    """Where a sensor's noise sets every episode's jerk (5.2-5.8 in a user check of 15 clean
+    reaches), 2σ is 6 % of the mean and the course rule flagged two clean episodes; the
+    policy's floor (1.25× the others' mean) keeps them. A shaky episode is still found, and
+    a wide dataset is judged by mean + 2σ alone."""
+    rng = np.random.default_rng(2)
+    tight = rng.normal(5.5, 0.15, 15)
+    tight[3] = tight.max() + 0.4  # 2σ+ above, 10 % above the mean
+    member = np.ones(16, dtype=bool)
+    lengths = np.full(16, 300.0)
+    course = judge("d", "sigma", lengths[:15], tight, member[:15])
+    assert course.jerk_out[3]
+    floored = judge("d", "sigma", lengths[:15], tight, member[:15], jerk_ratio=1.25)
+    assert not floored.jerk_out.any()
+    assert floored.jerk_hi[3] == pytest.approx(1.25 * np.delete(tight, 3).mean())
+    assert floored.jerk_text().endswith("baseline episodes and 1.25× their mean")
+    shaky = np.append(tight, 14.0)
+    assert judge("d", "sigma", lengths, shaky, member, jerk_ratio=1.25).jerk_out.tolist() == (
+        [False] * 15 + [True]
+    )
+    wide = rng.gamma(4.0, 1.5, 40)  # operators' own pace: σ is half the mean
+    a = judge("d", "sigma", np.full(40, 300.0), wide, np.ones(40, dtype=bool))
+    b = judge("d", "sigma", np.full(40, 300.0), wide, np.ones(40, dtype=bool), jerk_ratio=1.25)
+    assert a.jerk_out.any() and (a.jerk_out == b.jerk_out).all()
 
 
 def test_noise_is_one_cluster_and_separate_strategies_are_several() -> None:

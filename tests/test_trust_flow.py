@@ -118,9 +118,7 @@ def test_episodes_at_a_second_control_rate_are_not_length_outliers(
     assert flag["detail"].startswith("lasts 20 s (1200 steps), beyond 3σ from the mean")
     assert abs(flag["value"] - 19.983) < 1e-3 and flag["threshold"] < 10  # seconds
     mix = api.get("/mix", params={"datasets": "rates", "n": 10}).json()
-    # The index agrees. (One 30 Hz episode is its dataset's jerk outlier: smooth() draws
-    # each episode's frequencies, and the 2σ rule takes the tail of whatever it is given.)
-    assert mix["datasets"]["rates"]["excluded"]["length_outlier"] == 1
+    assert mix["datasets"]["rates"]["excluded"] == {"length_outlier": 1}  # the index agrees
 
 
 def test_a_dropout_and_a_stale_stamp_are_flagged(live: Live, api: httpx.Client) -> None:

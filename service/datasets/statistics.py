@@ -103,10 +103,18 @@ def judged(session: Session, dataset: str) -> Judged:
         want = np.array([r[0] for r in absolute], dtype="S32")
         pos = np.clip(np.searchsorted(ids, want), 0, ids.size - 1)
         bad[pos[ids[pos] == want]] = True
-    rule = policy_of(get_config(session, dataset)).outlier_rule
+    policy = policy_of(get_config(session, dataset))
     member = scored & ~bad & np.isfinite(lengths)
     judgement = judge(
-        dataset, rule, lengths, jerks, member, cameras, tasks=tasks, durations=durations
+        dataset,
+        policy.outlier_rule,
+        lengths,
+        jerks,
+        member,
+        cameras,
+        tasks=tasks,
+        durations=durations,
+        jerk_ratio=policy.jerk_outlier_ratio,
     )
     return Judged(ids, scored, judgement, member, jerks)
 

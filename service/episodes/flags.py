@@ -58,8 +58,9 @@ REASON_TEXT: dict[str, str] = {
     "robust MAD rule), judged against the dataset as it is now. Length is how long the "
     "episode's clock ran, so episodes recorded at another control rate are judged alike; "
     "steps where some episode has no clock that ran.",
-    "jerk_outlier": "The time-normalised jerk is above the dataset's mean + 2σ, judged "
-    "against the dataset as it is now: much less smooth than its peers.",
+    "jerk_outlier": "The time-normalised jerk is above the dataset's mean + 2σ and at least "
+    "the policy's jerk_outlier_ratio (1.25) times that mean, judged against the dataset as it "
+    "is now: much less smooth than its peers.",
     "worst_fraction": "A curator flagged the dataset's lowest-quality fraction in one step.",
     "observation_late_start": "The observations start well after the first action (the "
     "policy's observation_edge_seconds, or two of their intervals): a topic the recorder "

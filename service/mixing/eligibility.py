@@ -42,6 +42,7 @@ from service.mixing.index import EligibilityIndex, Segment, Snapshot
 from service.mixing.manifest import Pool
 from service.mixing.memo import memo
 from service.mixing.reads import micros_of
+from service.scoring.policy import Policy
 from service.scoring.relative import ABSOLUTE_REASONS, Judgement, judge
 
 
@@ -75,7 +76,7 @@ def pools(session: Session, snap: Snapshot, f: Filters) -> list[Pool]:
         pool = memo(
             seg,
             # The policy's parts a pool depends on (a Policy with bounds lists is unhashable).
-            ("pool", per_dataset, policy.outlier_rule, policy.keep_failed_fraction),
+            ("pool", per_dataset, *_judged_by(policy), policy.keep_failed_fraction),
             lambda seg=seg: _pool(session, snap, seg, per_dataset),  # type: ignore[misc]
         )
         if pool is None:
@@ -85,7 +86,7 @@ def pools(session: Session, snap: Snapshot, f: Filters) -> list[Pool]:
         if f.group_by not in (BY_DATASET, "task") and len(pool):
             pool = memo(
                 seg,
-                ("grouped", per_dataset, policy.outlier_rule, policy.keep_failed_fraction,
+                ("grouped", per_dataset, *_judged_by(policy), policy.keep_failed_fraction,
                  f.group_by),
                 lambda seg=seg, pool=pool: _grouped(session, snap, seg, pool, f.group_by),  # type: ignore[misc]
             )  # fmt: skip
@@ -158,7 +159,7 @@ def judged_of(snap: Snapshot, seg: Segment) -> Judged:
     """The relative rules on the index's columns, with the same baseline as every other path
     (scored episodes without an absolute flag, service/scoring/relative.py) and the same
     answer as `statistics.judged` reading the dataset from the database."""
-    rule = snap.policy(seg.dataset).outlier_rule
+    policy = snap.policy(seg.dataset)
 
     def make() -> Judged:  # reads memo.COLUMNS_OF["judged"] only: refreshes keep it by them
         c = seg.cols
@@ -167,18 +168,25 @@ def judged_of(snap: Snapshot, seg: Segment) -> Judged:
         member = scored & ((c["flags"] & absolute) == 0) & np.isfinite(c["length"])
         judgement = judge(
             seg.dataset,
-            rule,
+            policy.outlier_rule,
             c["length"],
             c["jerk"],
             member,
             c["cameras"],
             tasks=c["task"],
             durations=c["duration"],
+            jerk_ratio=policy.jerk_outlier_ratio,
         )
         stored = c["flags"] != 0  # every stored flag reason has a bit; relative ones are not stored
         return Judged(c["id"], scored, judgement, member, c["jerk"], stored)
 
-    return memo(seg, ("judged", rule), make)
+    return memo(seg, ("judged", *_judged_by(policy)), make)
+
+
+def _judged_by(policy: Policy) -> tuple[str, float | None]:
+    """The policy's parts the relative rules depend on (a Policy with bounds lists is not
+    hashable, so memo keys name these)."""
+    return policy.outlier_rule, policy.jerk_outlier_ratio
 
 
 def judgements(

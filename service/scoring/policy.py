@@ -32,6 +32,15 @@ class Policy(BaseModel):
     outlier_rule: Literal["sigma", "mad"] = Field(
         "sigma", description="length outliers: > 3σ from the mean (course) or > 3.5 robust z (MAD)"
     )
+    jerk_outlier_ratio: float | None = Field(
+        1.25,
+        ge=1,
+        allow_inf_nan=False,
+        description="a `jerk_outlier` is above the other baseline episodes' mean + 2σ *and* "
+        "at least this many times their mean: where every episode's jerk is within a few "
+        "percent (a sensor's noise), 2σ alone flagged clean episodes 6 % above the mean; "
+        "null: the course's mean + 2σ alone",
+    )
     frozen_seconds: float = Field(
         2.0,
         gt=0,

@@ -18,7 +18,11 @@ inflates the σ it is judged by; with ≤ 10 episodes it could never reach 3σ o
   doubled its rate, or whose robots run at 15 and 30 Hz, doubled its steps and not its
   episodes: by steps the minority rate was flagged (`tests/test_judgments.py`).
 - `jerk_outlier`: time-normalised jerk (`jerk_per_s3`, from the real timestamps) > mean + 2σ,
-  so a dataset that mixes 100 Hz and 10 Hz robots does not flag every slow one.
+  so a dataset that mixes 100 Hz and 10 Hz robots does not flag every slow one, and (the
+  policy's `jerk_outlier_ratio`, 1.25) at least that many times the mean: where a sensor's
+  noise sets every episode's jerk within a few percent, 2σ is a few percent too, and the
+  course rule flagged clean episodes 6 % above the mean. Where the spread is wider than an
+  eighth of the mean the floor is below mean + 2σ and changes nothing.
 - `camera_missing`: the episode has fewer cameras (`episodes.cameras`, read with the row)
   than at least `CAMERA_SHARE` of the other baseline episodes: a camera that was unplugged,
   not launched or not recorded. A dataset whose robots carry different camera sets (under
@@ -88,6 +92,7 @@ class Judgement:
     task_members: F64 = field(default_factory=lambda: np.zeros(0))
     task_length_mean: F64 = field(default_factory=lambda: np.zeros(0))
     task_length_std: F64 = field(default_factory=lambda: np.zeros(0))
+    jerk_ratio: float | None = None  # the jerk bound's floor, × the others' mean
     length_unit: str = "steps"  # or "s": the lengths judged were durations
     # Why the steps where durations were given: baseline episodes without a clock that ran.
     unclocked: int = 0
@@ -136,12 +141,15 @@ class Judgement:
             assert i is not None
             return (
                 f"time-normalised jerk above mean + {SIGMA_JERK:g}σ of the other "
-                f"{int(self.task_members[i]) - 1} baseline episodes of its task"
+                f"{int(self.task_members[i]) - 1} baseline episodes of its task{self._floor()}"
             )
         return (
             f"time-normalised jerk above mean + {SIGMA_JERK:g}σ of the other "
-            f"{self.members - 1} baseline episodes"
+            f"{self.members - 1} baseline episodes{self._floor()}"
         )
+
+    def _floor(self) -> str:
+        return "" if self.jerk_ratio is None else f" and {self.jerk_ratio:g}× their mean"
 
 
 def _mean_std(x: F64) -> tuple[float, float]:
@@ -173,11 +181,16 @@ def _leave_one_out(values: F64, member: B) -> tuple[F64, F64, F64]:
     return n_out, mean_out, np.sqrt(var)
 
 
-def _sigma(values: F64, member: B, k: float, two_sided: bool) -> tuple[B, F64, F64]:
+def _sigma(
+    values: F64, member: B, k: float, two_sided: bool, ratio: float | None = None
+) -> tuple[B, F64, F64]:
+    """Outside mean ± k·σ of the others; `ratio`: the upper bound is at least ratio × their
+    mean (values that are not negative)."""
     n_out, mean, std = _leave_one_out(values, member)
     with np.errstate(invalid="ignore"):
         lo = np.where(n_out >= MIN_BASELINE, mean - k * std, np.nan)
-        hi = np.where(n_out >= MIN_BASELINE, mean + k * std, np.nan)
+        upper = mean + k * std if ratio is None else np.maximum(mean + k * std, ratio * mean)
+        hi = np.where(n_out >= MIN_BASELINE, upper, np.nan)
         finite = np.isfinite(values) & np.isfinite(hi)
         # Beyond the bound by more than rounding: where every other episode lasted 4.98 s, σ
         # is 0 and the mean of the others can come out one ulp off the episode's own 4.98.
@@ -235,6 +248,7 @@ def judge(
     cameras: F64 | None = None,
     tasks: npt.NDArray[np.integer[Any]] | None = None,
     durations: F64 | None = None,
+    jerk_ratio: float | None = None,
 ) -> Judgement:
     """Judge every episode of a dataset. `member`: in the baseline (scored, no absolute flag).
     Only members are judged: the course's pipeline applies the relative rules to what passed
@@ -246,7 +260,8 @@ def judge(
     dataset of 10 s picks. A task with fewer is judged against the whole dataset.
 
     `durations` (seconds, per episode): judged in place of `lengths` where every member has
-    one above 0; `lengths` stay what decides membership."""
+    one above 0; `lengths` stay what decides membership. `jerk_ratio`: the policy's
+    `jerk_outlier_ratio` (None: mean + 2σ alone, the course's rule)."""
     lengths = np.asarray(lengths, dtype=np.float64)
     jerks = np.asarray(jerks, dtype=np.float64)
     member = np.asarray(member, dtype=bool)
@@ -258,7 +273,7 @@ def judge(
         if unclocked == 0:
             lengths, unit = d, "s"
     l_out, l_lo, l_hi = _length_rule(rule, lengths, member)
-    j_out, _, j_hi = _sigma(jerks, member, SIGMA_JERK, two_sided=False)
+    j_out, _, j_hi = _sigma(jerks, member, SIGMA_JERK, False, jerk_ratio)
     size = lengths.shape[0]
     by_task = np.zeros(size, dtype=bool)
     t_n, t_mean, t_std = np.full(size, np.nan), np.full(size, np.nan), np.full(size, np.nan)
@@ -272,7 +287,7 @@ def judge(
                 continue
             o, lo, hi = _length_rule(rule, lengths[rows], sub)
             l_out[rows], l_lo[rows], l_hi[rows] = o, lo, hi
-            jo, _, jh = _sigma(jerks[rows], sub, SIGMA_JERK, two_sided=False)
+            jo, _, jh = _sigma(jerks[rows], sub, SIGMA_JERK, False, jerk_ratio)
             j_out[rows], j_hi[rows] = jo, jh
             by_task[rows] = True
             m_, s_ = _mean_std(lengths[rows][sub & np.isfinite(lengths[rows])])
@@ -303,6 +318,7 @@ def judge(
         t_n,
         t_mean,
         t_std,
+        jerk_ratio,
         unit,
         unclocked if unit == "steps" else 0,
     )
