@@ -226,6 +226,29 @@ def test_a_tight_dataset_has_no_jerk_outlier_a_few_percent_above_its_mean() -> N
     assert a.jerk_out.any() and (a.jerk_out == b.jerk_out).all()
 
 
+def test_a_new_task_of_a_few_demonstrations_is_not_judged_by_the_others() -> None:
+    """Four demonstrations of a new 30 s task in a dataset of 40 picks of 10 s: judged with
+    the picks, all four were length outliers and left every mix until a sixth came. Free-form
+    instructions (a task per episode) are one population, as before."""
+    rng = np.random.default_rng(8)
+    seconds = np.concatenate([rng.normal(10, 1, 40), rng.normal(30, 2, 4), [16.0]])
+    tasks = np.array([0] * 40 + [1] * 4 + [0])
+    member = np.ones(45, dtype=bool)
+    pooled = judge("d", "sigma", seconds, np.ones(45), member)
+    assert pooled.length_out[40:44].all() and not pooled.length_out[44]
+    j = judge("d", "sigma", seconds, np.ones(45), member, tasks=tasks)
+    assert not j.length_out[40:44].any() and j.unjudged[40:44].all()
+    assert j.length_out[44]  # a pick left recording, hidden in the pooled σ, is found
+    free = judge("d", "sigma", seconds, np.ones(45), member, tasks=np.arange(45))
+    assert (free.length_out == pooled.length_out).all() and not free.unjudged.any()
+    # One instruction repeated 8 times among 37 unique ones: still mostly free-form.
+    some = np.arange(45)
+    some[:8] = 0
+    mostly = judge("d", "sigma", seconds, np.ones(45), member, tasks=some)
+    assert mostly.by_task[:8].all() and not mostly.unjudged.any()
+    assert (mostly.length_out[8:] == pooled.length_out[8:]).all()
+
+
 def test_noise_is_one_cluster_and_separate_strategies_are_several() -> None:
     rng = np.random.default_rng(4)
     noise = rng.standard_normal((40, 6))
@@ -267,8 +290,10 @@ def test_each_task_is_judged_among_its_own_episodes() -> None:
     assert not j.length_out[40:46].any() and j.by_task[40:46].all()
     assert j.length_out[47]  # a pick far beyond its task's
     assert "of its task" in j.length_text(47) and "of its task" not in j.length_text(46)
-    # A task of one episode has no baseline of its own: judged against the whole dataset.
-    assert not j.by_task[46] and j.length_out[46] == pooled.length_out[46]
+    # A task of one episode has no baseline of its own, and the dataset's other tasks are not
+    # its peers: not judged (pooled, its 900 steps were an outlier).
+    assert pooled.length_out[46] and not j.length_out[46] and np.isnan(j.length_hi[46])
+    assert j.unjudged.tolist() == [False] * 46 + [True, False]
     # One task throughout: the same judgement as without tasks.
     same = judge("d", "mad", lengths, jerks, member, tasks=np.zeros(lengths.size, int))
     np.testing.assert_array_equal(same.length_out, pooled.length_out)

@@ -467,3 +467,13 @@ def test_a_datasets_tasks_are_each_judged_among_their_own(live: Live, api: httpx
     assert mix["datasets"]["two"]["excluded"]["length_outlier"] == 1  # the index agrees
     page = api.get("/episodes", params={"dataset": "two", "reason": "length_outlier"}).json()
     assert [e["id"] for e in page["items"]] == [slow_pick]
+    # A new task of three demonstrations, five times a pick's length: too few to judge by,
+    # and the picks are not its peers, so none is an outlier (judged with the picks, all
+    # three were); the report counts them.
+    pours = [upload(api, smooth(500, seed=70 + i), dataset="two", task="pour") for i in range(3)]
+    live.drain()
+    assert all("length_outlier" not in reasons(api, e) for e in pours)
+    report = api.get("/datasets/two/report").json()
+    assert report["relative"]["small_task_episodes"] == 3
+    mix = api.get("/mix", params={"datasets": "two", "n": 100}).json()
+    assert mix["datasets"]["two"]["excluded"] == {"length_outlier": 1}

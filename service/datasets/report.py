@@ -45,6 +45,7 @@ class ReportInput:
     jerk_outliers: int = 0
     length_outliers: int = 0
     length_basis: str = "steps"  # Judgement.length_basis()
+    small_task_episodes: int = 0  # Judgement.unjudged
     baseline: int = 0  # episodes the relative rules are computed over
     dim_names: list[str] = field(default_factory=list)
     jerks_per_s3: F64 = field(default_factory=lambda: np.empty(0))  # what jerk_outlier judges
@@ -226,6 +227,7 @@ def build_report(r: ReportInput) -> dict[str, Any]:
             "baseline_episodes": r.baseline,
             "length_outliers": r.length_outliers,
             "length_judged_by": r.length_basis,
+            "small_task_episodes": r.small_task_episodes,
             "jerk_outliers": r.jerk_outliers,
         },
         "success": {

@@ -330,6 +330,11 @@ class RelativeStats(Strict):
         description="what the length rule measured: `duration` (how long each episode's "
         "clock ran), or `steps` where some baseline episode has no clock that ran"
     )
+    small_task_episodes: int = Field(
+        description="baseline episodes not judged by the length and jerk rules: their task "
+        "has too few episodes (5 or fewer) to judge by, and the dataset's other tasks are "
+        "judged among their own"
+    )
     jerk_outliers: int
 
 

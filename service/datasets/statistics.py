@@ -300,6 +300,7 @@ def report_input(session: Session, dataset: str, judge: Judge = judgements) -> R
         jerk_outliers=len(by_reason.get("jerk_outlier", ())),
         length_outliers=len(by_reason.get("length_outlier", ())),
         length_basis=j.judgement.length_basis(),
+        small_task_episodes=int(j.judgement.unjudged.sum()),
         baseline=j.judgement.members,
         dim_names=dimension_names(session, dataset).get("action", []),
     )

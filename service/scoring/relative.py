@@ -93,6 +93,9 @@ class Judgement:
     task_length_mean: F64 = field(default_factory=lambda: np.zeros(0))
     task_length_std: F64 = field(default_factory=lambda: np.zeros(0))
     jerk_ratio: float | None = None  # the jerk bound's floor, × the others' mean
+    # Baseline episodes of a task too small to judge by, in a dataset whose other tasks are
+    # judged by their own: no length or jerk judgement.
+    unjudged: B = field(default_factory=lambda: np.zeros(0, dtype=bool))
     length_unit: str = "steps"  # or "s": the lengths judged were durations
     # Why the steps where durations were given: baseline episodes without a clock that ran.
     unclocked: int = 0
@@ -257,7 +260,9 @@ def judge(
     `tasks` (a code per episode): where the dataset holds several tasks, each episode's
     length and jerk are judged among the episodes of its own task when that task's baseline
     has more than MIN_BASELINE members — a 40 s stacking task is not a length outlier of a
-    dataset of 10 s picks. A task with fewer is judged against the whole dataset.
+    dataset of 10 s picks. Where such tasks hold most of the baseline, a task with fewer is
+    not judged by those two rules; otherwise (free-form instructions) the whole dataset is
+    its baseline.
 
     `durations` (seconds, per episode): judged in place of `lengths` where every member has
     one above 0; `lengths` stay what decides membership. `jerk_ratio`: the policy's
@@ -292,6 +297,17 @@ def judge(
             by_task[rows] = True
             m_, s_ = _mean_std(lengths[rows][sub & np.isfinite(lengths[rows])])
             t_n[rows], t_mean[rows], t_std[rows] = float(sub.sum()), m_, s_
+    # Where the tasks are categories (most baseline episodes are in a task with a baseline of
+    # its own), a task with too few episodes for one is not judged at all: its peers are not
+    # the dataset's other tasks, and the four demonstrations of a new 30 s task in a dataset
+    # of 10 s picks were all length outliers, out of every mix until a sixth came. Where most
+    # are not (free-form instructions, one per episode, a few repeated), the rest of the
+    # dataset is one population, as before.
+    unjudged = np.zeros(size, dtype=bool)
+    if 2 * int(np.count_nonzero(by_task & member)) >= int(member.sum()) > 0:
+        unjudged = member & ~by_task
+        l_out[unjudged] = j_out[unjudged] = False
+        l_lo[unjudged] = l_hi[unjudged] = j_hi[unjudged] = np.nan
     counts = np.full(lengths.shape, np.nan) if cameras is None else np.asarray(cameras, np.float64)
     c_out, c_share, c_others = _fewer_cameras(counts, member)
     l_out &= member
@@ -319,6 +335,7 @@ def judge(
         t_mean,
         t_std,
         jerk_ratio,
+        unjudged,
         unit,
         unclocked if unit == "steps" else 0,
     )
