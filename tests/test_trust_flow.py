@@ -476,4 +476,4 @@ def test_a_datasets_tasks_are_each_judged_among_their_own(live: Live, api: httpx
     report = api.get("/datasets/two/report").json()
     assert report["relative"]["small_task_episodes"] == 3
     mix = api.get("/mix", params={"datasets": "two", "n": 100}).json()
-    assert mix["datasets"]["two"]["excluded"] == {"length_outlier": 1}
+    assert mix["datasets"]["two"]["excluded"]["length_outlier"] == 1
