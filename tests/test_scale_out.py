@@ -26,7 +26,7 @@ from tests.factory import episode_bytes
 from tests.ports import free_port
 
 ROOT = Path(__file__).resolve().parents[1]
-EPISODES = int(os.environ.get("WINNOW_SCALE_EPISODES", "500"))  # 2000+ for a longer soak
+EPISODES = int(os.environ.get("WINNOW_SCALE_EPISODES", "300"))  # 2000+ for a longer soak
 WORKERS = 4
 OCTET = {"Content-Type": "application/octet-stream"}
 

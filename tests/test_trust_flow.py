@@ -347,6 +347,9 @@ def test_a_grippers_switches_are_not_jerk(live: Live, api: httpx.Client) -> None
     assert series["streams"]["action"]["hotspots"] == arm_only
 
 
+# Decoding and scoring, whatever stores the rows: the embedded default only (they took 12-17 s
+# each under coverage on a loaded day, twice over).
+@pytest.mark.parametrize("settings", ["sqlite"], indirect=True)
 def test_a_quaternions_sign_flip_is_not_jerk(live: Live, tmp_path: Path) -> None:
     """End-effector pose actions (geometry_msgs/PoseStamped, as ros2 bag writes them): one
     teleop recorder keeps w ≥ 0, so its quaternion flips sign as the wrist turns past 180°.
@@ -404,6 +407,9 @@ def test_a_quaternions_sign_flip_is_not_jerk(live: Live, tmp_path: Path) -> None
         assert series["streams"]["action"]["hotspots"] == hotspots(turning, t)
 
 
+# Decoding and scoring, whatever stores the rows: the embedded default only (they took 12-17 s
+# each under coverage on a loaded day, twice over).
+@pytest.mark.parametrize("settings", ["sqlite"], indirect=True)
 def test_a_continuous_joint_reported_within_one_turn_is_not_jerk(
     live: Live, tmp_path: Path
 ) -> None:
