@@ -283,3 +283,24 @@ def test_timing_median_and_jitter_match_numpy() -> None:
         dt = np.diff(t).astype(np.float64) / 1e9
         assert got.median_dt_s == float(np.median(dt))
         assert got.jitter == (float(dt.std()) / float(dt.mean()) if dt.mean() > 0 else None)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_switch_dimensions_are_those_of_two_or_three_finite_values(seed: int) -> None:
+    """Read off a few rows first (a motion has more values there than a switch has at all);
+    the answer is the definition's whatever the rows hold: grippers, constants, NaN, ±inf,
+    a switch whose second value comes only at the end."""
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(2, 300))
+    cols = [
+        rng.normal(size=n),
+        np.r_[np.zeros(n - 1), 1.0],
+        np.full(n, 0.04),
+        rng.choice([0.0, 0.08, np.nan, np.inf], n),
+        rng.choice([-1.0, 0.0, 1.0, -np.inf], n),
+        rng.integers(0, 4, n).astype(float),
+    ]
+    x = np.column_stack(cols)
+    x[rng.integers(n), rng.integers(x.shape[1])] = np.nan
+    want = [2 <= np.unique(c[np.isfinite(c)]).size <= m.DISCRETE_VALUES for c in x.T]
+    assert m.discrete_dims(x).tolist() == want

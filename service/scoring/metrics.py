@@ -128,6 +128,17 @@ def discrete_dims(values: F64) -> npt.NDArray[np.bool_]:
     dimension is not one (its jerk is 0 either way). Three passes of comparisons over the
     array: no sort."""
     v = np.asarray(values, dtype=np.float64).reshape(values.shape[0], -1)
+    out = np.zeros(v.shape[1], dtype=bool)
+    # A dimension with more distinct values among a few rows than a switch has over all of
+    # them is no switch: in a motion that is every dimension, and the passes are skipped.
+    probe = v[:: max(1, v.shape[0] // _PROBE_ROWS)][:_PROBE_ROWS]
+    probe = np.sort(np.where(np.isfinite(probe), probe, np.nan), axis=0)  # finite values count
+    with np.errstate(invalid="ignore"):
+        seen = 1 + (np.diff(probe, axis=0) > 0).sum(axis=0)  # NaN sorts last, compares False
+    maybe = np.flatnonzero(seen <= DISCRETE_VALUES)
+    if maybe.size == 0:
+        return out
+    v = v[:, maybe]
     left = np.isfinite(v)
     distinct = np.zeros(v.shape[1], dtype=np.int64)
     for _ in range(DISCRETE_VALUES + 1):
@@ -137,7 +148,11 @@ def discrete_dims(values: F64) -> npt.NDArray[np.bool_]:
         distinct += has
         first = np.where(has, v[left.argmax(axis=0), np.arange(v.shape[1])], np.nan)
         left &= v != first
-    return (distinct >= 2) & (distinct <= DISCRETE_VALUES)
+    out[maybe] = (distinct >= 2) & (distinct <= DISCRETE_VALUES)
+    return out
+
+
+_PROBE_ROWS = 16
 
 
 def continuous(values: F64, switches: npt.NDArray[np.bool_] | None = None) -> F64:
@@ -339,13 +354,13 @@ def idle_head_tail(values: F64, rel_tol: float = 0.01) -> Idle:
         # over 0.1 rad, with 2 mrad of noise) was "away" from its rest pose by noise alone.
         # The noise from the median third difference (white noise: √20 σ), which a smooth
         # motion barely adds to.
-        d3 = np.abs(finite[:, 3:] - 3 * finite[:, 2:-1] + 3 * finite[:, 1:-2] - finite[:, :-3])
+        d3 = np.abs(np.diff(finite, n=3, axis=1))
         per_median = 3 / (0.6745 * np.sqrt(20.0))
         # A median is at most twice the mean of what is not negative: where even that is
         # within the range's tolerance, the noise cannot raise it and the sort is skipped.
         noisy = np.flatnonzero(2 * per_median * d3.mean(axis=1) > tol)
         if noisy.size:
-            tol[noisy] = np.maximum(tol[noisy], per_median * np.median(d3[noisy], axis=1))
+            tol[noisy] = np.maximum(tol[noisy], per_median * _row_medians(d3[noisy]))
     tol = tol[:, None]
     away = np.flatnonzero(_held((np.abs(finite - finite[:, :1]) > tol).any(axis=0)))
     if away.size == 0:
@@ -356,6 +371,18 @@ def idle_head_tail(values: F64, rel_tol: float = 0.01) -> Idle:
     # None at all: every pose is within the tolerance of the last one; nothing is trimmed.
     last = int(before_end[-1]) if before_end.size else n - 2
     return Idle(first, n - 2 - last, first, last + 2)
+
+
+def _row_medians(x: F64) -> F64:
+    """np.median along axis 1 of a NaN-free array, the same numbers: a partition, without
+    its overhead."""
+    n = x.shape[1]
+    k = n // 2
+    if n % 2:
+        out: F64 = np.partition(x, k, axis=1)[:, k]
+        return out
+    part = np.partition(x, [k - 1, k], axis=1)
+    return (part[:, k - 1] + part[:, k]) / 2
 
 
 HELD_ROWS = 3  # a move away from the rest pose counts once it lasts this many rows
