@@ -52,11 +52,18 @@ def _main_run(steps: I64, n: int, jump_s: float) -> tuple[int, int]:
 
 def median(x: F64) -> float:
     """np.median of a NaN-free vector, the same number: a partition, without its overhead."""
-    k = x.size // 2
-    if x.size % 2:
-        return float(np.partition(x, k)[k])
-    part = np.partition(x, [k - 1, k])
-    return float((part[k - 1] + part[k]) / 2)
+    return float(row_medians(x[None, :])[0])
+
+
+def row_medians(x: F64) -> F64:
+    """np.median along axis 1 of a NaN-free array, the same numbers."""
+    n = x.shape[1]
+    k = n // 2
+    if n % 2:
+        out: F64 = np.partition(x, k, axis=1)[:, k]
+        return out
+    part = np.partition(x, [k - 1, k], axis=1)
+    return (part[:, k - 1] + part[:, k]) / 2
 
 
 def timing(t_ns: I64, jump_s: float = math.inf) -> Timing:
@@ -360,7 +367,7 @@ def idle_head_tail(values: F64, rel_tol: float = 0.01) -> Idle:
         # within the range's tolerance, the noise cannot raise it and the sort is skipped.
         noisy = np.flatnonzero(2 * per_median * d3.mean(axis=1) > tol)
         if noisy.size:
-            tol[noisy] = np.maximum(tol[noisy], per_median * _row_medians(d3[noisy]))
+            tol[noisy] = np.maximum(tol[noisy], per_median * row_medians(d3[noisy]))
     tol = tol[:, None]
     away = np.flatnonzero(_held((np.abs(finite - finite[:, :1]) > tol).any(axis=0)))
     if away.size == 0:
@@ -371,18 +378,6 @@ def idle_head_tail(values: F64, rel_tol: float = 0.01) -> Idle:
     # None at all: every pose is within the tolerance of the last one; nothing is trimmed.
     last = int(before_end[-1]) if before_end.size else n - 2
     return Idle(first, n - 2 - last, first, last + 2)
-
-
-def _row_medians(x: F64) -> F64:
-    """np.median along axis 1 of a NaN-free array, the same numbers: a partition, without
-    its overhead."""
-    n = x.shape[1]
-    k = n // 2
-    if n % 2:
-        out: F64 = np.partition(x, k, axis=1)[:, k]
-        return out
-    part = np.partition(x, [k - 1, k], axis=1)
-    return (part[:, k - 1] + part[:, k]) / 2
 
 
 HELD_ROWS = 3  # a move away from the rest pose counts once it lasts this many rows
